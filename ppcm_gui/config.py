@@ -1,0 +1,338 @@
+"""Robot and console parameters: loaded from TOML, validated, immutable.
+
+The defaults live in ``resources/ppcm.toml`` (every value tagged [paper] or [assumption]).
+A user file in the platform config directory is merged over them key by key. Any wrong key,
+type or out-of-range value is refused with a :class:`ConfigError` that names the key, the value
+and what is allowed, so a typo can never silently run the robot with a default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, get_type_hints
+
+from ppcm_gui.resources import resource_path
+
+SECTION_NAMES = ("proximal", "middle", "distal")
+USER_CONFIG_ENV = "PPCM_CONFIG"
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown, of the wrong type or out of range."""
+
+
+def _rng(lo: float, hi: float, *, length: int | None = None) -> Any:
+    """Field metadata: allowed closed range (and list length) of a value."""
+    return field(metadata={"range": (lo, hi), "length": length})
+
+
+@dataclass(frozen=True)
+class GeometryConfig:
+    disk_outer_diameter_mm: float = _rng(1.0, 50.0)
+    disk_height_mm: float = _rng(0.1, 20.0)
+    tendon_hole_diameter_mm: float = _rng(0.05, 5.0)
+    tendon_pitch_radius_mm: float = _rng(0.1, 25.0)
+    hole_angles_deg: tuple[float, ...] = _rng(-360.0, 360.0, length=9)
+
+
+@dataclass(frozen=True)
+class TendonConfig:
+    diameter_mm: float = _rng(0.01, 5.0)
+    test_length_mm: float = _rng(1.0, 1e5)
+    test_load_n: float = _rng(0.01, 1e4)
+    test_elongation_percent: float = _rng(1e-4, 50.0)
+    working_tension_max_n: float = _rng(0.1, 1e4)
+    drive_path_length_mm: float = _rng(0.0, 1e5)
+
+    @property
+    def axial_stiffness_n(self) -> float:
+        """EA from the paper's tension test: load / strain."""
+        return self.test_load_n / (self.test_elongation_percent / 100.0)
+
+
+@dataclass(frozen=True)
+class BackboneConfig:
+    youngs_modulus_gpa: float = _rng(1.0, 400.0)
+    spring_bending_stiffness_nmm2: float = _rng(0.0, 1e6)
+
+
+@dataclass(frozen=True)
+class SectionConfig:
+    n_segments: int = _rng(1, 200)
+    s_min_mm: float = _rng(1.0, 2000.0)
+    s_max_mm: float = _rng(1.0, 2000.0)
+    bend_capability_deg: float = _rng(1.0, 360.0)
+    kappa_max_per_mm: float = _rng(1e-4, 1.0)
+    tube_inner_diameter_mm: float = _rng(0.0, 20.0)
+    tube_outer_diameter_mm: float = _rng(0.01, 20.0)
+    tube_length_mm: float = _rng(1.0, 1e4)
+    tube_mass_g: float = _rng(0.0, 1e4)
+    disk_tube_hole_mm: float = _rng(0.01, 20.0)
+    disk_mass_g: float = _rng(0.0, 1e3)
+    section_mass_g: float = _rng(0.0, 1e4)
+    name: str = ""
+
+    @property
+    def bend_capability_rad(self) -> float:
+        return math.radians(self.bend_capability_deg)
+
+
+@dataclass(frozen=True)
+class SectionsConfig:
+    proximal: SectionConfig
+    middle: SectionConfig
+    distal: SectionConfig
+
+    def __iter__(self):
+        return iter((self.proximal, self.middle, self.distal))
+
+    def __getitem__(self, index: int) -> SectionConfig:
+        return (self.proximal, self.middle, self.distal)[index]
+
+    def __len__(self) -> int:
+        return 3
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    tendon_speed_max_mm_s: float = _rng(0.01, 1000.0)
+    tendon_accel_max_mm_s2: float = _rng(0.01, 1e5)
+    ballscrew_speed_max_mm_s: float = _rng(0.01, 1000.0)
+    ballscrew_accel_max_mm_s2: float = _rng(0.01, 1e5)
+    ballscrew_travel_mm: float = _rng(1.0, 5000.0)
+    area_bounds_mm: tuple[float, ...] = _rng(0.0, 5000.0, length=4)
+    area_stroke_mm: float = _rng(1.0, 5000.0)
+    gripper_close_time_s: float = _rng(0.0, 10.0)
+    gripper_open_time_s: float = _rng(0.0, 10.0)
+    supply_pressure_mpa: float = _rng(0.01, 10.0)
+    min_hold_pressure_mpa: float = _rng(0.0, 10.0)
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    rate_hz: float = _rng(10.0, 5000.0)
+    snapshot_rate_hz: float = _rng(1.0, 240.0)
+    tension_ref_n: float = _rng(0.0, 100.0)
+    kp_mm_s_per_n: float = _rng(0.0, 100.0)
+    ki_mm_s_per_n_s: float = _rng(0.0, 1000.0)
+    kd_mm_per_n: float = _rng(0.0, 100.0)
+    derivative_filter_hz: float = _rng(0.1, 2500.0)
+    integral_limit_mm_s: float = _rng(0.0, 1000.0)
+    tension_ceiling_n: float = _rng(0.1, 1e4)
+    slack_threshold_n: float = _rng(0.0, 100.0)
+    break_detect_time_s: float = _rng(0.001, 10.0)
+    kappa_rate_max_per_mm_s: float = _rng(1e-6, 1.0)
+    phi_rate_max_deg_s: float = _rng(0.01, 3600.0)
+    s_rate_max_mm_s: float = _rng(0.01, 1000.0)
+    link_timeout_s: float = _rng(0.001, 10.0)
+    deadline_miss_limit: int = _rng(1, 100000)
+
+
+@dataclass(frozen=True)
+class CanConfig:
+    interface: str = field(metadata={})
+    channel: str = field(metadata={})
+    bitrate: int = _rng(10_000, 8_000_000)
+
+
+@dataclass(frozen=True)
+class Config:
+    geometry: GeometryConfig
+    tendon: TendonConfig
+    backbone: BackboneConfig
+    sections: SectionsConfig
+    drive: DriveConfig
+    control: ControlConfig
+    can: CanConfig
+
+
+def default_config_path() -> Path:
+    return resource_path("ppcm.toml")
+
+
+def user_config_path() -> Path:
+    """The user override file: ``$PPCM_CONFIG`` or ``<config dir>/ppcm-gui/ppcm.toml``."""
+    env = os.environ.get(USER_CONFIG_ENV)
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CONFIG_HOME") or os.path.join(Path.home(), ".config")
+    if os.name == "nt":  # pragma: no cover - platform branch
+        base = os.environ.get("APPDATA", base)
+    return Path(base) / "ppcm-gui" / "ppcm.toml"
+
+
+def load_config(
+    user_file: Path | str | None = None, *, use_user_file: bool = True, overrides: dict | None = None
+) -> Config:
+    """Defaults, then the user file (if present), then ``overrides`` (a nested dict), validated.
+
+    ``user_file=None`` means the platform location; a missing user file is not an error,
+    but an unreadable or invalid one is.
+    """
+    data = _read_toml(default_config_path())
+    if use_user_file:
+        path = Path(user_file) if user_file is not None else user_config_path()
+        if path.exists():
+            data = merge(data, _read_toml(path))
+        elif user_file is not None:
+            raise ConfigError(f"user config file {path} does not exist")
+    if overrides:
+        data = merge(data, overrides)
+    return config_from_dict(data)
+
+
+def _read_toml(path: Path) -> dict:
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot be read: {exc}") from exc
+
+
+def merge(base: dict, over: dict) -> dict:
+    """Recursive dict merge: tables merge, everything else is replaced."""
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def config_from_dict(data: dict) -> Config:
+    """Validate a nested dict (as read from TOML) into a :class:`Config`."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"configuration must be a table, got {type(data).__name__}")
+    cfg = _build(Config, data, "")
+    _check_relations(cfg)
+    return cfg
+
+
+def _build(cls: type, data: Any, prefix: str) -> Any:
+    where = prefix.rstrip(".") or "<top level>"
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a table, got {data!r}")
+    hints = get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.name != "name"}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(
+            f"{prefix}{unknown[0]}: unknown key (value {data[unknown[0]]!r}); "
+            f"allowed keys in {where}: {', '.join(sorted(fields))}"
+        )
+    missing = sorted(set(fields) - set(data))
+    if missing:
+        raise ConfigError(f"{prefix}{missing[0]}: missing key in {where}")
+    values: dict[str, Any] = {}
+    for name, f in fields.items():
+        key = prefix + name
+        hint = hints[name]
+        if dataclasses.is_dataclass(hint):
+            if hint is SectionConfig:
+                values[name] = dataclasses.replace(_build(hint, data[name], key + "."), name=name)
+            else:
+                values[name] = _build(hint, data[name], key + ".")
+        else:
+            values[name] = _convert(key, data[name], hint, f.metadata)
+    return cls(**values)
+
+
+def _convert(key: str, value: Any, hint: Any, meta: Any) -> Any:
+    lo, hi = meta.get("range", (None, None))
+    bounds = f"[{lo}, {hi}]"
+    if hint is str:
+        if not isinstance(value, str) or not value:
+            raise ConfigError(f"{key} = {value!r}: expected a non-empty string")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key} = {value!r}: expected an integer in {bounds}")
+        if not lo <= value <= hi:
+            raise ConfigError(f"{key} = {value!r}: out of range, allowed {bounds}")
+        return value
+    if hint is float:
+        return _number(key, value, lo, hi)
+    if hint == tuple[float, ...]:
+        length = meta.get("length")
+        if not isinstance(value, list) or (length is not None and len(value) != length):
+            raise ConfigError(f"{key} = {value!r}: expected a list of {length} numbers in {bounds}")
+        return tuple(_number(f"{key}[{i}]", v, lo, hi) for i, v in enumerate(value))
+    raise TypeError(f"unsupported config type {hint} for {key}")  # pragma: no cover
+
+
+def _number(key: str, value: Any, lo: float, hi: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"{key} = {value!r}: expected a number in [{lo}, {hi}]")
+    value = float(value)
+    if not math.isfinite(value) or not lo <= value <= hi:
+        raise ConfigError(f"{key} = {value!r}: out of range, allowed [{lo}, {hi}]")
+    return value
+
+
+def _check_relations(cfg: Config) -> None:
+    """Cross-field rules: what no single range can say."""
+    g = cfg.geometry
+    if g.tendon_pitch_radius_mm + g.tendon_hole_diameter_mm / 2 >= g.disk_outer_diameter_mm / 2:
+        raise ConfigError(
+            f"geometry.tendon_pitch_radius_mm = {g.tendon_pitch_radius_mm}: tendon holes must lie "
+            f"inside the disk, allowed < {g.disk_outer_diameter_mm / 2 - g.tendon_hole_diameter_mm / 2}"
+        )
+    for sec in cfg.sections:
+        key = f"sections.{sec.name}"
+        if sec.s_max_mm <= sec.s_min_mm:
+            raise ConfigError(
+                f"{key}.s_max_mm = {sec.s_max_mm}: must exceed s_min_mm = {sec.s_min_mm}"
+            )
+        disks = sec.n_segments * g.disk_height_mm
+        if disks >= sec.s_min_mm:
+            raise ConfigError(
+                f"{key}.n_segments = {sec.n_segments}: {sec.n_segments} disks of "
+                f"{g.disk_height_mm} mm do not fit in s_min_mm = {sec.s_min_mm}, "
+                f"allowed n_segments < {sec.s_min_mm / g.disk_height_mm:g}"
+            )
+        if sec.tube_inner_diameter_mm >= sec.tube_outer_diameter_mm:
+            raise ConfigError(
+                f"{key}.tube_inner_diameter_mm = {sec.tube_inner_diameter_mm}: must be smaller "
+                f"than tube_outer_diameter_mm = {sec.tube_outer_diameter_mm}"
+            )
+    d = cfg.drive
+    if list(d.area_bounds_mm) != sorted(d.area_bounds_mm) or d.area_bounds_mm[-1] > d.ballscrew_travel_mm:
+        raise ConfigError(
+            f"drive.area_bounds_mm = {list(d.area_bounds_mm)}: must increase and end within "
+            f"ballscrew_travel_mm = {d.ballscrew_travel_mm}"
+        )
+    widths = [b - a for a, b in zip(d.area_bounds_mm, d.area_bounds_mm[1:], strict=False)]
+    if d.area_stroke_mm > min(widths):
+        raise ConfigError(
+            f"drive.area_stroke_mm = {d.area_stroke_mm}: out of range, allowed <= {min(widths)} "
+            "(the narrowest area)"
+        )
+    if d.min_hold_pressure_mpa >= d.supply_pressure_mpa:
+        raise ConfigError(
+            f"drive.min_hold_pressure_mpa = {d.min_hold_pressure_mpa}: must be below "
+            f"supply_pressure_mpa = {d.supply_pressure_mpa}"
+        )
+    c = cfg.control
+    if c.tension_ref_n >= c.tension_ceiling_n:
+        raise ConfigError(
+            f"control.tension_ref_n = {c.tension_ref_n}: must be below tension_ceiling_n = "
+            f"{c.tension_ceiling_n}"
+        )
+    if c.tension_ceiling_n > cfg.tendon.working_tension_max_n:
+        raise ConfigError(
+            f"control.tension_ceiling_n = {c.tension_ceiling_n}: out of range, allowed <= "
+            f"tendon.working_tension_max_n = {cfg.tendon.working_tension_max_n}"
+        )
+    if c.snapshot_rate_hz > c.rate_hz:
+        raise ConfigError(
+            f"control.snapshot_rate_hz = {c.snapshot_rate_hz}: out of range, allowed <= "
+            f"control.rate_hz = {c.rate_hz}"
+        )
