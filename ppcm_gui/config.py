@@ -167,7 +167,10 @@ def user_config_path() -> Path:
 
 
 def load_config(
-    user_file: Path | str | None = None, *, use_user_file: bool = True, overrides: dict | None = None
+    user_file: Path | str | None = None,
+    *,
+    use_user_file: bool = True,
+    overrides: dict | None = None,
 ) -> Config:
     """Defaults, then the user file (if present), then ``overrides`` (a nested dict), validated.
 
@@ -304,7 +307,10 @@ def _check_relations(cfg: Config) -> None:
                 f"than tube_outer_diameter_mm = {sec.tube_outer_diameter_mm}"
             )
     d = cfg.drive
-    if list(d.area_bounds_mm) != sorted(d.area_bounds_mm) or d.area_bounds_mm[-1] > d.ballscrew_travel_mm:
+    if (
+        list(d.area_bounds_mm) != sorted(d.area_bounds_mm)
+        or d.area_bounds_mm[-1] > d.ballscrew_travel_mm
+    ):
         raise ConfigError(
             f"drive.area_bounds_mm = {list(d.area_bounds_mm)}: must increase and end within "
             f"ballscrew_travel_mm = {d.ballscrew_travel_mm}"

@@ -21,8 +21,7 @@ def resources_dir() -> Path:
     if (checkout / "ppcm.toml").is_file():
         return checkout
     raise FileNotFoundError(
-        f"ppcm-gui resources not found (looked in {packaged} and {checkout}); "
-        "reinstall the package"
+        f"ppcm-gui resources not found (looked in {packaged} and {checkout}); reinstall the package"
     )
 
 
