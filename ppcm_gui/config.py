@@ -20,6 +20,7 @@ from ppcm_gui.resources import resource_path
 
 SECTION_NAMES = ("proximal", "middle", "distal")
 USER_CONFIG_ENV = "PPCM_CONFIG"
+COMPENSATION_MODES = ("group", "per_tendon")
 
 
 class ConfigError(ValueError):
@@ -131,6 +132,11 @@ class ControlConfig:
     s_rate_max_mm_s: float = _rng(0.01, 1000.0)
     link_timeout_s: float = _rng(0.001, 10.0)
     deadline_miss_limit: int = _rng(1, 100000)
+    compensation_mode: str = field(metadata={})  # one of COMPENSATION_MODES
+    config_loop_gain_per_s: float = _rng(0.0, 100.0)
+    straight_kappa_per_mm: float = _rng(0.0, 0.1)
+    limit_fault_margin: float = _rng(0.0, 1.0)
+    stretch_rate_gain: float = _rng(0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -138,6 +144,22 @@ class CanConfig:
     interface: str = field(metadata={})
     channel: str = field(metadata={})
     bitrate: int = _rng(10_000, 8_000_000)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Simulator plant parameters (devices/sim/plant.py); see docs/simulator.md."""
+
+    tension_noise_std_n: float = _rng(0.0, 10.0)
+    tension_offset_max_n: float = _rng(0.0, 10.0)
+    powerup_slack_mm: tuple[float, ...] = _rng(0.0, 100.0, length=2)
+    tube_friction_n: float = _rng(0.0, 1e4)
+    tube_slip_damping_n_s_per_mm: float = _rng(0.01, 1e5)
+    pressure_decay_time_s: float = _rng(0.001, 100.0)
+    capstan_mu: float = _rng(0.0, 2.0)
+    capstan_wrap_angle_deg: float = _rng(0.0, 3600.0)
+    gravity_m_s2: float = _rng(0.0, 20.0)
+    newton_iterations_per_step: int = _rng(1, 100)
 
 
 @dataclass(frozen=True)
@@ -149,6 +171,7 @@ class Config:
     drive: DriveConfig
     control: ControlConfig
     can: CanConfig
+    sim: SimConfig
 
 
 def default_config_path() -> Path:
@@ -286,7 +309,8 @@ def _check_relations(cfg: Config) -> None:
     if g.tendon_pitch_radius_mm + g.tendon_hole_diameter_mm / 2 >= g.disk_outer_diameter_mm / 2:
         raise ConfigError(
             f"geometry.tendon_pitch_radius_mm = {g.tendon_pitch_radius_mm}: tendon holes must lie "
-            f"inside the disk, allowed < {g.disk_outer_diameter_mm / 2 - g.tendon_hole_diameter_mm / 2}"
+            f"inside the disk, allowed < "
+            f"{g.disk_outer_diameter_mm / 2 - g.tendon_hole_diameter_mm / 2}"
         )
     for sec in cfg.sections:
         key = f"sections.{sec.name}"
@@ -337,6 +361,14 @@ def _check_relations(cfg: Config) -> None:
             f"control.tension_ceiling_n = {c.tension_ceiling_n}: out of range, allowed <= "
             f"tendon.working_tension_max_n = {cfg.tendon.working_tension_max_n}"
         )
+    if c.compensation_mode not in COMPENSATION_MODES:
+        raise ConfigError(
+            f"control.compensation_mode = {c.compensation_mode!r}: allowed "
+            f"{', '.join(repr(m) for m in COMPENSATION_MODES)}"
+        )
+    lo, hi = cfg.sim.powerup_slack_mm
+    if lo > hi:
+        raise ConfigError(f"sim.powerup_slack_mm = {[lo, hi]}: must be [min, max] with min <= max")
     if c.snapshot_rate_hz > c.rate_hz:
         raise ConfigError(
             f"control.snapshot_rate_hz = {c.snapshot_rate_hz}: out of range, allowed <= "

@@ -44,6 +44,9 @@ def test_defaults_carry_table_ii(raw):
     assert sum(lo for lo, _ in lengths) == 160.0
     assert sum(hi for _, hi in lengths) == 502.0
     assert [s.name for s in cfg.sections] == ["proximal", "middle", "distal"]
+    # Optional simulator effects are off by default.
+    assert cfg.sim.capstan_mu == 0.0 and cfg.sim.gravity_m_s2 == 0.0
+    assert cfg.control.compensation_mode == "group"
 
 
 def test_every_value_is_tagged_paper_or_assumption():
@@ -120,6 +123,14 @@ def test_missing_key_is_named(raw):
         (lambda r: r["drive"].update(area_stroke_mm=150.0), r"narrowest area"),
         (lambda r: r["drive"].update(min_hold_pressure_mpa=0.7), r"below supply"),
         (lambda r: r["sections"]["distal"].update(tube_inner_diameter_mm=1.0), r"smaller than"),
+        (
+            lambda r: r["sim"].update(powerup_slack_mm=[3.0, 0.5]),
+            r"sim\.powerup_slack_mm = \[3\.0, 0\.5\]",
+        ),
+        (
+            lambda r: r["control"].update(compensation_mode="pid"),
+            r"compensation_mode = 'pid': allowed",
+        ),
     ],
 )
 def test_cross_field_rules(raw, mutate, pattern):
@@ -158,7 +169,7 @@ def test_missing_platform_user_file_is_fine_but_explicit_one_is_not(tmp_path, mo
 def test_invalid_user_file_is_refused_with_its_path(tmp_path):
     user = tmp_path / "bad.toml"
     user.write_text("[control\nrate_hz = 1")
-    with pytest.raises(ConfigError, match="bad.toml: not valid TOML"):
+    with pytest.raises(ConfigError, match=r"bad\.toml: not valid TOML"):
         load_config(user)
     user.write_text("[control]\nrate_hz = -1.0\n")
     with pytest.raises(ConfigError, match=r"control\.rate_hz = -1\.0"):
