@@ -6,6 +6,7 @@ import math
 import threading
 import time
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -237,3 +238,160 @@ def test_sdl_device_polls_without_a_window():
             assert state.axes == () and state.buttons == ()
     finally:
         device.close()
+
+
+# --------------------------------------------------------------------------- modes
+
+from ppcm_gui.control import modes as _modes  # noqa: E402
+from ppcm_gui.control.commands import SetConfigurationVelocity  # noqa: E402
+from ppcm_gui.control.kinematics import ManipulatorModel  # noqa: E402
+from ppcm_gui.control.teleop import MODES  # noqa: E402
+
+CFG = load_config(use_user_file=False)
+MODEL = ManipulatorModel(CFG)
+MODE_NEXT = 5  # RB on the Xbox mapping
+
+
+class Loop:
+    """Mapper + a kinematic robot that integrates whatever the mapper last sent."""
+
+    def __init__(self, C=None, provider=None):
+        self.C = (
+            np.array([[0.005, 0.3, 80.0], [0.008, -1.0, 90.0], [0.006, 2.0, 110.0]])
+            if C is None
+            else np.array(C, dtype=float)
+        )
+        self.sent = []
+        self.actions = []
+        mappings, _ = load_mappings(user_dir=None)
+        self.mapper = TeleopMapper(
+            mappings,
+            CONTROL,
+            self.sent.append,
+            on_action=self.actions.append,
+            configuration_provider=provider or (lambda: self.C.copy()),
+            model=MODEL,
+            camera_sections=(1, 2),
+        )
+        self.cdot = np.zeros((3, 3))
+
+    def update(self, state):
+        n = len(self.sent)
+        out = self.mapper.update(state)
+        for c in self.sent[n:]:
+            if isinstance(c, SetConfigurationVelocity):
+                self.cdot = np.array(c.cdot)
+            elif isinstance(c, StopMotion):
+                self.cdot = np.zeros((3, 3))
+        self.C = self.C + self.cdot * _modes.POLL_DT_S
+        self.C[:, 0] = np.maximum(self.C[:, 0], 0.0)
+        return out
+
+
+def test_mode_next_button_and_method_cycle_modes():
+    loop = Loop()
+    assert loop.mapper.mode == "section" and loop.mapper.available_modes == MODES
+    seen = []
+    for _ in range(len(MODES)):
+        loop.update(_xbox(pressed=(MODE_NEXT,)))
+        seen.append(loop.update(_xbox()).mode)
+    assert seen == [*MODES[1:], MODES[0]]
+    assert loop.actions.count("mode_next") == len(MODES)
+    loop.mapper.set_mode("platform")
+    assert loop.update(_xbox()).mode == "platform"
+    with pytest.raises(ValueError, match=r"mode = 'warp': allowed 'section', 'camera'"):
+        loop.mapper.set_mode("warp")
+    assert loop.mapper.mode == "platform"
+
+
+def test_without_a_provider_only_the_section_mode_exists():
+    mapper, _, _ = _mapper()
+    assert mapper.available_modes == ("section",)
+    mapper.update(_xbox(pressed=(MODE_NEXT,)))
+    assert mapper.mode == "section"
+    with pytest.raises(ValueError, match="need a configuration provider"):
+        mapper.set_mode("camera")
+
+
+def test_camera_mode_sends_the_steering_velocity_and_stops_once():
+    loop = Loop()
+    loop.mapper.set_mode("camera")
+    out = loop.update(_xbox(axes=(0.0, -1.0, 0.0, 0.0)))  # full stick up
+    expected = _modes.CameraSteering(MODEL, CFG.control, (1, 2)).velocity(
+        loop.C - loop.cdot * _modes.POLL_DT_S, 1.0, 0.0
+    )
+    assert out.moving and out.mode == "camera"
+    assert isinstance(loop.sent[-1], SetConfigurationVelocity)
+    np.testing.assert_allclose(np.array(loop.sent[-1].cdot), expected)
+    np.testing.assert_allclose(np.array(out.cdot), expected)
+    n = len(loop.sent)
+    loop.update(_xbox(axes=(0.0, -1.0, 0.0, 0.0)))
+    assert len(loop.sent) == n + 1  # re-sent while held (dead-man refresh)
+    loop.update(_xbox())
+    assert loop.sent[-1] == StopMotion()
+    loop.update(_xbox())
+    assert len(loop.sent) == n + 2
+    loop.update(_xbox(axes=(0.0, -1.0, 0.0, 0.0), deadman=False))
+    assert len(loop.sent) == n + 2
+
+
+def test_camera_mode_stops_without_a_configuration_or_on_a_failing_provider():
+    available = [True]
+
+    def provider():
+        if available[0] is None:
+            raise RuntimeError("snapshot lock broken")
+        return loop.C.copy() if available[0] else None
+
+    loop = Loop(provider=provider)
+    loop.mapper.set_mode("camera")
+    loop.update(_xbox(axes=(1.0, 0.0, 0.0, 0.0)))
+    assert isinstance(loop.sent[-1], SetConfigurationVelocity)
+    available[0] = False
+    out = loop.update(_xbox(axes=(1.0, 0.0, 0.0, 0.0)))
+    assert not out.moving and loop.sent[-1] == StopMotion()
+    assert "no measured configuration" in loop.mapper.error
+    available[0] = True
+    loop.update(_xbox(axes=(1.0, 0.0, 0.0, 0.0)))
+    available[0] = None
+    out = loop.update(_xbox(axes=(1.0, 0.0, 0.0, 0.0)))
+    assert not out.moving and loop.sent[-1] == StopMotion()
+    assert "snapshot lock broken" in loop.mapper.error
+
+
+def test_switching_mode_while_moving_stops_first():
+    loop = Loop()
+    loop.mapper.set_mode("camera")
+    loop.update(_xbox(axes=(1.0, 0.0, 0.0, 0.0)))
+    n = len(loop.sent)
+    loop.update(_xbox(axes=(1.0, 0.0, 0.0, 0.0), pressed=(MODE_NEXT,)))
+    assert loop.mapper.mode == "platform"
+    assert loop.sent[n] == StopMotion()
+    assert isinstance(loop.sent[-1], SetConfigurationVelocity)  # platform velocity next
+    assert not np.any(np.array(loop.sent[-1].cdot)[2])  # distal untouched
+
+
+def test_retract_mode_drives_the_recorded_path_back_with_the_pulled_stick():
+    loop = Loop()
+    start = loop.C.copy()
+    loop.mapper.set_mode("camera")
+    for axes in [(0.0, -1.0, 0.0, 0.0)] * 60 + [(1.0, 0.0, 0.0, 0.0)] * 60:
+        loop.update(_xbox(axes=axes))
+    loop.update(_xbox())
+    assert len(loop.mapper.recorder) > 10
+    assert _modes.path_distance(loop.C, start) > 5.0
+    loop.mapper.set_mode("retract")
+    out = loop.update(_xbox(axes=(0.0, 0.0, 0.0, -1.0)))  # push-pull forward: nothing
+    assert not out.moving
+    out = loop.update(_xbox(axes=(0.0, 0.0, 0.0, 1.0), deadman=False))
+    assert not out.moving
+    for _ in range(3000):
+        out = loop.update(_xbox(axes=(0.0, 0.0, 0.0, 1.0)))  # pulled back
+        if loop.mapper.retraction_done:
+            break
+        assert out.moving and out.mode == "retract"
+    assert loop.mapper.retraction_done
+    assert loop.sent[-1] == StopMotion()
+    assert _modes.path_distance(loop.C, start) < 1.0
+    out = loop.update(_xbox(axes=(0.0, 0.0, 0.0, 1.0)))
+    assert not out.moving
