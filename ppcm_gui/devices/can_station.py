@@ -1,0 +1,354 @@
+"""``CanDriveStation``: the console side of the drive-station CAN protocol.
+
+Reception runs on a python-can ``Notifier`` thread; everything it learns is published as
+immutable objects (``StationFeedback``) or copied out under a lock (``LinkHealth``), so the
+control worker can read from any thread without blocking on the bus. Nothing received can
+raise into the control loop: every bad frame is dropped and counted under a reason.
+Send methods are called from the worker thread; bus failures are counted, not raised.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import Counter
+
+import can
+import numpy as np
+
+from ppcm_gui.config import Config
+from ppcm_gui.devices.protocol import (
+    COUNTER_MODULO,
+    FEEDBACK_IDS,
+    STATION_TO_CONSOLE,
+    AliveCounters,
+    BusLoadMeter,
+    CounterSupervisor,
+    DropReason,
+    FrameId,
+    Protocol,
+    ProtocolError,
+    decode_feedback,
+    default_protocol,
+    drive_command_values,
+    encode_tendon_velocities,
+)
+from ppcm_gui.devices.station import (
+    N_TENDONS,
+    LinkHealth,
+    StationFault,
+    StationFeedback,
+    StationState,
+)
+
+log = logging.getLogger(__name__)
+
+MIN_EVENT_INTERVAL_S = 0.010  # heartbeat, emergency stop, clear faults: at most 100 frames/s
+MIN_DRIVE_INTERVAL_S = 0.0019  # drive command changes: at most one per 2 ms tick
+DRIVE_REFRESH_S = 0.020  # drive command re-sent this often so the station sees it alive
+SEND_TIMEOUT_S = 0.002  # never block the control tick on a full transmit queue
+BUS_OFF_AFTER_FAILED_SENDS = 10
+BUS_STATE_POLL_S = 0.1
+SEND_FAILED = "send_failed"  # key in LinkHealth.dropped for frames we could not transmit
+RX_ERROR = "rx_error"  # key for exceptions raised by the interface while receiving
+VELOCITY_LIMIT_MM_S = 100.0  # DBC range of Velocity1..9
+BALLSCREW_LIMIT_MM_S = 50.0  # DBC range of BallscrewVelocity
+
+
+class _Receiver(can.Listener):
+    """Notifier callback; swallows everything so the notifier thread never dies."""
+
+    def __init__(self, station: CanDriveStation) -> None:
+        self._station = station
+
+    def on_message_received(self, msg: can.Message) -> None:
+        try:
+            self._station._on_frame(msg)
+        except Exception:  # pragma: no cover - a bug in our decoder must not kill reception
+            log.exception("drive-station frame handling failed")
+            self._station._count(RX_ERROR)
+
+    def on_error(self, exc: Exception) -> None:
+        """Interface error while receiving: count it, back off briefly, keep the thread alive."""
+        self._station._on_rx_error(exc)
+        time.sleep(0.005)  # a dead interface raises on every recv; do not spin
+
+
+class CanDriveStation:
+    """:class:`~ppcm_gui.devices.station.DriveStation` over python-can and ``ppcm.dbc``."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        config: Config,
+        *,
+        description: str,
+        protocol: Protocol | None = None,
+        owns_bus: bool = True,
+    ) -> None:
+        self._bus = bus
+        self._owns_bus = owns_bus
+        self._description = description
+        self._link_timeout_s = config.control.link_timeout_s
+        self._proto = protocol or default_protocol()
+        self._counters = AliveCounters()
+        self._supervisor = CounterSupervisor(self._proto.specs)
+        self._meter = BusLoadMeter(config.can.bitrate)
+        self._lock = threading.Lock()
+        self._tx_lock = threading.Lock()
+        self._closed = False
+        # receive-side state (guarded by _lock)
+        self._rx_frames = 0
+        self._tx_frames = 0
+        self._dropped: Counter[str] = Counter()
+        self._bus_errors = 0
+        self._failed_sends_in_row = 0
+        self._bus_state_off = False
+        self._bus_state_polled = -math.inf
+        self._last_heartbeat: float | None = None
+        self._state = StationState.BOOT
+        self._faults = StationFault.NONE
+        self._partial_counter: int | None = None
+        self._partial: dict[str, float] = {}
+        self._partial_ids: set[int] = set()
+        self._sample_raw: int | None = None
+        self._sample_ext = -1
+        self._latest: StationFeedback | None = None
+        # send-side state (worker thread)
+        self._last_sent: dict[int, float] = {}
+        self._drive_closed: tuple[bool, bool, bool, bool] = (True, True, True, True)
+        self._drive_velocity = 0.0
+        self._drive_active = False  # nothing sent before the first drive command
+        self._drive_dirty = False
+        self._listener = _Receiver(self)
+        self._notifier = can.Notifier(bus, [self._listener], timeout=0.02)
+
+    # --- DriveStation: commands ----------------------------------------------------------
+
+    def send_tendon_velocities(self, velocity_mm_s: np.ndarray) -> None:
+        v = np.asarray(velocity_mm_s, dtype=float)
+        if v.shape != (N_TENDONS,):
+            raise ValueError(f"velocity_mm_s shape {v.shape}: expected ({N_TENDONS},)")
+        bad = ~np.isfinite(v) | (np.abs(v) > VELOCITY_LIMIT_MM_S)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ValueError(
+                f"velocity_mm_s[{i}] = {float(v[i])!r}: out of range, allowed "
+                f"[-{VELOCITY_LIMIT_MM_S}, {VELOCITY_LIMIT_MM_S}] mm/s"
+            )
+        if self._closed:
+            return
+        with self._tx_lock:
+            for fid, data in encode_tendon_velocities(self._proto, self._counters, v):
+                self._send(fid, data)
+            self._service_drive(time.perf_counter())
+
+    def command_grippers(self, closed: tuple[bool, bool, bool, bool]) -> None:
+        if len(closed) != 4 or not all(isinstance(c, bool | np.bool_) for c in closed):
+            raise ValueError(f"closed = {closed!r}: expected 4 booleans for grippers a, b, c, d")
+        self._set_drive(tuple(bool(c) for c in closed), None)  # type: ignore[arg-type]
+
+    def command_ballscrew(self, velocity_mm_s: float) -> None:
+        v = float(velocity_mm_s)
+        if not math.isfinite(v) or abs(v) > BALLSCREW_LIMIT_MM_S:
+            raise ValueError(
+                f"ballscrew velocity_mm_s = {velocity_mm_s!r}: out of range, allowed "
+                f"[-{BALLSCREW_LIMIT_MM_S}, {BALLSCREW_LIMIT_MM_S}] mm/s"
+            )
+        self._set_drive(None, v)
+
+    def send_heartbeat(self) -> None:
+        self._send_event(FrameId.CONSOLE_HEARTBEAT, {})
+
+    def emergency_stop(self) -> None:
+        self._send_event(FrameId.EMERGENCY_STOP, {"Source": 1})
+
+    def clear_faults(self) -> None:
+        self._send_event(FrameId.CLEAR_FAULTS, {})
+
+    # --- DriveStation: supervision -------------------------------------------------------
+
+    def latest(self) -> StationFeedback | None:
+        return self._latest
+
+    def health(self) -> LinkHealth:
+        now = time.perf_counter()
+        bus_off = self._poll_bus_off(now)
+        with self._lock:
+            age = math.inf if self._last_heartbeat is None else now - self._last_heartbeat
+            return LinkHealth(
+                connected=age <= self._link_timeout_s and not self._closed,
+                heartbeat_age_s=age,
+                rx_frames=self._rx_frames,
+                tx_frames=self._tx_frames,
+                dropped=dict(self._dropped),
+                bus_errors=self._bus_errors,
+                bus_off=bus_off,
+                bus_load_percent=self._meter.load_percent(now),
+                description=self._description,
+            )
+
+    def station_state(self) -> tuple[StationState, StationFault]:
+        """State and fault bits of the newest station heartbeat."""
+        with self._lock:
+            return self._state, self._faults
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._notifier.stop(timeout=1.0)
+        if self._notifier.exception is not None:
+            log.warning("drive-station notifier ended with %r", self._notifier.exception)
+        if self._owns_bus:
+            self._bus.shutdown()
+
+    def __enter__(self) -> CanDriveStation:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- sending -------------------------------------------------------------------------
+
+    def _send_event(self, fid: FrameId, values: dict[str, float]) -> None:
+        if self._closed:
+            return
+        with self._tx_lock:
+            now = time.perf_counter()
+            if now - self._last_sent.get(fid, -math.inf) < MIN_EVENT_INTERVAL_S:
+                return  # the previous one is on the bus; this keeps the load budget
+            data = self._proto.encode(fid, self._counters.next(fid), values)
+            if self._send(fid, data):
+                self._last_sent[fid] = now
+
+    def _set_drive(
+        self, closed: tuple[bool, bool, bool, bool] | None, velocity: float | None
+    ) -> None:
+        if self._closed:
+            return
+        with self._tx_lock:
+            if closed is not None and closed != self._drive_closed:
+                self._drive_closed, self._drive_dirty = closed, True
+            if velocity is not None and velocity != self._drive_velocity:
+                self._drive_velocity, self._drive_dirty = velocity, True
+            if not self._drive_active:
+                self._drive_active = self._drive_dirty = True
+            self._service_drive(time.perf_counter())
+
+    def _service_drive(self, now: float) -> None:
+        """Send the drive command if it changed (<= 1 per tick) or is due for a refresh."""
+        if not self._drive_active:
+            return
+        since = now - self._last_sent.get(FrameId.DRIVE_COMMAND, -math.inf)
+        if (self._drive_dirty and since >= MIN_DRIVE_INTERVAL_S) or since >= DRIVE_REFRESH_S:
+            fid = FrameId.DRIVE_COMMAND
+            values = drive_command_values(self._drive_closed, self._drive_velocity)
+            if self._send(fid, self._proto.encode(fid, self._counters.next(fid), values)):
+                self._last_sent[fid] = now
+                self._drive_dirty = False
+
+    def _send(self, fid: int, data: bytes) -> bool:
+        msg = can.Message(arbitration_id=fid, data=data, is_extended_id=False)
+        try:
+            self._bus.send(msg, timeout=SEND_TIMEOUT_S)
+        except (can.CanError, OSError) as exc:
+            with self._lock:
+                self._dropped[SEND_FAILED] += 1
+                self._failed_sends_in_row += 1
+            log.debug("send 0x%x failed: %s", fid, exc)
+            return False
+        with self._lock:
+            self._tx_frames += 1
+            self._failed_sends_in_row = 0
+        self._meter.add(len(data))
+        return True
+
+    # --- receiving (notifier thread) -----------------------------------------------------
+
+    def _count(self, reason: str) -> None:
+        with self._lock:
+            self._dropped[reason] += 1
+
+    def _on_rx_error(self, exc: Exception) -> None:
+        log.debug("drive-station receive error: %s", exc)
+        with self._lock:
+            self._bus_errors += 1
+            self._dropped[RX_ERROR] += 1
+
+    def _on_frame(self, msg: can.Message) -> None:
+        now = time.perf_counter()
+        if msg.is_error_frame:
+            with self._lock:
+                self._bus_errors += 1
+            return
+        data = bytes(msg.data)
+        self._meter.add(len(data), now)
+        try:
+            decoded = self._proto.decode(
+                msg.arbitration_id,
+                data,
+                accept=STATION_TO_CONSOLE,
+                is_extended=msg.is_extended_id,
+                is_remote=msg.is_remote_frame,
+            )
+            self._supervisor.check(decoded.frame_id, decoded.counter, now)
+        except ProtocolError as exc:
+            with self._lock:
+                self._rx_frames += 1
+                self._dropped[exc.reason.value] += 1
+            return
+        with self._lock:
+            self._rx_frames += 1
+            if decoded.frame_id == FrameId.STATION_HEARTBEAT:
+                self._last_heartbeat = now
+                self._state = StationState(int(decoded.values["State"]))
+                self._faults = StationFault(int(decoded.values["Faults"]))
+            else:
+                self._assemble(decoded.frame_id, decoded.counter, decoded.values, now)
+
+    def _assemble(self, fid: int, counter: int, values: dict[str, float], now: float) -> None:
+        """Merge feedback frames by sample counter; publish when all six arrived."""
+        if counter != self._partial_counter:
+            if self._partial_ids:
+                self._dropped[DropReason.INCOMPLETE_SAMPLE.value] += 1
+            self._partial_counter = counter
+            self._partial = {}
+            self._partial_ids = set()
+        self._partial.update(values)
+        self._partial_ids.add(fid)
+        if len(self._partial_ids) < len(FEEDBACK_IDS):
+            return
+        sample = decode_feedback(self._partial)
+        if self._sample_raw is None:
+            self._sample_ext = counter
+        else:
+            self._sample_ext += (counter - self._sample_raw) % COUNTER_MODULO or COUNTER_MODULO
+        self._sample_raw = counter
+        self._partial_ids = set()
+        self._partial_counter = None
+        self._latest = StationFeedback(
+            t=now,
+            sample=self._sample_ext,
+            tendon_position_mm=sample.tendon_position_mm,
+            tendon_tension_n=sample.tendon_tension_n,
+            grippers=sample.grippers,
+            ballscrew_position_mm=sample.ballscrew_position_mm,
+            pressure_mpa=sample.pressure_mpa,
+            state=self._state,
+            faults=self._faults,
+        )
+
+    def _poll_bus_off(self, now: float) -> bool:
+        """Bus-off from the interface (where it reports one) or from failing sends."""
+        if now - self._bus_state_polled >= BUS_STATE_POLL_S and not self._closed:
+            self._bus_state_polled = now
+            try:
+                self._bus_state_off = self._bus.state == can.BusState.ERROR
+            except Exception:  # interface cannot tell; rely on failing sends
+                self._bus_state_off = False
+        with self._lock:
+            return self._bus_state_off or self._failed_sends_in_row >= BUS_OFF_AFTER_FAILED_SENDS
