@@ -1,0 +1,575 @@
+"""Backbone actuation: Table I of the paper and the push-pull sequencer (pure logic).
+
+Grippers a, b, c hold tubes 1, 2, 3 (proximal, middle, distal backbone); gripper d rides the
+ballscrew and grips tube 1, 2 or 3 depending on the area it is in. Only the four Table I
+combinations are safe while d is closed; everything else makes d fight a closed gripper or lets
+a tube slide unheld. :class:`BackboneActuator` turns an operator push-pull velocity into the
+gripper/ballscrew sequence (docs/push_pull.md), one call per control tick, with time passed in,
+so it is tested without threads or clocks.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ppcm_gui.config import SECTION_NAMES, DriveConfig, SectionsConfig
+from ppcm_gui.control.snapshot import TubeStatus
+from ppcm_gui.devices.station import GRIPPERS, GripperState
+
+_C, _M, _F = TubeStatus.CONTROLLABLE, TubeStatus.MOVABLE, TubeStatus.FIXED
+AREA_NAMES = ("outside every area", "I", "II", "III")
+
+# Table I: (a, b, c closed?) -> (d area -> tube statuses). "Any" is spelled out as 1..3.
+_TABLE_I: dict[tuple[bool, bool, bool], dict[int, tuple[TubeStatus, TubeStatus, TubeStatus]]] = {
+    (False, False, False): {1: (_C, _M, _M)},
+    (True, False, False): {2: (_F, _C, _M)},
+    (True, True, False): {3: (_F, _F, _C)},
+    (True, True, True): {0: (_F, _F, _F), 1: (_F, _F, _F), 2: (_F, _F, _F), 3: (_F, _F, _F)},
+}
+# The a, b, c pattern that makes tube k+1 controllable with d in area k+1 (k = section index).
+RELEASE_PATTERN: tuple[tuple[bool, bool, bool], ...] = (
+    (False, False, False),
+    (True, False, False),
+    (True, True, False),
+)
+ALL_CLOSED = (True, True, True, True)
+_VALID_IN_AREA = {
+    area: {abc for abc, row in _TABLE_I.items() if area in row} for area in (0, 1, 2, 3)
+}
+_D_OPEN = (True, True, True, False)
+
+
+class InvalidGripperState(ValueError):
+    """A gripper combination that Table I does not list."""
+
+
+def _describe(a: bool, b: bool, c: bool, d_area: int) -> str:
+    where = "d outside every area" if d_area == 0 else f"d in area {AREA_NAMES[d_area]}"
+    parts = [f"{n} {'closed' if s else 'open'}" for n, s in zip("abc", (a, b, c), strict=True)]
+    return f"{', '.join(parts)}, {where}"
+
+
+def tube_status(
+    a_closed: bool, b_closed: bool, c_closed: bool, d_area: int
+) -> tuple[TubeStatus, TubeStatus, TubeStatus]:
+    """Tube 1..3 statuses of a Table I state (d closed in ``d_area``; 0 = outside every area).
+
+    Raises :class:`InvalidGripperState` naming the combination if Table I does not list it.
+    """
+    if isinstance(d_area, bool) or not isinstance(d_area, int | np.integer) or not 0 <= d_area <= 3:
+        raise InvalidGripperState(
+            f"d_area = {d_area!r}: out of range, allowed 1, 2, 3 (areas I..III) or 0 (outside)"
+        )
+    key = (bool(a_closed), bool(b_closed), bool(c_closed))
+    row = _TABLE_I.get(key)
+    if row is None or d_area not in row:
+        raise InvalidGripperState(f"{_describe(*key, int(d_area))} is not a Table I state")
+    return row[int(d_area)]
+
+
+def physical_tube_status(
+    grippers: tuple[GripperState, ...], d_area: int
+) -> tuple[TubeStatus, TubeStatus, TubeStatus]:
+    """What each tube can actually do given *confirmed* gripper states; never raises.
+
+    A tube is Fixed when its own gripper is confirmed closed, Controllable when d is confirmed
+    closed in its area, else Movable (a moving or faulted jaw holds nothing). On every Table I
+    state with d closed this equals :func:`tube_status`; it also covers d open and transients.
+    """
+    d_holds = grippers[3] == GripperState.CLOSED
+    out = []
+    for i in range(3):
+        if grippers[i] == GripperState.CLOSED:
+            out.append(_F)
+        elif d_holds and d_area == i + 1:
+            out.append(_C)
+        else:
+            out.append(_M)
+    return out[0], out[1], out[2]
+
+
+def area_of(ballscrew_mm: float, config: DriveConfig) -> int:
+    """Area 1..3 of gripper d at ``ballscrew_mm``, 0 outside; the last area includes its end."""
+    x = float(ballscrew_mm)
+    if not math.isfinite(x):
+        raise ValueError(f"ballscrew_mm = {ballscrew_mm!r}: expected a finite position")
+    b = config.area_bounds_mm
+    if b[0] <= x < b[1]:
+        return 1
+    if b[1] <= x < b[2]:
+        return 2
+    if b[2] <= x <= b[3]:
+        return 3
+    return 0
+
+
+def stroke_range(area: int, config: DriveConfig) -> tuple[float, float]:
+    """Usable ballscrew stroke inside ``area`` (1..3): ``area_stroke_mm`` centred in the area.
+
+    Centring leaves the same margin to both neighbouring areas, so d driving a tube can never
+    slide across an area boundary while closed.
+    """
+    if not 1 <= area <= 3:
+        raise ValueError(f"area = {area!r}: out of range, allowed 1..3")
+    lo, hi = config.area_bounds_mm[area - 1], config.area_bounds_mm[area]
+    margin = 0.5 * (hi - lo - config.area_stroke_mm)
+    return lo + margin, hi - margin
+
+
+class ActuatorState(enum.Enum):
+    IDLE = "idle"  # all closed, holding
+    CLOSING_ALL = "closing all"
+    OPENING_D = "opening d"
+    MOVING_D = "moving d"
+    CLOSING_D = "closing d"
+    RELEASING = "releasing"  # opening what Table I needs for the driven tube
+    DRIVING = "driving"
+    STOPPING = "stopping"  # ramping the ballscrew down before closing all
+    FAULT = "fault"  # all closed, holding, until the request is released
+
+
+@dataclass(frozen=True, slots=True)
+class ActuatorOutput:
+    gripper_cmd: tuple[bool, bool, bool, bool]  # a, b, c, d closed?
+    ballscrew_velocity_mm_s: float
+    moving_section: int | None  # section whose length the ballscrew changes right now
+    s_dot_mm_s: float  # expected rate of that section's length (= ballscrew velocity), else 0
+    tubes: tuple[TubeStatus, TubeStatus, TubeStatus]  # from the confirmed gripper states
+    sequence: str  # step in progress, "" when idle
+    fault: str | None  # set once when a timeout/refusal ends in all-closed
+    notice: str | None = None  # set once: a normal stop or refusal worth telling the operator
+
+
+def _step_text(direction: float) -> str:
+    return "pushing" if direction > 0 else "pulling"
+
+
+class BackboneActuator:
+    """The push-pull sequencer: call :meth:`request` as often as wanted, :meth:`step` every tick.
+
+    Stroke policy: when d reaches the end of its area's stroke and the request persists, it
+    re-grips (close all, open d, move d to the far end, close d, release, go on) until the
+    section reaches s_min/s_max. After a fault it holds all closed until the operator releases
+    the request, so a held input never restarts a sequence that just failed.
+    """
+
+    def __init__(
+        self,
+        drive: DriveConfig,
+        sections: SectionsConfig,
+        *,
+        gripper_timeout_s: float | None = None,
+        min_stroke_mm: float = 5.0,
+        position_tol_mm: float = 0.1,
+        end_tol_mm: float = 0.05,
+    ) -> None:
+        self._drive = drive
+        self._s_min = tuple(s.s_min_mm for s in sections)
+        self._s_max = tuple(s.s_max_mm for s in sections)
+        actuation = max(drive.gripper_open_time_s, drive.gripper_close_time_s)
+        self.gripper_timeout_s = (
+            3.0 * actuation + 0.5 if gripper_timeout_s is None else float(gripper_timeout_s)
+        )
+        if not self.gripper_timeout_s > 0:
+            raise ValueError(f"gripper_timeout_s = {gripper_timeout_s!r}: allowed > 0")
+        if not 0 < min_stroke_mm <= drive.area_stroke_mm:
+            raise ValueError(
+                f"min_stroke_mm = {min_stroke_mm!r}: out of range, allowed (0, "
+                f"{drive.area_stroke_mm}] (drive.area_stroke_mm)"
+            )
+        self._min_stroke = float(min_stroke_mm)
+        self._pos_tol = float(position_tol_mm)
+        self._end_tol = float(end_tol_mm)
+        self._strokes = tuple(stroke_range(a, drive) for a in (1, 2, 3))
+        self._vmax = drive.ballscrew_speed_max_mm_s
+        self._two_a = 2.0 * drive.ballscrew_accel_max_mm_s2
+
+        self._req_section: int | None = None
+        self._req_speed = 0.0
+        self._state = ActuatorState.IDLE
+        self._t0: float | None = None  # entry time of the current wait (None: no wait running)
+        self._cmd = ALL_CLOSED
+        self._text = ""
+        self._section: int | None = None  # section the running sequence serves
+        self._target_mm = 0.0
+        self._drive_dir: bool | None = None  # direction the DRIVING text was written for
+        self._move_timeout = 0.0
+        self._v_cmd = 0.0  # ballscrew velocity commanded last tick (ramped at the accel limit)
+        self._last_now: float | None = None
+        self._pending_fault: str | None = None
+        self._dv = 0.0
+        self._stop_text = "closing all"
+        self._pending_notice: str | None = None
+        self._manual: tuple[bool, bool, bool, bool] | None = None  # operator's held state
+        self._last_notice_key: tuple | None = None
+        self._tubes = (_F, _F, _F)
+
+    # --- operator side ---------------------------------------------------------------------
+    def request(self, section: int | None, s_dot_mm_s: float) -> None:
+        """Push-pull velocity of section 0/1/2; None or 0 stops and holds. Cheap; call freely."""
+        if section is not None and (
+            isinstance(section, bool)
+            or not isinstance(section, int | np.integer)
+            or not 0 <= section <= 2
+        ):
+            raise ValueError(f"section = {section!r}: out of range, allowed 0, 1, 2 or None")
+        v = float(s_dot_mm_s)
+        if not math.isfinite(v):
+            raise ValueError(f"s_dot_mm_s = {s_dot_mm_s!r}: expected a finite velocity")
+        if section is None or v == 0.0:
+            self._req_section, self._req_speed = None, 0.0
+            self._last_notice_key = None
+        else:
+            self._req_section, self._req_speed = int(section), v
+
+    def set_manual(self, closed: tuple[bool, bool, bool, bool], ballscrew_mm: float) -> None:
+        """Manual gripper command (SetGrippers), accepted only while IDLE with no request.
+
+        Allowed: a Table I row for d's current area with d closed, or d open with a, b, c
+        closed. It is held while idle; a push-pull request first closes all, a fault closes all.
+        Raises :class:`InvalidGripperState` naming the combination or the reason.
+        """
+        if self._state is not ActuatorState.IDLE or self._req_section is not None:
+            busy = self._text or "a push-pull request is active"
+            raise InvalidGripperState(f"manual gripper command {closed!r} refused while {busy}")
+        if len(closed) != 4:
+            raise InvalidGripperState(f"closed = {closed!r}: expected 4 states (a, b, c, d)")
+        cmd = (bool(closed[0]), bool(closed[1]), bool(closed[2]), bool(closed[3]))
+        if cmd[3]:
+            tube_status(cmd[0], cmd[1], cmd[2], area_of(ballscrew_mm, self._drive))
+        elif cmd[:3] != (True, True, True):
+            raise InvalidGripperState(
+                f"{_describe(*cmd[:3], area_of(ballscrew_mm, self._drive))} with d open holds "
+                "a tube by nothing: d may only open while a, b, c are closed"
+            )
+        # Close before opening: first the union of what is closed now and in the target (valid
+        # whenever both are, as an area has one non-all-closed row), then, confirmed, the target.
+        self._cmd = tuple(now_c or new_c for now_c, new_c in zip(self._cmd, cmd, strict=True))
+        self._t0 = None  # the wait for the union starts on the next step
+        if cmd == ALL_CLOSED:
+            self._manual, self._text = None, ""
+        else:
+            self._manual, self._text = cmd, "closing first for manual grippers"
+
+    def abort(self, reason: str) -> None:
+        """Stop now: all closed, ballscrew stopped, FAULT (held until the request is released)."""
+        self._fault(f"aborted: {reason}")
+
+    @property
+    def state(self) -> ActuatorState:
+        return self._state
+
+    @property
+    def sequence_text(self) -> str:
+        return self._text
+
+    @property
+    def tubes(self) -> tuple[TubeStatus, TubeStatus, TubeStatus]:
+        return self._tubes
+
+    # --- control tick ----------------------------------------------------------------------
+    def step(
+        self,
+        now: float,
+        grippers: tuple[GripperState, ...],
+        ballscrew_mm: float,
+        section_lengths_mm: np.ndarray,
+        pressure_mpa: float,
+    ) -> ActuatorOutput:
+        """Advance the sequence by one tick; returns what to command this tick."""
+        if len(grippers) != 4:
+            raise ValueError(f"grippers = {grippers!r}: expected 4 states (a, b, c, d)")
+        pos = float(ballscrew_mm)
+        area = area_of(pos, self._drive) if math.isfinite(pos) else 0
+        self._tubes = physical_tube_status(grippers, area)
+        velocity = 0.0
+        dt = 0.0 if self._last_now is None else min(max(now - self._last_now, 0.0), 0.1)
+        self._last_now = now
+        self._dv = 0.5 * self._two_a * dt  # velocity change allowed this tick
+        st = self._state
+        if st is not ActuatorState.IDLE and st is not ActuatorState.FAULT:
+            problem = self._check_inputs(grippers, pos, pressure_mpa)
+            if problem:
+                self._fault(problem)
+                st = None  # hold this tick; FAULT is handled from the next one
+
+        if st is ActuatorState.IDLE:
+            if self._manual is not None:
+                self._step_manual(now, grippers, area, pressure_mpa)
+            if self._state is ActuatorState.IDLE and self._req_section is not None:
+                self._start(now, pos, section_lengths_mm, pressure_mpa)
+        elif st is ActuatorState.FAULT:
+            if self._req_section is None:
+                self._enter(ActuatorState.IDLE, ALL_CLOSED, "", now)
+        elif st is ActuatorState.CLOSING_ALL or st is ActuatorState.CLOSING_D:
+            if self._confirmed(grippers, now):
+                self._plan(now, pos, area, section_lengths_mm)
+        elif st is ActuatorState.OPENING_D:
+            if self._req_section is None:
+                self._enter(ActuatorState.CLOSING_ALL, ALL_CLOSED, "stopping: closing all", now)
+            elif self._confirmed(grippers, now):
+                self._begin_move(now, pos, self._req_section, self._req_speed)
+        elif st is ActuatorState.MOVING_D:
+            velocity = self._move_d(now, grippers, pos)
+        elif st is ActuatorState.RELEASING:
+            if self._req_section != self._section:
+                self._enter(ActuatorState.CLOSING_ALL, ALL_CLOSED, "stopping: closing all", now)
+            elif self._confirmed(grippers, now):
+                self._enter(ActuatorState.DRIVING, self._cmd, "", now)
+                self._drive_dir = None
+                velocity = self._drive_velocity(now, grippers, pos, area, section_lengths_mm)
+        elif st is ActuatorState.DRIVING:
+            velocity = self._drive_velocity(now, grippers, pos, area, section_lengths_mm)
+        elif st is ActuatorState.STOPPING:
+            velocity = self._ramp(0.0)
+            if velocity == 0.0:
+                self._enter(ActuatorState.CLOSING_ALL, ALL_CLOSED, self._stop_text, now)
+        self._v_cmd = velocity
+
+        fault, self._pending_fault = self._pending_fault, None
+        notice, self._pending_notice = self._pending_notice, None
+        driving = velocity != 0.0 and (
+            self._state is ActuatorState.DRIVING or self._state is ActuatorState.STOPPING
+        )
+        return ActuatorOutput(
+            gripper_cmd=self._cmd,
+            ballscrew_velocity_mm_s=velocity,
+            moving_section=self._section if driving else None,
+            s_dot_mm_s=velocity if driving else 0.0,
+            tubes=self._tubes,
+            sequence=self._text,
+            fault=fault,
+            notice=notice,
+        )
+
+    # --- internals -------------------------------------------------------------------------
+    def _enter(self, state: ActuatorState, cmd: tuple, text: str, now: float | None) -> None:
+        self._state, self._cmd, self._text, self._t0 = state, cmd, text, now
+        self._manual = None  # any transition ends a manual hold
+
+    def _ramp(self, target: float) -> float:
+        """Velocity one tick closer to ``target`` at the ballscrew's acceleration limit.
+
+        Commanding only what the ballscrew can follow keeps ``s_dot_mm_s`` (what the worker pays
+        the tendons out by) equal to the real section rate, and stops the tube before a jaw closes.
+        """
+        v = self._v_cmd
+        if target > v + self._dv:
+            return v + self._dv
+        if target < v - self._dv:
+            return v - self._dv
+        return target
+
+    def _stop(self, now: float, text: str) -> float:
+        """Leave DRIVING: ramp down (STOPPING), then close all with ``text`` shown."""
+        self._stop_text = text
+        self._enter(ActuatorState.STOPPING, self._cmd, f"stopping the {self._text_section()}", now)
+        velocity = self._ramp(0.0)
+        if velocity == 0.0:
+            self._enter(ActuatorState.CLOSING_ALL, ALL_CLOSED, text, now)
+        return velocity
+
+    def _text_section(self) -> str:
+        return f"{SECTION_NAMES[self._section]} section" if self._section is not None else "tube"
+
+    def _fault(self, reason: str) -> None:
+        self._enter(ActuatorState.FAULT, ALL_CLOSED, f"fault: {reason}", None)
+        self._section = None
+        self._pending_fault = reason
+
+    def _notice(self, key: tuple, text: str) -> None:
+        """Tell the operator once per held request, not every tick the request is repeated."""
+        if key != self._last_notice_key:
+            self._last_notice_key = key
+            self._pending_notice = text
+
+    def _step_manual(self, now: float, grippers: tuple, area: int, pressure: float) -> None:
+        """Apply a pending manual state once its close-first stage is confirmed; keep it valid."""
+        if self._t0 is None:
+            self._t0 = now
+        if self._cmd != self._manual and self._confirmed(grippers, now):
+            self._cmd, self._text = self._manual, "manual grippers"
+        if self._state is not ActuatorState.IDLE:  # the close-first stage timed out
+            return
+        cmd = self._cmd
+        if not pressure >= self._drive.min_hold_pressure_mpa:
+            self._fault(
+                f"supply pressure {pressure:.3g} MPa below min_hold_pressure_mpa "
+                f"{self._drive.min_hold_pressure_mpa:g} MPa while holding manual grippers"
+            )
+        elif cmd[3] and (cmd[0], cmd[1], cmd[2]) not in _VALID_IN_AREA.get(area, ()):
+            self._fault(f"manual {_describe(*cmd[:3], area)} is no longer a Table I state")
+
+    def _check_inputs(self, grippers: tuple, pos: float, pressure: float) -> str | None:
+        where = self._text or self._state.value
+        if not pressure >= self._drive.min_hold_pressure_mpa:  # also catches NaN
+            return (
+                f"supply pressure {pressure:.3g} MPa below min_hold_pressure_mpa "
+                f"{self._drive.min_hold_pressure_mpa:g} MPa while {where}"
+            )
+        if not math.isfinite(pos):
+            return f"ballscrew position {pos!r} is not finite while {where}"
+        for name, g in zip(GRIPPERS, grippers, strict=True):
+            if g == GripperState.FAULT:
+                return f"gripper {name} reports FAULT while {where}"
+        return None
+
+    def _confirmed(self, grippers: tuple, now: float) -> bool:
+        """True when every gripper reports what is commanded; faults on the wait's timeout."""
+        cmd = self._cmd
+        ok = True
+        for i in range(4):
+            if grippers[i] != (GripperState.CLOSED if cmd[i] else GripperState.OPEN):
+                ok = False
+                break
+        if ok:
+            return True
+        if self._t0 is not None and now - self._t0 > self.gripper_timeout_s:
+            late = [
+                f"{GRIPPERS[i]} not {'CLOSED' if cmd[i] else 'OPEN'} ({grippers[i].name})"
+                for i in range(4)
+                if grippers[i] != (GripperState.CLOSED if cmd[i] else GripperState.OPEN)
+            ]
+            self._fault(
+                f"timeout after {self.gripper_timeout_s:.2f} s while {self._text}: "
+                + ", ".join(late)
+            )
+        return False
+
+    def _holding(self, grippers: tuple) -> bool:
+        """While the ballscrew moves every jaw must stay as confirmed; else fault at once."""
+        cmd = self._cmd
+        for i in range(4):
+            if grippers[i] != (GripperState.CLOSED if cmd[i] else GripperState.OPEN):
+                self._fault(
+                    f"gripper {GRIPPERS[i]} reports {grippers[i].name} while {self._text}, "
+                    f"commanded {'CLOSED' if cmd[i] else 'OPEN'}"
+                )
+                return False
+        return True
+
+    def _room(self, section: int, direction: float, lengths: np.ndarray) -> float:
+        """Length the section can still change in ``direction`` before s_min/s_max (mm)."""
+        length = float(lengths[section])
+        return self._s_max[section] - length if direction > 0 else length - self._s_min[section]
+
+    def _start(self, now: float, pos: float, lengths: np.ndarray, pressure: float) -> None:
+        k, v = self._req_section, self._req_speed
+        assert k is not None
+        name = SECTION_NAMES[k]
+        if not pressure >= self._drive.min_hold_pressure_mpa:
+            self._notice(
+                (k, v > 0, "pressure"),
+                f"push-pull of the {name} section refused: supply pressure {pressure:.3g} MPa "
+                f"below min_hold_pressure_mpa {self._drive.min_hold_pressure_mpa:g} MPa",
+            )
+            return
+        if self._room(k, v, lengths) <= self._end_tol:
+            limit = f"s_max {self._s_max[k]:g}" if v > 0 else f"s_min {self._s_min[k]:g}"
+            self._notice(
+                (k, v > 0, "limit"),
+                f"{name} section at {limit} mm: {'push' if v > 0 else 'pull'} refused",
+            )
+            return
+        if not math.isfinite(pos):
+            self._notice((k, v > 0, "pos"), f"ballscrew position {pos!r} unknown: refused")
+            return
+        self._section = k
+        self._enter(ActuatorState.CLOSING_ALL, ALL_CLOSED, "closing all", now)
+
+    def _plan(self, now: float, pos: float, area: int, lengths: np.ndarray) -> None:
+        """All grippers confirmed closed: decide the next step from the request as it is now."""
+        k, v = self._req_section, self._req_speed
+        if k is None:
+            self._section = None
+            self._enter(ActuatorState.IDLE, ALL_CLOSED, "", now)
+            return
+        if self._room(k, v, lengths) <= self._end_tol:
+            self._section = None
+            self._enter(ActuatorState.IDLE, ALL_CLOSED, "", now)
+            limit = f"s_max {self._s_max[k]:g}" if v > 0 else f"s_min {self._s_min[k]:g}"
+            self._notice((k, v > 0, "limit"), f"{SECTION_NAMES[k]} section reached {limit} mm")
+            return
+        self._section = k
+        lo, hi = self._strokes[k]
+        stroke = hi - pos if v > 0 else pos - lo
+        in_place = area == k + 1 and lo - self._pos_tol <= pos <= hi + self._pos_tol
+        if not in_place or stroke < self._min_stroke:
+            self._enter(ActuatorState.OPENING_D, _D_OPEN, "opening d", now)
+            return
+        opened = [n for n, c in zip("abc", RELEASE_PATTERN[k], strict=True) if not c]
+        self._enter(
+            ActuatorState.RELEASING,
+            (*RELEASE_PATTERN[k], True),
+            f"releasing tube {k + 1} (opening {', '.join(opened)})",
+            now,
+        )
+
+    def _begin_move(self, now: float, pos: float, k: int, v: float) -> None:
+        lo, hi = self._strokes[k]
+        self._section = k
+        self._target_mm = lo if v > 0 else hi
+        distance = abs(self._target_mm - pos)
+        accel_time = self._vmax / (0.5 * self._two_a)
+        self._move_timeout = 3.0 * (distance / self._vmax + accel_time) + 0.5
+        regrip = pos >= lo - self._pos_tol and pos <= hi + self._pos_tol
+        verb = "re-grip: moving d back in" if regrip else "moving d to"
+        self._enter(ActuatorState.MOVING_D, _D_OPEN, f"{verb} area {AREA_NAMES[k + 1]}", now)
+
+    def _move_d(self, now: float, grippers: tuple, pos: float) -> float:
+        if not self._holding(grippers):
+            return 0.0
+        k = self._req_section
+        if k is None:  # released: stop where we are, then close d there (a, b, c are closed)
+            velocity = self._ramp(0.0)
+            if velocity == 0.0:
+                self._enter(ActuatorState.CLOSING_ALL, ALL_CLOSED, "stopping: closing all", now)
+            return velocity
+        if k != self._section:  # retarget: a, b, c are closed and d is open, so just go there
+            self._begin_move(now, pos, k, self._req_speed)
+        err = self._target_mm - pos
+        if abs(err) <= self._pos_tol:  # arrived: ramp down so d closes on a still carriage
+            velocity = self._ramp(0.0)
+            if velocity == 0.0:
+                area = AREA_NAMES[k + 1]
+                self._enter(ActuatorState.CLOSING_D, ALL_CLOSED, f"closing d in area {area}", now)
+            return velocity
+        assert self._t0 is not None
+        if now - self._t0 > self._move_timeout:
+            self._fault(
+                f"timeout after {self._move_timeout:.2f} s while {self._text}: d at "
+                f"{pos:.2f} mm, target {self._target_mm:.2f} mm"
+            )
+            return 0.0
+        speed = min(self._vmax, math.sqrt(self._two_a * abs(err)))
+        return self._ramp(speed if err > 0 else -speed)
+
+    def _drive_velocity(
+        self, now: float, grippers: tuple, pos: float, area: int, lengths: np.ndarray
+    ) -> float:
+        k = self._section
+        assert k is not None
+        if self._req_section != k:
+            return self._stop(now, "closing all")
+        if not self._holding(grippers):
+            return 0.0
+        if area != k + 1:
+            self._fault(f"d left area {AREA_NAMES[k + 1]} at {pos:.2f} mm while {self._text}")
+            return 0.0
+        v = self._req_speed
+        lo, hi = self._strokes[k]
+        stroke = hi - pos if v > 0 else pos - lo
+        room = self._room(k, v, lengths)
+        if room <= self._end_tol or stroke <= self._end_tol:
+            # Stop and close all; the plan then re-grips if the request persists and room is left.
+            return self._stop(now, "end of stroke: closing all")
+        if (v > 0) is not self._drive_dir:  # format the text only when it changes
+            self._drive_dir = v > 0
+            self._text = f"{_step_text(v)} the {SECTION_NAMES[k]} section"
+        # Brake on the nearer end so the stop lands on it instead of overshooting.
+        speed = min(abs(v), self._vmax, math.sqrt(self._two_a * min(room, stroke)))
+        return self._ramp(speed if v > 0 else -speed)
