@@ -1,0 +1,365 @@
+"""``ppcm-gui``: the operator console (``--headless`` runs a script without a GUI).
+
+The app owns the long-lived resources (station handle, control worker, camera thread) and the
+order they start and stop in; the window only sees the bridge (commands out, snapshots in). The
+simulator's fault-injection menu is built here from the handle, never by a widget.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ppcm_gui import __version__
+from ppcm_gui.config import ConfigError, load_config, user_config_path
+
+log = logging.getLogger("ppcm_gui")
+
+
+@dataclass
+class ConsoleOptions:
+    interface: str | None = None
+    channel: str | None = None
+    bitrate: int | None = None
+    camera: str | None = None  # None: the saved choice, else the test pattern
+    seed: int = 0
+    sim_calibrated: bool = True
+    settings_path: Path | None = None
+    capture_dir: Path | None = None
+    config_file: Path | None = None
+    extra: dict = field(default_factory=dict)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="ppcm-gui", description="PPCM inspection console")
+    p.add_argument("--version", action="version", version=f"ppcm-gui {__version__}")
+    p.add_argument("--headless", action="store_true", help="scripted run without a GUI")
+    p.add_argument("--interface", help="python-can interface (default: config; virtual = sim)")
+    p.add_argument("--channel", help="python-can channel, e.g. can0")
+    p.add_argument("--bitrate", type=int, help="CAN bitrate in bit/s")
+    p.add_argument(
+        "--camera",
+        help="'test[:WxH[@fps]]' (default), 'sim[:scene]' (simulated endoscope), a device "
+        "index or a stream URL",
+    )
+    p.add_argument("--config", type=Path, help="user configuration file (TOML)")
+    p.add_argument("--settings", type=Path, help="settings file (window layout, last choices)")
+    p.add_argument("--captures", type=Path, help="directory for captures and recordings")
+    p.add_argument("--seed", type=int, default=0, help="simulator seed")
+    p.add_argument("--uncalibrated", action="store_true", help="simulator starts uncalibrated")
+    p.add_argument("--screenshot", type=Path, help="render offscreen, save a PNG, exit")
+    p.add_argument("--after", type=float, default=3.0, help="seconds of simulation before it")
+    p.add_argument("--print-config-path", action="store_true", help="print the user config path")
+    return p
+
+
+def _default_capture_dir() -> Path:
+    return Path.home() / "ppcm-captures"
+
+
+class Session:
+    """Station handle + control worker, (re)connectable; attaches the worker to the bridge."""
+
+    def __init__(
+        self,
+        config,
+        options: ConsoleOptions,
+        bridge,
+        *,
+        open_station: Callable | None = None,
+        make_worker: Callable | None = None,
+    ) -> None:
+        self.config = config
+        self.options = options
+        self.bridge = bridge
+        self._open_station = open_station
+        self._make_worker = make_worker
+        self.handle = None
+        self.worker = None
+
+    @property
+    def connected(self) -> bool:
+        return self.worker is not None
+
+    @property
+    def simulator(self):
+        return None if self.handle is None else getattr(self.handle, "simulator", None)
+
+    def connect(self) -> None:
+        if self.worker is not None:
+            return
+        open_station = self._open_station
+        if open_station is None:
+            from ppcm_gui.devices.factory import open_station
+        o = self.options
+        handle = open_station(
+            self.config,
+            interface=o.interface,
+            channel=o.channel,
+            bitrate=o.bitrate,
+            seed=o.seed,
+            sim_calibrated=o.sim_calibrated,
+        )
+        try:
+            make_worker = self._make_worker
+            if make_worker is None:
+                from ppcm_gui.control.worker import ControlWorker as make_worker
+            backend = handle.description
+            # Hardware starts uncalibrated (the operator calibrates); the simulator as asked.
+            calibrated = o.sim_calibrated if handle.simulator is not None else False
+            worker = make_worker(
+                self.config, handle.station, backend=backend, calibrated=calibrated
+            )
+            worker.start()
+        except BaseException:
+            handle.close()
+            raise
+        self.handle, self.worker = handle, worker
+        self.bridge.attach(worker)
+
+    def disconnect(self) -> None:
+        """Stop the loop (it holds the robot), then release the bus; idempotent."""
+        worker, handle = self.worker, self.handle
+        self.worker = self.handle = None
+        self.bridge.detach()
+        try:
+            if worker is not None:
+                worker.stop(2.0)
+        finally:
+            if handle is not None:
+                handle.close()
+
+
+def fault_actions(session: Session, notify: Callable[[str], None]):
+    """Simulator menu entries for the plant's faults (empty on hardware)."""
+    sim = session.simulator
+    plant = getattr(sim, "plant", None)
+    if plant is None:
+        return []
+    try:
+        from ppcm_gui.devices.sim.plant import PlantFault
+    except ImportError:
+        return []
+    per_tendon = {"TENDON_BREAK", "SENSOR_STUCK", "SENSOR_DROPPED"}
+
+    def inject(fault, tendon=None):
+        def run() -> None:
+            live = getattr(session.simulator, "plant", None)
+            if live is None:
+                notify("not connected to the simulator")
+                return
+            try:
+                live.inject(fault, tendon=tendon)
+            except Exception as exc:
+                notify(f"injection refused: {exc}")
+                return
+            where = f" on tendon {tendon + 1}" if tendon is not None else ""
+            notify(f"simulator: injected {fault.value}{where}")
+
+        return run
+
+    def clear_all() -> None:
+        live = getattr(session.simulator, "plant", None)
+        if live is None:
+            return
+        for fault in PlantFault:
+            live.clear_fault(fault)
+        notify("simulator: all injected faults cleared")
+
+    actions: list[tuple[str, Callable]] = []
+    for fault in PlantFault:
+        if fault.name in per_tendon:
+            for t in range(9):
+                actions.append((f"{fault.value.capitalize()}: tendon {t + 1}", inject(fault, t)))
+        elif fault.name == "MOTOR_STALL":
+            actions.append(("Motor stall: ballscrew", inject(fault, None)))
+            actions.append(("Motor stall: tendon 1", inject(fault, 0)))
+        else:
+            actions.append((fault.value.capitalize(), inject(fault, None)))
+        actions.append(("-", lambda: None))
+    actions.append(("Clear all injected faults", clear_all))
+    return actions
+
+
+class Console:
+    """Everything one console window needs, built in order and torn down in reverse."""
+
+    def __init__(
+        self,
+        config,
+        options: ConsoleOptions,
+        *,
+        open_station=None,
+        make_worker=None,
+        shape_fn=None,
+        camera_source=None,
+    ) -> None:
+        from PySide6.QtCore import QSettings
+
+        from ppcm_gui.bridge import WorkerBridge
+        from ppcm_gui.devices.camera import CameraError, CameraThread, open_camera
+        from ppcm_gui.widgets.main_window import MainWindow
+
+        self.config = config
+        self.options = options
+        if options.settings_path is not None:
+            self.settings = QSettings(str(options.settings_path), QSettings.Format.IniFormat)
+        else:
+            self.settings = QSettings("ppcm-gui", "console")
+        self.bridge = WorkerBridge()
+        self.session = Session(
+            config, options, self.bridge, open_station=open_station, make_worker=make_worker
+        )
+        if shape_fn is None:
+            from ppcm_gui.control.kinematics import ManipulatorModel
+
+            model = ManipulatorModel(config)
+            shape_fn = model.backbone_points
+        spec = options.camera or self.settings.value("camera/spec", None) or "test"
+        self.camera = None
+        camera_error = ""
+        try:
+            source = (
+                camera_source if camera_source is not None else open_camera(spec, seed=options.seed)
+            )
+            cam = CameraThread(source)
+            cam.start()
+            self.camera = cam
+            self.settings.setValue("camera/spec", spec)
+        except CameraError as exc:
+            camera_error = str(exc)
+        except Exception as exc:  # a camera driver failure must never stop the console
+            camera_error = f"{spec}: {type(exc).__name__}: {exc}"
+        capture_dir = options.capture_dir or Path(
+            self.settings.value("captures/dir", str(_default_capture_dir()))
+        )
+        self.window = MainWindow(
+            config,
+            self.bridge,
+            shape_fn,
+            settings=self.settings,
+            capture_dir=capture_dir,
+            camera=self.camera,
+        )
+        self.window.connectRequested.connect(self._connect_requested)
+        self.window.closing.connect(self.shutdown)
+        if camera_error:
+            self.window.statusBar().showMessage(f"camera: {camera_error}", 15000)
+        self._closed = False
+        self._connect_requested(True)
+
+    def _notify(self, text: str) -> None:
+        self.window.statusBar().showMessage(text, 8000)
+
+    def _connect_requested(self, on: bool) -> None:
+        if on:
+            try:
+                self.session.connect()
+            except Exception as exc:
+                log.exception("connect failed")
+                self.window.set_connected(False, f"connect failed: {exc}")
+                self._notify(f"connect failed: {exc}")
+                return
+            self.window.set_connected(True)
+        else:
+            self.session.disconnect()
+            self.window.set_connected(False, "disconnected by operator")
+        self.window.set_simulator_actions(fault_actions(self.session, self._notify))
+
+    def shutdown(self) -> None:
+        """Stop the worker (robot held), release the bus, stop the camera; idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.session.disconnect()
+        finally:
+            if self.camera is not None:
+                self.camera.stop()
+
+
+def _screenshot(console: Console, app, path: Path, after_s: float) -> int:
+    from PySide6.QtCore import QTimer
+
+    result = {"rc": 1}
+
+    def shoot() -> None:
+        ok = console.window.grab().save(str(path))
+        result["rc"] = 0 if ok else 1
+        if not ok:
+            print(f"ppcm-gui: cannot write screenshot {path}", file=sys.stderr)
+        console.window.close()
+
+    QTimer.singleShot(int(after_s * 1000), shoot)
+    app.exec()
+    return result["rc"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--headless" in argv:
+        from ppcm_gui.headless import main as headless_main
+
+        return headless_main(argv)
+    args = build_parser().parse_args(argv)
+    if args.print_config_path:
+        print(user_config_path())
+        return 0
+    if args.after < 0 or args.after > 3600:
+        print(f"ppcm-gui: --after {args.after}: out of range, allowed [0, 3600] s", file=sys.stderr)
+        return 2
+    try:
+        config = load_config(args.config)
+    except ConfigError as exc:
+        print(f"ppcm-gui: {exc}", file=sys.stderr)
+        return 2
+    if args.screenshot is not None:
+        os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+    from PySide6.QtWidgets import QApplication
+
+    from ppcm_gui.widgets.theme import apply_theme
+
+    app = QApplication.instance() or QApplication([sys.argv[0]])
+    app.setApplicationName("ppcm-gui")
+    apply_theme(app)
+    options = ConsoleOptions(
+        interface=args.interface,
+        channel=args.channel,
+        bitrate=args.bitrate,
+        camera=args.camera,
+        seed=args.seed,
+        sim_calibrated=not args.uncalibrated,
+        settings_path=args.settings,
+        capture_dir=args.captures,
+        config_file=args.config,
+    )
+    console = Console(config, options)
+    try:
+        if args.screenshot is not None:
+            console.window.resize(1600, 1000)
+            console.window.show()
+            return _screenshot(console, app, args.screenshot, args.after)
+        console.window.show()
+        return app.exec()
+    finally:
+        console.shutdown()
+        _join_stragglers()
+
+
+def _join_stragglers(timeout: float = 1.0) -> None:
+    """Give non-daemon helper threads a moment so the interpreter exits promptly."""
+    deadline = time.monotonic() + timeout
+    for t in threading.enumerate():
+        if t is not threading.main_thread() and not t.daemon:
+            t.join(max(0.0, deadline - time.monotonic()))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,342 @@
+"""Camera sources and the frame thread (no Qt).
+
+A :class:`CameraSource` produces RGB frames; :class:`CameraThread` pulls them on its own thread
+and keeps only the newest, so the GUI never waits on a camera and a slow consumer never builds a
+backlog. ``read`` receives the newest tip pose: a physical endoscope ignores it, a simulated
+endoscope renderer (tip pose -> rendered frame) uses it, and plugs in without changing the thread
+or the GUI.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import cv2
+import numpy as np
+
+
+class CameraError(RuntimeError):
+    """A camera cannot be opened or its specification is invalid."""
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """One camera frame: full resolution, read-only, safe to share between threads."""
+
+    image: np.ndarray  # (h, w, 3) uint8 RGB, row-major
+    seq: int  # frame counter of the thread, from 1
+    t: float  # time.perf_counter() when the frame was received
+
+
+@dataclass(frozen=True, slots=True)
+class CameraStats:
+    fps: float  # frames received over the last second
+    frames: int
+    failures: int  # reads that returned no frame
+    age_s: float  # since the newest frame (inf before the first)
+    error: str  # last error, "" when healthy
+
+
+@runtime_checkable
+class CameraSource(Protocol):
+    """Anything that yields frames: a device, a stream, a test pattern, a renderer."""
+
+    description: str
+    nominal_fps: float
+
+    def open(self) -> None:
+        """Acquire the device; raises :class:`CameraError` with the reason."""
+
+    def read(self, tip_pose: np.ndarray | None) -> np.ndarray | None:
+        """Block for at most about one frame period; an RGB uint8 frame or None (no frame)."""
+
+    def close(self) -> None:
+        """Release the device; idempotent."""
+
+
+class TestPatternSource:
+    """A paced synthetic chart: lets the console run end to end with no endoscope attached.
+
+    The chart is rendered once; each frame copies it and draws a moving sweep and the frame
+    counter, so a frozen or stalled video is obvious to the eye.
+    """
+
+    __test__ = False  # not a pytest class
+
+    def __init__(self, width: int = 1280, height: int = 720, fps: float = 30.0) -> None:
+        if not (16 <= width <= 7680 and 16 <= height <= 4320):
+            raise CameraError(
+                f"test pattern size {width}x{height}: out of range, allowed 16x16 to 7680x4320"
+            )
+        if not (0.5 <= fps <= 240.0):
+            raise CameraError(f"test pattern fps = {fps}: out of range, allowed [0.5, 240]")
+        self.width, self.height, self.nominal_fps = int(width), int(height), float(fps)
+        self.description = f"test pattern {self.width}x{self.height}@{self.nominal_fps:g}"
+        self._base: np.ndarray | None = None
+        self._count = 0
+        self._next = 0.0
+
+    def open(self) -> None:
+        self._base = _render_chart(self.width, self.height)
+        self._next = time.perf_counter()
+
+    def read(self, tip_pose: np.ndarray | None) -> np.ndarray | None:
+        if self._base is None:
+            raise CameraError("test pattern read before open()")
+        now = time.perf_counter()
+        if self._next > now:
+            time.sleep(self._next - now)
+        self._next = max(self._next + 1.0 / self.nominal_fps, time.perf_counter() - 0.5)
+        self._count += 1
+        img = self._base.copy()
+        w, h = self.width, self.height
+        x = int((self._count * 6) % w)
+        cv2.line(img, (x, h // 8), (x, h - h // 8), (240, 200, 60), max(2, w // 400))
+        scale = h / 720.0
+        cv2.putText(
+            img,
+            f"TEST PATTERN  frame {self._count}",
+            (int(24 * scale), int(h - 28 * scale)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.9 * scale,
+            (230, 230, 230),
+            max(1, int(2 * scale)),
+            cv2.LINE_AA,
+        )
+        return img
+
+    def close(self) -> None:
+        self._base = None
+
+
+def _render_chart(width: int, height: int) -> np.ndarray:
+    """Grey gradient, grid, grey-step wedge and a centre target (RGB)."""
+    gx = np.linspace(40, 90, width, dtype=np.float32)
+    gy = np.linspace(0, 30, height, dtype=np.float32)[:, None]
+    grey = (gx[None, :] + gy).astype(np.uint8)
+    img = np.repeat(grey[:, :, None], 3, axis=2)
+    step = max(8, min(width, height) // 12)
+    for x in range(0, width, step):
+        cv2.line(img, (x, 0), (x, height - 1), (70, 70, 78), 1)
+    for y in range(0, height, step):
+        cv2.line(img, (0, y), (width - 1, y), (70, 70, 78), 1)
+    cx, cy, r = width // 2, height // 2, min(width, height) // 3
+    for k in range(1, 4):
+        cv2.circle(img, (cx, cy), r * k // 3, (150, 150, 160), 2, cv2.LINE_AA)
+    cv2.line(img, (cx - r, cy), (cx + r, cy), (150, 150, 160), 1, cv2.LINE_AA)
+    cv2.line(img, (cx, cy - r), (cx, cy + r), (150, 150, 160), 1, cv2.LINE_AA)
+    wedge_w = width // 16
+    for i in range(11):
+        v = round(i * 25.5)
+        cv2.rectangle(img, (i * wedge_w, 0), ((i + 1) * wedge_w - 1, height // 16), (v, v, v), -1)
+    cv2.putText(img, "UP", (cx - 18, cy - r - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (200,) * 3, 2)
+    return img
+
+
+class OpenCVSource:
+    """A ``cv2.VideoCapture`` device index, file or stream URL (RTSP/HTTP endoscopes)."""
+
+    def __init__(self, spec: int | str, *, width: int | None = None, height: int | None = None):
+        self.spec = spec
+        self.description = f"camera {spec}" if isinstance(spec, int) else f"stream {spec}"
+        self.nominal_fps = 30.0
+        self._size = (width, height)
+        self._cap: cv2.VideoCapture | None = None
+
+    def open(self) -> None:
+        cap = cv2.VideoCapture(self.spec)
+        if not cap.isOpened():
+            cap.release()
+            raise CameraError(f"camera {self.spec!r} cannot be opened (no device or stream)")
+        w, h = self._size
+        if w and h:
+            cap.set(cv2.CAP_PROP_FRAME_WIDTH, w)
+            cap.set(cv2.CAP_PROP_FRAME_HEIGHT, h)
+        fps = cap.get(cv2.CAP_PROP_FPS)
+        if math.isfinite(fps) and 1.0 <= fps <= 240.0:
+            self.nominal_fps = float(fps)
+        self._cap = cap
+
+    def read(self, tip_pose: np.ndarray | None) -> np.ndarray | None:
+        if self._cap is None:
+            raise CameraError(f"camera {self.spec!r} read before open()")
+        ok, bgr = self._cap.read()
+        if not ok or bgr is None:
+            return None
+        if bgr.ndim == 2:
+            return cv2.cvtColor(bgr, cv2.COLOR_GRAY2RGB)
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+    def close(self) -> None:
+        if self._cap is not None:
+            self._cap.release()
+            self._cap = None
+
+
+class RenderedSource:
+    """A pose-driven source: ``render(tip_pose, t) -> BGR frame`` (the simulated endoscope).
+
+    Paced at ``fps``; before the first tip pose arrives it yields no frame, so the view shows
+    "NO SIGNAL" rather than a picture from a made-up pose.
+    """
+
+    def __init__(
+        self,
+        render: Callable[[np.ndarray, float], np.ndarray],
+        *,
+        fps: float = 30.0,
+        description: str = "simulated endoscope",
+    ) -> None:
+        if not (0.5 <= fps <= 240.0):
+            raise CameraError(f"rendered source fps = {fps}: out of range, allowed [0.5, 240]")
+        self._render = render
+        self.nominal_fps = float(fps)
+        self.description = description
+        self._next = 0.0
+        self._open = False
+
+    def open(self) -> None:
+        self._open = True
+        self._next = time.perf_counter()
+
+    def read(self, tip_pose: np.ndarray | None) -> np.ndarray | None:
+        if not self._open:
+            raise CameraError(f"{self.description} read before open()")
+        now = time.perf_counter()
+        if self._next > now:
+            time.sleep(self._next - now)
+        self._next = max(self._next + 1.0 / self.nominal_fps, time.perf_counter() - 0.5)
+        if tip_pose is None:
+            return None
+        bgr = self._render(np.asarray(tip_pose, dtype=float), time.perf_counter())
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+    def close(self) -> None:
+        self._open = False
+
+
+def simulated_endoscope(scene: str = "compressor", *, fps: float = 30.0, seed: int = 0):
+    """The simulator's endoscope renderer on a named scene as a :class:`RenderedSource`."""
+    from ppcm_gui.devices.sim.endoscope import EndoscopeRenderer
+    from ppcm_gui.devices.sim.scene import Scene
+
+    renderer = EndoscopeRenderer(Scene.load(scene), seed=seed)
+
+    def render(pose: np.ndarray, t: float) -> np.ndarray:
+        return renderer.render(pose, t)
+
+    return RenderedSource(render, fps=fps, description=f"simulated endoscope ({scene})")
+
+
+_PATTERN = re.compile(r"^test(?::(\d+)x(\d+)(?:@(\d+(?:\.\d+)?))?)?$")
+
+
+def open_camera(spec: str | None, *, seed: int = 0) -> CameraSource:
+    """Source for a ``--camera`` value: None/"test[:WxH[@fps]]", "sim[:scene]" (simulated
+    endoscope), a device index, or a URL/path."""
+    text = "test" if spec is None else str(spec).strip()
+    if text == "sim" or text.startswith("sim:"):
+        scene = text[4:] or "compressor"
+        try:
+            return simulated_endoscope(scene, seed=seed)
+        except Exception as exc:
+            raise CameraError(f"camera {text!r}: simulated endoscope unavailable: {exc}") from exc
+    m = _PATTERN.match(text)
+    if m:
+        if m.group(1):
+            fps = float(m.group(3)) if m.group(3) else 30.0
+            return TestPatternSource(int(m.group(1)), int(m.group(2)), fps)
+        return TestPatternSource()
+    if text.isdigit():
+        index = int(text)
+        if index > 63:
+            raise CameraError(f"camera index {index}: out of range, allowed 0..63")
+        return OpenCVSource(index)
+    if not text:
+        raise CameraError(
+            "camera '': expected 'test', 'test:WxH[@fps]', a device index or a URL/path"
+        )
+    return OpenCVSource(text)
+
+
+class CameraThread:
+    """Reads a source on a daemon thread and keeps the newest :class:`Frame` (lock-free read).
+
+    Stale video is never shown as live: :meth:`stats` reports the frame age and the last error.
+    """
+
+    def __init__(self, source: CameraSource, *, name: str = "camera") -> None:
+        self.source = source
+        self._name = name
+        self._latest: Frame | None = None
+        self._pose: np.ndarray | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._times: deque[float] = deque(maxlen=512)
+        self._frames = 0
+        self._failures = 0
+        self._error = ""
+
+    def start(self) -> None:
+        """Open the source and start reading; raises :class:`CameraError` if it cannot open."""
+        if self._thread is not None:
+            raise RuntimeError("camera thread already started")
+        self.source.open()
+        self._thread = threading.Thread(target=self._run, name=self._name, daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """Stop and release the source; idempotent."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            if self._thread.is_alive():  # pragma: no cover - a hung driver
+                self._error = "camera thread did not stop"
+                return
+            self._thread = None
+        self.source.close()
+
+    def is_alive(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def set_tip_pose(self, pose: np.ndarray | None) -> None:
+        """Newest measured tip pose for a pose-driven source (atomic reference swap)."""
+        self._pose = pose
+
+    def latest(self) -> Frame | None:
+        return self._latest
+
+    def stats(self) -> CameraStats:
+        now = time.perf_counter()
+        times = list(self._times)
+        fps = sum(1 for t in times if now - t <= 1.0)
+        frame = self._latest
+        age = now - frame.t if frame is not None else math.inf
+        return CameraStats(float(fps), self._frames, self._failures, age, self._error)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                img = self.source.read(self._pose)
+            except Exception as exc:  # a driver error must not kill the thread silently
+                self._error = f"{type(exc).__name__}: {exc}"
+                self._failures += 1
+                self._stop.wait(0.2)
+                continue
+            if img is None:
+                self._failures += 1
+                self._stop.wait(0.02)
+                continue
+            img.setflags(write=False)
+            self._frames += 1
+            t = time.perf_counter()
+            self._latest = Frame(img, self._frames, t)
+            self._times.append(t)
+            self._error = ""

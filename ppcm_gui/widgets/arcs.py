@@ -1,0 +1,162 @@
+"""Arc shapes: the backbone in three orthogonal projections, plus a 3-D view when OpenGL works.
+
+The measured shape is drawn solid per section, the commanded shape ghosted behind it, the tip
+frame on top with the camera direction highlighted. Shapes come from an injected
+``shape_fn(C) -> (3, n, 3)`` (the kinematics model), so this widget never computes kinematics.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6.QtCore import Qt
+from PySide6.QtGui import QGuiApplication, QOpenGLContext
+from PySide6.QtWidgets import QGridLayout, QLabel, QWidget
+
+from ppcm_gui.widgets import theme
+
+ShapeFn = Callable[[np.ndarray], np.ndarray]
+# (title, horizontal axis, vertical axis) in port-frame coordinates (0 X, 1 Y, 2 Z).
+PROJECTIONS = (
+    ("Side view (Z–Y, gravity down)", 2, 1),
+    ("Top view (Z–X)", 2, 0),
+    ("End view along the port (X–Y)", 0, 1),
+)
+CAMERA_ARROW_MM = 25.0
+FRAME_AXIS_MM = 10.0
+
+
+def opengl_unavailable_reason() -> str | None:
+    """Why a 3-D view cannot be shown here, or None if it can (never crashes)."""
+    platform = QGuiApplication.platformName()
+    if platform in ("offscreen", "minimal", "vnc"):
+        return f"the '{platform}' Qt platform has no OpenGL"
+    try:
+        import pyqtgraph.opengl  # noqa: F401
+    except Exception as exc:  # ImportError (PyOpenGL missing) or a driver error
+        return f"pyqtgraph.opengl unavailable ({type(exc).__name__}: {exc})"
+    ctx = QOpenGLContext()
+    if not ctx.create():
+        return "no OpenGL context could be created"
+    return None
+
+
+class ArcViews(QWidget):
+    def __init__(
+        self, shape_fn: ShapeFn, *, reach_mm: float = 500.0, parent: QWidget | None = None
+    ) -> None:
+        super().__init__(parent)
+        theme.configure_pyqtgraph()
+        self.shape_fn = shape_fn
+        self._last_c: np.ndarray | None = None
+        self._last_cmd: np.ndarray | None = None
+        self.updates = 0
+        self.plots: list[pg.PlotItem] = []
+        self.measured: list[list[pg.PlotDataItem]] = []
+        self.ghost: list[list[pg.PlotDataItem]] = []
+        self.camera: list[pg.PlotDataItem] = []
+        self.frame_axes: list[pg.PlotDataItem] = []
+        grid = QGridLayout(self)
+        grid.setContentsMargins(2, 2, 2, 2)
+        grid.setSpacing(2)
+        for k, (title, _, _) in enumerate(PROJECTIONS):
+            w = pg.PlotWidget()
+            p = w.getPlotItem()
+            p.setTitle(title, size="9pt")
+            p.setAspectLocked(True)
+            p.showGrid(x=True, y=True, alpha=0.15)
+            p.setMenuEnabled(False)
+            p.hideButtons()
+            p.setLabel("bottom", "mm")
+            p.addItem(pg.ScatterPlotItem([0], [0], symbol="s", size=9, brush=theme.TEXT_DIM))
+            ghosts, meas = [], []
+            for s in range(3):
+                colour = pg.mkColor(theme.SECTION_COLOURS[s])
+                faded = pg.mkColor(colour)
+                faded.setAlpha(110)
+                ghosts.append(p.plot(pen=pg.mkPen(faded, width=2, style=Qt.PenStyle.DashLine)))
+            for s in range(3):
+                meas.append(p.plot(pen=pg.mkPen(theme.SECTION_COLOURS[s], width=3)))
+            self.frame_axes.append(p.plot(pen=pg.mkPen(theme.TEXT, width=1), connect="pairs"))
+            self.camera.append(
+                p.plot(pen=pg.mkPen(theme.ACCENT, width=2), symbol=None, connect="pairs")
+            )
+            self.ghost.append(ghosts)
+            self.measured.append(meas)
+            self.plots.append(p)
+            grid.addWidget(w, k // 2, k % 2)
+        self.gl_reason = opengl_unavailable_reason()
+        self.view3d = None
+        if self.gl_reason is None:
+            try:
+                self.view3d = self._make_3d()
+            except Exception as exc:  # a broken driver must only cost the 3-D view
+                self.gl_reason = f"3-D view failed to start ({type(exc).__name__}: {exc})"
+        if self.view3d is None:
+            note = QLabel(
+                "3-D view unavailable:\n"
+                f"{self.gl_reason}.\n\nThe three projections show the full shape."
+            )
+            note.setWordWrap(True)
+            note.setAlignment(Qt.AlignmentFlag.AlignCenter)
+            note.setStyleSheet(f"color: {theme.TEXT_DIM}; border: 1px dashed {theme.GRID};")
+            self.note = note
+            grid.addWidget(note, 1, 1)
+        else:  # pragma: no cover - needs a GL-capable display
+            grid.addWidget(self.view3d, 1, 1)
+        for p in self.plots:
+            p.setRange(xRange=(-50, reach_mm * 0.6), yRange=(-150, 150))
+
+    def _make_3d(self):  # pragma: no cover - needs a GL-capable display
+        import pyqtgraph.opengl as gl
+
+        view = gl.GLViewWidget()
+        view.setCameraPosition(distance=500, elevation=20, azimuth=-60)
+        view.addItem(gl.GLGridItem(size=pg.QtGui.QVector3D(400, 400, 1), color=(80, 80, 80, 120)))
+        self._gl_lines = []
+        for s in range(3):
+            item = gl.GLLinePlotItem(color=pg.mkColor(theme.SECTION_COLOURS[s]), width=3)
+            view.addItem(item)
+            self._gl_lines.append(item)
+        self._gl_camera = gl.GLLinePlotItem(color=pg.mkColor(theme.ACCENT), width=2, mode="lines")
+        view.addItem(self._gl_camera)
+        return view
+
+    def show_shape(
+        self, configuration: np.ndarray, commanded: np.ndarray | None, tip_pose: np.ndarray
+    ) -> None:
+        """Redraw if the shape changed (the shape model runs only on change)."""
+        c = np.asarray(configuration, dtype=float)
+        cmd = None if commanded is None else np.asarray(commanded, dtype=float)
+        same = self._last_c is not None and np.array_equal(c, self._last_c)
+        same_cmd = (cmd is None and self._last_cmd is None) or (
+            cmd is not None and self._last_cmd is not None and np.array_equal(cmd, self._last_cmd)
+        )
+        if same and same_cmd:
+            return
+        pts = np.asarray(self.shape_fn(c))
+        ghost = None if cmd is None else np.asarray(self.shape_fn(cmd))
+        pose = np.asarray(tip_pose, dtype=float)
+        origin, rot = pose[:3, 3], pose[:3, :3]
+        axes = np.stack(
+            [origin, origin + rot[:, 0] * FRAME_AXIS_MM, origin, origin + rot[:, 1] * FRAME_AXIS_MM]
+        )
+        cam = np.stack([origin, origin + rot[:, 2] * CAMERA_ARROW_MM])
+        for k, (_, h, v) in enumerate(PROJECTIONS):
+            for s in range(3):
+                self.measured[k][s].setData(pts[s, :, h], pts[s, :, v])
+                if ghost is not None:
+                    self.ghost[k][s].setData(ghost[s, :, h], ghost[s, :, v])
+                else:
+                    self.ghost[k][s].setData([], [])
+            self.frame_axes[k].setData(axes[:, h], axes[:, v])
+            self.camera[k].setData(cam[:, h], cam[:, v])
+        if self.view3d is not None:  # pragma: no cover - needs a GL-capable display
+            for s in range(3):
+                self._gl_lines[s].setData(pos=pts[s])
+            self._gl_camera.setData(pos=cam)
+        self._last_c = c.copy()
+        self._last_cmd = None if cmd is None else cmd.copy()
+        self.updates += 1

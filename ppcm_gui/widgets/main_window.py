@@ -1,0 +1,598 @@
+"""The operator console window: assembles the views and runs the one GUI tick.
+
+Everything the robot does arrives as snapshots through the bridge; everything the operator does
+leaves as commands through it. One QTimer drains snapshots and the newest camera frame and
+updates every view, so the GUI thread never waits on the worker or the camera.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from PySide6.QtCore import QEvent, QObject, QSettings, QSize, Qt, QTimer, Signal
+from PySide6.QtGui import QAction, QIcon, QImage, QKeySequence, QShortcut
+from PySide6.QtWidgets import (
+    QApplication,
+    QDockWidget,
+    QMainWindow,
+    QMessageBox,
+    QPushButton,
+    QSizePolicy,
+    QToolBar,
+    QVBoxLayout,
+    QWidget,
+)
+
+from ppcm_gui.bridge import WorkerBridge
+from ppcm_gui.capture import (
+    CaptureError,
+    CaptureWriter,
+    TelemetryRecorder,
+    sidecar_from_snapshot,
+)
+from ppcm_gui.control.commands import (
+    AcknowledgeSafeStop,
+    CancelCalibration,
+    EmergencyStop,
+    StartCalibration,
+    Straighten,
+)
+from ppcm_gui.devices.camera import CameraThread
+from ppcm_gui.resources import resources_dir
+from ppcm_gui.widgets import theme
+from ppcm_gui.widgets.arcs import ArcViews, ShapeFn
+from ppcm_gui.widgets.calibration import CalibrationProgress
+from ppcm_gui.widgets.captures import CaptureStrip
+from ppcm_gui.widgets.endoscope import EndoscopeView
+from ppcm_gui.widgets.grippers import GrippersPanel
+from ppcm_gui.widgets.pad import TeleopPad
+from ppcm_gui.widgets.sections import SectionsPanel
+from ppcm_gui.widgets.status import SafeStopBanner, StatusFields
+from ppcm_gui.widgets.teleop import KEY_ACTIONS, KEY_SECTIONS, HeldActions, RateLimits, TeleopDriver
+from ppcm_gui.widgets.tensions import WINDOWS_S, TensionPlots
+
+TICK_MS = 30  # ~33 Hz: plots and video refresh every tick
+SLOW_EVERY = 3  # numbers and arc shapes every 3rd tick (~11 Hz): readable, and cheaper
+STALE_SNAPSHOT_S = 0.3
+SETTINGS_VERSION = 1
+
+
+def icon(name: str) -> QIcon:
+    path = resources_dir() / "icons" / f"{name}.svg"
+    return QIcon(str(path)) if path.exists() else QIcon()
+
+
+def qimage_to_rgb(image: QImage) -> np.ndarray:
+    """A deep RGB copy of a QImage (for window screenshots)."""
+    img = image.convertToFormat(QImage.Format.Format_RGB888)
+    w, h, bpl = img.width(), img.height(), img.bytesPerLine()
+    buf = np.frombuffer(img.constBits(), dtype=np.uint8, count=bpl * h).reshape(h, bpl)
+    return buf[:, : 3 * w].reshape(h, w, 3).copy()
+
+
+class MainWindow(QMainWindow):
+    connectRequested = Signal(bool)  # True: connect, False: disconnect
+    closing = Signal()
+
+    def __init__(
+        self,
+        config,
+        bridge: WorkerBridge,
+        shape_fn: ShapeFn,
+        *,
+        settings: QSettings,
+        capture_dir: Path,
+        camera: CameraThread | None = None,
+    ) -> None:
+        super().__init__()
+        self.setWindowTitle("PPCM inspection console")
+        self.config = config
+        self.bridge = bridge
+        self.settings = settings
+        self.camera = camera
+        self.capture_dir = Path(capture_dir)
+        self.writer = CaptureWriter(self.capture_dir)
+        self.screenshots = CaptureWriter(self.capture_dir, prefix="screenshot")
+        self.recorder: TelemetryRecorder | None = None
+        self.last_capture = None
+        self.ticks = 0
+        self.tick_seconds = 0.0
+        self.last_paint_latency_s = math.nan
+        self.calibration = CalibrationProgress(
+            self,
+            on_cancel=lambda: self.bridge.send(CancelCalibration()),
+            on_done=lambda text: self.statusBar().showMessage(text, 10000),
+        )
+        self._connected = bridge.attached
+        self._pre_fullscreen_state = None
+
+        # ----- views
+        self.banner = SafeStopBanner()
+        self.banner.acknowledged.connect(self.acknowledge)
+        self.video = EndoscopeView()
+        self.video.fullScreenRequested.connect(self.toggle_full_screen)
+        central = QWidget()
+        lay = QVBoxLayout(central)
+        lay.setContentsMargins(0, 0, 0, 0)
+        lay.setSpacing(2)
+        lay.addWidget(self.banner)
+        lay.addWidget(self.video, 1)
+        self.setCentralWidget(central)
+
+        c = config.control
+        self.tensions = TensionPlots(
+            rate_hz=c.rate_hz,
+            tension_ref_n=c.tension_ref_n,
+            ceiling_n=c.tension_ceiling_n,
+            slack_n=c.slack_threshold_n,
+        )
+        reach = sum(s.s_max_mm for s in config.sections)
+        self.arcs = ArcViews(shape_fn, reach_mm=reach)
+        self.sections = SectionsPanel(config)
+        self.grippers = GrippersPanel(config)
+        self.pad = TeleopPad()
+        self.strip = CaptureStrip()
+        self.docks: dict[str, QDockWidget] = {}
+        area = Qt.DockWidgetArea
+        self._dock("tensions", "Tendon tensions", self.tensions, area.BottomDockWidgetArea)
+        self._dock("captures", "Captures", self.strip, area.BottomDockWidgetArea)
+        self._dock("sections", "Sections", self.sections, area.LeftDockWidgetArea)
+        self._dock("grippers", "Grippers and push-pull", self.grippers, area.LeftDockWidgetArea)
+        self._dock("arcs", "Arc shapes", self.arcs, area.RightDockWidgetArea)
+        self._dock("pad", "Teleoperation", self.pad, area.RightDockWidgetArea)
+        self.tabifyDockWidget(self.docks["tensions"], self.docks["captures"])
+        self.docks["tensions"].raise_()
+
+        # ----- teleoperation
+        self.keys = HeldActions("keyboard")
+        self.teleop = TeleopDriver(self.bridge.send, RateLimits.from_config(config), self)
+        self.teleop.add_device(self.keys)
+        self.teleop.add_device(self.pad.input)
+        self.teleop.sectionChanged.connect(self._section_changed)
+        self.pad.sectionSelected.connect(self.teleop.set_section)
+        self.pad.speedChanged.connect(self.teleop.set_speed)
+        self.pad.changed.connect(self.teleop.update)
+        self.sections.sectionClicked.connect(self.teleop.set_section)
+        QApplication.instance().installEventFilter(self)
+        QApplication.instance().applicationStateChanged.connect(self._app_state)
+
+        # ----- status, toolbar, menus, shortcuts
+        self.status = StatusFields(self.statusBar())
+        self._build_actions()
+        self.bridge.safeStopChanged.connect(self._safe_stop_changed)
+        self.bridge.messagesArrived.connect(self._messages)
+        self.bridge.workerDied.connect(self._worker_died)
+
+        self._restore_settings()
+        self.timer = QTimer(self)
+        self.timer.setTimerType(Qt.TimerType.PreciseTimer)
+        self.timer.setInterval(TICK_MS)
+        self.timer.timeout.connect(self.tick)
+        self.timer.start()
+
+    # ------------------------------------------------------------------ construction
+    def _dock(self, key: str, title: str, widget: QWidget, where) -> None:
+        dock = QDockWidget(title, self)
+        dock.setObjectName(f"dock_{key}")
+        dock.setWidget(widget)
+        self.addDockWidget(where, dock)
+        self.docks[key] = dock
+
+    def _action(
+        self,
+        text: str,
+        slot: Callable,
+        shortcut=None,
+        icon_name: str | None = None,
+        checkable: bool = False,
+        tip: str = "",
+    ) -> QAction:
+        act = QAction(text, self)
+        if icon_name:
+            act.setIcon(icon(icon_name))
+        if shortcut is not None:
+            act.setShortcut(QKeySequence(shortcut))
+            act.setShortcutContext(Qt.ShortcutContext.WindowShortcut)
+        act.setCheckable(checkable)
+        act.setToolTip(tip or text)
+        (act.toggled if checkable else act.triggered).connect(slot)
+        self.addAction(act)
+        return act
+
+    def _build_actions(self) -> None:
+        self.act_connect = self._action(
+            "Connected",
+            self._connect_toggled,
+            None,
+            "connect",
+            True,
+            "Connect to / disconnect from the drive station",
+        )
+        self.act_connect.blockSignals(True)
+        self.act_connect.setChecked(self._connected)
+        self.act_connect.blockSignals(False)
+        self.act_calibrate = self._action(
+            "Calibrate…",
+            self.calibrate,
+            None,
+            "calibrate",
+            tip="Constant-force calibration (progress, cancellable)",
+        )
+        self.act_home = self._action(
+            "Straighten",
+            self.straighten,
+            "Ctrl+H",
+            "straighten",
+            tip="Drive every section straight, keeping lengths (Ctrl+H)",
+        )
+        self.act_capture = self._action(
+            "Capture",
+            self.capture,
+            "Ctrl+S",
+            "capture",
+            tip="Save the full-resolution frame + sidecar (Ctrl+S)",
+        )
+        self.act_record = self._action(
+            "Record",
+            self.set_recording,
+            "Ctrl+R",
+            "record",
+            True,
+            "Record control-rate telemetry to CSV (Ctrl+R)",
+        )
+        self.act_freeze = self._action(
+            "Freeze", self.video.set_frozen, "F", "freeze", True, "Freeze the video (F)"
+        )
+        self.video.freeze_button.toggled.connect(self.act_freeze.setChecked)
+        self.act_rotate = self._action(
+            "Rotate",
+            self.video.rotate_clockwise,
+            "R",
+            "rotate",
+            tip="Rotate the picture 90° clockwise (R)",
+        )
+        self.act_full = self._action("Full screen", self.toggle_full_screen, "F11")
+        self.act_shot = self._action(
+            "Window screenshot", self.save_window_screenshot, "Ctrl+Shift+S"
+        )
+        self.act_ack = self._action("Acknowledge safe stop", self.acknowledge, "Ctrl+Return")
+        self.act_quit = self._action("Quit", self.close, "Ctrl+Q")
+
+        bar = QToolBar("Main")
+        bar.setObjectName("toolbar_main")
+        bar.setMovable(False)
+        bar.setFloatable(False)
+        bar.setIconSize(QSize(22, 22))
+        bar.setToolButtonStyle(Qt.ToolButtonStyle.ToolButtonTextBesideIcon)
+        bar.toggleViewAction().setEnabled(False)  # the E-STOP must stay visible
+        for a in (
+            self.act_connect,
+            self.act_calibrate,
+            self.act_home,
+            None,
+            self.act_capture,
+            self.act_record,
+            None,
+            self.act_freeze,
+            self.act_rotate,
+        ):
+            if a is None:
+                bar.addSeparator()
+            else:
+                bar.addAction(a)
+        spacer = QWidget()
+        spacer.setSizePolicy(QSizePolicy.Policy.Expanding, QSizePolicy.Policy.Preferred)
+        bar.addWidget(spacer)
+        self.estop_button = QPushButton("EMERGENCY STOP  (Space / Esc)")
+        self.estop_button.setObjectName("estop")
+        self.estop_button.setFocusPolicy(Qt.FocusPolicy.NoFocus)
+        self.estop_button.setMinimumHeight(40)
+        self.estop_button.clicked.connect(self.emergency_stop)
+        bar.addWidget(self.estop_button)
+        self.addToolBar(Qt.ToolBarArea.TopToolBarArea, bar)
+        self.toolbar = bar
+        self.estop_shortcuts = []
+        for key in (Qt.Key.Key_Space, Qt.Key.Key_Escape):
+            sc = QShortcut(QKeySequence(key), self)
+            sc.setContext(Qt.ShortcutContext.ApplicationShortcut)
+            sc.setAutoRepeat(False)
+            sc.activated.connect(self.emergency_stop)
+            self.estop_shortcuts.append(sc)
+
+        menu = self.menuBar()
+        m = menu.addMenu("&File")
+        for a in (self.act_capture, self.act_shot, self.act_record, None, self.act_quit):
+            m.addSeparator() if a is None else m.addAction(a)
+        m = menu.addMenu("&Robot")
+        for a in (self.act_connect, self.act_calibrate, self.act_home, self.act_ack):
+            m.addAction(a)
+        m = menu.addMenu("&View")
+        for a in (self.act_freeze, self.act_rotate, self.act_full):
+            m.addAction(a)
+        m.addSeparator()
+        for dock in self.docks.values():
+            m.addAction(dock.toggleViewAction())
+        win = m.addMenu("Tension window")
+        for w in WINDOWS_S:
+            win.addAction(f"{w} s", lambda w=w: self.tensions.set_window(w))
+        self.sim_menu = menu.addMenu("&Simulator")
+        self.sim_menu.setEnabled(False)
+        m = menu.addMenu("&Help")
+        m.addAction("Keys and shortcuts", self._show_keys)
+
+    def set_simulator_actions(self, actions: list[tuple[str, Callable[[], object]]]) -> None:
+        """Fault-injection entries (label, callback) supplied by the app; empty on hardware."""
+        self.sim_menu.clear()
+        for label, callback in actions:
+            if label == "-":
+                self.sim_menu.addSeparator()
+            else:
+                self.sim_menu.addAction(label, callback)
+        self.sim_menu.setEnabled(bool(actions))
+
+    # ------------------------------------------------------------------ settings
+    def _restore_settings(self) -> None:
+        s = self.settings
+        if s.value("version", 0, int) == SETTINGS_VERSION:
+            geom = s.value("window/geometry")
+            if geom is not None:
+                self.restoreGeometry(geom)
+            state = s.value("window/state")
+            if state is not None:
+                self.restoreState(state, SETTINGS_VERSION)
+        else:
+            self.resize(1600, 1000)
+            self.resizeDocks(
+                [self.docks["sections"], self.docks["arcs"]], [300, 380], Qt.Orientation.Horizontal
+            )
+            self.resizeDocks([self.docks["tensions"]], [320], Qt.Orientation.Vertical)
+            self.resizeDocks(
+                [self.docks["arcs"], self.docks["pad"]], [520, 200], Qt.Orientation.Vertical
+            )
+        self.teleop.set_section(int(s.value("teleop/section", 2)))
+        self._section_changed(self.teleop.section)
+        self.pad.set_speed_percent(int(s.value("teleop/speed_percent", 50)))
+        self.teleop.set_speed(self.pad.speed.value() / 100.0)
+        window = int(s.value("plots/window_s", 20))
+        self.tensions.set_window(window if window in WINDOWS_S else 20)
+        rot = int(s.value("video/rotation", 0))
+        self.video.set_rotation(rot if rot in (0, 90, 180, 270) else 0)
+
+    def save_settings(self) -> None:
+        s = self.settings
+        s.setValue("version", SETTINGS_VERSION)
+        s.setValue("window/geometry", self.saveGeometry())
+        s.setValue("window/state", self.saveState(SETTINGS_VERSION))
+        s.setValue("teleop/section", self.teleop.section)
+        s.setValue("teleop/speed_percent", self.pad.speed.value())
+        s.setValue("plots/window_s", self.tensions.window_s)
+        s.setValue("video/rotation", self.video.rotation)
+        s.sync()
+
+    # ------------------------------------------------------------------ the tick
+    def tick(self) -> None:
+        t_start = time.perf_counter()
+        snaps = self.bridge.poll()
+        for snap in snaps:
+            smp = snap.samples
+            self.tensions.add_samples(smp.t, smp.tension_n)
+            self.sections.add_samples(smp.t, smp.kappa, smp.kappa_cmd)
+            if self.recorder is not None:
+                self.recorder.write_samples(smp)
+        latest = self.bridge.latest
+        section = self.teleop.section
+        slow = self.ticks % SLOW_EVERY == 0
+        if latest is not None:
+            if snaps:
+                self.tensions.refresh(latest.tendon_tension_n, numbers=slow)
+                self.sections.show_snapshot(
+                    latest.configuration, latest.commanded, numbers=slow, plot=self.ticks % 2 == 0
+                )
+                if slow:
+                    self.arcs.show_shape(latest.configuration, latest.commanded, latest.tip_pose)
+                self.grippers.show_grippers(latest.grippers)
+            if snaps and (slow or latest.safe_stop is not None):
+                self.status.show_snapshot(latest, self.config.control.rate_hz)
+                self.calibration.show_view(latest.calibration)
+            age = time.perf_counter() - latest.t
+            if age > STALE_SNAPSHOT_S:
+                self.status.set_field(
+                    self.status.link, f"NO DATA from control loop ({age:.1f} s)", theme.DANGER
+                )
+            if slow:
+                self.video.show_state(section, latest.configuration, latest.tip_pose)
+        else:
+            self.video.show_state(section, None, None)
+        if self.camera is not None:
+            if latest is not None:
+                self.camera.set_tip_pose(latest.tip_pose)
+            st = self.camera.stats()
+            self.video.show_frame(self.camera.latest(), st.age_s, self.camera.source.description)
+            if slow:
+                self.status.show_camera(self.camera.source.description, st.fps, st.age_s, st.error)
+        else:
+            self.video.show_frame(None, math.inf, "no camera")
+        self.ticks += 1
+        done = time.perf_counter()
+        self.tick_seconds = done - t_start
+        if snaps:
+            self.last_paint_latency_s = done - latest.t
+
+    # ------------------------------------------------------------------ operator actions
+    def emergency_stop(self) -> None:
+        self.teleop.stop_all()
+        self.bridge.send(EmergencyStop("operator emergency stop (console)"))
+        self.statusBar().showMessage("EMERGENCY STOP sent", 5000)
+
+    def acknowledge(self) -> None:
+        self.bridge.send(AcknowledgeSafeStop())
+
+    def straighten(self) -> None:
+        self.bridge.send(Straighten())
+
+    def calibrate(self) -> None:
+        if not self.bridge.send(StartCalibration()):
+            self.statusBar().showMessage("not connected: calibration not started", 5000)
+            return
+        self.calibration.open()
+
+    def capture(self) -> None:
+        frame = self.video.current_frame()
+        if frame is None:
+            self.statusBar().showMessage("capture: no camera frame yet", 5000)
+            return
+        latest = self.bridge.latest
+        extra = {
+            "camera": self.camera.source.description if self.camera else "",
+            "frame_seq": frame.seq,
+            "display": {"rotation_cw_deg": self.video.rotation, "frozen": self.video.frozen},
+            "selected_section": self.teleop.section,
+        }
+        if latest is not None:
+            meta = sidecar_from_snapshot(latest, **extra)
+            if time.perf_counter() - latest.t > STALE_SNAPSHOT_S:
+                meta["warning"] = "robot state older than the frame: control loop stalled"
+        else:
+            meta = {"backend": "disconnected", "warning": "no robot state", **extra}
+        try:
+            cap = self.writer.save(frame.image, meta)
+        except CaptureError as exc:
+            QMessageBox.warning(self, "Capture failed", str(exc))
+            return
+        self.last_capture = cap
+        self.strip.add_capture(frame.image, cap.image_path)
+        self.statusBar().showMessage(f"captured {cap.image_path}", 5000)
+
+    def save_window_screenshot(self) -> Path | None:
+        img = qimage_to_rgb(self.grab().toImage())
+        try:
+            cap = self.screenshots.save(img, {"kind": "window screenshot"})
+        except CaptureError as exc:
+            QMessageBox.warning(self, "Screenshot failed", str(exc))
+            return None
+        self.statusBar().showMessage(f"window screenshot {cap.image_path}", 5000)
+        return cap.image_path
+
+    def set_recording(self, on: bool) -> None:
+        if on and self.recorder is None:
+            try:
+                self.recorder = TelemetryRecorder(self.capture_dir / "telemetry")
+            except OSError as exc:
+                self.act_record.setChecked(False)
+                QMessageBox.warning(self, "Recording failed", str(exc))
+                return
+            self.statusBar().showMessage(f"recording telemetry to {self.recorder.path}", 5000)
+        elif not on and self.recorder is not None:
+            path = self.recorder.stop()
+            self.recorder = None
+            self.statusBar().showMessage(f"telemetry saved: {path}", 8000)
+
+    def toggle_full_screen(self) -> None:
+        if self.isFullScreen():
+            self.showNormal()
+            if self._pre_fullscreen_state is not None:
+                self.restoreState(self._pre_fullscreen_state, SETTINGS_VERSION)
+        else:
+            self._pre_fullscreen_state = self.saveState(SETTINGS_VERSION)
+            for key, dock in self.docks.items():
+                if key != "pad":
+                    dock.hide()
+            self.showFullScreen()
+
+    def set_connected(self, connected: bool, reason: str = "") -> None:
+        """Called by the app after (dis)connecting; reflects the real state in the toolbar."""
+        self._connected = connected
+        self.act_connect.blockSignals(True)
+        self.act_connect.setChecked(connected)
+        self.act_connect.setText("Connected" if connected else "Disconnected")
+        self.act_connect.blockSignals(False)
+        if not connected:
+            self.status.show_disconnected(reason)
+            self.banner.show_safe_stop(None)
+
+    def _connect_toggled(self, on: bool) -> None:
+        self.teleop.stop_all()
+        self.act_connect.blockSignals(True)
+        self.act_connect.setChecked(self._connected)  # until the app reports the result
+        self.act_connect.blockSignals(False)
+        self.connectRequested.emit(on)
+
+    # ------------------------------------------------------------------ events
+    def _section_changed(self, section: int) -> None:
+        self.pad.set_section(section)
+        self.sections.select(section)
+
+    def _safe_stop_changed(self, safe_stop) -> None:
+        self.banner.show_safe_stop(safe_stop)
+        if safe_stop is not None:
+            self.teleop.stop_all()
+
+    def _messages(self, messages: tuple) -> None:
+        self.statusBar().showMessage("  |  ".join(messages[-3:]), 8000)
+
+    def _worker_died(self) -> None:
+        self.teleop.stop_all()
+        self.status.set_field(self.status.link, "CONTROL LOOP STOPPED", theme.DANGER)
+
+    def _app_state(self, state) -> None:
+        if state != Qt.ApplicationState.ApplicationActive:
+            self.teleop.stop_all()
+
+    def _mine(self, obj: QObject) -> bool:
+        return isinstance(obj, QWidget) and obj.window() is self
+
+    def eventFilter(self, obj: QObject, event: QEvent) -> bool:
+        et = event.type()
+        if et in (QEvent.Type.KeyPress, QEvent.Type.KeyRelease) and self._mine(obj):
+            key = event.key()
+            mods = event.modifiers() & ~Qt.KeyboardModifier.KeypadModifier
+            if key in KEY_ACTIONS and mods in (
+                Qt.KeyboardModifier.NoModifier,
+                Qt.KeyboardModifier.ShiftModifier,
+            ):
+                if not event.isAutoRepeat():
+                    if et == QEvent.Type.KeyPress:
+                        self.keys.press(KEY_ACTIONS[key])
+                    else:
+                        self.keys.release(KEY_ACTIONS[key])
+                    self.teleop.update()
+                return True
+            if key in KEY_SECTIONS and et == QEvent.Type.KeyPress and not mods:
+                self.teleop.set_section(KEY_SECTIONS[key])
+                return True
+        elif et == QEvent.Type.WindowDeactivate and obj is self:
+            self.teleop.stop_all()
+        return super().eventFilter(obj, event)
+
+    def focusOutEvent(self, event) -> None:
+        self.teleop.stop_all()
+        super().focusOutEvent(event)
+
+    def _show_keys(self) -> None:
+        QMessageBox.information(
+            self,
+            "Keys",
+            "1 / 2 / 3  select proximal / middle / distal\n"
+            "W S  or  ↑ ↓    bend (κ) + / −\n"
+            "A D  or  ← →    rotate bending plane (φ) − / +\n"
+            "Q E  or  PgUp PgDn   push / pull (s)\n"
+            "Hold to move; release stops at once.\n\n"
+            "Space / Esc   EMERGENCY STOP\n"
+            "Ctrl+Return   acknowledge safe stop\n"
+            "Ctrl+S capture,  Ctrl+Shift+S window screenshot,  Ctrl+R record\n"
+            "F freeze,  R rotate,  F11 full screen,  Ctrl+H straighten",
+        )
+
+    def closeEvent(self, event) -> None:
+        self.teleop.shutdown()
+        self.timer.stop()
+        if self.recorder is not None:
+            self.set_recording(False)
+        self.save_settings()
+        QApplication.instance().removeEventFilter(self)
+        self.closing.emit()
+        super().closeEvent(event)

@@ -1,0 +1,227 @@
+"""Section cards (kappa, phi, s, bending angle against their ranges) and curvature history.
+
+The selected section's card carries a thick frame in its colour and a "SELECTED" tag so the
+operator cannot mistake which section the inputs drive. The curvature plot mirrors the paper's
+Fig. validation (d): measured (solid) and commanded (dashed) curvature of each section.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6.QtCore import QRectF, Qt, Signal
+from PySide6.QtGui import QColor, QPainter, QPen
+from PySide6.QtWidgets import QFrame, QGridLayout, QHBoxLayout, QLabel, QVBoxLayout, QWidget
+
+from ppcm_gui.widgets import theme
+from ppcm_gui.widgets.ring import RingBuffer, peak_decimate
+
+HISTORY_S = 30.0
+STRAIGHT_DEG = 1.0  # below this bend the bending-plane angle phi is meaningless
+
+
+class RangeBar(QWidget):
+    """A value against [lo, hi]: fill from the range origin, commanded value as a tick."""
+
+    def __init__(self, lo: float, hi: float, colour: str, parent: QWidget | None = None) -> None:
+        super().__init__(parent)
+        if not hi > lo:
+            raise ValueError(f"range bar [{lo}, {hi}]: hi must exceed lo")
+        self.lo, self.hi, self.colour = lo, hi, QColor(colour)
+        self.value: float | None = None
+        self.commanded: float | None = None
+        self.setMinimumHeight(12)
+        self.setMaximumHeight(14)
+
+    def fraction(self, v: float) -> float:
+        return (v - self.lo) / (self.hi - self.lo)
+
+    def set_values(self, value: float | None, commanded: float | None = None) -> None:
+        if value != self.value or commanded != self.commanded:
+            self.value, self.commanded = value, commanded
+            self.update()
+
+    def paintEvent(self, event) -> None:
+        p = QPainter(self)
+        r = QRectF(self.rect()).adjusted(0.5, 1.5, -0.5, -1.5)
+        p.setPen(QPen(QColor(theme.GRID), 1))
+        p.setBrush(QColor(theme.BACKGROUND))
+        p.drawRect(r)
+        if self.value is not None and math.isfinite(self.value):
+            f = self.fraction(self.value)
+            out = f < -1e-9 or f > 1 + 1e-9
+            origin = min(max(self.fraction(0.0), 0.0), 1.0) if self.lo < 0 < self.hi else 0.0
+            a, b = sorted((origin, min(max(f, 0.0), 1.0)))
+            fill = QColor(theme.DANGER) if out else QColor(self.colour)
+            if not out and f > 0.95 and self.lo >= 0:
+                fill = QColor(theme.WARNING)
+            p.setPen(Qt.PenStyle.NoPen)
+            p.setBrush(fill)
+            p.drawRect(
+                QRectF(r.x() + a * r.width(), r.y(), max(1.5, (b - a) * r.width()), r.height())
+            )
+        if self.commanded is not None and math.isfinite(self.commanded):
+            f = min(max(self.fraction(self.commanded), 0.0), 1.0)
+            x = r.x() + f * r.width()
+            p.setPen(QPen(QColor(theme.TEXT), 2))
+            p.drawLine(int(x), int(r.top()) - 1, int(x), int(r.bottom()) + 1)
+        p.end()
+
+
+class SectionCard(QFrame):
+    clicked = Signal(int)
+
+    def __init__(self, index: int, section_cfg, parent: QWidget | None = None) -> None:
+        super().__init__(parent)
+        self.setObjectName("card")
+        self.index = index
+        colour = theme.SECTION_COLOURS[index]
+        self.colour = colour
+        kmax = section_cfg.kappa_max_per_mm
+        self.rows: dict[str, tuple[QLabel, RangeBar, str]] = {}
+        grid = QGridLayout(self)
+        grid.setContentsMargins(8, 6, 8, 6)
+        grid.setVerticalSpacing(2)
+        head = QHBoxLayout()
+        self.title = QLabel(theme.SECTION_LABELS[index])
+        self.title.setStyleSheet(
+            f"color: {colour}; font-weight: bold; font-size: 11pt; background: transparent;"
+        )
+        self.tag = QLabel("")
+        self.tag.setStyleSheet("background: transparent;")
+        head.addWidget(self.title)
+        head.addStretch(1)
+        head.addWidget(self.tag)
+        grid.addLayout(head, 0, 0, 1, 3)
+        specs = (
+            ("kappa", "κ", -kmax, kmax, "1/mm"),
+            ("phi", "φ", -180.0, 180.0, "°"),
+            ("s", "s", section_cfg.s_min_mm, section_cfg.s_max_mm, "mm"),
+            ("bend", "θ", -section_cfg.bend_capability_deg, section_cfg.bend_capability_deg, "°"),
+        )
+        for row, (key, sym, lo, hi, unit) in enumerate(specs, start=1):
+            name = QLabel(sym)
+            name.setStyleSheet("background: transparent;")
+            name.setToolTip(f"range [{lo:g}, {hi:g}] {unit}")
+            value = QLabel("—")
+            value.setMinimumWidth(96)
+            value.setAlignment(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
+            value.setStyleSheet("background: transparent; font-family: monospace;")
+            bar = RangeBar(lo, hi, colour)
+            grid.addWidget(name, row, 0)
+            grid.addWidget(bar, row, 1)
+            grid.addWidget(value, row, 2)
+            self.rows[key] = (value, bar, unit)
+        grid.setColumnStretch(1, 1)
+        self.set_selected(False)
+
+    def set_selected(self, selected: bool) -> None:
+        self.selected = selected
+        width = 3 if selected else 1
+        border = self.colour if selected else theme.GRID
+        bg = theme.PANEL_RAISED if selected else theme.PANEL
+        self.setStyleSheet(
+            f"QFrame#card {{ background: {bg}; border: {width}px solid {border};"
+            " border-radius: 6px; }"
+        )
+        self.tag.setText("◀ SELECTED" if selected else "")
+        self.tag.setStyleSheet(f"background: transparent; color: {self.colour}; font-weight: bold;")
+
+    def show_values(self, c: np.ndarray, cmd: np.ndarray | None) -> None:
+        kappa, phi, s = (float(v) for v in c)
+        values = {
+            "kappa": (kappa, f"{kappa:+.4f}"),
+            "phi": (math.degrees(math.remainder(phi, 2 * math.pi)), None),
+            "s": (s, f"{s:.1f}"),
+            "bend": (math.degrees(kappa * s), None),
+        }
+        cmd_vals = None
+        if cmd is not None:
+            ck, cp, cs = (float(v) for v in cmd)
+            cmd_vals = {
+                "kappa": ck,
+                "phi": math.degrees(math.remainder(cp, 2 * math.pi)),
+                "s": cs,
+                "bend": math.degrees(ck * cs),
+            }
+        straight = abs(values["bend"][0]) < STRAIGHT_DEG
+        for key, (v, text) in values.items():
+            label, bar, unit = self.rows[key]
+            label.setText(f"{text if text is not None else f'{v:+.1f}'} {unit}")
+            bar.set_values(v, None if cmd_vals is None else cmd_vals[key])
+        # The bending plane of a straight section is undefined: say so instead of a number.
+        label, bar, _ = self.rows["phi"]
+        if straight:
+            label.setText("straight")
+            bar.set_values(None)
+        label.setEnabled(not straight)
+
+    def mousePressEvent(self, event) -> None:
+        self.clicked.emit(self.index)
+        super().mousePressEvent(event)
+
+
+class SectionsPanel(QWidget):
+    sectionClicked = Signal(int)
+
+    def __init__(self, config, parent: QWidget | None = None) -> None:
+        super().__init__(parent)
+        theme.configure_pyqtgraph()
+        rate = config.control.rate_hz
+        self.ring = RingBuffer(int(HISTORY_S * rate) + 64, 6)
+        self._t0: float | None = None
+        self.cards = [SectionCard(i, config.sections[i]) for i in range(3)]
+        layout = QVBoxLayout(self)
+        layout.setContentsMargins(4, 4, 4, 4)
+        for card in self.cards:
+            card.clicked.connect(self.sectionClicked.emit)
+            layout.addWidget(card)
+        self.plot_widget = pg.PlotWidget()
+        plot = self.plot_widget.getPlotItem()
+        plot.setTitle("κ [1/mm]: measured —, commanded - -", size="9pt")
+        plot.showGrid(x=True, y=True, alpha=0.15)
+        plot.setMenuEnabled(False)
+        plot.hideButtons()
+        plot.setLabel("bottom", "t − now [s]")
+        plot.setXRange(-HISTORY_S, 0.0, padding=0)
+        self.plot = plot
+        self.curves = []
+        for s in range(3):
+            colour = theme.SECTION_COLOURS[s]
+            self.curves.append(plot.plot(pen=pg.mkPen(colour, width=1)))
+        for s in range(3):
+            colour = theme.SECTION_COLOURS[s]
+            self.curves.append(plot.plot(pen=pg.mkPen(colour, width=1, style=Qt.PenStyle.DashLine)))
+        self.plot_widget.setMinimumHeight(140)
+        layout.addWidget(self.plot_widget, 1)
+        self.select(2)
+
+    def select(self, section: int) -> None:
+        for card in self.cards:
+            card.set_selected(card.index == section)
+
+    def add_samples(self, t: np.ndarray, kappa: np.ndarray, kappa_cmd: np.ndarray) -> None:
+        if len(t) == 0:
+            return
+        if self._t0 is None:
+            self._t0 = float(t[0])
+        self.ring.extend(np.asarray(t) - self._t0, np.hstack((kappa, kappa_cmd)))
+
+    def show_snapshot(
+        self,
+        configuration: np.ndarray,
+        commanded: np.ndarray | None,
+        *,
+        numbers: bool = True,
+        plot: bool = True,
+    ) -> None:
+        if numbers:
+            for i, card in enumerate(self.cards):
+                card.show_values(configuration[i], None if commanded is None else commanded[i])
+        if plot and len(self.ring):
+            t, v = self.ring.last()
+            x, y = peak_decimate(t - t[-1], v, 300)
+            for i, curve in enumerate(self.curves):
+                curve.setData(x, y[i], skipFiniteCheck=True)
