@@ -1,0 +1,882 @@
+"""Guided inspection sessions: plan, capture naming, observations and crash-safe storage (no Qt).
+
+A session is one engine, one module and a plan of points to visit ("menu directed inspection").
+It lives in its own folder: ``session.json`` (rewritten atomically on every change) plus one
+untouched PNG and one JSON sidecar per capture, named from the session fields, e.g.
+``ESN123_HPC_stg3_B017_LE_0001.png``. Observations and drawn marks go into the sidecar only, so
+the original image is never modified. After a console crash the newest open session is reopened
+and captures the crash kept out of ``session.json`` are recovered from their sidecars.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import re
+import time
+import unicodedata
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ppcm_gui.capture import (
+    CaptureError,
+    CaptureWriter,
+    sidecar_from_snapshot,
+    to_jsonable,
+    write_atomic,
+)
+from ppcm_gui.config import SECTION_NAMES, Config
+from ppcm_gui.control.commands import GoToConfiguration
+
+SESSION_FILE = "session.json"
+SESSION_VERSION = 1
+MODULES = ("fan", "LPC", "IPC", "HPC", "combustor", "HPT", "IPT", "LPT", "other")
+LOCATIONS = ("LE", "TE", "PS", "SS", "tip", "platform", "other")
+CLASSIFICATIONS = (
+    "no_finding",
+    "nick",
+    "dent",
+    "crack",
+    "burn",
+    "coating_loss",
+    "erosion",
+    "other",
+)
+MARK_KINDS = ("line", "rect", "arrow")
+# Field widths keep every stem within CaptureWriter's 64-character prefix limit.
+_WIDTH = {"esn": 20, "module": 12, "stage": 8, "location": 8}
+_MAX_BLADE = 9999
+_WINDOWS_RESERVED = {"CON", "PRN", "AUX", "NUL"} | {
+    f"{p}{i}" for p in ("COM", "LPT") for i in "123456789"
+}
+
+
+class InspectionError(ValueError):
+    """A session field, plan point, observation, sidecar or session file is invalid."""
+
+
+def classification_label(slug: str) -> str:
+    """Human text of a classification slug (``coating_loss`` -> ``coating loss``)."""
+    return slug.replace("_", " ")
+
+
+# ----------------------------------------------------------------- naming
+
+
+def sanitise(value: str, max_len: int = 20) -> str:
+    """A file-name-safe token: ASCII letters, digits and ``-`` only; ``NA`` when nothing is left.
+
+    Underscore is the field separator of capture names, so it is mapped to ``-`` like every
+    other character outside the safe set; reserved Windows device names get an ``x`` suffix.
+    """
+    if not isinstance(value, str):
+        raise InspectionError(f"field value {value!r}: expected a string")
+    if not 2 <= max_len <= 255:
+        raise InspectionError(f"max_len = {max_len!r}: out of range, allowed [2, 255]")
+    ascii_ = unicodedata.normalize("NFKD", value).encode("ascii", "ignore").decode()
+    token = re.sub(r"[^A-Za-z0-9-]+", "-", ascii_).strip("-")
+    token = re.sub(r"-{2,}", "-", token)[:max_len].strip("-")
+    if not token:
+        return "NA"
+    if token.upper() in _WINDOWS_RESERVED:
+        token = token[: max_len - 1] + "x"
+    return token
+
+
+def capture_stem(esn: str, module: str, stage: str, blade: int | None, location: str) -> str:
+    """``ESN_MODULE_stgS_BNNN_LOC``: the common stem of a point's captures and recordings."""
+    blade_token = "BNA" if blade is None else f"B{_check_blade(blade):03d}"
+    return "_".join(
+        (
+            sanitise(esn, _WIDTH["esn"]),
+            sanitise(module, _WIDTH["module"]),
+            "stg" + sanitise(stage, _WIDTH["stage"]),
+            blade_token,
+            sanitise(location, _WIDTH["location"]),
+        )
+    )
+
+
+def _check_blade(blade: Any) -> int:
+    if isinstance(blade, bool) or not isinstance(blade, int) or not 0 <= blade <= _MAX_BLADE:
+        raise InspectionError(f"blade = {blade!r}: allowed integer [0, {_MAX_BLADE}] or None")
+    return blade
+
+
+def _text(d: dict, key: str, where: str, max_len: int = 2000, required: bool = False) -> str:
+    v = d.get(key, "")
+    if not isinstance(v, str) or len(v) > max_len:
+        raise InspectionError(f"{where}.{key} = {v!r}: expected a string of at most {max_len}")
+    if required and not v.strip():
+        raise InspectionError(f"{where}.{key} = {v!r}: must not be empty")
+    return v
+
+
+def _choice(value: Any, where: str, allowed: tuple[str, ...]) -> str:
+    if value not in allowed:
+        raise InspectionError(f"{where} = {value!r}: allowed {', '.join(allowed)}")
+    return value
+
+
+# ----------------------------------------------------------------- plan and observations
+
+
+@dataclass(frozen=True, slots=True)
+class PlanPoint:
+    """One point of the inspection plan: where to look and why."""
+
+    stage: str
+    blade: int | None = None
+    location: str = "LE"
+    note: str = ""
+
+    def __post_init__(self) -> None:
+        _text({"stage": self.stage}, "stage", "plan point", 40, required=True)
+        if self.blade is not None:
+            _check_blade(self.blade)
+        _choice(self.location, "plan point location", LOCATIONS)
+        _text({"note": self.note}, "note", "plan point", 2000)
+
+    def label(self) -> str:
+        blade = "any blade" if self.blade is None else f"blade {self.blade}"
+        return f"stage {self.stage}, {blade}, {self.location}" + (
+            f" ({self.note})" if self.note else ""
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "stage": self.stage,
+            "blade": self.blade,
+            "location": self.location,
+            "note": self.note,
+        }
+
+    @classmethod
+    def from_dict(cls, d: Any, where: str = "plan point") -> PlanPoint:
+        if not isinstance(d, dict):
+            raise InspectionError(f"{where} = {d!r}: expected an object")
+        blade = d.get("blade")
+        try:
+            return cls(
+                stage=_text(d, "stage", where, 40, required=True),
+                blade=None if blade is None else _check_blade(blade),
+                location=_choice(d.get("location", "LE"), f"{where}.location", LOCATIONS),
+                note=_text(d, "note", where),
+            )
+        except InspectionError as exc:
+            raise InspectionError(f"{where}: {exc}") from None
+
+
+@dataclass(frozen=True, slots=True)
+class Mark:
+    """A mark drawn on a capture, in image pixels: two points (line, rectangle corners, arrow)."""
+
+    kind: str
+    x0: float
+    y0: float
+    x1: float
+    y1: float
+
+    def __post_init__(self) -> None:
+        _choice(self.kind, "mark kind", MARK_KINDS)
+        for name in ("x0", "y0", "x1", "y1"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise InspectionError(f"mark {name} = {v!r}: expected a finite number of pixels")
+
+    @property
+    def length_px(self) -> float:
+        """Line/arrow length (rectangle: its diagonal), the inspector's size estimate in pixels."""
+        return math.hypot(self.x1 - self.x0, self.y1 - self.y0)
+
+    def check_inside(self, width: int, height: int) -> None:
+        for name, lim in (("x0", width), ("x1", width), ("y0", height), ("y1", height)):
+            v = getattr(self, name)
+            if not 0 <= v <= lim:
+                raise InspectionError(f"mark {name} = {v}: out of range, allowed [0, {lim}]")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind,
+            "x0": float(self.x0),
+            "y0": float(self.y0),
+            "x1": float(self.x1),
+            "y1": float(self.y1),
+            "length_px": round(self.length_px, 2),
+        }
+
+    @classmethod
+    def from_dict(cls, d: Any, where: str = "mark") -> Mark:
+        if not isinstance(d, dict):
+            raise InspectionError(f"{where} = {d!r}: expected an object")
+        try:
+            return cls(d.get("kind"), d.get("x0"), d.get("y0"), d.get("x1"), d.get("y1"))
+        except InspectionError as exc:
+            raise InspectionError(f"{where}: {exc}") from None
+
+
+@dataclass(frozen=True, slots=True)
+class Observation:
+    """The inspector's verdict on one capture."""
+
+    classification: str = "no_finding"
+    comment: str = ""
+    marks: tuple[Mark, ...] = ()
+
+    def __post_init__(self) -> None:
+        _choice(self.classification, "classification", CLASSIFICATIONS)
+        _text({"comment": self.comment}, "comment", "observation", 10000)
+        if not all(isinstance(m, Mark) for m in self.marks):
+            raise InspectionError(f"marks = {self.marks!r}: expected Mark objects")
+
+    @property
+    def is_finding(self) -> bool:
+        return self.classification != "no_finding"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "classification": self.classification,
+            "comment": self.comment,
+            "marks": [m.to_dict() for m in self.marks],
+        }
+
+    @classmethod
+    def from_dict(cls, d: Any, where: str = "observation") -> Observation:
+        if not isinstance(d, dict):
+            raise InspectionError(f"{where} = {d!r}: expected an object")
+        marks = d.get("marks", [])
+        if not isinstance(marks, list):
+            raise InspectionError(f"{where}.marks = {marks!r}: expected a list")
+        return cls(
+            classification=_choice(
+                d.get("classification", "no_finding"), f"{where}.classification", CLASSIFICATIONS
+            ),
+            comment=_text(d, "comment", where, 10000),
+            marks=tuple(Mark.from_dict(m, f"{where}.marks[{i}]") for i, m in enumerate(marks)),
+        )
+
+
+# ----------------------------------------------------------------- sidecars
+
+
+@dataclass(frozen=True, slots=True)
+class CaptureRecord:
+    """What the session index keeps about one capture (the sidecar holds the rest)."""
+
+    image: str  # file name inside the session folder
+    sidecar: str
+    time_utc: str
+    stage: str
+    blade: int | None
+    location: str
+    point: int | None  # index into the plan, None for an unplanned capture
+    classification: str = "no_finding"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "image": self.image,
+            "sidecar": self.sidecar,
+            "time_utc": self.time_utc,
+            "stage": self.stage,
+            "blade": self.blade,
+            "location": self.location,
+            "point": self.point,
+            "classification": self.classification,
+        }
+
+    @classmethod
+    def from_dict(cls, d: Any, where: str, n_points: int) -> CaptureRecord:
+        if not isinstance(d, dict):
+            raise InspectionError(f"{where} = {d!r}: expected an object")
+        for key in ("image", "sidecar"):
+            name = _text(d, key, where, 255, required=True)
+            if Path(name).name != name or name.startswith("."):
+                raise InspectionError(f"{where}.{key} = {name!r}: must be a plain file name")
+        point = d.get("point")
+        if point is not None and (
+            isinstance(point, bool) or not isinstance(point, int) or not 0 <= point < n_points
+        ):
+            raise InspectionError(
+                f"{where}.point = {point!r}: allowed None or integer [0, {n_points - 1}]"
+            )
+        blade = d.get("blade")
+        return cls(
+            image=d["image"],
+            sidecar=d["sidecar"],
+            time_utc=_text(d, "time_utc", where, 64),
+            stage=_text(d, "stage", where, 40),
+            blade=None if blade is None else _check_blade(blade),
+            location=_choice(d.get("location"), f"{where}.location", LOCATIONS),
+            point=point,
+            classification=_choice(
+                d.get("classification", "no_finding"), f"{where}.classification", CLASSIFICATIONS
+            ),
+        )
+
+
+def _read_json(path: Path, what: str) -> dict[str, Any]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InspectionError(f"{what} {path}: cannot be read: {exc}") from exc
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InspectionError(f"{what} {path}: not valid JSON: {exc}") from exc
+    if not isinstance(data, dict):
+        raise InspectionError(f"{what} {path}: expected a JSON object, got {type(data).__name__}")
+    return data
+
+
+def _dump(data: dict[str, Any]) -> bytes:
+    return json.dumps(to_jsonable(data), indent=2, sort_keys=True, allow_nan=False).encode()
+
+
+def read_sidecar(path: Path | str) -> dict[str, Any]:
+    """A capture sidecar as a dict, with its image size and observation validated."""
+    path = Path(path)
+    data = _read_json(path, "sidecar")
+    img = data.get("image")
+    if not isinstance(img, dict):
+        raise InspectionError(f"sidecar {path}: 'image' = {img!r}: expected an object")
+    for key in ("width", "height"):
+        v = img.get(key)
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 65535:
+            raise InspectionError(f"sidecar {path}: image.{key} = {v!r}: allowed [1, 65535]")
+    name = img.get("file")
+    if not isinstance(name, str) or Path(name).name != name:
+        raise InspectionError(f"sidecar {path}: image.file = {name!r}: must be a plain file name")
+    try:
+        obs = Observation.from_dict(data.get("observation", {}))
+        for m in obs.marks:
+            m.check_inside(img["width"], img["height"])
+    except InspectionError as exc:
+        raise InspectionError(f"sidecar {path}: {exc}") from None
+    return data
+
+
+def read_observation(sidecar_path: Path | str) -> Observation:
+    return Observation.from_dict(read_sidecar(sidecar_path).get("observation", {}))
+
+
+def write_observation(sidecar_path: Path | str, observation: Observation) -> dict[str, Any]:
+    """Store ``observation`` in the sidecar (atomically); the PNG is never touched."""
+    path = Path(sidecar_path)
+    data = read_sidecar(path)
+    for m in observation.marks:
+        m.check_inside(data["image"]["width"], data["image"]["height"])
+    data["observation"] = observation.to_dict()
+    data["observation"]["time_utc"] = _now_iso()
+    write_atomic(path, _dump(data))
+    return data
+
+
+def saved_configuration(
+    sidecar_path: Path | str, config: Config | None = None
+) -> tuple[tuple[float, float, float], ...]:
+    """The measured configuration stored with a capture (rows kappa 1/mm, phi rad, s mm).
+
+    Validated: three sections in order, finite values, and with ``config`` each length within
+    [s_min, s_max] and each curvature within kappa_max, so the console can send it as is.
+    """
+    path = Path(sidecar_path)
+    data = _read_json(path, "sidecar")
+    secs = data.get("sections")
+    if not isinstance(secs, list) or len(secs) != len(SECTION_NAMES):
+        raise InspectionError(f"sidecar {path}: 'sections' = {secs!r}: expected 3 sections")
+    rows = []
+    for i, (sec, name) in enumerate(zip(secs, SECTION_NAMES, strict=True)):
+        where = f"sidecar {path}: sections[{i}]"
+        if not isinstance(sec, dict) or sec.get("name") != name:
+            raise InspectionError(f"{where} = {sec!r}: expected the {name} section")
+        vals = []
+        for key in ("kappa_per_mm", "phi_deg", "s_mm"):
+            v = sec.get(key)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise InspectionError(f"{where}.{key} = {v!r}: expected a finite number")
+            vals.append(float(v))
+        kappa, phi_deg, s = vals
+        if config is not None:
+            sc = config.sections[i]
+            if not sc.s_min_mm <= s <= sc.s_max_mm:
+                raise InspectionError(
+                    f"{where}.s_mm = {s}: out of range, allowed [{sc.s_min_mm}, {sc.s_max_mm}]"
+                )
+            if abs(kappa) > sc.kappa_max_per_mm:
+                raise InspectionError(
+                    f"{where}.kappa_per_mm = {kappa}: out of range, allowed "
+                    f"[-{sc.kappa_max_per_mm}, {sc.kappa_max_per_mm}]"
+                )
+        rows.append((kappa, math.radians(phi_deg), s))
+    return tuple(rows)
+
+
+def goto_saved_view(sidecar_path: Path | str, config: Config | None = None) -> GoToConfiguration:
+    """The command that drives the robot back to the view a capture was taken from."""
+    return GoToConfiguration(saved_configuration(sidecar_path, config))
+
+
+# ----------------------------------------------------------------- simulation ground truth
+
+
+@dataclass(frozen=True, slots=True)
+class AutoLocation:
+    """Stage/blade under the image centre, from the simulator scene."""
+
+    stage_index: int
+    stage: str  # the scene's stage name, e.g. "R1"
+    blade: int
+    location: str  # one of LOCATIONS, from where on the blade the centre ray lands
+    span: float  # 0 hub .. 1 tip
+    chord: float  # 0 LE .. 1 TE
+    distance_mm: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "stage_index": self.stage_index,
+            "stage": self.stage,
+            "blade": self.blade,
+            "location": self.location,
+            "span": self.span,
+            "chord": self.chord,
+            "distance_mm": self.distance_mm,
+        }
+
+
+EDGE_BAND = 0.12  # fraction of chord/span counted as the edge / tip / platform
+
+
+def locate_in_scene(scene: Any, tip_pose: np.ndarray) -> AutoLocation | None:
+    """Which blade the camera (looking along +z of ``tip_pose``) has in the image centre.
+
+    None when the centre ray meets the hub or casing first, or nothing. The face is PS when the
+    camera is on the +normal side of the plate ([assumption]: the scene defines no rotation
+    sense, so PS/SS is by convention).
+    """
+    pose = np.asarray(tip_pose, dtype=float)
+    if pose.shape != (4, 4) or not np.isfinite(pose).all():
+        raise InspectionError(f"tip_pose shape {pose.shape}: expected a finite 4x4 pose")
+    origin, direction = pose[:3, 3], pose[:3, 2]
+    hit = scene.blade_at_ray(origin, direction)
+    if hit is None:
+        return None
+    span, chord = scene.blade_coords(hit.stage, hit.blade, hit.point)
+    if chord <= EDGE_BAND:
+        loc = "LE"
+    elif chord >= 1 - EDGE_BAND:
+        loc = "TE"
+    elif span >= 1 - EDGE_BAND:
+        loc = "tip"
+    elif span <= EDGE_BAND:
+        loc = "platform"
+    else:
+        k = scene.blade_id(hit.stage, hit.blade)
+        side = (scene.to_engine(origin) - scene.blades.center[k]) @ scene.blades.normal[k]
+        loc = "PS" if side >= 0 else "SS"
+    return AutoLocation(
+        hit.stage, scene.stages[hit.stage].name, hit.blade, loc, span, chord, hit.distance
+    )
+
+
+# ----------------------------------------------------------------- session
+
+
+def _now_iso() -> str:
+    return _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds")
+
+
+@dataclass(frozen=True, slots=True)
+class SessionInfo:
+    """The fields an inspector enters when opening a session."""
+
+    esn: str
+    module: str
+    stage: str = ""
+    blade: int | None = None
+    location: str = "LE"
+    operator: str = ""
+    plan: tuple[PlanPoint, ...] = ()
+
+    def __post_init__(self) -> None:
+        _text({"esn": self.esn}, "esn", "session", 64, required=True)
+        _text({"module": self.module}, "module", "session", 32, required=True)
+        _text({"stage": self.stage}, "stage", "session", 40)
+        _text({"operator": self.operator}, "operator", "session", 120)
+        if self.blade is not None:
+            _check_blade(self.blade)
+        _choice(self.location, "session location", LOCATIONS)
+        if not all(isinstance(p, PlanPoint) for p in self.plan):
+            raise InspectionError(f"plan = {self.plan!r}: expected PlanPoint objects")
+
+
+@dataclass
+class Session:
+    """One open session; every mutating call rewrites ``session.json`` atomically."""
+
+    folder: Path
+    info: SessionInfo
+    created_utc: str
+    captures: list[CaptureRecord] = field(default_factory=list)
+    current_point: int | None = None
+    closed: bool = False
+    videos: list[str] = field(default_factory=list)  # recordings' file names, oldest first
+    recovered: int = 0  # captures found on disk but missing from session.json (crash)
+
+    # ----- persistence
+    def to_dict(self) -> dict[str, Any]:
+        i = self.info
+        return {
+            "version": SESSION_VERSION,
+            "esn": i.esn,
+            "module": i.module,
+            "stage": i.stage,
+            "blade": i.blade,
+            "location": i.location,
+            "operator": i.operator,
+            "plan": [p.to_dict() for p in i.plan],
+            "created_utc": self.created_utc,
+            "updated_unix": time.time(),
+            "current_point": self.current_point,
+            "closed": self.closed,
+            "captures": [c.to_dict() for c in self.captures],
+            "videos": list(self.videos),
+        }
+
+    def save(self) -> None:
+        write_atomic(self.folder / SESSION_FILE, _dump(self.to_dict()))
+
+    @classmethod
+    def load(cls, folder: Path | str) -> Session:
+        """Read and validate ``session.json``; recover captures a crash left out of it."""
+        folder = Path(folder)
+        path = folder / SESSION_FILE
+        d = _read_json(path, "session file")
+        where = f"session file {path}"
+        try:
+            if d.get("version") != SESSION_VERSION:
+                raise InspectionError(f"version = {d.get('version')!r}: allowed {SESSION_VERSION}")
+            raw_plan = d.get("plan", [])
+            if not isinstance(raw_plan, list):
+                raise InspectionError(f"plan = {raw_plan!r}: expected a list")
+            plan = tuple(PlanPoint.from_dict(p, f"plan[{k}]") for k, p in enumerate(raw_plan))
+            blade = d.get("blade")
+            info = SessionInfo(
+                esn=_text(d, "esn", "session", 64, required=True),
+                module=_text(d, "module", "session", 32, required=True),
+                stage=_text(d, "stage", "session", 40),
+                blade=None if blade is None else _check_blade(blade),
+                location=_choice(d.get("location", "LE"), "location", LOCATIONS),
+                operator=_text(d, "operator", "session", 120),
+                plan=plan,
+            )
+            raw_caps = d.get("captures", [])
+            if not isinstance(raw_caps, list):
+                raise InspectionError(f"captures = {raw_caps!r}: expected a list")
+            caps = [
+                CaptureRecord.from_dict(c, f"captures[{k}]", len(plan))
+                for k, c in enumerate(raw_caps)
+            ]
+            cur = d.get("current_point")
+            if cur is not None and (
+                isinstance(cur, bool) or not isinstance(cur, int) or not 0 <= cur < len(plan)
+            ):
+                raise InspectionError(
+                    f"current_point = {cur!r}: allowed None or [0, {len(plan) - 1}]"
+                )
+            closed = d.get("closed", False)
+            if not isinstance(closed, bool):
+                raise InspectionError(f"closed = {closed!r}: expected true or false")
+            created = _text(d, "created_utc", "session", 64)
+            videos = d.get("videos", [])
+            if not isinstance(videos, list) or not all(
+                isinstance(v, str) and v and Path(v).name == v for v in videos
+            ):
+                raise InspectionError(f"videos = {videos!r}: expected a list of file names")
+        except InspectionError as exc:
+            raise InspectionError(f"{where}: {exc}") from None
+        session = cls(folder, info, created, caps, cur, closed, videos)
+        session._recover()
+        return session
+
+    def _recover(self) -> None:
+        """Add sidecars of this session that session.json does not list (crash after capture)."""
+        known = {c.sidecar for c in self.captures}
+        found = []
+        for p in sorted(self.folder.glob("*.json")):
+            if p.name == SESSION_FILE or p.name in known or p.stat().st_size == 0:
+                continue
+            try:
+                data = read_sidecar(p)
+                ins = data["inspection"]
+                if ins["session_created_utc"] != self.created_utc:
+                    continue
+                if not (self.folder / data["image"]["file"]).stat().st_size:
+                    continue
+                raw = {
+                    "image": data["image"]["file"],
+                    "sidecar": p.name,
+                    "time_utc": data.get("time_utc", ""),
+                    "stage": ins["stage"],
+                    "blade": ins["blade"],
+                    "location": ins["location"],
+                    "point": ins.get("point"),
+                    "classification": data.get("observation", {}).get(
+                        "classification", "no_finding"
+                    ),
+                }
+                found.append(CaptureRecord.from_dict(raw, p.name, len(self.plan)))
+            except (InspectionError, KeyError, TypeError, OSError):
+                continue  # not ours or incomplete: leave the file alone
+        if found:
+            self.captures.extend(found)
+            self.recovered = len(found)
+            self.save()
+
+    # ----- queries
+    @property
+    def plan(self) -> tuple[PlanPoint, ...]:
+        return self.info.plan
+
+    def point_captures(self, index: int) -> list[CaptureRecord]:
+        return [c for c in self.captures if c.point == index]
+
+    def visited(self) -> list[bool]:
+        return [bool(self.point_captures(k)) for k in range(len(self.plan))]
+
+    def target(self) -> tuple[str, int | None, str]:
+        """(stage, blade, location) the next capture is named after: current point or session."""
+        if self.current_point is not None:
+            p = self.plan[self.current_point]
+            return p.stage, p.blade, p.location
+        return self.info.stage, self.info.blade, self.info.location
+
+    def naming(self, auto: AutoLocation | None = None) -> tuple[str, int | None, str]:
+        """(stage, blade, location) of the next capture; the scene's blade wins in simulation."""
+        stage, blade, location = self.target()
+        if auto is not None:
+            stage, blade = auto.stage, auto.blade
+            if self.current_point is None:
+                location = auto.location
+        return stage, blade, location
+
+    def stem(self, auto: AutoLocation | None = None) -> str:
+        return capture_stem(self.info.esn, self.info.module, *self.naming(auto))
+
+    # ----- changes
+    def set_current_point(self, index: int | None) -> None:
+        if index is not None and (
+            isinstance(index, bool) or not isinstance(index, int) or not 0 <= index < len(self.plan)
+        ):
+            raise InspectionError(
+                f"plan point = {index!r}: allowed None or [0, {len(self.plan) - 1}]"
+            )
+        self.current_point = index
+        self.save()
+
+    def capture(
+        self,
+        image: np.ndarray,
+        snapshot: Any = None,
+        *,
+        scene: Any = None,
+        camera: dict[str, Any] | None = None,
+        extra: dict[str, Any] | None = None,
+    ) -> CaptureRecord:
+        """Save a frame with its sidecar under the session's naming; never overwrites.
+
+        With ``scene`` (simulation) the stage and blade under the image centre are taken from
+        the scene and the snapshot's tip pose; the plan point, if any, still sets the location.
+        """
+        if self.closed:
+            raise InspectionError(f"session {self.folder.name} is closed: reopen it to capture")
+        auto = None
+        if scene is not None and snapshot is not None:
+            auto = locate_in_scene(scene, snapshot.tip_pose)
+        stage, blade, location = self.naming(auto)
+        stem = capture_stem(self.info.esn, self.info.module, stage, blade, location)
+        meta = {} if snapshot is None else sidecar_from_snapshot(snapshot)
+        if snapshot is None:
+            meta["time_utc"] = _now_iso()
+            meta["warning"] = "no robot state"
+        meta.update(extra or {})
+        if camera is not None or "camera" not in meta:
+            meta["camera"] = camera or {}
+        meta["inspection"] = {
+            "esn": self.info.esn,
+            "module": self.info.module,
+            "operator": self.info.operator,
+            "session_folder": self.folder.name,
+            "session_created_utc": self.created_utc,
+            "stage": stage,
+            "blade": blade,
+            "location": location,
+            "point": self.current_point,
+            "plan_point": None
+            if self.current_point is None
+            else self.plan[self.current_point].to_dict(),
+            "auto_location": None if auto is None else auto.to_dict(),
+        }
+        meta["observation"] = Observation().to_dict()
+        try:
+            cap = CaptureWriter(self.folder, prefix=stem).save(image, meta)
+        except CaptureError as exc:
+            raise InspectionError(str(exc)) from exc
+        rec = CaptureRecord(
+            image=cap.image_path.name,
+            sidecar=cap.sidecar_path.name,
+            time_utc=str(meta["time_utc"]),
+            stage=stage,
+            blade=blade,
+            location=location,
+            point=self.current_point,
+        )
+        self.captures.append(rec)
+        self.save()
+        return rec
+
+    def set_observation(self, sidecar: str, observation: Observation) -> CaptureRecord:
+        """Record the inspector's observation on one capture (sidecar and session index)."""
+        for k, rec in enumerate(self.captures):
+            if rec.sidecar == sidecar or rec.image == sidecar:
+                write_observation(self.folder / rec.sidecar, observation)
+                self.captures[k] = replace(rec, classification=observation.classification)
+                self.save()
+                return self.captures[k]
+        raise InspectionError(f"capture {sidecar!r}: not in session {self.folder.name}")
+
+    def refresh_observation(self, sidecar: str) -> None:
+        """Re-read one sidecar's classification into the index (after an external edit)."""
+        for k, rec in enumerate(self.captures):
+            if rec.sidecar == sidecar or rec.image == sidecar:
+                obs = read_observation(self.folder / rec.sidecar)
+                self.captures[k] = replace(rec, classification=obs.classification)
+                self.save()
+                return
+        raise InspectionError(f"capture {sidecar!r}: not in session {self.folder.name}")
+
+    def add_video(self, path: Path | str) -> None:
+        """List a finished recording (a file in the session folder) in the session."""
+        path = Path(path)
+        if path.parent.resolve() != self.folder.resolve() or not path.is_file():
+            raise InspectionError(f"video {path}: not a file in session folder {self.folder}")
+        self.videos.append(path.name)
+        self.save()
+
+    def close(self) -> None:
+        self.closed = True
+        self.save()
+
+    def reopen(self) -> None:
+        self.closed = False
+        self.save()
+
+
+@dataclass(frozen=True, slots=True)
+class SessionSummary:
+    folder: Path
+    esn: str
+    module: str
+    created_utc: str
+    updated_unix: float
+    captures: int
+    closed: bool
+
+
+class SessionStore:
+    """All sessions under one root folder (one sub-folder each)."""
+
+    def __init__(self, root: Path | str) -> None:
+        self.root = Path(root)
+
+    def create(self, info: SessionInfo) -> Session:
+        """A new session folder ``ESN_MODULE_<UTC stamp>`` with its session.json."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        now = _dt.datetime.now(_dt.UTC)
+        base = f"{sanitise(info.esn)}_{sanitise(info.module, 12)}_{now:%Y%m%dT%H%M%SZ}"
+        for n in range(1000):
+            folder = self.root / (base if n == 0 else f"{base}-{n}")
+            try:
+                folder.mkdir()
+            except FileExistsError:
+                continue
+            session = Session(folder, info, now.isoformat(timespec="milliseconds"))
+            session.save()
+            return session
+        raise InspectionError(f"no free session folder for {base} in {self.root}")
+
+    def list_sessions(self) -> list[SessionSummary]:
+        """Readable sessions, newest change first; unreadable folders are skipped, not touched."""
+        out = []
+        if not self.root.is_dir():
+            return out
+        for sub in self.root.iterdir():
+            path = sub / SESSION_FILE
+            if not path.is_file():
+                continue
+            try:
+                d = _read_json(path, "session file")
+                updated = d.get("updated_unix")
+                if not isinstance(updated, int | float):
+                    updated = path.stat().st_mtime
+                out.append(
+                    SessionSummary(
+                        sub,
+                        str(d.get("esn", "")),
+                        str(d.get("module", "")),
+                        str(d.get("created_utc", "")),
+                        float(updated),
+                        len(d.get("captures", [])),
+                        bool(d.get("closed", False)),
+                    )
+                )
+            except (InspectionError, OSError, TypeError):
+                continue
+        out.sort(key=lambda s: s.updated_unix, reverse=True)
+        return out
+
+    def open(self, folder: Path | str) -> Session:
+        folder = Path(folder)
+        if not folder.is_absolute() and not folder.exists():
+            folder = self.root / folder
+        return Session.load(folder)
+
+    def reopen_last(self) -> Session | None:
+        """The most recently changed session that was not closed (the one a crash left open)."""
+        for s in self.list_sessions():
+            if not s.closed:
+                try:
+                    return Session.load(s.folder)
+                except InspectionError:
+                    continue
+        return None
+
+
+__all__ = [
+    "CLASSIFICATIONS",
+    "LOCATIONS",
+    "MARK_KINDS",
+    "MODULES",
+    "AutoLocation",
+    "CaptureRecord",
+    "InspectionError",
+    "Mark",
+    "Observation",
+    "PlanPoint",
+    "Session",
+    "SessionInfo",
+    "SessionStore",
+    "SessionSummary",
+    "capture_stem",
+    "classification_label",
+    "goto_saved_view",
+    "locate_in_scene",
+    "read_observation",
+    "read_sidecar",
+    "sanitise",
+    "saved_configuration",
+    "write_observation",
+]

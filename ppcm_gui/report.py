@@ -1,0 +1,318 @@
+"""Inspection report: one self-contained HTML file (no Qt), and a PDF through Qt (lazy import).
+
+The HTML embeds every capture as base64 PNG with its marks as an SVG layer over the image, so
+the file can be mailed or archived alone and the original pixels stay untouched. Qt's rich text
+cannot draw SVG, so the PDF gets copies of the images with the marks burnt in instead.
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime as _dt
+import html
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ppcm_gui.capture import write_atomic
+from ppcm_gui.inspection import (
+    CaptureRecord,
+    InspectionError,
+    Mark,
+    Observation,
+    Session,
+    classification_label,
+    read_sidecar,
+)
+
+MARK_COLOUR = "#ffd400"
+MARK_BGR = (0, 212, 255)
+_CSS = """
+body{font-family:sans-serif;margin:2em;color:#222}
+table{border-collapse:collapse;margin:0.5em 0}
+td,th{border:1px solid #999;padding:3px 8px;text-align:left}
+.finding{color:#b00;font-weight:bold}.ok{color:#070}
+.capture{page-break-inside:avoid;margin:1.5em 0;border-top:1px solid #ccc;padding-top:0.5em}
+.frame{position:relative;display:inline-block;max-width:100%}
+.frame img{display:block;max-width:100%}
+.frame svg{position:absolute;left:0;top:0;width:100%;height:100%}
+"""
+
+
+@dataclass(frozen=True, slots=True)
+class _Item:
+    record: CaptureRecord
+    image_path: Path
+    observation: Observation
+    sidecar: dict | None  # None when the sidecar is unreadable
+    error: str = ""
+
+
+def _e(value: object) -> str:
+    return html.escape(str(value), quote=True)
+
+
+def _items(session: Session) -> list[_Item]:
+    out = []
+    for rec in session.captures:
+        img = session.folder / rec.image
+        try:
+            data = read_sidecar(session.folder / rec.sidecar)
+            obs = Observation.from_dict(data.get("observation", {}))
+            out.append(_Item(rec, img, obs, data))
+        except InspectionError as exc:
+            out.append(_Item(rec, img, Observation(rec.classification), None, str(exc)))
+    return out
+
+
+def stage_findings(session: Session) -> dict[str, list[CaptureRecord]]:
+    """Stage -> its captures with a finding, for every stage planned or captured (in order)."""
+    stages: dict[str, list[CaptureRecord]] = {}
+    for p in session.plan:
+        stages.setdefault(p.stage, [])
+    for c in session.captures:
+        stages.setdefault(c.stage, [])
+        if c.classification != "no_finding":
+            stages[c.stage].append(c)
+    return stages
+
+
+def marks_svg(marks: tuple[Mark, ...], width: int, height: int) -> str:
+    """An SVG layer in image pixel coordinates that scales with the image it covers."""
+    parts = [
+        f'<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {width} {height}" '
+        f'preserveAspectRatio="none">',
+        '<defs><marker id="ah" markerWidth="8" markerHeight="8" refX="7" refY="4" '
+        f'orient="auto"><path d="M0,0 L8,4 L0,8 z" fill="{MARK_COLOUR}"/></marker></defs>',
+    ]
+    stroke = max(2.0, 0.003 * max(width, height))
+    style = f'stroke="{MARK_COLOUR}" stroke-width="{stroke:.1f}" fill="none"'
+    for k, m in enumerate(marks, 1):
+        if m.kind == "rect":
+            x, y = min(m.x0, m.x1), min(m.y0, m.y1)
+            w, h = abs(m.x1 - m.x0), abs(m.y1 - m.y0)
+            parts.append(
+                f'<rect class="mark rect" x="{x:.1f}" y="{y:.1f}" width="{w:.1f}" '
+                f'height="{h:.1f}" {style}/>'
+            )
+        else:
+            head = ' marker-end="url(#ah)"' if m.kind == "arrow" else ""
+            parts.append(
+                f'<line class="mark {m.kind}" x1="{m.x0:.1f}" y1="{m.y0:.1f}" x2="{m.x1:.1f}" '
+                f'y2="{m.y1:.1f}" {style}{head}/>'
+            )
+        label = f"{k}" + (f": {m.length_px:.0f} px" if m.kind == "line" else "")
+        parts.append(
+            f'<text x="{m.x1 + 4:.1f}" y="{m.y1 - 4:.1f}" fill="{MARK_COLOUR}" '
+            f'font-size="{6 * stroke:.0f}">{_e(label)}</text>'
+        )
+    parts.append("</svg>")
+    return "".join(parts)
+
+
+def burn_marks(image_bgr: np.ndarray, marks: tuple[Mark, ...]) -> np.ndarray:
+    """A copy of the image with the marks drawn in (for renderers without SVG)."""
+    out = image_bgr.copy()
+    t = max(2, round(0.003 * max(out.shape[:2])))
+    for k, m in enumerate(marks, 1):
+        p0, p1 = (round(m.x0), round(m.y0)), (round(m.x1), round(m.y1))
+        if m.kind == "rect":
+            cv2.rectangle(out, p0, p1, MARK_BGR, t)
+        elif m.kind == "arrow":
+            cv2.arrowedLine(out, p0, p1, MARK_BGR, t, tipLength=0.15)
+        else:
+            cv2.line(out, p0, p1, MARK_BGR, t)
+        label = f"{k}" + (f": {m.length_px:.0f} px" if m.kind == "line" else "")
+        cv2.putText(out, label, (p1[0] + 4, p1[1] - 4), 0, 0.4 * t, MARK_BGR, max(1, t // 2))
+    return out
+
+
+def _pose_text(data: dict | None) -> str:
+    pose = None if data is None else data.get("tip_pose")
+    try:
+        p = np.asarray(pose, dtype=float)
+        x, y, z = p[:3, 3]
+        view = p[:3, 2]
+    except (TypeError, ValueError, IndexError):
+        return "tip pose not recorded"
+    if not np.isfinite(p).all():
+        return "tip pose not recorded"
+    vx, vy, vz = view
+    return f"tip at ({x:.1f}, {y:.1f}, {z:.1f}) mm, looking ({vx:.2f}, {vy:.2f}, {vz:.2f})"
+
+
+def _header(session: Session, title: str) -> list[str]:
+    i = session.info
+    today = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    return [
+        "<!DOCTYPE html>",
+        f'<html><head><meta charset="utf-8"><title>{_e(title)}</title>',
+        f"<style>{_CSS}</style></head><body>",
+        f"<h1>{_e(title)}</h1>",
+        "<table>",
+        f"<tr><th>Engine serial (ESN)</th><td>{_e(i.esn)}</td></tr>",
+        f"<tr><th>Module</th><td>{_e(i.module)}</td></tr>",
+        f"<tr><th>Operator</th><td>{_e(i.operator or '-')}</td></tr>",
+        f"<tr><th>Session started</th><td>{_e(session.created_utc)}</td></tr>",
+        f"<tr><th>Report date</th><td>{_e(today)}</td></tr>",
+        f"<tr><th>Captures</th><td>{len(session.captures)}</td></tr>",
+        "</table>",
+    ]
+
+
+def _plan(session: Session) -> list[str]:
+    visited = session.visited()
+    out = [
+        "<h2>Plan</h2>",
+        f'<p id="plan-summary">{sum(visited)} of {len(visited)} planned points visited; '
+        f"{sum(c.point is None for c in session.captures)} unplanned captures.</p>",
+    ]
+    if not session.plan:
+        return [*out, "<p>No plan: free inspection.</p>"]
+    out.append(
+        "<table><tr><th>#</th><th>Stage</th><th>Blade</th><th>Location</th><th>Note</th>"
+        "<th>Captures</th><th>Visited</th></tr>"
+    )
+    for k, (p, v) in enumerate(zip(session.plan, visited, strict=True)):
+        out.append(
+            f'<tr class="plan-point"><td>{k + 1}</td><td>{_e(p.stage)}</td>'
+            f"<td>{'any' if p.blade is None else p.blade}</td><td>{_e(p.location)}</td>"
+            f"<td>{_e(p.note)}</td><td>{len(session.point_captures(k))}</td>"
+            f'<td class="{"ok" if v else "finding"}">{"yes" if v else "NOT VISITED"}</td></tr>'
+        )
+    out.append("</table>")
+    return out
+
+
+def _stages(session: Session) -> list[str]:
+    out = ["<h2>Findings per stage</h2>", "<table><tr><th>Stage</th><th>Findings</th></tr>"]
+    for stage, finds in stage_findings(session).items():
+        if finds:
+            text = "; ".join(
+                f"{classification_label(c.classification)} (blade "
+                f"{'?' if c.blade is None else c.blade} {c.location}, {c.image})"
+                for c in finds
+            )
+            cell = f'<td class="finding">{_e(text)}</td>'
+        else:
+            cell = '<td class="ok">no findings</td>'
+        name = _e(stage or "unspecified")
+        out.append(f'<tr class="stage" data-stage="{_e(stage)}"><td>{name}</td>{cell}</tr>')
+    out.append("</table>")
+    return out
+
+
+def _capture(item: _Item, image_html: Callable[[_Item], str]) -> list[str]:
+    r, obs = item.record, item.observation
+    cls = "finding" if obs.is_finding else "ok"
+    marks = "".join(
+        f"<li>{k}: {_e(m.kind)} ({m.x0:.0f}, {m.y0:.0f}) - ({m.x1:.0f}, {m.y1:.0f}), "
+        f"{m.length_px:.0f} px</li>"
+        for k, m in enumerate(obs.marks, 1)
+    )
+    return [
+        f'<div class="capture" data-image="{_e(r.image)}">',
+        f"<h3>{_e(r.image)}</h3>",
+        image_html(item),
+        "<table>",
+        f"<tr><th>Location</th><td>stage {_e(r.stage)}, blade "
+        f"{'-' if r.blade is None else r.blade}, {_e(r.location)}"
+        f"{'' if r.point is None else f' (plan point {r.point + 1})'}</td></tr>",
+        f"<tr><th>Time</th><td>{_e(r.time_utc)}</td></tr>",
+        f"<tr><th>Robot</th><td>{_e(_pose_text(item.sidecar))}</td></tr>",
+        f'<tr><th>Observation</th><td class="{cls}">'
+        f"{_e(classification_label(obs.classification))}</td></tr>",
+        f"<tr><th>Comment</th><td>{_e(obs.comment or '-')}</td></tr>",
+        f"<tr><th>Marks</th><td><ul>{marks}</ul></td></tr>" if obs.marks else "",
+        f'<tr><th>Warning</th><td class="finding">{_e(item.error)}</td></tr>' if item.error else "",
+        "</table></div>",
+    ]
+
+
+def _html_image(item: _Item) -> str:
+    try:
+        data = item.image_path.read_bytes()
+    except OSError as exc:
+        return f'<p class="finding">image missing: {_e(exc)}</p>'
+    img = None if item.sidecar is None else item.sidecar.get("image", {})
+    svg = ""
+    if img and item.observation.marks:
+        svg = marks_svg(item.observation.marks, img["width"], img["height"])
+    b64 = base64.b64encode(data).decode("ascii")
+    return (
+        f'<div class="frame"><img alt="{_e(item.record.image)}" '
+        f'src="data:image/png;base64,{b64}">{svg}</div>'
+    )
+
+
+def report_html(session: Session, image_html: Callable[[_Item], str] = _html_image) -> str:
+    """The report as one HTML string (images embedded)."""
+    title = f"Borescope inspection report {session.info.esn} {session.info.module}"
+    parts = _header(session, title) + _plan(session) + _stages(session)
+    parts.append("<h2>Captures</h2>")
+    items = _items(session)
+    if not items:
+        parts.append("<p>No captures.</p>")
+    for item in items:
+        parts += _capture(item, image_html)
+    parts.append("</body></html>")
+    return "\n".join(p for p in parts if p)
+
+
+def _default_path(session: Session, suffix: str) -> Path:
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    return session.folder / f"report_{stamp}{suffix}"
+
+
+def write_report(session: Session, path: Path | str | None = None) -> Path:
+    """Write the self-contained HTML report (atomically); default in the session folder."""
+    path = Path(path) if path is not None else _default_path(session, ".html")
+    write_atomic(path, report_html(session).encode("utf-8"))
+    return path
+
+
+def write_report_pdf(session: Session, path: Path | str | None = None) -> Path:
+    """Print the report to PDF with Qt (needs a QGuiApplication); marks are burnt into copies."""
+    from PySide6.QtCore import QBuffer, QByteArray, QIODevice, QMarginsF, QUrl
+    from PySide6.QtGui import QImage, QPageLayout, QPageSize, QPdfWriter, QTextDocument
+
+    path = Path(path) if path is not None else _default_path(session, ".pdf")
+    doc = QTextDocument()
+    page_w_px = 640
+
+    def image_html(item: _Item) -> str:
+        bgr = cv2.imread(str(item.image_path), cv2.IMREAD_COLOR)
+        if bgr is None:
+            return f'<p class="finding">image missing: {_e(item.image_path.name)}</p>'
+        ok, buf = cv2.imencode(".png", burn_marks(bgr, item.observation.marks))
+        qimg = QImage.fromData(buf.tobytes(), "PNG") if ok else QImage()
+        name = f"img:{item.record.image}"
+        doc.addResource(QTextDocument.ResourceType.ImageResource, QUrl(name), qimg)
+        h = math.ceil(page_w_px * bgr.shape[0] / bgr.shape[1])
+        return f'<p><img src="{_e(name)}" width="{page_w_px}" height="{h}"></p>'
+
+    doc.setHtml(report_html(session, image_html))
+    buffer = QBuffer()
+    data = QByteArray()
+    buffer.setData(data)
+    buffer.open(QIODevice.OpenModeFlag.WriteOnly)
+    writer = QPdfWriter(buffer)
+    writer.setPageLayout(
+        QPageLayout(
+            QPageSize(QPageSize.PageSizeId.A4),
+            QPageLayout.Orientation.Portrait,
+            QMarginsF(15, 15, 15, 15),
+            QPageLayout.Unit.Millimeter,
+        )
+    )
+    writer.setResolution(96)
+    doc.setPageSize(writer.pageLayout().paintRectPixels(96).size().toSizeF())
+    doc.print_(writer)
+    del writer  # flushes the PDF into the buffer
+    buffer.close()
+    write_atomic(path, bytes(buffer.data()))
+    return path

@@ -1,0 +1,180 @@
+"""Inspection report: every capture listed, images embedded, marks as SVG, findings per stage."""
+
+from __future__ import annotations
+
+import base64
+import re
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from test_inspection import IMAGE, make_snapshot
+
+from ppcm_gui.inspection import Mark, Observation, PlanPoint, SessionInfo, SessionStore
+from ppcm_gui.report import (
+    MARK_BGR,
+    burn_marks,
+    marks_svg,
+    report_html,
+    stage_findings,
+    write_report,
+    write_report_pdf,
+)
+
+
+class _Tree(HTMLParser):
+    """Collects tags with attributes and the text of every stage row."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.tags: list[tuple[str, dict[str, str]]] = []
+        self.stage_rows: dict[str, str] = {}
+        self._stage: str | None = None
+
+    def handle_starttag(self, tag, attrs):
+        a = {k: v or "" for k, v in attrs}
+        self.tags.append((tag, a))
+        if tag == "tr" and a.get("class") == "stage":
+            self._stage = a["data-stage"]
+            self.stage_rows[self._stage] = ""
+
+    def handle_endtag(self, tag):
+        if tag == "tr":
+            self._stage = None
+
+    def handle_data(self, data):
+        if self._stage is not None:
+            self.stage_rows[self._stage] += data
+
+    def find(self, tag: str, **attrs: str) -> list[dict[str, str]]:
+        return [
+            a for t, a in self.tags if t == tag and all(a.get(k) == v for k, v in attrs.items())
+        ]
+
+
+def parse(text: str) -> _Tree:
+    tree = _Tree()
+    tree.feed(text)
+    return tree
+
+
+@pytest.fixture
+def session(tmp_path):
+    plan = (PlanPoint("R1", 3, "LE"), PlanPoint("S1", None, "TE"), PlanPoint("R2", 0, "tip"))
+    s = SessionStore(tmp_path).create(SessionInfo("ESN-42", "HPC", operator="Q <op>", plan=plan))
+    s.set_current_point(0)
+    a = s.capture(IMAGE, make_snapshot())
+    b = s.capture(IMAGE, make_snapshot())
+    s.set_current_point(1)
+    c = s.capture(IMAGE)
+    s.set_current_point(None)
+    d = s.capture(IMAGE)  # unplanned, session default stage ""
+    marks = (Mark("line", 2, 3, 40, 30), Mark("rect", 5, 5, 20, 25), Mark("arrow", 60, 40, 30, 20))
+    s.set_observation(a.sidecar, Observation("nick", "LE nick <b>0.4 mm</b>", marks))
+    s.set_observation(c.sidecar, Observation("no_finding", "clean"))
+    return s, (a, b, c, d)
+
+
+def test_report_lists_every_capture_with_embedded_original(session):
+    s, caps = session
+    path = write_report(s)
+    text = path.read_text(encoding="utf-8")
+    tree = parse(text)
+    assert [a["data-image"] for a in tree.find("div", **{"class": "capture"})] == [
+        c.image for c in caps
+    ]
+    imgs = tree.find("img")
+    assert len(imgs) == len(caps)
+    for img, cap in zip(imgs, caps, strict=True):
+        prefix = "data:image/png;base64,"
+        assert img["src"].startswith(prefix)  # self-contained: no external files
+        assert base64.b64decode(img["src"][len(prefix) :]) == (s.folder / cap.image).read_bytes()
+    assert not re.search(r'(src|href)="(?!data:|#)', text)
+    assert "ESN-42" in text and "<b>0.4 mm</b>" not in text and "Q &lt;op&gt;" in text
+
+
+def test_marks_are_svg_over_the_image(session):
+    s, _ = session
+    tree = parse(report_html(s))
+    svgs = tree.find("svg")
+    assert len(svgs) == 1 and svgs[0]["viewbox"] == f"0 0 {IMAGE.shape[1]} {IMAGE.shape[0]}"
+    lines = tree.find("line", **{"class": "mark line"})
+    assert [(float(x["x1"]), float(x["y2"])) for x in lines] == [(2.0, 30.0)]
+    assert len(tree.find("rect", **{"class": "mark rect"})) == 1
+    arrows = tree.find("line", **{"class": "mark arrow"})
+    assert len(arrows) == 1 and arrows[0]["marker-end"] == "url(#ah)"
+
+
+def test_findings_per_stage_and_plan_coverage(session):
+    s, (a, *_) = session
+    tree = parse(report_html(s))
+    rows = tree.stage_rows
+    assert list(rows)[:3] == ["R1", "S1", "R2"]  # every planned stage, in plan order
+    assert "nick" in rows["R1"] and a.image in rows["R1"]
+    assert rows["S1"] == "S1no findings" and rows["R2"] == "R2no findings"
+    assert rows[""] == "unspecifiedno findings"  # the unplanned capture has no stage
+    assert {k: [c.image for c in v] for k, v in stage_findings(s).items()} == {
+        "R1": [a.image],
+        "S1": [],
+        "R2": [],
+        "": [],
+    }
+    text = report_html(s)
+    assert "2 of 3 planned points visited; 1 unplanned captures." in text
+    plan_rows = tree.find("tr", **{"class": "plan-point"})
+    assert len(plan_rows) == 3 and text.count("NOT VISITED") == 1
+
+
+def test_unreadable_sidecar_and_missing_image_still_report(session):
+    s, (a, b, *_) = session
+    (s.folder / b.sidecar).write_text("{broken")
+    (s.folder / a.image).unlink()
+    text = report_html(s)
+    assert "image missing" in text and "not valid JSON" in text
+    assert len(parse(text).find("div", **{"class": "capture"})) == len(s.captures)
+
+
+def test_empty_session_report(tmp_path):
+    s = SessionStore(tmp_path).create(SessionInfo("E", "fan"))
+    text = report_html(s)
+    assert "No captures." in text and "No plan" in text
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    st.sampled_from(["line", "rect", "arrow"]),
+    st.integers(5, 58),
+    st.integers(5, 42),
+    st.integers(5, 58),
+    st.integers(5, 42),
+)
+def test_burnt_marks_cover_their_geometry_and_leave_the_original(kind, x0, y0, x1, y1):
+    img = np.zeros((48, 64, 3), np.uint8)
+    out = burn_marks(img, (Mark(kind, x0, y0, x1, y1),))
+    assert not img.any()  # the original is untouched
+    hit = np.all(out == MARK_BGR, axis=2)
+    # the start point is on every kind of mark; rectangles also cover the opposite corners
+    corners = [(x0, y0)] + ([(x1, y0), (x0, y1)] if kind == "rect" else [])
+    for x, y in corners:
+        assert hit[max(0, y - 1) : y + 2, max(0, x - 1) : x + 2].any()
+
+
+def test_marks_svg_counts():
+    marks = tuple(Mark(k, 1, 1, 9, 9) for k in ("line", "rect", "arrow", "line"))
+    svg = marks_svg(marks, 10, 10)
+    assert svg.count('class="mark') == 4 and svg.count("<text") == 4
+
+
+def test_pdf_report(qapp, session, tmp_path):
+    s, _ = session
+    try:
+        path = write_report_pdf(s, tmp_path / "r.pdf")
+    except ImportError as exc:  # pragma: no cover - Qt without PDF support
+        pytest.skip(f"Qt cannot print PDF here: {exc}")
+    data = Path(path).read_bytes()
+    assert data.startswith(b"%PDF-") and data.rstrip().endswith(b"%%EOF")
+    assert len(data) > 5000  # text plus four images
+    assert data.count(b"/Subtype /Image") + data.count(b"/Subtype/Image") >= 3
