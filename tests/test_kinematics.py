@@ -127,8 +127,16 @@ def test_round_trip_configuration_lengths_configuration(c: np.ndarray) -> None:
 @FAST
 @given(feasible_configuration())
 def test_round_trip_beyond_working_range(c: np.ndarray) -> None:
-    back = MODEL.configuration(MODEL.tendon_lengths(c))
-    np.testing.assert_allclose(planar(back), planar(c), rtol=1e-9, atol=1e-10)
+    lengths = MODEL.tendon_lengths(c)
+    back = MODEL.configuration(lengths)
+    # Curvature is read from length differences of order d kappa (s - n h): with almost no arc
+    # left (s -> n h) its resolution is a few ulps of the lengths over d (s - n h).
+    arc = c[:, 2] - np.array([g.disk_length for g in MODEL.sections])
+    ulps = 64 * np.finfo(float).eps * float(np.max(lengths))
+    kappa_tol = 1e-10 + ulps / (MODEL.sections[0].d * arc)
+    err = np.abs(planar(back) - planar(c))
+    assert np.all(err[:, :2] <= kappa_tol[:, None] + 1e-9 * np.abs(planar(c)[:, :2])), err
+    np.testing.assert_allclose(back[:, 2], c[:, 2], rtol=1e-9, atol=1e-10)
 
 
 @FAST
