@@ -1,0 +1,185 @@
+"""Control-rate telemetry: a CSV recorder fed from the control loop, and a curvature plot.
+
+The loop calls :meth:`TelemetryRecorder.put` once per tick; it only formats nothing and enqueues
+(bounded, never blocking: a stalled disk drops rows and counts them instead of stalling the
+robot). A writer thread turns records into CSV lines. Simulator ground truth is sampled in
+``put`` through a caller-supplied function, so it is time-aligned with the measurement.
+"""
+
+from __future__ import annotations
+
+import csv
+import queue
+import threading
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from ppcm_gui.config import SECTION_NAMES
+from ppcm_gui.control.worker import TickRecord
+
+_QUEUE_ROWS = 20000  # 40 s at 500 Hz of disk stall before rows are dropped
+_STOP = object()
+
+
+def columns() -> list[str]:
+    """CSV header: time, phase, per-section commanded/measured/true configuration, tendons, ..."""
+    cols = ["t_s", "phase"]
+    for name in SECTION_NAMES:
+        for kind in ("cmd", "meas", "true"):
+            cols += [f"{name}_kappa_{kind}", f"{name}_phi_{kind}", f"{name}_s_{kind}"]
+    cols += [f"tension_{i}_n" for i in range(1, 10)]
+    cols += [f"position_{i}_mm" for i in range(1, 10)]
+    cols += [f"velocity_{i}_mm_s" for i in range(1, 10)]
+    cols += [f"gripper_{g}" for g in "abcd"]
+    cols += ["ballscrew_mm", "station_faults", "safe_stop", "compensation", "period_ms"]
+    cols += ["compute_us"]
+    return cols
+
+
+class TelemetryRecorder:
+    """Write one CSV row per control tick from a background thread."""
+
+    def __init__(self, path: str | Path, *, truth: Callable[[], np.ndarray] | None = None) -> None:
+        self.path = Path(path)
+        self._truth = truth
+        self._queue: queue.Queue = queue.Queue(maxsize=_QUEUE_ROWS)
+        self.phase = ""  # set by the script runner; read once per tick
+        self.dropped = 0
+        self.written = 0
+        self.truth_errors = 0
+        self._file = open(self.path, "w", newline="")  # noqa: SIM115 - closed by close()
+        self._writer = csv.writer(self._file)
+        self._writer.writerow(columns())
+        self._thread = threading.Thread(target=self._run, name="ppcm-telemetry", daemon=True)
+        self._thread.start()
+
+    def put(self, record: TickRecord) -> None:
+        """Enqueue one tick (control thread; never blocks)."""
+        truth = None
+        if self._truth is not None:
+            try:
+                truth = np.array(self._truth(), dtype=float)
+            except Exception:  # ground truth is optional; never let it stop the loop
+                self.truth_errors += 1
+        try:
+            self._queue.put_nowait((record, truth, self.phase))
+        except queue.Full:
+            self.dropped += 1
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is _STOP:
+                break
+            self._writer.writerow(_row(*item))
+            self.written += 1
+        self._file.flush()
+
+    def close(self, timeout: float = 10.0) -> None:
+        """Flush everything queued, then close the file (idempotent)."""
+        if self._file.closed:
+            return
+        self._queue.put(_STOP)
+        self._thread.join(timeout)
+        self._file.close()
+
+
+def _row(rec: TickRecord, truth: np.ndarray | None, phase: str) -> list:
+    true = truth if truth is not None and truth.shape == (3, 3) else np.full((3, 3), np.nan)
+    row: list = [f"{rec.t:.6f}", phase]
+    for k in range(3):
+        for c in (rec.commanded, rec.measured, true):
+            row += [f"{c[k, 0]:.7g}", f"{c[k, 1]:.6g}", f"{c[k, 2]:.6g}"]
+    row += [f"{x:.4g}" for x in rec.tension_n]
+    row += [f"{x:.5f}" for x in rec.position_mm]
+    row += [f"{x:.5g}" for x in rec.velocity_mm_s]
+    row += [g.name for g in rec.grippers]
+    row += [f"{rec.ballscrew_mm:.3f}", rec.station_faults, rec.safe_stop, int(rec.compensation)]
+    row += [f"{rec.period_s * 1e3:.4f}", f"{rec.compute_s * 1e6:.1f}"]
+    return row
+
+
+def read_telemetry(path: str | Path) -> dict[str, np.ndarray]:
+    """Columns of a recording as arrays (numbers as float, text columns as str arrays)."""
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        header = next(reader)
+        rows = list(reader)
+    out: dict[str, np.ndarray] = {}
+    for i, name in enumerate(header):
+        values = [r[i] for r in rows]
+        try:
+            out[name] = np.array([float(v) for v in values])
+        except ValueError:
+            out[name] = np.array(values)
+    return out
+
+
+# Section colours as in the paper's figures (BGR): proximal red, middle green, distal blue.
+SECTION_BGR = ((40, 40, 220), (60, 170, 60), (220, 120, 40))
+
+
+def curvature_plot(
+    t: np.ndarray,
+    kappa: np.ndarray,
+    kappa_cmd: np.ndarray | None = None,
+    *,
+    size: tuple[int, int] = (900, 420),
+    title: str = "curvature per section",
+) -> np.ndarray:
+    """BGR image of curvature over time (paper Fig. validation (d)); commanded dashed-thin."""
+    import cv2
+
+    w, h = size
+    img = np.full((h, w, 3), 255, np.uint8)
+    left, right, top, bottom = 70, 20, 30, 45
+    t = np.asarray(t, dtype=float)
+    kappa = np.asarray(kappa, dtype=float)
+    t0, t1 = float(t.min()), float(max(t.max(), t.min() + 1e-9))
+    series = [kappa] if kappa_cmd is None else [kappa, np.asarray(kappa_cmd, dtype=float)]
+    kmax = max(float(np.nanmax(s)) for s in series) * 1.1 or 1e-3
+
+    def px(tt: np.ndarray, kk: np.ndarray) -> np.ndarray:
+        x = left + (tt - t0) / (t1 - t0) * (w - left - right)
+        y = h - bottom - kk / kmax * (h - top - bottom)
+        return np.column_stack([x, y]).astype(np.int32)
+
+    cv2.rectangle(img, (left, top), (w - right, h - bottom), (0, 0, 0), 1)
+    for i in range(5):
+        kk = kmax * i / 4
+        y = int(h - bottom - i / 4 * (h - top - bottom))
+        cv2.line(img, (left, y), (w - right, y), (225, 225, 225), 1)
+        cv2.putText(img, f"{kk:.3f}", (5, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+    for i in range(6):
+        tt = t0 + (t1 - t0) * i / 5
+        x = int(left + i / 5 * (w - left - right))
+        cv2.putText(
+            img,
+            f"{tt - t0:.0f}",
+            (x - 8, h - bottom + 16),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.4,
+            (0, 0, 0),
+            1,
+        )
+    cv2.putText(img, "t [s]", (w // 2, h - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
+    cv2.putText(img, "kappa [1/mm]", (5, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
+    cv2.putText(img, title, (left + 150, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1)
+    for k in range(3):
+        colour = SECTION_BGR[k]
+        if kappa_cmd is not None:
+            light = tuple(int(c + (255 - c) * 0.6) for c in colour)
+            cv2.polylines(img, [px(t, series[1][:, k])], False, light, 1, cv2.LINE_AA)
+        cv2.polylines(img, [px(t, kappa[:, k])], False, colour, 2, cv2.LINE_AA)
+        cv2.putText(
+            img,
+            SECTION_NAMES[k],
+            (left + 10, top + 18 + 16 * k),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.45,
+            colour,
+            1,
+        )
+    return img
