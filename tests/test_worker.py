@@ -256,6 +256,32 @@ def test_set_grippers_validates_table_one():
     assert rig.station.grippers_cmd == (True, True, True, True)
 
 
+def test_manual_grippers_close_before_they_open():
+    """d open -> tube 2 controllable must close d before b opens (never a tube held by nothing)."""
+    rig = Rig()
+    rig.station.ballscrew = 150.0  # area II
+    seen = []
+    original = rig.station.command_grippers
+
+    def record(closed):
+        seen.append(tuple(closed))
+        original(closed)
+
+    rig.station.command_grippers = record
+    rig.worker.send(cmd.SetGrippers((True, True, True, False)))
+    rig.run(0.1)
+    assert rig.station.grippers_cmd == (True, True, True, False)
+    rig.worker.send(cmd.SetGrippers((True, False, False, True)))
+    rig.run(0.2)
+    assert rig.station.grippers_cmd == (True, False, False, True)
+    for a, b, c, d in seen:
+        assert d or (a and b and c), f"tube held by nothing: {(a, b, c, d)}"
+    # The next motion starts from all closed again.
+    bend(rig)
+    rig.run(0.1)
+    assert rig.station.grippers_cmd == (True, True, True, True)
+
+
 def test_snapshots_carry_every_control_rate_sample_oldest_first():
     rig = Rig()
     rig.run(1.0)

@@ -30,10 +30,8 @@ from ppcm_gui.control.grippers import (
     ALL_CLOSED,
     ActuatorState,
     BackboneActuator,
-    InvalidGripperState,
     area_of,
     physical_tube_status,
-    tube_status,
 )
 from ppcm_gui.control.kinematics import ManipulatorModel
 from ppcm_gui.control.snapshot import (
@@ -158,7 +156,7 @@ class ControlWorker:
         self._safe_stop: SafeStop | None = None
         self._ack_deadline: float | None = None
         self._velocity_t: float | None = None  # when the last velocity command arrived
-        self._manual_grippers: tuple[bool, bool, bool, bool] | None = None
+        self._manual_active = False  # a manual SetGrippers state is held by the actuator
         self._break_armed = np.zeros(9, dtype=bool)
         self._slack_since = np.full(9, math.nan)
         self._t_start: float | None = None
@@ -279,6 +277,8 @@ class ControlWorker:
             if fb is not None and self._want_nominal_calibration:
                 self.controller.calibrate(fb.tendon_position_mm)  # station starts calibrated
                 self._want_nominal_calibration = False
+            if fb is not None:
+                self._last_fb = fb  # commands see this tick's feedback (grippers, ballscrew)
             self._process_commands(now)
             self._tick_body(now, period, fb)
         except Exception as exc:  # the loop must survive anything and say what happened
@@ -363,10 +363,7 @@ class ControlWorker:
             self._latch(SafeStopCause.LIMIT_FAULT, out.limit_fault, now)
             self._during_safe_stop(now, fb, health)
             return
-        grippers = act.gripper_cmd
-        if self._manual_grippers is not None and self.actuator.state is ActuatorState.IDLE:
-            grippers = self._manual_grippers
-        self._send(out.tendon_velocity_mm_s, grippers, act.ballscrew_velocity_mm_s)
+        self._send(out.tendon_velocity_mm_s, act.gripper_cmd, act.ballscrew_velocity_mm_s)
 
     def _push_pull_rate(
         self, tubes: tuple[TubeStatus, ...], ballscrew_mm: float, dt: float
@@ -488,7 +485,6 @@ class ControlWorker:
         if self._calibrating:
             self._calibration.cancel()
             self._calibrating = False
-        self._manual_grippers = None
         self._hold_station()
         if cause is not SafeStopCause.STATION_FAULT:
             try:
@@ -598,7 +594,7 @@ class ControlWorker:
             refusal = self._motion_refusal()
             if refusal:
                 raise ValueError(refusal)
-            self._manual_grippers = None
+            self._end_manual_grippers()
             self._moved = True
         if isinstance(c, cmd.SetSectionVelocity):
             if isinstance(c.section, bool) or c.section not in (0, 1, 2):
@@ -682,13 +678,18 @@ class ControlWorker:
         if self.actuator.state is not ActuatorState.IDLE or self._velocity_t is not None:
             raise ValueError("grippers are set manually only while nothing moves")
         fb = self._last_fb
-        area = area_of(fb.ballscrew_position_mm, self.config.drive) if fb else 0
-        a, b, c, d = (bool(x) for x in closed)
-        if d:
-            tube_status(a, b, c, area)  # raises InvalidGripperState naming the combination
-        elif not (a and b and c):
-            raise InvalidGripperState("with d open, a, b and c must all be closed")
-        self._manual_grippers = (a, b, c, d)
+        if fb is None:
+            raise ValueError("no station feedback yet: gripper state unknown")
+        # The actuator validates against Table I and closes the union of the present and the
+        # target jaws before it opens any, so no tube is ever held by nothing in between.
+        self.actuator.set_manual(tuple(bool(x) for x in closed), fb.ballscrew_position_mm)
+        self._manual_active = any(not x for x in closed[:3]) or not closed[3]
+
+    def _end_manual_grippers(self) -> None:
+        """Motion starts from all closed: a manual gripper state does not outlive it."""
+        if self._manual_active and self._last_fb is not None:
+            self._manual_active = False
+            self.actuator.set_manual(ALL_CLOSED, self._last_fb.ballscrew_position_mm)
 
     def _message(self, text: str) -> None:
         """Queue a message for the next snapshot; repeats of a queued one are dropped."""
