@@ -342,3 +342,23 @@ def test_uncalibrated_controller_refuses_to_estimate():
     ctl = Controller(cfg, model_for(cfg))
     with pytest.raises(RuntimeError, match="not calibrated"):
         ctl.step(DT, np.zeros(9), np.full(9, 5.0))
+
+
+def test_plane_of_a_straight_section_turns_at_once_but_a_bent_one_is_rate_limited():
+    cfg, station, ctl = make()
+    fast = np.zeros((3, 3))
+    fast[2, 1] = math.pi  # 180 deg/s, four times the plain phi limit
+    assert ctl.set_velocity(fast) == []  # straight: kappa * phi_dot is tiny, nothing to clamp
+    run(station, ctl, 0.5)
+    assert abs(wrap_angle(ctl.commanded[2, 1] - math.pi / 2)) < 0.05
+    bent = np.zeros((3, 3))
+    bent[2, 0] = cfg.control.kappa_rate_max_per_mm_s
+    ctl.set_velocity(bent)
+    run(station, ctl, 1.5)
+    assert ctl.commanded[2, 0] > 0.01
+    msgs = ctl.set_velocity(fast)
+    assert msgs and "clamped" in msgs[0]
+    phi0 = ctl.commanded[2, 1]
+    run(station, ctl, 0.2)
+    turned = abs(wrap_angle(ctl.commanded[2, 1] - phi0))
+    assert turned <= math.radians(cfg.control.phi_rate_max_deg_s) * 0.2 * 1.05

@@ -38,6 +38,8 @@ _ZERO9.setflags(write=False)
 _KAPPA_FLOOR = 1e-7  # 1/mm; Jacobian evaluation point, so phi_dot = u_dot.e_t / kappa is finite
 _FB_RATE_FACTOR = 4.0  # the kappa/phi loop may exceed the operator rate limits by this factor
 
+_PHI_RATE_CEILING = 4 * math.pi  # rad/s: plane turn rate allowed for a straight section
+
 
 def config_to_dict(config: Config) -> dict:
     """The nested dict ``config_from_dict`` accepts (tuples as lists, derived names dropped)."""
@@ -196,7 +198,14 @@ class Controller:
         cdot = np.asarray(cdot, dtype=float)
         if cdot.shape != (3, 3) or not np.all(np.isfinite(cdot)):
             raise ValueError(f"configuration velocity must be a finite 3x3 array, got {cdot!r}")
-        clamped = np.clip(cdot, -self._rate_max, self._rate_max)
+        limit = np.tile(self._rate_max, (3, 1))
+        # The bending plane of a (nearly) straight section turns for free: what moves the tendons
+        # is the curvature-vector rate kappa * phi_dot, so allow phi_dot up to kappa_rate / kappa
+        # (bounded) as well as the plain phi rate. Bending from straight then goes into the
+        # asked plane at once instead of first spinning an invisible plane at 45 deg/s.
+        lateral = self._rate_max[0] / np.maximum(self._cmd[:, 0], 1e-12)
+        limit[:, 1] = np.clip(lateral, self._rate_max[1], _PHI_RATE_CEILING)
+        clamped = np.clip(cdot, -limit, limit)
         msgs = []
         if not np.array_equal(clamped, cdot):
             msgs.append(
