@@ -59,10 +59,15 @@ def test_base_frame_is_the_port_frame():
         port = scene.port
         psi, tau = math.radians(port.angle_deg), math.radians(port.tilt_deg)
         e_r = np.array([0.0, math.cos(psi), math.sin(psi)])
-        origin_e = port.axial_mm * np.array([1.0, 0, 0]) + scene.casing_radius_mm * e_r
+        on_casing = port.axial_mm * np.array([1.0, 0, 0]) + scene.casing_radius_mm * e_r
+        inward = -math.cos(tau) * e_r + np.array([math.sin(tau), 0, 0])
+        origin_e = on_casing - port.standoff_mm * inward  # the base sits outside, on the port axis
         np.testing.assert_allclose(scene.to_engine(np.zeros(3)), origin_e, atol=1e-12)
+        np.testing.assert_allclose(
+            scene.to_engine(np.array([0, 0, port.standoff_mm])), on_casing, atol=1e-9
+        )
         z_e = scene.to_engine(np.array([0, 0, 1.0])) - origin_e
-        np.testing.assert_allclose(z_e, -math.cos(tau) * e_r + [math.sin(tau), 0, 0], atol=1e-12)
+        np.testing.assert_allclose(z_e, inward, atol=1e-12)
         x_e = scene.to_engine(np.array([1.0, 0, 0])) - origin_e
         assert x_e[0] > 0  # x points aft
         # Right-handed, orthonormal, and to_base inverts to_engine.
@@ -141,13 +146,32 @@ def test_clearance_to_casing_and_hub():
 
 
 def test_port_bore_and_rim():
-    scene = COMPRESSOR  # port diameter 10 at the base origin
-    assert scene.clearance(np.zeros((1, 3)), 0.0) == pytest.approx(5.0)
-    assert scene.clearance(np.array([[0.0, 3.0, -2.0]]), 0.0) == pytest.approx(2.0)  # in bore
+    scene = COMPRESSOR  # port diameter 10; the casing surface at z = standoff in the base frame
+    c = np.array([0.0, 0.0, scene.port.standoff_mm])
+    assert scene.clearance(c[None], 0.0) == pytest.approx(5.0)
+    assert scene.clearance((c + np.array([0.0, 3.0, -2.0]))[None], 0.0) == pytest.approx(
+        2.0
+    )  # in bore
     # Just under the hole, 3 mm inside, on axis: distance to the rim is hypot(3, 5).
-    assert scene.clearance(np.array([[0.0, 0.0, 3.0]]), 0.0) == pytest.approx(math.hypot(3, 5))
+    assert scene.clearance((c + np.array([0.0, 0.0, 3.0]))[None], 0.0) == pytest.approx(
+        math.hypot(3, 5)
+    )
     # Straight manipulator of 4 mm radius through the 10 mm port: 1 mm to spare at the port.
-    assert scene.clearance(np.array([[0.0, 0.0, 0.0]]), 4.0) == pytest.approx(1.0)
+    assert scene.clearance(c[None], 4.0) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("scene", [COMPRESSOR, TURBINE], ids=["compressor", "turbine"])
+def test_the_straight_shortest_robot_fits_through_the_port(scene):
+    """The start pose (all sections straight at s_min, 160 mm) must not be inside the engine's
+    metal: the standoff puts the base outside the casing, the tip just inside."""
+    from ppcm_gui.control.kinematics import ManipulatorModel
+
+    model = ManipulatorModel()
+    straight = np.column_stack([np.zeros(3), np.zeros(3), model.s_min])
+    points = model.backbone_points(straight, per_section=40).reshape(-1, 3)
+    assert scene.clearance(points, 4.0) > 0.0
+    tip = model.tip_pose(straight)[:3, 3]
+    assert tip[2] > scene.port.standoff_mm  # the camera is inside the engine
 
 
 @settings(max_examples=80, deadline=None)

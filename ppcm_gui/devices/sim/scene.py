@@ -75,6 +75,10 @@ class Port:
     angle_deg: float  # circumferential position (0 = +Y_E, "top")
     tilt_deg: float  # inward direction tilted from the radial toward +X_E (aft)
     diameter_mm: float
+    # The robot's base sits this far outside the inner casing surface, along the port axis: the
+    # shortest manipulator (160 mm, Table II) does not fit in a small engine's annulus, so its
+    # first part runs in an insertion guide tube through the port. 0 = base on the casing.
+    standoff_mm: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -190,7 +194,7 @@ def _no_unknown(t: dict, where: str, allowed: set[str]) -> None:
 
 _TOP_KEYS = {"name", "description", "engine", "port", "surface", "stage", "defect"}
 _ENGINE_KEYS = {"casing_radius_mm", "hub_radius_mm", "hub_start_mm", "hub_end_mm"}
-_PORT_KEYS = {"axial_mm", "angle_deg", "tilt_deg", "diameter_mm"}
+_PORT_KEYS = {"axial_mm", "angle_deg", "tilt_deg", "diameter_mm", "standoff_mm"}
 _SURFACE_KEYS = {"seed", "defect_count", "finish"}
 _STAGE_KEYS = {
     "name",
@@ -242,6 +246,7 @@ class Scene:
         self.T_base_engine = np.linalg.inv(self.T_engine_base)
         self._R = self.T_engine_base[:3, :3].copy()
         self._t = self.T_engine_base[:3, 3].copy()
+        self._t_port = self._t + self.port.standoff_mm * self._R[:, 2]  # port centre on the casing
         self.blades = self._build_blades()
         self._stage_slices = self._slices()
         self.defects = self._make_defects(defect_count, explicit_defects or [])
@@ -290,6 +295,9 @@ class Scene:
             angle_deg=_number(pt, "angle_deg", "port", -360.0, 360.0),
             tilt_deg=_number(pt, "tilt_deg", "port", -75.0, 75.0),
             diameter_mm=_number(pt, "diameter_mm", "port", 1.0, rc),
+            standoff_mm=_number(pt, "standoff_mm", "port", 0.0, 1000.0)
+            if "standoff_mm" in pt
+            else 0.0,
         )
         surf = data.get("surface", {})
         if not isinstance(surf, dict):
@@ -384,7 +392,7 @@ class Scene:
         y = np.cross(z, x)
         T = np.eye(4)
         T[:3, 0], T[:3, 1], T[:3, 2] = x, y, z
-        T[:3, 3] = self.port.axial_mm * ex + self.casing_radius_mm * er
+        T[:3, 3] = self.port.axial_mm * ex + self.casing_radius_mm * er - self.port.standoff_mm * z
         return T
 
     def _build_blades(self) -> BladeArrays:
@@ -580,7 +588,7 @@ class Scene:
 
     def _in_port_hole(self, q_e: np.ndarray) -> np.ndarray:
         """Whether casing points (engine frame, on the casing) fall inside the port hole."""
-        rel = q_e - self._t.astype(q_e.dtype)
+        rel = q_e - self._t_port.astype(q_e.dtype)
         z = self._R[:, 2].astype(q_e.dtype)
         along = rel @ z
         r2 = np.einsum("...j,...j->...", rel, rel) - along * along
