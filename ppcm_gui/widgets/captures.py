@@ -1,4 +1,5 @@
-"""Thumbnail strip of this session's captures (newest first)."""
+"""Thumbnail strip of this session's captures (newest first); double-click or the context
+menu's "Annotate…" asks the window to open the observation editor on a capture."""
 
 from __future__ import annotations
 
@@ -6,9 +7,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from PySide6.QtCore import QSize, Qt
+from PySide6.QtCore import QSize, Qt, Signal
 from PySide6.QtGui import QIcon, QImage, QPixmap
-from PySide6.QtWidgets import QListView, QListWidget, QListWidgetItem
+from PySide6.QtWidgets import QListView, QListWidget, QListWidgetItem, QMenu
 
 THUMB_W = 160
 
@@ -26,6 +27,8 @@ def thumbnail(image: np.ndarray, width: int = THUMB_W) -> QPixmap:
 
 
 class CaptureStrip(QListWidget):
+    annotateRequested = Signal(str)  # path of the capture's PNG
+
     def __init__(self, parent=None) -> None:
         super().__init__(parent)
         self.setViewMode(QListView.ViewMode.IconMode)
@@ -36,6 +39,20 @@ class CaptureStrip(QListWidget):
         self.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAsNeeded)
         self.setFocusPolicy(Qt.FocusPolicy.NoFocus)
         self.setFixedHeight(THUMB_W * 9 // 16 + 44)
+        self.setContextMenuPolicy(Qt.ContextMenuPolicy.CustomContextMenu)
+        self.customContextMenuRequested.connect(self._menu)
+        self.itemDoubleClicked.connect(self._annotate)
+
+    def _annotate(self, item: QListWidgetItem) -> None:
+        self.annotateRequested.emit(str(item.data(Qt.ItemDataRole.UserRole)))
+
+    def _menu(self, pos) -> None:
+        item = self.itemAt(pos)
+        if item is None:
+            return
+        menu = QMenu(self)
+        menu.addAction("Annotate…", lambda: self._annotate(item))
+        menu.exec(self.mapToGlobal(pos))
 
     def add_capture(self, image: np.ndarray, path: Path) -> None:
         item = QListWidgetItem(QIcon(thumbnail(image)), Path(path).name)

@@ -108,6 +108,8 @@ class _Overlay(QWidget):
         self.setAttribute(Qt.WidgetAttribute.WA_TransparentForMouseEvents)
         self.setAttribute(Qt.WidgetAttribute.WA_NoSystemBackground)
         self.section = 2
+        self.mode = "section"
+        self.warning = ""  # e.g. a clearance warning, shown as a filled chip
         self.section_bend_deg: float | None = None
         self.tip_bend_deg: float | None = None
         self.up_angle: float | None = None  # displayed, ccw from screen right
@@ -123,7 +125,11 @@ class _Overlay(QWidget):
         font.setBold(True)
         p.setFont(font)
         colour = QColor(theme.SECTION_COLOURS[self.section])
-        self._chip(p, 10, 10, f"{theme.SECTION_LABELS[self.section].upper()} selected", colour)
+        chip = f"{theme.SECTION_LABELS[self.section].upper()} selected"
+        w = self._chip(p, 10, 10, chip, colour)
+        self._chip(p, 18 + w, 10, f"mode: {self.mode.upper()}", QColor(theme.ACCENT))
+        if self.warning:
+            self._chip(p, 10, self.height() - 72, self.warning, QColor(theme.DANGER), filled=True)
         lines = []
         if self.section_bend_deg is not None:
             lines.append(f"section bend {self.section_bend_deg:6.1f}°")
@@ -153,13 +159,19 @@ class _Overlay(QWidget):
         self._horizon(p)
         p.end()
 
-    def _chip(self, p: QPainter, x: int, y: int, text: str, colour: QColor) -> None:
+    def _chip(
+        self, p: QPainter, x: int, y: int, text: str, colour: QColor, filled: bool = False
+    ) -> int:
         w = p.fontMetrics().horizontalAdvance(text) + 16
         p.setPen(QPen(colour, 2))
-        p.setBrush(QColor(20, 22, 26, 190))
+        p.setBrush(colour if filled else QColor(20, 22, 26, 190))
         p.drawRoundedRect(QRectF(x, y, w, 26), 5, 5)
-        p.setPen(QColor(theme.TEXT) if colour.name() == theme.TEXT_DIM else colour)
+        if filled:
+            p.setPen(QColor(theme.TEXT))
+        else:
+            p.setPen(QColor(theme.TEXT) if colour.name() == theme.TEXT_DIM else colour)
         p.drawText(QRectF(x, y, w, 26), Qt.AlignmentFlag.AlignCenter, text)
+        return w
 
     def _horizon(self, p: QPainter) -> None:
         r = 34
@@ -208,6 +220,8 @@ class EndoscopeView(QWidget):
         self.frames_shown = 0
         self._overlay_state: tuple = ()
         self.up_vector = (0.0, 1.0, 0.0)
+        # n h of each section: only s - n h of a section bends (theta = kappa (s - n h)).
+        self.disk_lengths_mm = (0.0, 0.0, 0.0)
 
         self.view = pg.GraphicsView(self)
         self.view.setBackground(theme.BACKGROUND)
@@ -319,14 +333,25 @@ class EndoscopeView(QWidget):
         return True
 
     def show_state(
-        self, section: int, configuration: np.ndarray | None, tip_pose: np.ndarray | None
+        self,
+        section: int,
+        configuration: np.ndarray | None,
+        tip_pose: np.ndarray | None,
+        *,
+        mode: str | None = None,
+        warning: str | None = None,
     ) -> None:
         """Overlay values; repainted only when what it shows changes (it covers the video)."""
         o = self.overlay
         o.section = section
+        if mode is not None:
+            o.mode = mode
+        if warning is not None:
+            o.warning = warning
         if configuration is not None:
             c = np.asarray(configuration)
-            o.section_bend_deg = round(math.degrees(float(c[section, 0] * c[section, 2])), 1)
+            ell = float(c[section, 2]) - self.disk_lengths_mm[section]
+            o.section_bend_deg = round(math.degrees(float(c[section, 0]) * ell), 1)
         if tip_pose is not None:
             o.tip_bend_deg = round(tip_bend_deg(tip_pose), 1)
             a = up_in_image(tip_pose, self.up_vector)
@@ -337,6 +362,8 @@ class EndoscopeView(QWidget):
         o = self.overlay
         state = (
             o.section,
+            o.mode,
+            o.warning,
             o.section_bend_deg,
             o.tip_bend_deg,
             o.up_angle,

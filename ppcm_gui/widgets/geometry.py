@@ -40,10 +40,13 @@ def displayed_angle(image_angle: float, rotation_cw_deg: int) -> float:
     return image_angle - math.radians(rotation_cw_deg)
 
 
-def bend_angles_deg(configuration: np.ndarray) -> np.ndarray:
-    """Bending angle of each constant-curvature section, kappa * s, in degrees."""
+def bend_angles_deg(
+    configuration: np.ndarray, disk_lengths_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+) -> np.ndarray:
+    """Bending angle of each section, kappa (s - n h), in degrees: the disks (n h) stay straight,
+    only the arcs between them bend (``ManipulatorModel.bend_angles``, signed)."""
     c = np.asarray(configuration, dtype=float)
-    return np.degrees(c[:, 0] * c[:, 2])
+    return np.degrees(c[:, 0] * (c[:, 2] - np.asarray(disk_lengths_mm, dtype=float)))
 
 
 def tip_bend_deg(tip_pose: np.ndarray) -> float:

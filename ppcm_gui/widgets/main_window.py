@@ -3,6 +3,10 @@
 Everything the robot does arrives as snapshots through the bridge; everything the operator does
 leaves as commands through it. One QTimer drains snapshots and the newest camera frame and
 updates every view, so the GUI thread never waits on the worker or the camera.
+
+The window builds what only it needs from what it receives: the input hub (keyboard, pad and a
+joystick polled on its own thread, arbitrated in ``ppcm_gui.inputs``), the inspection dock on
+``<captures>/sessions`` and, when the operator picks one (View > Camera), a new camera thread.
 """
 
 from __future__ import annotations
@@ -14,10 +18,11 @@ from pathlib import Path
 
 import numpy as np
 from PySide6.QtCore import QEvent, QObject, QSettings, QSize, Qt, QTimer, Signal
-from PySide6.QtGui import QAction, QIcon, QImage, QKeySequence, QShortcut
+from PySide6.QtGui import QAction, QActionGroup, QIcon, QImage, QKeySequence, QShortcut
 from PySide6.QtWidgets import (
     QApplication,
     QDockWidget,
+    QLabel,
     QMainWindow,
     QMessageBox,
     QPushButton,
@@ -29,6 +34,7 @@ from PySide6.QtWidgets import (
 
 from ppcm_gui.bridge import WorkerBridge
 from ppcm_gui.capture import (
+    Capture,
     CaptureError,
     CaptureWriter,
     TelemetryRecorder,
@@ -41,7 +47,12 @@ from ppcm_gui.control.commands import (
     StartCalibration,
     Straighten,
 )
+from ppcm_gui.control.kinematics import ManipulatorModel
+from ppcm_gui.control.teleop import MODES
 from ppcm_gui.devices.camera import CameraThread
+from ppcm_gui.devices.joystick import InputDevice
+from ppcm_gui.inputs import InputHub, console_camera, scene_of, sdl_joystick
+from ppcm_gui.inspection import InspectionError, SessionStore
 from ppcm_gui.resources import resources_dir
 from ppcm_gui.widgets import theme
 from ppcm_gui.widgets.arcs import ArcViews, ShapeFn
@@ -49,7 +60,8 @@ from ppcm_gui.widgets.calibration import CalibrationProgress
 from ppcm_gui.widgets.captures import CaptureStrip
 from ppcm_gui.widgets.endoscope import EndoscopeView
 from ppcm_gui.widgets.grippers import GrippersPanel
-from ppcm_gui.widgets.pad import TeleopPad
+from ppcm_gui.widgets.inspection import InspectionDock, annotate_capture
+from ppcm_gui.widgets.pad import MODE_LABELS, MODE_TIPS, TeleopPad
 from ppcm_gui.widgets.sections import SectionsPanel
 from ppcm_gui.widgets.status import SafeStopBanner, StatusFields
 from ppcm_gui.widgets.teleop import KEY_ACTIONS, KEY_SECTIONS, HeldActions, RateLimits, TeleopDriver
@@ -59,6 +71,8 @@ TICK_MS = 30  # ~33 Hz: plots and video refresh every tick
 SLOW_EVERY = 3  # numbers and arc shapes every 3rd tick (~11 Hz): readable, and cheaper
 STALE_SNAPSHOT_S = 0.3
 SETTINGS_VERSION = 1
+#: Scenes of the simulated endoscope offered in View > Camera (resources/scenes/*.toml).
+SCENES = ("compressor", "turbine")
 
 
 def icon(name: str) -> QIcon:
@@ -77,6 +91,7 @@ def qimage_to_rgb(image: QImage) -> np.ndarray:
 class MainWindow(QMainWindow):
     connectRequested = Signal(bool)  # True: connect, False: disconnect
     closing = Signal()
+    joystickAction = Signal(str, str)  # (source, action), emitted in the poller thread
 
     def __init__(
         self,
@@ -87,13 +102,19 @@ class MainWindow(QMainWindow):
         settings: QSettings,
         capture_dir: Path,
         camera: CameraThread | None = None,
+        joystick: Callable[[], InputDevice] | None = sdl_joystick,
     ) -> None:
+        """``joystick`` builds the input device inside the poller thread (None: no joystick)."""
         super().__init__()
         self.setWindowTitle("PPCM inspection console")
         self.config = config
         self.bridge = bridge
         self.settings = settings
         self.camera = camera
+        self._own_cameras: list[CameraThread] = []  # started here (View > Camera), stopped here
+        self.camera_spec = str(settings.value("camera/spec", "") or "")
+        self._scene = None  # loaded lazily for capture naming
+        self._scene_name: str | None = None
         self.capture_dir = Path(capture_dir)
         self.writer = CaptureWriter(self.capture_dir)
         self.screenshots = CaptureWriter(self.capture_dir, prefix="screenshot")
@@ -114,6 +135,8 @@ class MainWindow(QMainWindow):
         self.banner = SafeStopBanner()
         self.banner.acknowledged.connect(self.acknowledge)
         self.video = EndoscopeView()
+        h = config.geometry.disk_height_mm
+        self.video.disk_lengths_mm = tuple(sec.n_segments * h for sec in config.sections)
         self.video.fullScreenRequested.connect(self.toggle_full_screen)
         central = QWidget()
         lay = QVBoxLayout(central)
@@ -146,15 +169,31 @@ class MainWindow(QMainWindow):
         self._dock("pad", "Teleoperation", self.pad, area.RightDockWidgetArea)
         self.tabifyDockWidget(self.docks["tensions"], self.docks["captures"])
         self.docks["tensions"].raise_()
+        self.inspection = InspectionDock(SessionStore(self.capture_dir / "sessions"))
+        self.addDockWidget(area.RightDockWidgetArea, self.inspection)
+        self.docks["inspection"] = self.inspection
+        self.tabifyDockWidget(self.docks["arcs"], self.inspection)
+        self.setMinimumSize(0, 0)  # tabifying fixes the current minimum; let the layout decide
+        self.docks["arcs"].raise_()
+        self.strip.annotateRequested.connect(self.annotate)
+        self.inspection.reportWritten.connect(
+            lambda path: self.statusBar().showMessage(f"inspection report: {path}", 10000)
+        )
 
-        # ----- teleoperation
+        # ----- teleoperation: keyboard + pad (GUI thread) and joystick (poller) share a hub
+        self.model = ManipulatorModel(config)
+        self.hub = InputHub(config, self.bridge.send, model=self.model, on_action=self._from_poller)
+        self.joystickAction.connect(self._joystick_action)  # queued into the GUI thread
         self.keys = HeldActions("keyboard")
-        self.teleop = TeleopDriver(self.bridge.send, RateLimits.from_config(config), self)
+        self.teleop = TeleopDriver(
+            self.bridge.send, RateLimits.from_config(config), self, hub=self.hub
+        )
         self.teleop.add_device(self.keys)
         self.teleop.add_device(self.pad.input)
         self.teleop.sectionChanged.connect(self._section_changed)
         self.pad.sectionSelected.connect(self.teleop.set_section)
         self.pad.speedChanged.connect(self.teleop.set_speed)
+        self.pad.modeSelected.connect(self.set_mode)
         self.pad.changed.connect(self.teleop.update)
         self.sections.sectionClicked.connect(self.teleop.set_section)
         QApplication.instance().installEventFilter(self)
@@ -168,6 +207,14 @@ class MainWindow(QMainWindow):
         self.bridge.workerDied.connect(self._worker_died)
 
         self._restore_settings()
+        self.inspection.sessionChanged.connect(self._session_changed)
+        try:
+            self.inspection.panel.reopen_last()
+        except (InspectionError, OSError) as exc:
+            self.statusBar().showMessage(f"inspection session not reopened: {exc}", 10000)
+        self._session_changed(self.inspection.session)
+        if joystick is not None:
+            self.hub.start_joystick(joystick)
         self.timer = QTimer(self)
         self.timer.setTimerType(Qt.TimerType.PreciseTimer)
         self.timer.setInterval(TICK_MS)
@@ -261,6 +308,23 @@ class MainWindow(QMainWindow):
         )
         self.act_ack = self._action("Acknowledge safe stop", self.acknowledge, "Ctrl+Return")
         self.act_quit = self._action("Quit", self.close, "Ctrl+Q")
+        self.act_report = self._action(
+            "Report",
+            self.write_report,
+            None,
+            tip="Write the inspection session's HTML report",
+        )
+        self.mode_group = QActionGroup(self)
+        self.mode_group.setExclusive(True)
+        self.mode_actions: dict[str, QAction] = {}
+        for mode in MODES:
+            act = self._action(
+                MODE_LABELS[mode], lambda _=False, m=mode: self.set_mode(m), tip=MODE_TIPS[mode]
+            )
+            act.setCheckable(True)
+            self.mode_group.addAction(act)
+            self.mode_actions[mode] = act
+        self.mode_actions["section"].setChecked(True)
 
         bar = QToolBar("Main")
         bar.setObjectName("toolbar_main")
@@ -295,6 +359,18 @@ class MainWindow(QMainWindow):
         bar.addWidget(self.estop_button)
         self.addToolBar(Qt.ToolBarArea.TopToolBarArea, bar)
         self.toolbar = bar
+        # Modes on their own row: the main bar (with the E-STOP) keeps its width.
+        modes = QToolBar("Teleoperation mode")
+        modes.setObjectName("toolbar_modes")
+        modes.setMovable(False)
+        modes.setFloatable(False)
+        modes.toggleViewAction().setEnabled(False)
+        modes.addWidget(QLabel(" Mode: "))
+        for act in self.mode_actions.values():
+            modes.addAction(act)
+        self.addToolBarBreak(Qt.ToolBarArea.TopToolBarArea)
+        self.addToolBar(Qt.ToolBarArea.TopToolBarArea, modes)
+        self.mode_toolbar = modes
         self.estop_shortcuts = []
         for key in (Qt.Key.Key_Space, Qt.Key.Key_Escape):
             sc = QShortcut(QKeySequence(key), self)
@@ -305,14 +381,36 @@ class MainWindow(QMainWindow):
 
         menu = self.menuBar()
         m = menu.addMenu("&File")
-        for a in (self.act_capture, self.act_shot, self.act_record, None, self.act_quit):
+        for a in (
+            self.act_capture,
+            self.act_shot,
+            self.act_record,
+            self.act_report,
+            None,
+            self.act_quit,
+        ):
             m.addSeparator() if a is None else m.addAction(a)
         m = menu.addMenu("&Robot")
         for a in (self.act_connect, self.act_calibrate, self.act_home, self.act_ack):
             m.addAction(a)
+        m = menu.addMenu("&Teleoperation")
+        for a in self.mode_actions.values():
+            m.addAction(a)
         m = menu.addMenu("&View")
         for a in (self.act_freeze, self.act_rotate, self.act_full):
             m.addAction(a)
+        cams = m.addMenu("Camera")
+        self.camera_group = QActionGroup(self)
+        self.camera_group.setExclusionPolicy(QActionGroup.ExclusionPolicy.ExclusiveOptional)
+        self.camera_actions: dict[str, QAction] = {}
+        choices = [("test", "Test pattern")]
+        choices += [(f"sim:{name}", f"Scene: {name} (simulated endoscope)") for name in SCENES]
+        for spec, label in choices:
+            act = cams.addAction(label, lambda spec=spec: self.set_camera(spec))
+            act.setCheckable(True)
+            self.camera_group.addAction(act)
+            self.camera_actions[spec] = act
+        self._check_camera_action()
         m.addSeparator()
         for dock in self.docks.values():
             m.addAction(dock.toggleViewAction())
@@ -384,8 +482,14 @@ class MainWindow(QMainWindow):
             if self.recorder is not None:
                 self.recorder.write_samples(smp)
         latest = self.bridge.latest
+        self.hub.set_snapshot(latest)  # the modes steer on the newest snapshot (poller thread)
         section = self.teleop.section
         slow = self.ticks % SLOW_EVERY == 0
+        if slow:
+            js = self.hub.joystick_state
+            self.status.show_joystick(js.device, js.connected, self.hub.poller_error)
+            if self.hub.mode == "retract" and self.hub.retraction_done:
+                self.statusBar().showMessage("retract: recorded path used up (back at start)", 2000)
         if latest is not None:
             if snaps:
                 self.tensions.refresh(latest.tendon_tension_n, numbers=slow)
@@ -404,9 +508,14 @@ class MainWindow(QMainWindow):
                     self.status.link, f"NO DATA from control loop ({age:.1f} s)", theme.DANGER
                 )
             if slow:
-                self.video.show_state(section, latest.configuration, latest.tip_pose)
+                self.video.show_state(
+                    section,
+                    latest.configuration,
+                    latest.tip_pose,
+                    mode=self.hub.mode,
+                )
         else:
-            self.video.show_state(section, None, None)
+            self.video.show_state(section, None, None, mode=self.hub.mode)
         if self.camera is not None:
             if latest is not None:
                 self.camera.set_tip_pose(latest.tip_pose)
@@ -458,14 +567,131 @@ class MainWindow(QMainWindow):
                 meta["warning"] = "robot state older than the frame: control loop stalled"
         else:
             meta = {"backend": "disconnected", "warning": "no robot state", **extra}
+        extra["mode"] = self.hub.mode
+        session = self.inspection.session
         try:
-            cap = self.writer.save(frame.image, meta)
-        except CaptureError as exc:
+            if session is not None:
+                cap = self._session_capture(session, frame, latest, extra)
+            else:
+                cap = self.writer.save(frame.image, meta)
+        except (CaptureError, InspectionError, OSError) as exc:
             QMessageBox.warning(self, "Capture failed", str(exc))
             return
         self.last_capture = cap
         self.strip.add_capture(frame.image, cap.image_path)
         self.statusBar().showMessage(f"captured {cap.image_path}", 5000)
+
+    def _session_capture(self, session, frame, latest, extra: dict) -> Capture:
+        """Capture through the inspection session: its naming, folder and index."""
+        camera = {
+            "source": extra.pop("camera"),
+            "frame_seq": extra["frame_seq"],
+            "rotation_cw_deg": self.video.rotation,
+            "frozen": self.video.frozen,
+        }
+        rec = session.capture(frame.image, latest, scene=self.scene(), camera=camera, extra=extra)
+        self.inspection.panel.refresh()
+        return Capture(
+            len(session.captures), session.folder / rec.image, session.folder / rec.sidecar
+        )
+
+    def annotate(self, path: str | Path) -> bool:
+        """Open the observation editor on a capture (its session's when it belongs to one)."""
+        session = self.inspection.session
+        saved = annotate_capture(self, Path(path), session)
+        if saved and session is not None:
+            self.inspection.panel.refresh()
+        return saved
+
+    def write_report(self) -> Path | None:
+        if self.inspection.session is None:
+            self.statusBar().showMessage("report: no inspection session open", 5000)
+            return None
+        return self.inspection.panel.write_report()
+
+    def _session_changed(self, session) -> None:
+        self.act_report.setEnabled(session is not None)
+
+    # ------------------------------------------------------------------ modes and inputs
+    def set_mode(self, mode: str) -> None:
+        """Teleoperation mode for keyboard, pad and joystick alike (each stops first)."""
+        try:
+            self.hub.set_mode(mode)
+        except ValueError as exc:
+            self.statusBar().showMessage(str(exc), 8000)
+        self._show_mode()
+
+    def _show_mode(self) -> None:
+        mode = self.hub.mode
+        self.pad.set_mode(mode)
+        self.mode_actions[mode].setChecked(True)
+        self.video.show_state(self.teleop.section, None, None, mode=mode)
+        if mode == "retract":
+            n = len(self.hub.recorder)
+            self.statusBar().showMessage(
+                f"retract: {n} recorded points; pull back (E/PgDn or the stick) to follow them",
+                8000,
+            )
+
+    def _from_poller(self, source: str, action: str) -> None:
+        self.joystickAction.emit(source, action)  # never touch widgets from the poller thread
+
+    def _joystick_action(self, source: str, action: str) -> None:
+        if action.startswith("select_"):
+            self.teleop.set_section(self.hub.section)
+        elif action == "mode_next":
+            self._show_mode()
+        elif action == "capture":
+            self.capture()
+        elif action == "straighten":
+            self.straighten()
+        elif action == "emergency_stop":
+            self.teleop.stop_all()
+            self.statusBar().showMessage(f"EMERGENCY STOP sent ({source})", 5000)
+
+    # ------------------------------------------------------------------ camera
+    def set_camera(self, spec: str) -> bool:
+        """Switch the camera (View > Camera); the choice is saved for the next start."""
+        try:
+            cam = CameraThread(console_camera(spec))
+            cam.start()
+        except Exception as exc:  # a camera failure must never stop the console
+            self.statusBar().showMessage(f"camera {spec}: {exc}", 10000)
+            self._check_camera_action()
+            return False
+        old, self.camera = self.camera, cam
+        self._own_cameras.append(cam)
+        if old is not None:
+            old.stop(1.0)
+            if old in self._own_cameras:
+                self._own_cameras.remove(old)
+        self.camera_spec = spec
+        self.settings.setValue("camera/spec", spec)
+        self._check_camera_action()
+        return True
+
+    def _check_camera_action(self) -> None:
+        name = scene_of(self.camera_spec)
+        act = self.camera_actions.get(self.camera_spec if name is None else f"sim:{name}")
+        if act is not None:
+            act.setChecked(True)
+        elif self.camera_group.checkedAction() is not None:
+            self.camera_group.checkedAction().setChecked(False)
+
+    def scene(self):
+        """The simulated endoscope's scene (for capture naming), None for a real camera."""
+        name = scene_of(self.camera_spec) if self.camera is not None else None
+        if name is None:
+            return None
+        if name != self._scene_name:
+            from ppcm_gui.devices.sim.scene import Scene
+
+            try:
+                self._scene = Scene.load(name)
+            except Exception:  # naming falls back to the session defaults
+                self._scene = None
+            self._scene_name = name
+        return self._scene
 
     def save_window_screenshot(self) -> Path | None:
         img = qimage_to_rgb(self.grab().toImage())
@@ -580,7 +806,9 @@ class MainWindow(QMainWindow):
             "W S  or  ↑ ↓    bend (κ) + / −\n"
             "A D  or  ← →    rotate bending plane (φ) − / +\n"
             "Q E  or  PgUp PgDn   push / pull (s)\n"
-            "Hold to move; release stops at once.\n\n"
+            "Hold to move; release stops at once.\n"
+            "Modes (toolbar, Teleoperation panel): in Camera the arrows steer the picture,\n"
+            "in Platform they move the distal base, in Retract Pull (E) follows the path back.\n\n"
             "Space / Esc   EMERGENCY STOP\n"
             "Ctrl+Return   acknowledge safe stop\n"
             "Ctrl+S capture,  Ctrl+Shift+S window screenshot,  Ctrl+R record\n"
@@ -588,7 +816,10 @@ class MainWindow(QMainWindow):
         )
 
     def closeEvent(self, event) -> None:
+        self.hub.stop_joystick()
         self.teleop.shutdown()
+        for cam in self._own_cameras:
+            cam.stop(1.0)
         self.timer.stop()
         if self.recorder is not None:
             self.set_recording(False)

@@ -1,4 +1,4 @@
-"""On-screen teleoperation pad: section selector, press-and-hold motion buttons, speed."""
+"""On-screen teleoperation pad: section and mode selectors, press-and-hold buttons, speed."""
 
 from __future__ import annotations
 
@@ -25,10 +25,24 @@ BUTTONS = (
     ("s+", "Push  (Q/PgUp)", 0, 3),
     ("s-", "Pull  (E/PgDn)", 2, 3),
 )
+#: Teleoperation modes as the pad and toolbar label them (control.teleop.MODES order).
+MODE_LABELS = {
+    "section": "Section",
+    "camera": "Camera",
+    "platform": "Platform",
+    "retract": "Retract",
+}
+MODE_TIPS = {
+    "section": "Drive the selected section: bend, bending plane, push/pull",
+    "camera": "Steer the picture: up/down/left/right turn the view (like a videoscope)",
+    "platform": "Move the distal base; the distal section keeps its shape",
+    "retract": "Follow the recorded path back: Pull (E/PgDn) retracts",
+}
 
 
 class TeleopPad(QWidget):
     sectionSelected = Signal(int)
+    modeSelected = Signal(str)
     speedChanged = Signal(float)
     changed = Signal()  # a button went down or up: poll now
 
@@ -55,6 +69,20 @@ class TeleopPad(QWidget):
             sel.addWidget(b)
         self.group.idClicked.connect(self.sectionSelected.emit)
         layout.addLayout(sel)
+        modes = QHBoxLayout()
+        self.mode_group = QButtonGroup(self)
+        self.mode_group.setExclusive(True)
+        self.mode_buttons: dict[str, QPushButton] = {}
+        for mode, text in MODE_LABELS.items():
+            b = QPushButton(text)
+            b.setCheckable(True)
+            b.setFocusPolicy(Qt.FocusPolicy.NoFocus)
+            b.setToolTip(MODE_TIPS[mode])
+            b.clicked.connect(lambda _=False, m=mode: self.modeSelected.emit(m))
+            self.mode_group.addButton(b)
+            self.mode_buttons[mode] = b
+            modes.addWidget(b)
+        layout.addLayout(modes)
         grid = QGridLayout()
         self.buttons: dict[str, QPushButton] = {}
         for action, text, row, col in BUTTONS:
@@ -83,9 +111,16 @@ class TeleopPad(QWidget):
         layout.addWidget(hint)
         layout.addStretch(1)
         self.set_section(2)
+        self.set_mode("section")
 
     def set_section(self, section: int) -> None:
         self.section_buttons[section].setChecked(True)
+
+    def set_mode(self, mode: str) -> None:
+        """Show ``mode`` as the checked mode button (no signal)."""
+        if mode not in self.mode_buttons:
+            raise ValueError(f"mode = {mode!r}: allowed {', '.join(self.mode_buttons)}")
+        self.mode_buttons[mode].setChecked(True)
 
     def set_speed_percent(self, percent: int) -> None:
         self.speed.setValue(max(5, min(100, int(percent))))

@@ -1,5 +1,11 @@
 """Section cards (kappa, phi, s, bending angle against their ranges) and curvature history.
 
+The bending angle is theta = kappa (s - n h): the n disks of height h do not bend, only the arc
+between them does, and theta is what ``bend_capability_deg`` limits. So the curvature a section
+may reach depends on its length: |kappa| <= min(kappa_max, bend_max / (s - n h)); the kappa bar
+marks that length-dependent limit (amber ticks) inside its fixed [-kappa_max, kappa_max] scale,
+and a value beyond either limit turns the bar red and the number into a filled red label.
+
 The selected section's card carries a thick frame in its colour and a "SELECTED" tag so the
 operator cannot mistake which section the inputs drive. The curvature plot mirrors the paper's
 Fig. validation (d): measured (solid) and commanded (dashed) curvature of each section.
@@ -20,6 +26,9 @@ from ppcm_gui.widgets.ring import RingBuffer, peak_decimate
 
 HISTORY_S = 30.0
 STRAIGHT_DEG = 1.0  # below this bend the bending-plane angle phi is meaningless
+#: Out of range means beyond the limit by more than this fraction of the scale (about the last
+#: digit shown): sensor noise at a limit (s = s_min at rest) is not an alarm.
+OUT_OF_RANGE_TOL = 1e-3
 
 
 class RangeBar(QWidget):
@@ -32,16 +41,31 @@ class RangeBar(QWidget):
         self.lo, self.hi, self.colour = lo, hi, QColor(colour)
         self.value: float | None = None
         self.commanded: float | None = None
+        self.limits: tuple[float, float] | None = None  # tighter, value-dependent limits
         self.setMinimumHeight(12)
         self.setMaximumHeight(14)
 
     def fraction(self, v: float) -> float:
         return (v - self.lo) / (self.hi - self.lo)
 
-    def set_values(self, value: float | None, commanded: float | None = None) -> None:
-        if value != self.value or commanded != self.commanded:
-            self.value, self.commanded = value, commanded
+    def set_values(
+        self,
+        value: float | None,
+        commanded: float | None = None,
+        limits: tuple[float, float] | None = None,
+    ) -> None:
+        if value != self.value or commanded != self.commanded or limits != self.limits:
+            self.value, self.commanded, self.limits = value, commanded, limits
             self.update()
+
+    def out_of_range(self, v: float | None = None) -> bool:
+        """``v`` (default: the value) beyond the scale or the tighter limits."""
+        v = self.value if v is None else v
+        if v is None or not math.isfinite(v):
+            return False
+        lo, hi = self.limits if self.limits is not None else (self.lo, self.hi)
+        tol = OUT_OF_RANGE_TOL * (self.hi - self.lo)
+        return not (max(lo, self.lo) - tol <= v <= min(hi, self.hi) + tol)
 
     def paintEvent(self, event) -> None:
         p = QPainter(self)
@@ -51,7 +75,7 @@ class RangeBar(QWidget):
         p.drawRect(r)
         if self.value is not None and math.isfinite(self.value):
             f = self.fraction(self.value)
-            out = f < -1e-9 or f > 1 + 1e-9
+            out = self.out_of_range()
             origin = min(max(self.fraction(0.0), 0.0), 1.0) if self.lo < 0 < self.hi else 0.0
             a, b = sorted((origin, min(max(f, 0.0), 1.0)))
             fill = QColor(theme.DANGER) if out else QColor(self.colour)
@@ -62,6 +86,12 @@ class RangeBar(QWidget):
             p.drawRect(
                 QRectF(r.x() + a * r.width(), r.y(), max(1.5, (b - a) * r.width()), r.height())
             )
+        if self.limits is not None:
+            p.setPen(QPen(QColor(theme.WARNING), 2))
+            for lim in self.limits:
+                if self.lo < lim < self.hi:
+                    x = r.x() + self.fraction(lim) * r.width()
+                    p.drawLine(int(x), int(r.top()), int(x), int(r.bottom()))
         if self.commanded is not None and math.isfinite(self.commanded):
             f = min(max(self.fraction(self.commanded), 0.0), 1.0)
             x = r.x() + f * r.width()
@@ -73,10 +103,15 @@ class RangeBar(QWidget):
 class SectionCard(QFrame):
     clicked = Signal(int)
 
-    def __init__(self, index: int, section_cfg, parent: QWidget | None = None) -> None:
+    def __init__(
+        self, index: int, section_cfg, disk_length_mm: float = 0.0, parent: QWidget | None = None
+    ) -> None:
         super().__init__(parent)
         self.setObjectName("card")
         self.index = index
+        self.disk_length_mm = float(disk_length_mm)  # n h: the part of s that does not bend
+        self.kappa_max = section_cfg.kappa_max_per_mm
+        self.bend_max = section_cfg.bend_capability_rad
         colour = theme.SECTION_COLOURS[index]
         self.colour = colour
         kmax = section_cfg.kappa_max_per_mm
@@ -104,7 +139,12 @@ class SectionCard(QFrame):
         for row, (key, sym, lo, hi, unit) in enumerate(specs, start=1):
             name = QLabel(sym)
             name.setStyleSheet("background: transparent;")
-            name.setToolTip(f"range [{lo:g}, {hi:g}] {unit}")
+            tip = f"range [{lo:g}, {hi:g}] {unit}"
+            if key == "kappa":
+                tip += "; amber ticks: the limit at this length, min(κmax, θmax / (s − n h))"
+            elif key == "bend":
+                tip += f"; θ = κ (s − n h), n h = {self.disk_length_mm:g} mm of disks"
+            name.setToolTip(tip)
             value = QLabel("—")
             value.setMinimumWidth(96)
             value.setAlignment(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
@@ -116,6 +156,11 @@ class SectionCard(QFrame):
             self.rows[key] = (value, bar, unit)
         grid.setColumnStretch(1, 1)
         self.set_selected(False)
+
+    def kappa_limit(self, s: float) -> float:
+        """Largest |kappa| at length ``s``: the curvature limit or the bending-angle limit."""
+        ell = s - self.disk_length_mm
+        return self.kappa_max if ell <= 0 else min(self.kappa_max, self.bend_max / ell)
 
     def set_selected(self, selected: bool) -> None:
         self.selected = selected
@@ -135,7 +180,7 @@ class SectionCard(QFrame):
             "kappa": (kappa, f"{kappa:+.4f}"),
             "phi": (math.degrees(math.remainder(phi, 2 * math.pi)), None),
             "s": (s, f"{s:.1f}"),
-            "bend": (math.degrees(kappa * s), None),
+            "bend": (math.degrees(kappa * (s - self.disk_length_mm)), None),
         }
         cmd_vals = None
         if cmd is not None:
@@ -144,19 +189,34 @@ class SectionCard(QFrame):
                 "kappa": ck,
                 "phi": math.degrees(math.remainder(cp, 2 * math.pi)),
                 "s": cs,
-                "bend": math.degrees(ck * cs),
+                "bend": math.degrees(ck * (cs - self.disk_length_mm)),
             }
         straight = abs(values["bend"][0]) < STRAIGHT_DEG
+        k_lim = self.kappa_limit(s)
         for key, (v, text) in values.items():
             label, bar, unit = self.rows[key]
             label.setText(f"{text if text is not None else f'{v:+.1f}'} {unit}")
-            bar.set_values(v, None if cmd_vals is None else cmd_vals[key])
+            limits = (-k_lim, k_lim) if key == "kappa" else None
+            bar.set_values(v, None if cmd_vals is None else cmd_vals[key], limits)
+            self._mark(label, bar.out_of_range())
         # The bending plane of a straight section is undefined: say so instead of a number.
         label, bar, _ = self.rows["phi"]
         if straight:
             label.setText("straight")
             bar.set_values(None)
         label.setEnabled(not straight)
+
+    @staticmethod
+    def _mark(label: QLabel, out: bool) -> None:
+        """Out of range: a filled red label with the value (never a red line alone)."""
+        style = "background: transparent; font-family: monospace;"
+        if out:
+            style = (
+                f"background: {theme.DANGER}; color: {theme.TEXT}; font-weight: bold;"
+                " font-family: monospace; border-radius: 3px;"
+            )
+        if label.styleSheet() != style:
+            label.setStyleSheet(style)
 
     def mousePressEvent(self, event) -> None:
         self.clicked.emit(self.index)
@@ -172,7 +232,10 @@ class SectionsPanel(QWidget):
         rate = config.control.rate_hz
         self.ring = RingBuffer(int(HISTORY_S * rate) + 64, 6)
         self._t0: float | None = None
-        self.cards = [SectionCard(i, config.sections[i]) for i in range(3)]
+        h = config.geometry.disk_height_mm
+        self.cards = [
+            SectionCard(i, config.sections[i], config.sections[i].n_segments * h) for i in range(3)
+        ]
         layout = QVBoxLayout(self)
         layout.setContentsMargins(4, 4, 4, 4)
         for card in self.cards:

@@ -63,6 +63,7 @@ class StatusFields:
         self.bus = QLabel("bus: —")
         self.calibration = QLabel("calibration: —")
         self.camera = QLabel("camera: —")
+        self.joystick = QLabel("joystick: —")
         self.faults = QLabel("faults: none")
         # All permanent: transient messages (showMessage) must never hide the robot's state.
         for w in (
@@ -72,6 +73,7 @@ class StatusFields:
             self.bus,
             self.calibration,
             self.camera,
+            self.joystick,
             self.faults,
         ):
             bar.addPermanentWidget(w)
@@ -141,6 +143,16 @@ class StatusFields:
             self.set_field(self.camera, f"camera: no frames ({description})", theme.WARNING)
         else:
             self.set_field(self.camera, f"camera: {fps:.0f} fps")
+
+    def show_joystick(self, name: str, connected: bool, error: str | None = None) -> None:
+        """Joystick presence (not a fault: the keyboard and pad always work)."""
+        if connected:
+            self.set_field(self.joystick, f"joystick: {name or 'connected'}")
+        elif error:
+            self.set_field(self.joystick, "joystick: unavailable", theme.TEXT_DIM)
+            self.joystick.setToolTip(error)
+        else:
+            self.set_field(self.joystick, "joystick: none", theme.TEXT_DIM)
 
     def show_disconnected(self, reason: str) -> None:
         self.set_field(self.backend, "backend: disconnected", theme.WARNING)

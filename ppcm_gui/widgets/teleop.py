@@ -5,6 +5,10 @@ on-screen pad and later a joystick are all input devices. :class:`TeleopDriver` 
 25 Hz, scales by the configured rate limits and the speed setting, and sends
 ``SetSectionVelocity`` while a demand is held (the worker's dead-man needs a refresh within
 0.25 s) and ``StopMotion`` the moment it ends.
+
+With an :class:`~ppcm_gui.inputs.InputHub` the demand goes through the hub's keyboard mapper
+instead, so the keys drive the current mode (section, camera, platform, retract) and share the
+section, the path recorder and the arbitration with the joystick.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from typing import Protocol, runtime_checkable
 from PySide6.QtCore import QObject, Qt, QTimer, Signal
 
 from ppcm_gui.control.commands import Command, SetSectionVelocity, StopMotion
+from ppcm_gui.inputs import InputHub, keyboard_state
 
 REFRESH_HZ = 25.0
 ACTIONS = ("kappa+", "kappa-", "phi+", "phi-", "s+", "s-")
@@ -190,9 +195,12 @@ class TeleopDriver(QObject):
         send: Callable[[Command], object],
         limits: RateLimits,
         parent: QObject | None = None,
+        *,
+        hub: InputHub | None = None,
     ) -> None:
         super().__init__(parent)
         self._send = send
+        self.hub = hub  # None: section mode only, direct sends (no joystick)
         self.limits = limits
         self.devices: list[InputDevice] = []
         self._section = 2
@@ -214,6 +222,8 @@ class TeleopDriver(QObject):
     def set_section(self, section: int) -> None:
         if section not in (0, 1, 2):
             raise ValueError(f"section {section}: allowed 0 (proximal), 1 (middle), 2 (distal)")
+        if self.hub is not None:
+            self.hub.set_section(section)
         if section != self._section:
             self._section = section
             self.sectionChanged.emit(section)
@@ -235,6 +245,9 @@ class TeleopDriver(QObject):
     def update(self) -> None:
         """Poll now: called by the timer and on every press/release for zero latency."""
         demand = combine([d.demand() for d in self.devices])
+        if self.hub is not None:
+            self._update_hub(demand)
+            return
         if demand.is_zero():
             if self._moving:
                 self._moving = False
@@ -249,10 +262,21 @@ class TeleopDriver(QObject):
             self._moving = True
             self.motionChanged.emit(True)
 
+    def _update_hub(self, demand: Demand) -> None:
+        out = self.hub.update_keyboard(
+            keyboard_state(demand.kappa, demand.phi, demand.s, self._speed)
+        )
+        if out.moving != self._moving:
+            self._moving = out.moving
+            self.motionChanged.emit(out.moving)
+
     def stop_all(self) -> None:
-        """Release every device and stop now (focus loss, emergency stop, close)."""
+        """Release every device and stop now (focus loss, emergency stop, close); a held
+        joystick must return to neutral before it moves the robot again."""
         for d in self.devices:
             d.release_all()
+        if self.hub is not None:
+            self.hub.stop_all()
         self.update()
 
     def shutdown(self) -> None:
