@@ -326,6 +326,16 @@ class TeleopMapper:
     def mapping(self) -> Mapping | None:
         return self._mapping
 
+    @property
+    def mappings(self) -> dict[str, Mapping]:
+        return dict(self._mappings)
+
+    def set_mappings(self, mappings: dict[str, Mapping]) -> None:
+        """Use new mappings (e.g. after the mapping editor saved one); stops motion first."""
+        self._stop_if_moving()
+        self._mappings = dict(mappings)
+        self._mapping, self._device, self._pressed = None, "", ()
+
     # ------------------------------------------------------------------ modes
     @property
     def mode(self) -> str:
@@ -518,3 +528,73 @@ class TeleopMapper:
 
 def _as_tuple(cdot: np.ndarray) -> tuple[tuple[float, float, float], ...]:
     return tuple((float(r[0]), float(r[1]), float(r[2])) for r in cdot)
+
+
+# ----------------------------------------------------------------------------- mapping editing
+
+
+class InputCapture:
+    """Detect which axis or button the operator moves, relative to a rest reading.
+
+    An axis counts when it leaves its rest value by more than ``threshold`` (so a stick that
+    rests off-centre, or a trigger resting at -1, is not mistaken for a deflection); a button
+    when it goes from released to pressed. The largest axis deflection wins; buttons win ties.
+    """
+
+    def __init__(self, rest: InputState, threshold: float = 0.5) -> None:
+        if not rest.connected:
+            raise ValueError("no input device connected: nothing to capture")
+        self.rest = rest
+        self.threshold = threshold
+
+    def detect(self, state: InputState) -> tuple[str, int, bool] | None:
+        """("button", index, False), ("axis", index, inverted) or None; inverted when the
+        deflection is negative (stick up on most pads), so "moving it" sets the direction."""
+        if not state.connected or state.device != self.rest.device:
+            return None
+        for i, pressed in enumerate(state.buttons):
+            before = i < len(self.rest.buttons) and self.rest.buttons[i]
+            if pressed and not before:
+                return ("button", i, False)
+        best, best_delta = None, self.threshold
+        for i, value in enumerate(state.axes):
+            rest = self.rest.axes[i] if i < len(self.rest.axes) else 0.0
+            delta = value - rest
+            if abs(delta) > best_delta:
+                best, best_delta = ("axis", i, delta < 0), abs(delta)
+        return best
+
+
+def mapping_to_toml(mapping: Mapping) -> str:
+    """TOML text of a mapping (round-trips through :func:`parse_mapping`)."""
+
+    def q(text: str) -> str:
+        out = []
+        for ch in text:
+            if ch in '"\\':
+                out.append("\\" + ch)
+            elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+                out.append(f"\\u{ord(ch):04x}")  # TOML forbids raw control characters
+            else:
+                out.append(ch)
+        return '"' + "".join(out) + '"'
+
+    lines = [f"name = {q(mapping.name)}", f"match = [{', '.join(q(m) for m in mapping.match)}]"]
+    if mapping.deadman_button is not None:
+        lines.append(f"deadman_button = {mapping.deadman_button}")
+    for role in AXIS_ROLES:
+        ax = mapping.axes.get(role)
+        if ax is None:
+            continue
+        lines += [
+            "",
+            f"[axes.{role}]",
+            f"axis = {ax.axis}",
+            f"invert = {'true' if ax.invert else 'false'}",
+            f"dead_zone = {ax.dead_zone!r}",
+            f"expo = {ax.expo!r}",
+            f"scale = {ax.scale!r}",
+        ]
+    lines += ["", "[buttons]"]
+    lines += [f"{action} = {index}" for action, index in mapping.buttons.items()]
+    return "\n".join(lines) + "\n"

@@ -48,7 +48,7 @@ from ppcm_gui.control.commands import (
     Straighten,
 )
 from ppcm_gui.control.kinematics import ManipulatorModel
-from ppcm_gui.control.teleop import MODES
+from ppcm_gui.control.teleop import MODES, load_mappings, mapping_for
 from ppcm_gui.devices.camera import CameraThread
 from ppcm_gui.devices.joystick import InputDevice
 from ppcm_gui.inputs import InputHub, console_camera, scene_of, sdl_joystick
@@ -61,6 +61,7 @@ from ppcm_gui.widgets.captures import CaptureStrip
 from ppcm_gui.widgets.endoscope import EndoscopeView
 from ppcm_gui.widgets.grippers import GrippersPanel
 from ppcm_gui.widgets.inspection import InspectionDock, annotate_capture
+from ppcm_gui.widgets.mapping_dialog import MappingDialog
 from ppcm_gui.widgets.pad import MODE_LABELS, MODE_TIPS, TeleopPad
 from ppcm_gui.widgets.sections import SectionsPanel
 from ppcm_gui.widgets.status import SafeStopBanner, StatusFields
@@ -396,6 +397,8 @@ class MainWindow(QMainWindow):
         m = menu.addMenu("&Teleoperation")
         for a in self.mode_actions.values():
             m.addAction(a)
+        m.addSeparator()
+        m.addAction("Joystick &mapping…", self.edit_joystick_mapping)
         m = menu.addMenu("&View")
         for a in (self.act_freeze, self.act_rotate, self.act_full):
             m.addAction(a)
@@ -613,6 +616,25 @@ class MainWindow(QMainWindow):
         self.act_report.setEnabled(session is not None)
 
     # ------------------------------------------------------------------ modes and inputs
+    def edit_joystick_mapping(self) -> MappingDialog:
+        """Open the mapping editor on the joystick's mapping (or the generic one)."""
+        mapper = self.hub.joystick
+        state = self.hub.joystick_state
+        mapping = mapper.mapping or mapping_for(state.device, mapper.mappings)
+        dialog = MappingDialog(
+            self, mapping, lambda: self.hub.joystick_state, file_stem=Path(mapping.source).stem
+        )
+        dialog.saved.connect(self._mapping_saved)
+        dialog.open()
+        return dialog
+
+    def _mapping_saved(self, path: str) -> None:
+        mappings, errors = load_mappings()
+        self.hub.joystick.set_mappings(mappings)
+        self.statusBar().showMessage(f"joystick mapping saved: {path}", 5000)
+        for error in errors:
+            self.statusBar().showMessage(error, 10000)
+
     def set_mode(self, mode: str) -> None:
         """Teleoperation mode for keyboard, pad and joystick alike (each stops first)."""
         try:
