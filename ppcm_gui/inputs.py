@@ -202,6 +202,7 @@ class InputHub:
         self.recorder = PathRecorder()
         common = dict(
             configuration_provider=self.configuration,
+            path_provider=self.commanded_configuration,
             model=model,
             recorder=self.recorder,
         )
@@ -226,6 +227,13 @@ class InputHub:
     # ----- shared state
     def set_snapshot(self, snapshot) -> None:
         self._snapshot = snapshot
+
+    def commanded_configuration(self) -> np.ndarray | None:
+        """Commanded configuration of the newest fresh snapshot (the follow-the-leader path)."""
+        snap = self._snapshot
+        if snap is None or time.perf_counter() - snap.t > STALE_SNAPSHOT_S:
+            return None
+        return np.asarray(snap.commanded, dtype=float)
 
     def configuration(self) -> np.ndarray | None:
         """Steering configuration of the newest fresh snapshot, None if none or stale."""

@@ -290,6 +290,7 @@ class TeleopMapper:
         *,
         on_action: Callable[[str], None] | None = None,
         configuration_provider: ConfigurationProvider | None = None,
+        path_provider: ConfigurationProvider | None = None,
         model: ManipulatorModel | None = None,
         camera_sections: tuple[int, ...] = (2,),
         recorder: PathRecorder | None = None,
@@ -310,6 +311,10 @@ class TeleopMapper:
         self._pressed: tuple[bool, ...] = ()
         self._moving = False
         self._provider = configuration_provider
+        # Follow-the-leader records and retraces the *commanded* path when given one: it is what
+        # the operator drove and it is free of load-cell noise (the measured curvature jitters
+        # by more than a waypoint spacing, so a measured path can never be retraced exactly).
+        self._path_provider = path_provider or configuration_provider
         self._mode = "section"
         self._recorder = recorder if recorder is not None else PathRecorder()
         self._camera: CameraSteering | None = None
@@ -423,7 +428,7 @@ class TeleopMapper:
             self._send(SetSectionVelocity(self.section, kappa_dot=kd, phi_dot=pd, s_dot=sd))
             self._moving = True
             if self._provider is not None:
-                self._record(self._configuration())
+                self._record(self._configuration(self._path_provider))
         else:
             self._stop_if_moving()
         return TeleopOutput(self.section, velocity, moving, True, deadman, actions, "section")
@@ -435,14 +440,15 @@ class TeleopMapper:
         asked = push_pull < 0.0 if self._mode == "retract" else any(stick)
         cdot = None
         if asked:
-            C = self._configuration()
+            retract = self._mode == "retract"
+            C = self._configuration(self._path_provider if retract else self._provider)
             if C is not None:
                 cdot = self._mode_velocity(C, bend, rotate, push_pull)
             if cdot is not None and np.any(cdot):
                 self._send(SetConfigurationVelocity(_as_tuple(cdot)))
                 self._moving = True
-                if self._mode != "retract":
-                    self._record(C)
+                if not retract:
+                    self._record(self._configuration(self._path_provider))
             else:
                 cdot = None
         if cdot is None:
@@ -475,11 +481,12 @@ class TeleopMapper:
             self.error = f"{self._mode} mode: {exc}"
             return None
 
-    def _configuration(self) -> np.ndarray | None:
+    def _configuration(self, provider: ConfigurationProvider | None = None) -> np.ndarray | None:
         """The provider's configuration, or None (with ``error``) if it has none or fails."""
-        assert self._provider is not None
+        provider = provider or self._provider
+        assert provider is not None
         try:
-            C = self._provider()
+            C = provider()
         except Exception as exc:  # the console's provider must never kill the input thread
             self.error = f"configuration provider failed: {exc}"
             return None
