@@ -2,7 +2,11 @@
 
 The app owns the long-lived resources (station handle, control worker, camera thread) and the
 order they start and stop in; the window only sees the bridge (commands out, snapshots in). The
-simulator's fault-injection menu is built here from the handle, never by a widget.
+simulator's fault-injection menu is built here from the session, never by a widget.
+
+By default the control worker and the station run in a child process
+(:class:`ppcm_gui.control.process.WorkerProcess`) so GUI painting cannot delay the 500 Hz loop;
+``--in-process`` keeps them in this interpreter (simpler to debug, and what injected fakes use).
 """
 
 from __future__ import annotations
@@ -34,6 +38,8 @@ class ConsoleOptions:
     settings_path: Path | None = None
     capture_dir: Path | None = None
     config_file: Path | None = None
+    in_process: bool = False  # control worker + station in this process (else a child process)
+    child_nice: int = 0  # niceness change of the control process (negative: best effort)
     extra: dict = field(default_factory=dict)
 
 
@@ -54,6 +60,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--captures", type=Path, help="directory for captures and recordings")
     p.add_argument("--seed", type=int, default=0, help="simulator seed")
     p.add_argument("--uncalibrated", action="store_true", help="simulator starts uncalibrated")
+    p.add_argument(
+        "--in-process",
+        action="store_true",
+        help="run the control loop and the station in the GUI process (default: a child process)",
+    )
     p.add_argument("--screenshot", type=Path, help="render offscreen, save a PNG, exit")
     p.add_argument("--after", type=float, default=3.0, help="seconds of simulation before it")
     p.add_argument("--print-config-path", action="store_true", help="print the user config path")
@@ -65,7 +76,11 @@ def _default_capture_dir() -> Path:
 
 
 class Session:
-    """Station handle + control worker, (re)connectable; attaches the worker to the bridge."""
+    """Station handle + control worker, (re)connectable; attaches the worker to the bridge.
+
+    In process mode (the default unless ``options.in_process`` or a factory is injected) the
+    worker is a :class:`WorkerProcess` that owns the station, and ``handle`` stays None.
+    """
 
     def __init__(
         self,
@@ -81,6 +96,7 @@ class Session:
         self.bridge = bridge
         self._open_station = open_station
         self._make_worker = make_worker
+        self.in_process = options.in_process or open_station is not None or make_worker is not None
         self.handle = None
         self.worker = None
 
@@ -90,10 +106,38 @@ class Session:
 
     @property
     def simulator(self):
+        """The in-process StationNode, or None (hardware, process mode, disconnected)."""
         return None if self.handle is None else getattr(self.handle, "simulator", None)
+
+    @property
+    def has_simulator(self) -> bool:
+        if self.handle is not None:
+            return self.simulator is not None
+        return bool(getattr(self.worker, "has_simulator", False))
+
+    @property
+    def description(self) -> str:
+        if self.handle is not None:
+            return self.handle.description
+        return getattr(self.worker, "description", "")
+
+    def simulator_call(self, name: str, *args, **kwargs):
+        """An allow-listed simulator method, in this process or in the control process."""
+        from ppcm_gui.control.process import check_simulator_call
+
+        check_simulator_call(name)
+        if self.handle is None and self.worker is not None and self.has_simulator:
+            return self.worker.simulator_call(name, *args, **kwargs)
+        sim = self.simulator
+        if sim is None:
+            raise RuntimeError("not connected to the simulator")
+        return getattr(sim, name)(*args, **kwargs)
 
     def connect(self) -> None:
         if self.worker is not None:
+            return
+        if not self.in_process:
+            self._connect_process()
             return
         open_station = self._open_station
         if open_station is None:
@@ -124,6 +168,23 @@ class Session:
         self.handle, self.worker = handle, worker
         self.bridge.attach(worker)
 
+    def _connect_process(self) -> None:
+        from ppcm_gui.control.process import WorkerProcess
+
+        o = self.options
+        worker = WorkerProcess(
+            self.config,
+            interface=o.interface,
+            channel=o.channel,
+            bitrate=o.bitrate,
+            seed=o.seed,
+            sim_calibrated=o.sim_calibrated,
+            nice=o.child_nice,
+        )
+        worker.start()  # blocks until the child's loop runs (about a second), as opening does
+        self.worker = worker
+        self.bridge.attach(worker)
+
     def disconnect(self) -> None:
         """Stop the loop (it holds the robot), then release the bus; idempotent."""
         worker, handle = self.worker, self.handle
@@ -139,9 +200,7 @@ class Session:
 
 def fault_actions(session: Session, notify: Callable[[str], None]):
     """Simulator menu entries for the plant's faults (empty on hardware)."""
-    sim = session.simulator
-    plant = getattr(sim, "plant", None)
-    if plant is None:
+    if not session.has_simulator:
         return []
     try:
         from ppcm_gui.devices.sim.plant import PlantFault
@@ -151,12 +210,11 @@ def fault_actions(session: Session, notify: Callable[[str], None]):
 
     def inject(fault, tendon=None):
         def run() -> None:
-            live = getattr(session.simulator, "plant", None)
-            if live is None:
+            if not session.has_simulator:
                 notify("not connected to the simulator")
                 return
             try:
-                live.inject(fault, tendon=tendon)
+                session.simulator_call("inject_plant_fault", fault, tendon)
             except Exception as exc:
                 notify(f"injection refused: {exc}")
                 return
@@ -166,11 +224,14 @@ def fault_actions(session: Session, notify: Callable[[str], None]):
         return run
 
     def clear_all() -> None:
-        live = getattr(session.simulator, "plant", None)
-        if live is None:
+        if not session.has_simulator:
             return
-        for fault in PlantFault:
-            live.clear_fault(fault)
+        try:
+            for fault in PlantFault:
+                session.simulator_call("clear_plant_fault", fault)
+        except Exception as exc:
+            notify(f"clearing refused: {exc}")
+            return
         notify("simulator: all injected faults cleared")
 
     actions: list[tuple[str, Callable]] = []
@@ -339,6 +400,7 @@ def main(argv: list[str] | None = None) -> int:
         settings_path=args.settings,
         capture_dir=args.captures,
         config_file=args.config,
+        in_process=args.in_process,
     )
     console = Console(config, options)
     try:

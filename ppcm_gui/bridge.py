@@ -3,6 +3,8 @@
 The GUI thread calls :meth:`WorkerBridge.poll` from its one timer; the bridge drains the
 worker (never blocks: the worker's queues are lock-light and bounded) and emits signals only on
 changes (safe stop latched/cleared, worker died, messages), so widgets stay simple views.
+The worker is a ``ControlWorker`` in this process or, by default, the ``WorkerProcess`` proxy
+of one in a child process (:mod:`ppcm_gui.control.process`); both satisfy ``WorkerLike``.
 """
 
 from __future__ import annotations

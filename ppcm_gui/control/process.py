@@ -1,0 +1,506 @@
+"""``WorkerProcess``: the control loop and the station in a child process, behind a proxy.
+
+PySide6 holds the GIL through its C++ calls, so in one interpreter every paint delays the 500 Hz
+loop (measured: jitter p99 4.5 ms with the console vs 1.1 ms without). Here the child process
+owns the station (CAN driver + embedded simulator, or the real bus) and the ``ControlWorker``;
+the GUI process keeps a proxy with the ``WorkerLike`` surface of :mod:`ppcm_gui.bridge`.
+
+Channels (``multiprocessing`` "spawn" context: a process that has Qt loaded is never forked):
+
+* parent -> child, one pipe: commands, simulator calls and the stop request, written by a
+  sender thread from an unbounded queue, so ``send()`` never blocks the GUI thread and no
+  command is ever dropped (commands are a few per second of tiny frozen dataclasses; the queue
+  can only grow while the child is alive but not reading, which the parent sees as its death);
+* child -> parent, one pipe: snapshots in batches, call replies, the exit reason; a feeder
+  thread unpickles them into a bounded deque, so ``drain_snapshots()`` never blocks either.
+
+Safety: the child stops the worker (which holds the grippers and stops the motors) when its
+command pipe reaches EOF or its parent pid changes, i.e. when the GUI process dies; on
+hardware the station's watchdog fires as well when heartbeats stop. When the child dies the
+feeder sees EOF at once and ``is_alive()`` turns False, which the bridge reports.
+Pipes need no semaphores, so there is nothing for ``resource_tracker`` to leak.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import itertools
+import logging
+import multiprocessing
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+import traceback
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from typing import Any
+
+from ppcm_gui.config import Config
+from ppcm_gui.control.commands import Command
+from ppcm_gui.control.snapshot import Snapshot
+
+log = logging.getLogger(__name__)
+
+SIMULATOR_CALLS = frozenset(
+    {
+        "inject_plant_fault",
+        "clear_plant_fault",
+        "inject_frame_loss",
+        "set_silent",
+        "inject_bus_off",
+        "sim_configuration",
+        "sim_tensions",
+        "sim_section_lengths",
+        "sim_free_lengths",
+        "sim_energy",
+        "sim_state",
+        "sim_rejects",
+        "sim_stats",
+        "sim_frames_per_second",
+        "sim_bus_load_percent",
+    }
+)
+SNAPSHOT_QUEUE = 256  # as the worker's own queue: ~5 s at 50 Hz
+STARTUP_TIMEOUT_S = 60.0  # spawn + imports + opening the bus; seconds on a loaded 2-core box
+CALL_TIMEOUT_S = 5.0
+# Niceness change of the child. Off: on a loaded 2-core box nice -10 gave no reproducible gain
+# in loop rate or jitter with the console open and cost the GUI frames (docs/console.md).
+CHILD_NICE = 0
+_STOPPED = "stopped by the console"
+_PUMP_S = 0.005  # child: wait this long for commands, then forward pending snapshots
+
+
+class WorkerProcessError(RuntimeError):
+    """The child could not start, died, or a call to it failed in transport."""
+
+
+@dataclass(frozen=True, slots=True)
+class _Ready:
+    description: str
+    has_simulator: bool
+    pid: int
+
+
+def check_simulator_call(name: str) -> None:
+    """Refuse anything but the allow-listed StationNode methods (fault injection, truth)."""
+    if name not in SIMULATOR_CALLS:
+        raise ValueError(
+            f"simulator call {name!r}: not allowed, allowed: {', '.join(sorted(SIMULATOR_CALLS))}"
+        )
+
+
+# ---------------------------------------------------------------------------- the proxy
+
+
+class WorkerProcess:
+    """GUI-side proxy of a ``ControlWorker`` running with its station in a child process."""
+
+    def __init__(
+        self,
+        config: Config,
+        *,
+        interface: str | None = None,
+        channel: str | None = None,
+        bitrate: int | None = None,
+        seed: int = 0,
+        sim_calibrated: bool = True,
+        calibrated: bool | None = None,
+        nice: int = CHILD_NICE,
+        startup_timeout: float = STARTUP_TIMEOUT_S,
+    ) -> None:
+        """``calibrated=None``: the simulator as ``sim_calibrated``, hardware uncalibrated.
+
+        ``nice`` is added to the child's niceness (negative = higher priority; needs
+        CAP_SYS_NICE or RLIMIT_NICE, otherwise the child logs it and runs at normal priority).
+        """
+        if not (isinstance(nice, int) and -20 <= nice <= 19):
+            raise ValueError(f"nice = {nice!r}: out of range, allowed [-20, 19]")
+        self._nice = nice
+        if not 0.1 <= startup_timeout <= 600.0:
+            raise ValueError(
+                f"startup_timeout = {startup_timeout!r}: out of range, allowed [0.1, 600] s"
+            )
+        self._args = {
+            "interface": interface,
+            "channel": channel,
+            "bitrate": bitrate,
+            "seed": seed,
+            "sim_calibrated": sim_calibrated,
+        }
+        self._config = config
+        self._calibrated = calibrated
+        self._startup_timeout = startup_timeout
+        self._ctx = multiprocessing.get_context("spawn")
+        self._process: multiprocessing.process.BaseProcess | None = None
+        self._cmd_w: Connection | None = None
+        self._evt_r: Connection | None = None
+        self._outbox: queue.SimpleQueue = queue.SimpleQueue()
+        self._snaps: collections.deque[Snapshot] = collections.deque(maxlen=SNAPSHOT_QUEUE)
+        self._lock = threading.Lock()
+        self._latest: Snapshot | None = None
+        self._replies: dict[int, list] = {}
+        self._call_ids = itertools.count(1)
+        self._ready = threading.Event()
+        self._gone = threading.Event()  # the child's event pipe reached EOF (or it said bye)
+        self._startup: _Ready | BaseException | None = None
+        self._threads: list[threading.Thread] = []
+        self._stopped = False
+        self._released = False
+        self.exit_reason = ""
+        self.pid: int | None = None
+        self.snapshots_received = 0
+        self.snapshots_dropped = 0  # deque overflow: nobody drained for ~5 s
+
+    # --- WorkerLike --------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Spawn the child and wait until its loop runs; raises what opening the station raised."""
+        if self._process is not None:
+            raise RuntimeError("WorkerProcess already started")
+        cmd_r, cmd_w = self._ctx.Pipe(duplex=False)
+        evt_r, evt_w = self._ctx.Pipe(duplex=False)
+        self._process = self._ctx.Process(
+            target=_child_main,
+            args=(
+                self._config,
+                self._args,
+                self._calibrated,
+                self._nice,
+                os.getpid(),
+                cmd_r,
+                evt_w,
+            ),
+            name="ppcm-control",
+            daemon=True,  # last resort at interpreter exit; the child stops gracefully on TERM
+        )
+        self._process.start()
+        cmd_r.close()  # only the child holds these ends now: its death is our EOF and v.v.
+        evt_w.close()
+        self._cmd_w, self._evt_r = cmd_w, evt_r
+        self._threads = [
+            threading.Thread(target=self._feed, name="ppcm-proc-feeder", daemon=True),
+            threading.Thread(target=self._sender, name="ppcm-proc-sender", daemon=True),
+        ]
+        for t in self._threads:
+            t.start()
+        if not self._ready.wait(self._startup_timeout):
+            self._abort(grace=0.0)
+            raise WorkerProcessError(
+                f"control process did not start within {self._startup_timeout} s"
+            )
+        started = self._startup
+        if not isinstance(started, _Ready):
+            self._abort(grace=2.0)  # it said bye and is exiting on its own
+            if isinstance(started, BaseException):
+                raise started
+            raise WorkerProcessError(f"control process ended during start-up: {self.exit_reason}")
+        self.pid = started.pid
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """Shutdown (child holds the robot, closes the station), join; terminate as a last resort.
+
+        Idempotent; leaves no zombie and no thread behind."""
+        if not (isinstance(timeout, int | float) and 0.1 <= timeout <= 60.0):
+            raise ValueError(f"timeout = {timeout!r}: out of range, allowed [0.1, 60] s")
+        if self._stopped or self._process is None:
+            self._stopped = True
+            return
+        self._stopped = True
+        if not self._gone.is_set():
+            self._outbox.put(("stop", float(timeout)))
+        self._abort(grace=timeout + 1.0)  # the child's own stop is bounded by ``timeout``
+
+    def send(self, command: Command) -> None:
+        """Queue ``command`` for the child; never blocks, raises only when the child is gone."""
+        if not self.is_alive():
+            raise WorkerProcessError(f"control process is not running ({self.exit_reason})")
+        self._outbox.put(("cmd", command))
+
+    def drain_snapshots(self) -> list[Snapshot]:
+        with self._lock:
+            out = list(self._snaps)
+            self._snaps.clear()
+        return out
+
+    def latest_snapshot(self) -> Snapshot | None:
+        return self._latest
+
+    def is_alive(self) -> bool:
+        return (
+            self._process is not None
+            and self._ready.is_set()
+            and not self._gone.is_set()
+            and not self._stopped
+        )
+
+    # --- the station, across the process boundary --------------------------------------
+
+    @property
+    def description(self) -> str:
+        return self._startup.description if isinstance(self._startup, _Ready) else ""
+
+    @property
+    def has_simulator(self) -> bool:
+        return isinstance(self._startup, _Ready) and self._startup.has_simulator
+
+    def simulator_call(
+        self, name: str, *args: Any, timeout: float = CALL_TIMEOUT_S, **kwargs: Any
+    ) -> Any:
+        """Call an allow-listed ``StationNode`` method in the child; its exception re-raised here.
+
+        Blocks the caller until the reply (milliseconds; a menu action may afford it)."""
+        check_simulator_call(name)
+        if not self.has_simulator:
+            raise WorkerProcessError("no simulator: the station is hardware")
+        if not self.is_alive():
+            raise WorkerProcessError(f"control process is not running ({self.exit_reason})")
+        call_id = next(self._call_ids)
+        slot: list = [threading.Event(), None, None]
+        with self._lock:
+            self._replies[call_id] = slot
+        self._outbox.put(("call", call_id, name, args, kwargs))
+        try:
+            deadline = time.monotonic() + timeout
+            while not slot[0].wait(0.05):
+                if self._gone.is_set():
+                    raise WorkerProcessError(f"control process ended: {self.exit_reason}")
+                if time.monotonic() > deadline:
+                    raise WorkerProcessError(f"simulator call {name!r}: no reply in {timeout} s")
+        finally:
+            with self._lock:
+                self._replies.pop(call_id, None)
+        if slot[2] is not None:
+            raise slot[2]
+        return slot[1]
+
+    # --- internals -----------------------------------------------------------------------
+
+    def _feed(self) -> None:
+        """Receive everything the child sends; EOF means it is gone."""
+        conn = self._evt_r
+        assert conn is not None
+        try:
+            while True:
+                msg = conn.recv()
+                kind = msg[0]
+                if kind == "snaps":
+                    self._take(msg[1])
+                elif kind == "reply":
+                    with self._lock:
+                        slot = self._replies.get(msg[1])
+                    if slot is not None:
+                        slot[1], slot[2] = msg[2], msg[3]
+                        slot[0].set()
+                elif kind == "ready":
+                    self._startup = msg[1]
+                    self._ready.set()
+                elif kind == "bye":
+                    self.exit_reason = msg[1]
+                    if not self._ready.is_set():
+                        self._startup = msg[2]
+                    break
+        except (EOFError, OSError):
+            if not self.exit_reason:
+                self.exit_reason = "control process died"
+        except Exception as exc:  # an unpicklable message: report, never hang the GUI
+            self.exit_reason = f"bad message from the control process: {exc!r}"
+        finally:
+            self._gone.set()
+            self._ready.set()
+            self._outbox.put(None)  # wake the sender so it ends too
+
+    def _take(self, snaps: list[Snapshot]) -> None:
+        with self._lock:
+            overflow = len(self._snaps) + len(snaps) - SNAPSHOT_QUEUE
+            if overflow > 0:
+                self.snapshots_dropped += overflow
+            self._snaps.extend(snaps)
+            self.snapshots_received += len(snaps)
+            self._latest = snaps[-1]
+
+    def _sender(self) -> None:
+        conn = self._cmd_w
+        assert conn is not None
+        while True:
+            item = self._outbox.get()
+            if item is None:
+                return
+            try:
+                conn.send(item)
+            except (OSError, ValueError):  # child gone: the feeder reports it
+                return
+            if item[0] == "stop":
+                return
+
+    def _abort(self, grace: float = 0.0) -> None:
+        """Wait ``grace``, SIGTERM (the child still holds the robot), then SIGKILL; always reap."""
+        proc = self._process
+        self._stopped = True
+        if proc is None or self._released:
+            return
+        proc.join(grace)
+        if proc.is_alive():
+            log.warning("control process %s still running: terminating", proc.pid)
+            proc.terminate()
+            proc.join(1.0)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(1.0)
+        self._release()
+
+    def _release(self) -> None:
+        """Join our threads (the child is gone, so the feeder has EOF), close pipes and process."""
+        self._released = True
+        self._outbox.put(None)
+        for t in self._threads:
+            if t is not threading.current_thread():
+                t.join(2.0)
+        for conn in (self._cmd_w, self._evt_r):
+            if conn is not None:
+                with contextlib.suppress(OSError):
+                    conn.close()
+        proc = self._process
+        if proc is not None and proc.exitcode is not None:
+            proc.close()
+
+
+# ---------------------------------------------------------------------------- the child
+
+
+def _child_main(
+    config: Config,
+    args: dict,
+    calibrated: bool | None,
+    nice: int,
+    parent_pid: int,
+    cmd_r: Connection,
+    evt_w: Connection,
+) -> None:
+    """Entry point of the child: open the station, run the worker, pump until told or orphaned."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl+C is the console's to handle
+    signal.signal(signal.SIGTERM, _raise_exit)  # terminate() still stops the loop in order
+    from ppcm_gui.control.worker import ControlWorker
+    from ppcm_gui.devices.factory import open_station
+
+    _raise_priority(nice)
+
+    handle = worker = None
+    reason, stop_timeout = "stopped", 2.0
+    try:
+        try:
+            handle = open_station(config, **args)
+            on_sim = handle.simulator is not None
+            cal = (
+                (args["sim_calibrated"] if on_sim else False) if calibrated is None else calibrated
+            )
+            worker = ControlWorker(
+                config, handle.station, backend=handle.description, calibrated=cal
+            )
+            worker.start()
+        except BaseException as exc:
+            reason = f"start-up failed: {type(exc).__name__}: {exc}"
+            _send_quiet(evt_w, ("bye", reason, _picklable(exc)))
+            return
+        evt_w.send(("ready", _Ready(handle.description, on_sim, os.getpid())))
+        reason, stop_timeout = _pump(worker, handle.simulator, parent_pid, cmd_r, evt_w)
+    except SystemExit:
+        reason = "terminated"
+    except BaseException as exc:
+        reason = f"control process failed: {type(exc).__name__}: {exc}"
+        traceback.print_exc()
+    finally:
+        try:
+            if worker is not None:
+                worker.stop(stop_timeout)  # holds the grippers, stops the motors
+        except BaseException as exc:
+            reason += f"; worker stop failed: {exc}"
+        finally:
+            if handle is not None:
+                handle.close()
+            if worker is not None and reason != _STOPPED:  # nobody may be left to tell
+                print(f"ppcm control process: {reason}; loop stopped, robot held", file=sys.stderr)
+            if worker is not None:
+                _send_quiet(evt_w, ("bye", reason, None))
+            evt_w.close()
+            cmd_r.close()
+
+
+def _raise_priority(increment: int) -> None:
+    """Best effort: an unprivileged console simply keeps the normal priority."""
+    if increment == 0:
+        return
+    try:
+        target = max(-20, min(19, os.getpriority(os.PRIO_PROCESS, 0) + increment))
+        os.setpriority(os.PRIO_PROCESS, 0, target)
+    except OSError as exc:
+        log.info("control process keeps its priority (nice %+d refused: %s)", increment, exc)
+
+
+def _pump(
+    worker, simulator, parent_pid: int, cmd_r: Connection, evt_w: Connection
+) -> tuple[str, float]:
+    """Commands in, snapshots out, until a stop request, parent death or the loop's end.
+
+    Returns the reason and the time the worker may take to stop."""
+    while True:
+        try:
+            while cmd_r.poll(_PUMP_S):
+                msg = cmd_r.recv()
+                kind = msg[0]
+                if kind == "cmd":
+                    worker.send(msg[1])
+                elif kind == "call":
+                    evt_w.send(("reply", msg[1], *_call(simulator, msg[2], msg[3], msg[4])))
+                elif kind == "stop":
+                    _forward(worker, evt_w)
+                    return _STOPPED, max(0.1, 0.75 * float(msg[1]))
+        except (EOFError, OSError):
+            return "console process gone (command pipe closed)", 2.0
+        try:
+            _forward(worker, evt_w)
+        except OSError:
+            return "console process gone (snapshot pipe closed)", 2.0
+        if os.getppid() != parent_pid:
+            return "console process gone (reparented)", 2.0
+        if not worker.is_alive():
+            return "control loop ended", 2.0
+
+
+def _forward(worker, evt_w: Connection) -> None:
+    snaps = worker.drain_snapshots()
+    if snaps:
+        evt_w.send(("snaps", snaps))
+
+
+def _call(simulator, name: str, args: tuple, kwargs: dict) -> tuple[Any, BaseException | None]:
+    try:
+        check_simulator_call(name)
+        if simulator is None:
+            raise WorkerProcessError("no simulator: the station is hardware")
+        return getattr(simulator, name)(*args, **kwargs), None
+    except Exception as exc:
+        return None, _picklable(exc)
+
+
+def _picklable(exc: BaseException) -> BaseException:
+    """The exception itself if it survives pickling, else a RuntimeError with its text."""
+    import pickle
+
+    try:
+        pickle.loads(pickle.dumps(exc))
+        return exc
+    except Exception:
+        return WorkerProcessError(f"{type(exc).__name__}: {exc}")
+
+
+def _send_quiet(conn: Connection, msg: tuple) -> None:
+    with contextlib.suppress(OSError, ValueError):
+        conn.send(msg)
+
+
+def _raise_exit(_signum: int, _frame: object) -> None:
+    sys.exit(0)
