@@ -32,7 +32,7 @@ class ConsoleOptions:
     interface: str | None = None
     channel: str | None = None
     bitrate: int | None = None
-    camera: str | None = None  # None: the saved choice, else the test pattern
+    camera: str | None = None  # None: the saved choice, else the simulated endoscope (or test)
     seed: int = 0
     sim_calibrated: bool = True
     settings_path: Path | None = None
@@ -52,8 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bitrate", type=int, help="CAN bitrate in bit/s")
     p.add_argument(
         "--camera",
-        help="'test[:WxH[@fps]]' (default), 'sim[:scene]' (simulated endoscope), a device "
-        "index or a stream URL",
+        help="'sim[:scene]' (simulated endoscope; default on the simulator), 'test[:WxH[@fps]]' "
+        "(test pattern; default on hardware), a device index or a stream URL",
     )
     p.add_argument("--config", type=Path, help="user configuration file (TOML)")
     p.add_argument("--settings", type=Path, help="settings file (window layout, last choices)")
@@ -265,7 +265,8 @@ class Console:
         from PySide6.QtCore import QSettings
 
         from ppcm_gui.bridge import WorkerBridge
-        from ppcm_gui.devices.camera import CameraError, CameraThread, open_camera
+        from ppcm_gui.devices.camera import CameraError, CameraThread
+        from ppcm_gui.inputs import console_camera
         from ppcm_gui.widgets.main_window import MainWindow
 
         self.config = config
@@ -283,12 +284,16 @@ class Console:
 
             model = ManipulatorModel(config)
             shape_fn = model.backbone_points
-        spec = options.camera or self.settings.value("camera/spec", None) or "test"
+        on_simulator = (options.interface or config.can.interface) == "virtual"
+        default = "sim" if on_simulator else "test"  # the simulator comes with its endoscope
+        spec = options.camera or self.settings.value("camera/spec", None) or default
         self.camera = None
         camera_error = ""
         try:
             source = (
-                camera_source if camera_source is not None else open_camera(spec, seed=options.seed)
+                camera_source
+                if camera_source is not None
+                else console_camera(spec, seed=options.seed)
             )
             cam = CameraThread(source)
             cam.start()
