@@ -156,3 +156,102 @@ def test_camera_thread_passes_the_tip_pose_to_the_source():
     cam.set_tip_pose(pose)
     assert wait_for(lambda: 99.0 in seen)
     cam.stop()
+
+
+class _FakeCapture:
+    """A cv2.VideoCapture stand-in whose device can be unplugged and replugged."""
+
+    plugged = True
+    opened = 0
+
+    def __init__(self, spec):
+        self._open = _FakeCapture.plugged
+        self._props = {
+            cv2.CAP_PROP_FRAME_WIDTH: 640.0,
+            cv2.CAP_PROP_FRAME_HEIGHT: 480.0,
+            cv2.CAP_PROP_FPS: 30.0,
+        }
+        _FakeCapture.opened += 1
+
+    def isOpened(self):
+        return self._open
+
+    def set(self, prop, value):
+        if prop == cv2.CAP_PROP_FRAME_WIDTH:
+            value = min(value, 1280)  # the "driver" caps the resolution
+        if prop == cv2.CAP_PROP_FRAME_HEIGHT:
+            value = min(value, 720)
+        self._props[prop] = float(value)
+        return True
+
+    def get(self, prop):
+        return self._props.get(prop, 0.0)
+
+    def read(self):
+        if not (_FakeCapture.plugged and self._open):
+            return False, None
+        h, w = (
+            int(self._props[cv2.CAP_PROP_FRAME_HEIGHT]),
+            int(self._props[cv2.CAP_PROP_FRAME_WIDTH]),
+        )
+        return True, np.full((h, w, 3), 90, np.uint8)
+
+    def release(self):
+        self._open = False
+
+
+def test_requested_and_achieved_format_are_reported(monkeypatch):
+    monkeypatch.setattr(cv2, "VideoCapture", _FakeCapture)
+    _FakeCapture.plugged = True
+    src = OpenCVSource(0, width=1920, height=1080, fps=60)
+    src.open()
+    assert src.achieved == (1280, 720, 60.0)
+    assert "1280x720@60" in src.description and "asked 1920x1080@60" in src.description
+    assert src.read(None).shape == (720, 1280, 3)
+    src.close()
+
+
+def test_unplug_shows_no_signal_and_replug_reconnects(monkeypatch):
+    monkeypatch.setattr(cv2, "VideoCapture", _FakeCapture)
+    _FakeCapture.plugged = True
+    now = [0.0]
+    src = OpenCVSource(0, lost_after=3, retry_s=1.0, clock=lambda: now[0])
+    src.open()
+    assert src.read(None) is not None and src.connected
+    _FakeCapture.plugged = False  # unplugged
+    assert [src.read(None) for _ in range(3)] == [None] * 3
+    assert not src.connected  # released after 3 misses: the view says NO SIGNAL
+    opened = _FakeCapture.opened
+    now[0] = 0.5
+    assert src.read(None) is None and _FakeCapture.opened == opened  # waits for the retry time
+    now[0] = 1.5
+    assert src.read(None) is None and not src.connected  # still unplugged: retried, failed
+    _FakeCapture.plugged = True  # replugged
+    now[0] = 3.0
+    src.read(None)
+    assert src.connected and src.reconnects == 1
+    assert src.read(None) is not None
+    src.close()
+
+
+def test_camera_thread_survives_an_unplug(monkeypatch):
+    monkeypatch.setattr(cv2, "VideoCapture", _FakeCapture)
+    _FakeCapture.plugged = True
+    thread = CameraThread(OpenCVSource(0, lost_after=2, retry_s=0.05))
+    thread.start()
+    try:
+        deadline = time.perf_counter() + 3.0
+        while thread.latest() is None and time.perf_counter() < deadline:
+            time.sleep(0.01)
+        first = thread.latest().seq
+        _FakeCapture.plugged = False
+        time.sleep(0.2)
+        stalled = thread.latest().seq
+        assert thread.stats().age_s > 0.1  # stale: shown as NO SIGNAL / STALE, never live
+        _FakeCapture.plugged = True
+        while thread.latest().seq == stalled and time.perf_counter() < deadline + 3.0:
+            time.sleep(0.01)
+        assert thread.latest().seq > stalled >= first
+        assert thread.is_alive()
+    finally:
+        thread.stop()
