@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import datetime as _dt
 import enum
+import functools
 import json
 import math
 import os
@@ -176,9 +177,17 @@ def to_jsonable(value: Any) -> Any:
     return value
 
 
+@functools.cache
+def _model():
+    from ppcm_gui.control.kinematics import ManipulatorModel
+
+    return ManipulatorModel()
+
+
 def sidecar_from_snapshot(snapshot: Any, **extra: Any) -> dict[str, Any]:
     """What an inspection report needs next to the image: where the robot was and how it was."""
     c = np.asarray(snapshot.configuration, dtype=float)
+    bends = _model().bend_angles(c)  # kappa (s - n h): only the arcs between the disks bend
     sections = []
     for i, name in enumerate(SECTION_NAMES):
         kappa, phi, s = (float(v) for v in c[i])
@@ -188,7 +197,7 @@ def sidecar_from_snapshot(snapshot: Any, **extra: Any) -> dict[str, Any]:
                 "kappa_per_mm": kappa,
                 "phi_deg": math.degrees(phi),
                 "s_mm": s,
-                "bend_deg": math.degrees(kappa * s),
+                "bend_deg": math.degrees(float(bends[i])),
             }
         )
     g = snapshot.grippers

@@ -375,6 +375,10 @@ def write_observation(sidecar_path: Path | str, observation: Observation) -> dic
     return data
 
 
+MEASURED_S_TOLERANCE_MM = 0.5  # measured section length noise accepted beyond a bound
+MEASURED_KAPPA_TOLERANCE = 0.05  # relative, beyond kappa_max
+
+
 def saved_configuration(
     sidecar_path: Path | str, config: Config | None = None
 ) -> tuple[tuple[float, float, float], ...]:
@@ -402,15 +406,20 @@ def saved_configuration(
         kappa, phi_deg, s = vals
         if config is not None:
             sc = config.sections[i]
-            if not sc.s_min_mm <= s <= sc.s_max_mm:
+            # A measured configuration sits on its limits up to the measurement noise: accept
+            # that much beyond a bound and clamp it; refuse anything further out.
+            lo, hi = sc.s_min_mm - MEASURED_S_TOLERANCE_MM, sc.s_max_mm + MEASURED_S_TOLERANCE_MM
+            if not lo <= s <= hi:
                 raise InspectionError(
                     f"{where}.s_mm = {s}: out of range, allowed [{sc.s_min_mm}, {sc.s_max_mm}]"
                 )
-            if abs(kappa) > sc.kappa_max_per_mm:
+            s = min(max(s, sc.s_min_mm), sc.s_max_mm)
+            if abs(kappa) > sc.kappa_max_per_mm * (1.0 + MEASURED_KAPPA_TOLERANCE):
                 raise InspectionError(
                     f"{where}.kappa_per_mm = {kappa}: out of range, allowed "
                     f"[-{sc.kappa_max_per_mm}, {sc.kappa_max_per_mm}]"
                 )
+            kappa = math.copysign(min(abs(kappa), sc.kappa_max_per_mm), kappa)
         rows.append((kappa, math.radians(phi_deg), s))
     return tuple(rows)
 

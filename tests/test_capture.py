@@ -20,6 +20,7 @@ from ppcm_gui.capture import (
     sidecar_from_snapshot,
     to_jsonable,
 )
+from ppcm_gui.config import load_config
 from ppcm_gui.control.snapshot import (
     CalibrationState,
     CalibrationView,
@@ -168,8 +169,10 @@ def test_sidecar_section_values_match_the_arc_definition(kappa, phi, s):
     assert sec["name"] == "proximal"
     assert sec["kappa_per_mm"] == pytest.approx(kappa)
     assert math.radians(sec["phi_deg"]) == pytest.approx(phi)
-    # bend angle: arc length over radius, from s and the radius 1/kappa independently
-    expected = 0.0 if kappa == 0 else math.degrees(s / (1.0 / kappa))
+    # bend angle: the arcs between the disks over the radius (the disks themselves are straight)
+    cfg = load_config(use_user_file=False)
+    arcs = s - cfg.sections.proximal.n_segments * cfg.geometry.disk_height_mm
+    expected = 0.0 if kappa == 0 else abs(math.degrees(arcs / (1.0 / kappa)))
     assert sec["bend_deg"] == pytest.approx(expected, abs=1e-9)
     assert meta["grippers"]["a"] == "OPEN" and meta["grippers"]["tubes"][1] == "Controllable"
     assert meta["safe_stop"] == {"cause": "tendon break", "detail": "tendon 4"}

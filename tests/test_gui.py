@@ -575,6 +575,20 @@ class TestSimulatorWindow:
         assert len(meta["tendon_tension_n"]) == 9 and len(meta["tip_pose"]) == 4
         assert "simulator" in meta["backend"] and meta["grippers"]["a"] in ("OPEN", "CLOSED")
         assert w.strip.count() == 1
+        # Return to the saved view: the stored configuration goes to the worker as a goal.
+        assert w.go_to_view(cap.image_path)
+        goal = sent_commands(sim_console)[-1]
+        assert isinstance(goal, cmd.GoToConfiguration)
+        stored = [
+            [s["kappa_per_mm"], np.radians(s["phi_deg"]), s["s_mm"]] for s in meta["sections"]
+        ]
+        stored = np.array(stored)
+        cfg = sim_console.window.config
+        lo = [sec.s_min_mm for sec in cfg.sections]
+        hi = [sec.s_max_mm for sec in cfg.sections]
+        stored[:, 2] = np.clip(stored[:, 2], lo, hi)  # measured noise at a bound is clamped
+        np.testing.assert_allclose(np.array(goal.configuration), stored, atol=1e-9)
+        assert not w.go_to_view(cap.image_path.with_name("missing.png"))
 
     def test_sim_fault_injection_shows_in_status_bar(self, sim_console, qtbot):
         w = sim_console.window

@@ -1,5 +1,6 @@
 """Thumbnail strip of this session's captures (newest first); double-click or the context
-menu's "Annotate…" asks the window to open the observation editor on a capture."""
+menu's "Annotate…" asks the window to open the observation editor on a capture; "Go to this
+view" asks it to drive the robot back to the configuration the capture was taken in."""
 
 from __future__ import annotations
 
@@ -28,6 +29,7 @@ def thumbnail(image: np.ndarray, width: int = THUMB_W) -> QPixmap:
 
 class CaptureStrip(QListWidget):
     annotateRequested = Signal(str)  # path of the capture's PNG
+    gotoRequested = Signal(str)  # path of the capture's PNG: drive back to its view
 
     def __init__(self, parent=None) -> None:
         super().__init__(parent)
@@ -52,6 +54,8 @@ class CaptureStrip(QListWidget):
             return
         menu = QMenu(self)
         menu.addAction("Annotate…", lambda: self._annotate(item))
+        path = str(item.data(Qt.ItemDataRole.UserRole))
+        menu.addAction("Go to this view", lambda: self.gotoRequested.emit(path))
         menu.exec(self.mapToGlobal(pos))
 
     def add_capture(self, image: np.ndarray, path: Path) -> None:

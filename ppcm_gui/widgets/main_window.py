@@ -52,7 +52,7 @@ from ppcm_gui.control.teleop import MODES, load_mappings, mapping_for
 from ppcm_gui.devices.camera import CameraThread
 from ppcm_gui.devices.joystick import InputDevice
 from ppcm_gui.inputs import InputHub, console_camera, scene_of, sdl_joystick
-from ppcm_gui.inspection import InspectionError, SessionStore
+from ppcm_gui.inspection import InspectionError, SessionStore, goto_saved_view
 from ppcm_gui.resources import resources_dir
 from ppcm_gui.widgets import theme
 from ppcm_gui.widgets.arcs import ArcViews, ShapeFn
@@ -177,6 +177,7 @@ class MainWindow(QMainWindow):
         self.setMinimumSize(0, 0)  # tabifying fixes the current minimum; let the layout decide
         self.docks["arcs"].raise_()
         self.strip.annotateRequested.connect(self.annotate)
+        self.strip.gotoRequested.connect(self.go_to_view)
         self.inspection.reportWritten.connect(
             lambda path: self.statusBar().showMessage(f"inspection report: {path}", 10000)
         )
@@ -605,6 +606,18 @@ class MainWindow(QMainWindow):
         if saved and session is not None:
             self.inspection.panel.refresh()
         return saved
+
+    def go_to_view(self, path: str | Path) -> bool:
+        """Drive back to the configuration stored with a capture (curvature and plane)."""
+        sidecar = Path(path).with_suffix(".json")
+        try:
+            command = goto_saved_view(sidecar, self.config)
+        except (InspectionError, OSError, ValueError) as exc:
+            self.statusBar().showMessage(f"go to view: {exc}", 8000)
+            return False
+        self.bridge.send(command)
+        self.statusBar().showMessage(f"driving back to the view of {sidecar.stem}", 5000)
+        return True
 
     def write_report(self) -> Path | None:
         if self.inspection.session is None:
