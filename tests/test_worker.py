@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from fakes import FakeStation, default_config, straight
 
+from ppcm_gui.config import load_config
 from ppcm_gui.control import commands as cmd
 from ppcm_gui.control.snapshot import CalibrationState, SafeStopCause
 from ppcm_gui.control.worker import ControlWorker
@@ -18,9 +19,13 @@ from ppcm_gui.devices.station import GripperState, StationFault, StationState
 class Rig:
     """Worker + kinematic fake on a manual clock: one ``tick`` = one control period."""
 
-    def __init__(self, *, calibrated: bool = True, **control) -> None:
+    def __init__(self, *, calibrated: bool = True, drive: dict | None = None, **control) -> None:
         self.t = 100.0
         self.cfg = default_config(**control)
+        if drive:
+            self.cfg = load_config(
+                use_user_file=False, overrides={"control": control, "drive": drive}
+            )
         self.station = FakeStation(self.cfg, auto=False, clock=lambda: self.t)
         self.worker = ControlWorker(
             self.cfg,
@@ -458,6 +463,26 @@ def test_go_to_configuration_and_straighten():
     rig.worker.send(cmd.Straighten())
     rig.run(1.0)
     assert np.all(rig.station.true_configuration()[:, 0] < 2e-4)
+
+
+def test_go_to_configuration_restores_section_lengths_by_push_pull():
+    """A saved view includes the lengths: the worker pushes the tubes there, one at a time."""
+    rig = Rig(drive={"ballscrew_speed_max_mm_s": 50.0, "ballscrew_accel_max_mm_s2": 500.0})
+    goal = straight(rig.cfg)
+    goal[0, 2] += 6.0  # proximal 6 mm longer
+    goal[2, 2] += 4.0  # distal 4 mm longer
+    goal[1, 0] = 0.003
+    rig.worker.send(cmd.GoToConfiguration(tuple(map(tuple, goal))))
+    for _ in range(200):
+        rig.run(0.1)
+        if rig.worker._goal_lengths is None and not rig.worker.controller.goal_active:
+            break
+    rig.run(0.5)
+    true = rig.station.true_configuration()
+    np.testing.assert_allclose(true[:, 2], goal[:, 2], atol=0.3)
+    assert true[1, 0] == pytest.approx(0.003, abs=2e-4)
+    assert rig.station.grippers_cmd == (True, True, True, True)  # done: all closed again
+    assert rig.worker.safe_stop is None
 
 
 def test_shutdown_command_ends_the_loop():

@@ -69,7 +69,10 @@ class Straighten:
 
 @dataclass(frozen=True, slots=True)
 class GoToConfiguration:
-    """Drive to a stored configuration (3x3) within the rate limits, e.g. a saved view."""
+    """Drive to a stored configuration (3x3) within the rate limits, e.g. a saved view.
+
+    Curvature and plane move at once; the lengths follow by push-pull, one tube at a time.
+    """
 
     configuration: tuple[tuple[float, float, float], ...]
 

@@ -56,6 +56,9 @@ from ppcm_gui.devices.station import (
 
 SNAPSHOT_QUEUE = 256  # ~5 s at 50 Hz; older snapshots are dropped when nobody drains
 MESSAGE_LIMIT = 32  # messages kept for the next snapshot
+GOAL_LENGTH_TOL_MM = 0.2  # GoToConfiguration: a section length this close is reached
+GOAL_LENGTH_GAIN_PER_S = 2.0  # push-pull speed per mm of remaining length error
+GOAL_LENGTH_MIN_SPEED_MM_S = 0.5
 ACK_WINDOW_S = 1.0  # after AcknowledgeSafeStop the cause must clear within this time
 STARTUP_GRACE_S = 1.0  # before any motion: link hiccups wait, a latched watchdog is cleared
 _SPIN_S = 0.0003  # sleep until this close to the deadline, then spin
@@ -156,6 +159,8 @@ class ControlWorker:
         self._safe_stop: SafeStop | None = None
         self._ack_deadline: float | None = None
         self._velocity_t: float | None = None  # when the last velocity command arrived
+        self._goal_lengths: np.ndarray | None = None  # GoToConfiguration's s, one tube at a time
+        self._goal_section: int | None = None  # the tube being pushed toward its goal length
         self._manual_active = False  # a manual SetGrippers state is held by the actuator
         self._break_armed = np.zeros(9, dtype=bool)
         self._slack_since = np.full(9, math.nan)
@@ -337,6 +342,8 @@ class ControlWorker:
             self._message(
                 f"velocity command not refreshed within {cmd.VELOCITY_TIMEOUT_S} s: stopped"
             )
+        if self._goal_lengths is not None:
+            self._request_goal_length()
         act = self.actuator.step(
             now,
             fb.grippers,
@@ -480,6 +487,7 @@ class ControlWorker:
         self._message(f"SAFE STOP ({cause.value}): {detail}")
         self.controller.stop()
         self._velocity_t = None
+        self._goal_lengths = None
         self.actuator.request(None, 0.0)
         self.actuator.abort(f"{cause.value}: {detail}")
         if self._calibrating:
@@ -595,6 +603,7 @@ class ControlWorker:
             if refusal:
                 raise ValueError(refusal)
             self._end_manual_grippers()
+            self._goal_lengths = None  # a new motion command replaces a go-to
             self._moved = True
         if isinstance(c, cmd.SetSectionVelocity):
             if isinstance(c.section, bool) or c.section not in (0, 1, 2):
@@ -617,6 +626,7 @@ class ControlWorker:
             self.controller.stop()
             self.actuator.request(None, 0.0)
             self._velocity_t = None
+            self._goal_lengths = None
         elif isinstance(c, cmd.EmergencyStop):
             self._latch(SafeStopCause.EMERGENCY_STOP, c.reason, now)
         elif isinstance(c, cmd.AcknowledgeSafeStop):
@@ -638,7 +648,11 @@ class ControlWorker:
             self.controller.straighten()
         elif isinstance(c, cmd.GoToConfiguration):
             self.actuator.request(None, 0.0)
-            self.controller.set_goal(np.asarray(c.configuration, dtype=float))
+            goal = np.asarray(c.configuration, dtype=float)
+            self.controller.set_goal(goal)
+            m = self.model
+            self._goal_lengths = np.clip(goal[:, 2], m.s_min, m.s_max)
+            self._goal_section = None
         elif isinstance(c, cmd.SetGrippers):
             self._set_grippers(c.closed)
         elif isinstance(c, cmd.UpdateControlParams):
@@ -669,6 +683,23 @@ class ControlWorker:
             s_dot = math.copysign(limit, s_dot)
         self.actuator.request(section if s_dot else None, s_dot)
         self._velocity_t = now if (np.any(cdot[:, :2]) or s_dot) else None
+
+    def _request_goal_length(self) -> None:
+        """Push-pull toward GoToConfiguration's lengths: the tube furthest off first, slowing
+        as it nears (the sequencer ramps and re-grips); done within GOAL_LENGTH_TOL_MM."""
+        assert self._goal_lengths is not None
+        err = self._goal_lengths - self.controller.commanded[:, 2]
+        k = self._goal_section
+        if k is None or abs(err[k]) <= GOAL_LENGTH_TOL_MM:  # finish a tube before the next
+            k = int(np.argmax(np.abs(err)))
+            self._goal_section = k
+        if abs(err[k]) <= GOAL_LENGTH_TOL_MM:
+            self._goal_lengths = self._goal_section = None
+            self.actuator.request(None, 0.0)
+            return
+        limit = self.controller.config.control.s_rate_max_mm_s
+        speed = min(limit, max(GOAL_LENGTH_MIN_SPEED_MM_S, GOAL_LENGTH_GAIN_PER_S * abs(err[k])))
+        self.actuator.request(k, math.copysign(speed, err[k]))
 
     def _set_grippers(self, closed: tuple[bool, ...]) -> None:
         if len(closed) != 4:

@@ -608,7 +608,7 @@ class MainWindow(QMainWindow):
         return saved
 
     def go_to_view(self, path: str | Path) -> bool:
-        """Drive back to the configuration stored with a capture (curvature and plane)."""
+        """Drive back to the configuration stored with a capture (shape, then lengths)."""
         sidecar = Path(path).with_suffix(".json")
         try:
             command = goto_saved_view(sidecar, self.config)
