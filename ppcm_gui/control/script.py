@@ -95,8 +95,8 @@ class Step:
 def load_script(path: str | Path) -> list[Step]:
     path = Path(path)
     try:
-        text = path.read_text()
-    except OSError as exc:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
         raise ScriptError(str(path), None, f"cannot be read: {exc}") from exc
     return parse_script(text, str(path))
 

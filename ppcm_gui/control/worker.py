@@ -61,6 +61,7 @@ GOAL_LENGTH_GAIN_PER_S = 2.0  # push-pull speed per mm of remaining length error
 GOAL_LENGTH_MIN_SPEED_MM_S = 0.5
 ACK_WINDOW_S = 1.0  # after AcknowledgeSafeStop the cause must clear within this time
 STARTUP_GRACE_S = 1.0  # before any motion: link hiccups wait, a latched watchdog is cleared
+STARTUP_CLEAR_WAIT_S = 0.2  # how long the start-up watchdog clear may take to show
 _SPIN_S = 0.0003  # sleep until this close to the deadline, then spin
 _SWITCH_INTERVAL_S = 0.0005  # GIL hand-over interval while the loop runs (default 5 ms)
 _NO_MOTION = np.zeros(9)
@@ -177,6 +178,7 @@ class ControlWorker:
         self._late_run = 0
         self.overruns = 0
         self._startup_cleared = False
+        self._startup_clear_t: float | None = None  # start-up clear sent at
         self._startup_hold = False
         self._moved = False  # any motion command accepted yet (ends the start-up grace)
         self._configure_rates()
@@ -318,8 +320,11 @@ class ControlWorker:
                 f"({self._period * 500:.2f} ms)",
                 now,
             )
-        self._startup_watchdog(now, fb)
+        clearing = self._startup_watchdog(now, fb)
         self._startup_hold = False
+        if clearing:  # the station is clearing a watchdog latched before we ran: hold, wait
+            self._hold_station()
+            return
         if self._safe_stop is None:
             self._check_causes(now, fb, health)
         if self._safe_stop is not None:
@@ -393,17 +398,30 @@ class ControlWorker:
             self._t_start is not None and now - self._t_start < STARTUP_GRACE_S and not self._moved
         )
 
-    def _startup_watchdog(self, now: float, fb: StationFeedback) -> None:
-        """A station that latched its watchdog before this loop ran is cleared once."""
+    def _startup_watchdog(self, now: float, fb: StationFeedback) -> bool:
+        """A station that latched its watchdog before this loop ran is cleared once.
+
+        Returns True while that clear is on its way: the feedback still shows the old latch
+        for a heartbeat or two, and must not be taken for a new station fault.
+        """
+        latched = fb.state == StationState.SAFE_HOLD and fb.faults == StationFault.WATCHDOG
+        if self._startup_clear_t is not None:
+            if latched and now - self._startup_clear_t < STARTUP_CLEAR_WAIT_S:
+                return True
+            self._startup_clear_t = None
+            return False
         if self._startup_cleared or self._t_start is None:
-            return
+            return False
         if now - self._t_start > STARTUP_GRACE_S:
             self._startup_cleared = True
-            return
-        if fb.state == StationState.SAFE_HOLD and fb.faults == StationFault.WATCHDOG:
+            return False
+        if latched:
             self._station.clear_faults()
             self._startup_cleared = True
+            self._startup_clear_t = now
             self._message("station watchdog latched before the console started: cleared")
+            return True
+        return False
 
     def _cause(self, now: float, fb: StationFeedback, health: LinkHealth, *, latch: bool) -> str:
         """First active safe-stop cause ("" if none); latches it when ``latch``."""
@@ -640,6 +658,7 @@ class ControlWorker:
             self.actuator.request(None, 0.0)
             self._calibration.start(now, c.section_lengths_mm)
             self._calibrating = True
+            self._moved = True  # grippers open, tendons moving: a link loss latches at once
         elif isinstance(c, cmd.CancelCalibration):
             if self._calibrating:
                 self._calibration.cancel()
