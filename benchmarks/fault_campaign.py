@@ -1,0 +1,83 @@
+"""Full fault campaign: every injectable fault x every motion mode, on the real simulator.
+
+Prints the Markdown table that goes into docs/reliability.md (fault, mode, outcome, measured
+reaction time, stated bound, peak true tension, recovery, verdict) and exits non-zero if any
+case violates its stated outcome. Runs serially (timings on a shared core would lie).
+
+    .venv/bin/python benchmarks/fault_campaign.py [--faults a,b] [--modes x,y] [--seed N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from faults.campaign import FAULTS, MODES, Outcome, campaign_config, expected, run_case
+
+
+def _names(text: str | None, allowed: dict, what: str) -> list[str]:
+    if not text:
+        return list(allowed)
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    bad = [n for n in names if n not in allowed]
+    if bad:
+        raise SystemExit(f"{what} = {bad[0]!r}: allowed {', '.join(allowed)}")
+    return names
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--faults", help="comma-separated subset of: " + ", ".join(FAULTS))
+    ap.add_argument("--modes", help="comma-separated subset of: " + ", ".join(MODES))
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    faults = _names(args.faults, FAULTS, "fault")
+    modes = _names(args.modes, MODES, "mode")
+    config = campaign_config()
+    print(
+        "| fault | mode | outcome | reaction ms | bound ms | peak true tension N | "
+        "recovered | runs | verdict |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    outcomes: list[Outcome] = []
+    t0 = time.perf_counter()
+    for f in faults:
+        for m in modes:
+            o = run_case(f, m, seed=args.seed, config=config)
+            outcomes.append(o)
+            print(o.row(), flush=True)
+    print()
+    print("Per fault (stated outcome, bound basis, measured reaction over modes):")
+    for f in faults:
+        rows = [o for o in outcomes if o.fault == f]
+        exp = expected(f, modes[0], config)
+        times = [o.reaction_ms for o in rows if o.stopped]
+        fig = (
+            f"median {statistics.median(times):.1f} ms, max {max(times):.1f} ms"
+            if times
+            else "no stop"
+        )
+        print(f"- {f}: {exp.cause.value if exp.cause else 'ride through'}; {exp.basis}; {fig}")
+    failed = [o for o in outcomes if not o.ok]
+    spurious = sum(o.startup_watchdogs for o in outcomes)
+    repeats = [(o.fault, o.mode, s) for o in outcomes for s in o.spurious_stops]
+    print()
+    print(f"Runs repeated for an unexplained link loss (host starvation): {len(repeats)}")
+    for f, m, why in repeats:
+        print(f"- {f} / {m}: {why[:160]}")
+    print()
+    print(
+        f"{len(outcomes)} cases, {len(outcomes) - len(failed)} ok, {len(failed)} failed, "
+        f"{spurious} spurious start-up watchdog latches acknowledged, "
+        f"{time.perf_counter() - t0:.0f} s"
+    )
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,366 @@
+"""Fault campaign: every injectable fault must end in the stated outcome, in every motion mode.
+
+The default run is a representative cross-section (each fault once, each mode at least once);
+``PPCM_FULL_CAMPAIGN=1`` runs the whole fault x mode matrix (``benchmarks/fault_campaign.py``
+prints it as the table in docs/reliability.md). Console-side faults follow: an exception in
+the tick, a consumer that stops draining, a console that dies (no frames at all), a full disk.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import threading
+import time
+
+import numpy as np
+import pytest
+from fakes import FakeStation, default_config
+
+from faults.campaign import (
+    FAULTS,
+    MODES,
+    REFRESH_S,
+    Rig,
+    campaign_config,
+    run_case,
+)
+from ppcm_gui.capture import CaptureError, CaptureWriter
+from ppcm_gui.control import commands as cmd
+from ppcm_gui.control.snapshot import SafeStopCause
+from ppcm_gui.control.worker import SNAPSHOT_QUEUE, ControlWorker
+from ppcm_gui.devices.station import GripperState, StationFault, StationState
+
+FULL = os.environ.get("PPCM_FULL_CAMPAIGN") == "1"
+
+# each fault once, each mode at least once; the slow calibrating mode once (re-calibration 4 s)
+CI_SUBSET = [
+    ("tendon_break", "bending"),
+    ("tendon_break", "push_pull_2"),
+    ("sensor_stuck", "rotating"),
+    ("sensor_dropped", "push_pull_1"),
+    ("pressure_loss", "push_pull_3"),
+    ("frame_loss_1", "bending"),
+    ("frame_loss_10", "push_pull_1"),
+    ("frame_loss_50", "rotating"),
+    ("station_silent", "idle"),
+    ("motor_stall", "bending"),
+    ("bus_off", "push_pull_2"),
+    ("station_silent", "calibrating"),
+]
+FULL_MATRIX = [(f, m) for f in FAULTS for m in MODES if (f, m) not in CI_SUBSET]
+
+
+def _check(fault: str, mode: str) -> None:
+    out = run_case(fault, mode)
+    assert out.ok, out.row()
+    assert out.recovered
+    if out.expected.cause is not None:
+        assert out.stopped and out.expected.accepts(out.cause)
+        assert out.reaction_ms <= out.expected.bound_s * 1e3
+
+
+def test_the_ci_subset_covers_every_fault_and_every_mode():
+    assert {f for f, _ in CI_SUBSET} == set(FAULTS)
+    assert {m for _, m in CI_SUBSET} == set(MODES)
+
+
+@pytest.mark.parametrize(("fault", "mode"), CI_SUBSET, ids=[f"{f}-{m}" for f, m in CI_SUBSET])
+def test_fault_reaches_its_stated_outcome_and_recovers(fault, mode):
+    _check(fault, mode)
+
+
+@pytest.mark.skipif(not FULL, reason="full matrix: set PPCM_FULL_CAMPAIGN=1")
+@pytest.mark.parametrize(("fault", "mode"), FULL_MATRIX, ids=[f"{f}-{m}" for f, m in FULL_MATRIX])
+def test_full_matrix(fault, mode):
+    _check(fault, mode)
+
+
+# ----------------------------------------------------------------------------- console side
+
+
+def _wait(pred, timeout: float) -> bool:
+    end = time.perf_counter() + timeout
+    while time.perf_counter() < end:
+        if pred():
+            return True
+        time.sleep(0.002)
+    return pred()
+
+
+def _bend_for(worker: ControlWorker, seconds: float, section: int = 1) -> None:
+    for _ in range(max(1, round(seconds / REFRESH_S))):
+        worker.send(cmd.SetSectionVelocity(section, kappa_dot=0.005))
+        time.sleep(REFRESH_S)
+
+
+def test_an_exception_in_the_tick_holds_the_robot_and_the_loop_keeps_running():
+    cfg = campaign_config()
+    with Rig(cfg) as rig:
+        worker, node = rig.worker, rig.node
+        _bend_for(worker, 0.3)
+        real_step = worker.controller.step
+
+        def boom(*args, **kwargs):
+            raise RuntimeError("injected controller failure")
+
+        worker.controller.step = boom
+        t_inj = time.perf_counter()
+        worker.send(cmd.SetSectionVelocity(1, kappa_dot=0.005))
+        assert _wait(lambda: worker.safe_stop is not None, 0.5)
+        stop = worker.safe_stop
+        assert stop.cause is SafeStopCause.EXCEPTION
+        assert "RuntimeError: injected controller failure" in stop.detail
+        assert stop.t - t_inj < 3 / cfg.control.rate_hz + 0.025
+        time.sleep(0.3)  # grippers confirm closed, motors ramp down
+        seq = worker.latest_snapshot().seq
+        positions = node.plant.read_tendon_positions()
+        time.sleep(0.3)
+        assert worker.is_alive() and worker.latest_snapshot().seq > seq + 5  # still publishing
+        np.testing.assert_allclose(node.plant.read_tendon_positions(), positions, atol=1e-6)
+        assert all(g is GripperState.CLOSED for g in node.plant.read_grippers())
+        worker.controller.step = real_step
+        worker.send(cmd.AcknowledgeSafeStop())
+        assert _wait(lambda: worker.safe_stop is None, 1.5)
+        k0 = node.sim_configuration()[1, 0]
+        _bend_for(worker, 0.4)
+        assert node.sim_configuration()[1, 0] > k0 + 5e-4
+
+
+def test_a_consumer_that_stops_draining_for_2_s_costs_neither_memory_nor_rate():
+    """Baseline: 2 s with a consumer draining at 50 Hz; then 2 s with nobody draining."""
+    cfg = campaign_config()
+    with Rig(cfg) as rig:
+        worker = rig.worker
+        stop = threading.Event()
+
+        def operator() -> None:  # motion continues while the GUI is stalled
+            while not stop.is_set():
+                worker.send(cmd.SetSectionVelocity(2, kappa_dot=0.002))
+                stop.wait(REFRESH_S)
+
+        th = threading.Thread(target=operator, daemon=True)
+        th.start()
+
+        def window(drain: bool) -> tuple[int, int, list]:
+            worker.drain_snapshots()
+            ticks0, seq0 = worker._ticks, worker.latest_snapshot().seq
+            end = time.perf_counter() + 2.0
+            while time.perf_counter() < end:
+                time.sleep(0.02)
+                if drain:
+                    worker.drain_snapshots()
+            kept = worker.drain_snapshots()
+            loop = worker.latest_snapshot().loop
+            ticks = worker._ticks - ticks0
+            return ticks, worker.latest_snapshot().seq - seq0, kept, loop.tick_compute_us
+
+        base_ticks, base_snaps, _, base_us = window(drain=True)
+        ticks, produced, kept, us = window(drain=False)
+        stop.set()
+        th.join()
+        # the loop does the same work per tick without a consumer; its rate is the host's
+        # (other processes share the 2 cores), so it is compared coarsely with the baseline
+        assert us <= 1.5 * base_us + 50.0
+        assert ticks >= 0.7 * base_ticks
+        assert produced >= 0.7 * base_snaps
+        assert len(kept) <= SNAPSHOT_QUEUE  # the bound holds whatever the stall
+        assert len(kept) >= produced - 1  # below the bound nothing is dropped
+        assert [s.seq for s in kept] == list(range(kept[0].seq, kept[-1].seq + 1))
+        assert worker.safe_stop is None
+        print(
+            f"\nticks in 2 s: {base_ticks} drained, {ticks} stalled; tick compute "
+            f"{base_us:.0f} / {us:.0f} us; kept {len(kept)} snapshots"
+        )
+
+
+def test_the_snapshot_queue_stays_bounded_however_long_nobody_drains():
+    """Lock-step (no threads): 3 x the queue length of snapshots, only the newest are kept."""
+    cfg = default_config()
+    t = [100.0]
+    station = FakeStation(cfg, auto=False, clock=lambda: t[0])
+    worker = ControlWorker(cfg, station, backend="fake", model=station.model)
+    every = round(cfg.control.rate_hz / cfg.control.snapshot_rate_hz)
+    for _ in range(3 * SNAPSHOT_QUEUE * every):
+        worker.tick(t[0])
+        station.advance(1 / cfg.control.rate_hz)
+        t[0] += 1 / cfg.control.rate_hz
+    snaps = worker.drain_snapshots()
+    assert len(snaps) == SNAPSHOT_QUEUE
+    assert snaps[-1].seq == 3 * SNAPSHOT_QUEUE
+    assert all(s.samples.t.shape[0] == every for s in snaps)  # sample buffers do not grow
+
+
+def test_a_dead_console_is_held_by_the_station_watchdog_within_the_link_timeout():
+    """Nothing leaves the console any more (process killed): the station must hold alone."""
+    cfg = campaign_config()
+    with Rig(cfg) as rig:
+        worker, node, station = rig.worker, rig.node, rig.handle.station
+        stop = threading.Event()
+
+        def operator() -> None:
+            while not stop.is_set():
+                worker.send(cmd.SetSectionVelocity(1, kappa_dot=0.005))
+                stop.wait(REFRESH_S)
+
+        th = threading.Thread(target=operator, daemon=True)
+        th.start()
+        time.sleep(0.4)
+        moving = node.plant.read_tendon_positions()
+        time.sleep(0.02)
+        assert np.max(np.abs(node.plant.read_tendon_positions() - moving)) > 1e-3
+        t_kill = time.perf_counter()
+        station._send = lambda fid, data: False  # every frame the console sends vanishes
+        assert _wait(lambda: node.sim_state()[0] == StationState.SAFE_HOLD, 0.3)
+        t_hold = time.perf_counter() - t_kill
+        faults = node.sim_state()[1]
+        assert StationFault.WATCHDOG in faults
+        assert t_hold <= cfg.control.link_timeout_s + 0.03
+        held = node.plant.read_tendon_positions()
+        time.sleep(0.2)
+        np.testing.assert_allclose(node.plant.read_tendon_positions(), held, atol=1e-6)
+        assert all(g is GripperState.CLOSED for g in node.plant.read_grippers())
+        stop.set()
+        th.join()
+        print(f"\nstation holds {t_hold * 1e3:.1f} ms after the console fell silent")
+
+
+# ----------------------------------------------------------------------------- start-up bugs
+
+
+def _startup_rig(**control):
+    cfg = default_config(**control)
+    t = [100.0]
+    station = FakeStation(cfg, auto=False, clock=lambda: t[0])
+    worker = ControlWorker(cfg, station, backend="fake", model=station.model)
+
+    def tick(n: int) -> None:
+        for _ in range(n):
+            worker.tick(t[0])
+            station.advance(1 / cfg.control.rate_hz)
+            t[0] += 1 / cfg.control.rate_hz
+
+    return cfg, station, worker, tick
+
+
+def test_a_watchdog_latched_before_the_console_started_is_cleared_without_a_safe_stop():
+    _, station, worker, tick = _startup_rig()
+    station.state, station.faults = StationState.SAFE_HOLD, StationFault.WATCHDOG
+    tick(20)
+    assert station.clears == 1
+    assert worker.safe_stop is None
+
+
+def test_a_link_loss_during_an_early_calibration_latches_within_the_link_timeout():
+    cfg, station, worker, tick = _startup_rig()
+    tick(10)
+    worker.send(cmd.StartCalibration())
+    tick(50)  # 0.1 s into the calibration: grippers open, tendons being tensioned
+    assert station.grippers_cmd == (False, False, False, False)
+    station.connected = False
+    tick(round(0.1 * cfg.control.rate_hz) + 2)
+    assert worker.safe_stop is not None and worker.safe_stop.cause is SafeStopCause.LINK_LOST
+
+
+# ----------------------------------------------------------------------------- disk full
+
+
+class _FullDisk:
+    """``os.fdopen`` stand-in whose file takes half the bytes, then fails with ENOSPC."""
+
+    def __init__(self, real, fail_when) -> None:
+        self.real, self.fail_when = real, fail_when
+        self.failures = 0
+
+    def __call__(self, fd, *args, **kwargs):
+        f = self.real(fd, *args, **kwargs)
+        if not self.fail_when():
+            return f
+        outer = self
+
+        class Torn:
+            def __enter__(self):
+                return self
+
+            def __exit__(self, *exc):
+                f.close()
+
+            def write(self, data):
+                f.write(data[: len(data) // 2])
+                f.flush()
+                outer.failures += 1
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+            def __getattr__(self, name):
+                return getattr(f, name)
+
+        return Torn()
+
+
+def _image(seed: int) -> np.ndarray:
+    return np.random.default_rng(seed).integers(0, 255, (48, 64, 3), dtype=np.uint8)
+
+
+def _tree(folder) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+@pytest.mark.parametrize("fail_on", ["image", "sidecar"])
+def test_disk_full_during_a_capture_keeps_every_previous_capture_and_leaves_no_torn_file(
+    tmp_path, monkeypatch, fail_on
+):
+    import ppcm_gui.capture as capture
+
+    writer = CaptureWriter(tmp_path)
+    writer.save(_image(1), {"n": 1})
+    writer.save(_image(2), {"n": 2})
+    before = _tree(tmp_path)
+    calls = {"n": 0}
+
+    def fail_when() -> bool:
+        calls["n"] += 1
+        return (calls["n"] == 1) == (fail_on == "image")
+
+    full = _FullDisk(os.fdopen, fail_when)
+    monkeypatch.setattr(capture.os, "fdopen", full)
+    with pytest.raises(CaptureError, match="No space left"):
+        writer.save(_image(3), {"n": 3})
+    assert full.failures == 1
+    after = _tree(tmp_path)
+    for name, data in before.items():
+        assert after[name] == data  # previous captures intact, byte for byte
+    assert not [n for n in after if n.endswith(".tmp") or n.startswith(".")]
+    assert all(data for data in after.values())  # no placeholder, no torn file
+    for name in after:
+        if name.endswith(".json"):
+            json.loads(after[name])
+    monkeypatch.undo()  # space freed: the next capture works and never overwrites
+    cap = writer.save(_image(4), {"n": 4})
+    assert cap.number == 3 + (fail_on == "sidecar")  # an image kept alone keeps its number
+    assert json.loads(cap.sidecar_path.read_text())["n"] == 4
+
+
+def test_disk_full_while_indexing_a_session_loses_no_capture(tmp_path, monkeypatch):
+    import ppcm_gui.capture as capture
+    from ppcm_gui.inspection import SessionInfo, SessionStore
+
+    store = SessionStore(tmp_path)
+    session = store.create(SessionInfo("ESN123", "HPC", stage="S1", blade=1))
+    session.capture(_image(1))
+    index_before = (session.folder / "session.json").read_bytes()
+    calls = {"n": 0}
+
+    def third_write() -> bool:  # image and sidecar fit, the session index does not
+        calls["n"] += 1
+        return calls["n"] == 3
+
+    monkeypatch.setattr(capture.os, "fdopen", _FullDisk(os.fdopen, third_write))
+    with pytest.raises(OSError, match="No space left"):
+        session.capture(_image(2))
+    monkeypatch.undo()
+    assert (session.folder / "session.json").read_bytes() == index_before  # old index intact
+    reopened = store.open(session.folder)
+    assert len(reopened.captures) == 2 and reopened.recovered == 1  # the capture is found
+    for rec in reopened.captures:
+        assert (session.folder / rec.image).stat().st_size > 0
