@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 from fakes import FakeStation, default_config, model_for, straight
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from ppcm_gui.config import ConfigError
@@ -62,6 +62,7 @@ def test_elastic_length_estimate_removes_the_stretch():
     rate=st.floats(-0.01, 0.01),
     col=st.sampled_from([0, 1]),
 )
+@example(section=0, kappa=0.00390625, phi=3.1415926535897927, rate=0.0, col=1)  # wraps at pi
 def test_one_tick_velocity_equals_finite_difference_of_lengths(section, kappa, phi, rate, col):
     """v dt (1 + T/EA) = L(C_cmd after the tick) - L(C): independent of the Jacobian."""
     cfg, station, ctl = make(config_loop_gain_per_s=0.0)
@@ -79,7 +80,10 @@ def test_one_tick_velocity_equals_finite_difference_of_lengths(section, kappa, p
     m = station.model
     # the tick moves the tendons by exactly the length change of the commanded step
     expected = (m.tendon_lengths(ctl.commanded) - m.tendon_lengths(c)) / DT
-    assert ctl.commanded[section, col] - c[section, col] == pytest.approx(cdot[section, col] * DT)
+    step = ctl.commanded[section, col] - c[section, col]
+    if col == 1:
+        step = wrap_angle(step)  # phi is kept in (-pi, pi]: a step across pi wraps
+    assert step == pytest.approx(cdot[section, col] * DT)
     stretch = 1 + station.tensions / cfg.tendon.axial_stiffness_n
     scale = max(float(np.max(np.abs(expected))), 1e-9)
     np.testing.assert_allclose(
