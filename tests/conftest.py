@@ -19,6 +19,7 @@ from collections import deque
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 from ppcm_gui.config import load_config
 from ppcm_gui.control import commands as cmd
@@ -34,6 +35,12 @@ from ppcm_gui.control.snapshot import (
     TubeStatus,
 )
 from ppcm_gui.devices.station import GripperState, LinkHealth, StationFault
+
+# CI (CI=true) runs every property test on hypothesis' fixed, derandomised examples, so a green
+# run is reproducible; developers' runs keep exploring new examples (and their database).
+settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 
 def _ro(a: np.ndarray) -> np.ndarray:
