@@ -40,7 +40,7 @@ class Capture:
     sidecar_path: Path
 
 
-def _fsync_dir(directory: Path) -> None:
+def fsync_dir(directory: Path) -> None:
     try:
         fd = os.open(directory, os.O_RDONLY)
     except OSError:  # pragma: no cover - platforms without directory fds
@@ -66,7 +66,7 @@ def write_atomic(path: Path, data: bytes) -> None:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
 
 
 def encode_png(image: np.ndarray) -> bytes:
@@ -291,5 +291,5 @@ class TelemetryRecorder:
             if self.path.exists():  # pragma: no cover - someone raced us
                 raise CaptureError(f"telemetry {self.path} appeared while recording")
             os.replace(self._part, self.path)
-            _fsync_dir(self.directory)
+            fsync_dir(self.directory)
         return self.path

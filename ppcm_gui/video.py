@@ -24,7 +24,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ppcm_gui.capture import CaptureError, _fsync_dir
+from ppcm_gui.capture import CaptureError, fsync_dir
 from ppcm_gui.inspection import AutoLocation, Session
 
 FOURCC = "MJPG"
@@ -180,7 +180,7 @@ class VideoRecorder:
             raise VideoError(f"no free video name for {self.stem} in {self.directory}")
         with contextlib.suppress(FileNotFoundError):
             self._part.unlink()
-        _fsync_dir(self.directory)
+        fsync_dir(self.directory)
         self._result = Recording(final, self.frames, duration, self.fps, self.size, self.dropped)
         return self._result
 
