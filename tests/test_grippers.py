@@ -648,3 +648,41 @@ class RandomOperator(RuleBasedStateMachine):
 
 TestRandomOperator = RandomOperator.TestCase
 TestRandomOperator.settings = settings(max_examples=25, stateful_step_count=20, deadline=None)
+
+
+def test_jaws_close_only_after_the_ballscrew_has_really_stopped():
+    """The motor lags the ramped command; closing on a still-moving tube violates Table I."""
+    from ppcm_gui.config import load_config
+    from ppcm_gui.control.grippers import ALL_CLOSED, ActuatorState, BackboneActuator
+    from ppcm_gui.devices.station import GripperState as G
+
+    cfg = load_config(use_user_file=False)
+    act = BackboneActuator(cfg.drive, cfg.sections)
+    lengths = np.array([80.0, 100.0, 120.0])
+    closed, drive = (G.CLOSED,) * 4, (G.OPEN, G.OPEN, G.OPEN, G.CLOSED)
+    t = 0.0
+    for _ in range(10):
+        act.request(0, 3.0)
+        act.step(t, closed, 30.0, lengths, 0.6)
+        t += 0.002
+    act.request(0, 3.0)
+    act.step(t, drive, 30.0, lengths, 0.6)
+    assert act.state is ActuatorState.DRIVING
+    act.request(None, 0.0)
+    pos = 30.0
+    for _ in range(200):  # the command ramps to 0 quickly; the "motor" keeps creeping
+        t += 0.002
+        pos += 0.01
+        out = act.step(t, drive, pos, lengths, 0.6)
+        assert out.gripper_cmd != ALL_CLOSED or act.state is not ActuatorState.CLOSING_ALL
+        if out.ballscrew_velocity_mm_s == 0.0:
+            break
+    for _ in range(20):  # still moving after the command reached zero: jaws stay as they are
+        t += 0.002
+        pos += 0.01
+        out = act.step(t, drive, pos, lengths, 0.6)
+        assert out.gripper_cmd == (False, False, False, True)
+    for _ in range(3):  # stopped: now they close
+        t += 0.002
+        out = act.step(t, drive, pos, lengths, 0.6)
+    assert out.gripper_cmd == ALL_CLOSED

@@ -37,6 +37,8 @@ RELEASE_PATTERN: tuple[tuple[bool, bool, bool], ...] = (
     (True, True, False),
 )
 ALL_CLOSED = (True, True, True, True)
+STILL_MM = 0.002  # ballscrew travel per step below which it counts as stopped
+STILL_TICKS = 2  # ... for this many consecutive steps before the jaws close
 _VALID_IN_AREA = {
     area: {abc for abc, row in _TABLE_I.items() if area in row} for area in (0, 1, 2, 3)
 }
@@ -199,6 +201,8 @@ class BackboneActuator:
         self._drive_dir: bool | None = None  # direction the DRIVING text was written for
         self._move_timeout = 0.0
         self._v_cmd = 0.0  # ballscrew velocity commanded last tick (ramped at the accel limit)
+        self._last_pos: float | None = None  # ballscrew position at the previous step
+        self._still = 0  # consecutive steps the ballscrew has not moved (STOPPING)
         self._last_now: float | None = None
         self._pending_fault: str | None = None
         self._dv = 0.0
@@ -284,6 +288,8 @@ class BackboneActuator:
         if len(grippers) != 4:
             raise ValueError(f"grippers = {grippers!r}: expected 4 states (a, b, c, d)")
         pos = float(ballscrew_mm)
+        moved = abs(pos - self._last_pos) if self._last_pos is not None else math.inf
+        self._last_pos = pos
         area = area_of(pos, self._drive) if math.isfinite(pos) else 0
         self._tubes = physical_tube_status(grippers, area)
         velocity = 0.0
@@ -326,7 +332,13 @@ class BackboneActuator:
             velocity = self._drive_velocity(now, grippers, pos, area, section_lengths_mm)
         elif st is ActuatorState.STOPPING:
             velocity = self._ramp(0.0)
-            if velocity == 0.0:
+            # Close only once the ballscrew has really stopped: the motor lags the ramped
+            # command, and a jaw closing on a tube that still moves is a Table I violation the
+            # station refuses. A ballscrew that never settles is closed on after the timeout.
+            self._still = self._still + 1 if moved <= STILL_MM else 0
+            settled = self._still >= STILL_TICKS
+            timed_out = self._t0 is not None and now - self._t0 > self.gripper_timeout_s
+            if velocity == 0.0 and (settled or timed_out):
                 self._enter(ActuatorState.CLOSING_ALL, ALL_CLOSED, self._stop_text, now)
         self._v_cmd = velocity
 
@@ -368,10 +380,8 @@ class BackboneActuator:
         """Leave DRIVING: ramp down (STOPPING), then close all with ``text`` shown."""
         self._stop_text = text
         self._enter(ActuatorState.STOPPING, self._cmd, f"stopping the {self._text_section()}", now)
-        velocity = self._ramp(0.0)
-        if velocity == 0.0:
-            self._enter(ActuatorState.CLOSING_ALL, ALL_CLOSED, text, now)
-        return velocity
+        self._still = 0  # the STOPPING step closes all once the ballscrew has settled
+        return self._ramp(0.0)
 
     def _text_section(self) -> str:
         return f"{SECTION_NAMES[self._section]} section" if self._section is not None else "tube"
