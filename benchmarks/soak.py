@@ -266,8 +266,10 @@ def _summarise(args, config, figures: Figures, started: bool, threads_at_end, le
     print(f"  safe stops (none was caused): {len(figures.safe_stops)}")
     for s in figures.safe_stops[:10]:
         print(f"    {s}")
-    if figures.safe_stops:
-        fails.append(f"{len(figures.safe_stops)} uncaused safe stops")
+    if len(figures.safe_stops) > args.max_uncaused_stops:
+        fails.append(
+            f"{len(figures.safe_stops)} uncaused safe stops > {args.max_uncaused_stops} allowed"
+        )
     if figures.rate_hz:
         rate = statistics.median(figures.rate_hz)
         jit = statistics.median(figures.jitter_p99_ms)
@@ -315,6 +317,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--min-rate", type=float, default=0.9, help="fraction of the nominal rate")
     ap.add_argument("--max-jitter-ms", type=float, default=2.0)
     ap.add_argument("--max-drift-mb-min", type=float, default=1.0)
+    ap.add_argument(
+        "--max-uncaused-stops",
+        type=int,
+        default=0,
+        help="uncaused safe stops tolerated (default 0; see docs/reliability.md, open finding)",
+    )
     args = ap.parse_args(argv)
     if not 10.0 <= args.seconds <= 86400.0:
         ap.error(f"--seconds = {args.seconds:g}: out of range, allowed [10, 86400]")
