@@ -238,3 +238,28 @@ class PlantStation:
 
 
 __all__ = ["GRIPPERS", "FakeStation", "PlantStation", "default_config", "straight"]
+
+
+def kill_when_ready(code: str, *args: str) -> None:
+    """Run ``code`` in a fresh interpreter and SIGKILL it once it prints "ready".
+
+    For crash-safety tests: the child stops mid-write (e.g. inside fsync) and is killed there,
+    as a crash or power loss would, so the test can check what is left on disk.
+    """
+    import os
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    with subprocess.Popen(
+        [sys.executable, "-c", code, *args],
+        stdout=subprocess.PIPE,
+        env=dict(os.environ, PYTHONPATH=str(root)),
+        text=True,
+    ) as proc:
+        assert proc.stdout.readline().strip() == "ready"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+        proc.stdout.close()

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fakes import kill_when_ready
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -274,16 +275,7 @@ def test_write_atomic_sigkill_keeps_old_content(tmp_path):
         write_atomic(Path(sys.argv[1]), b"x" * 5_000_000)
         """
     )
-    with subprocess.Popen(
-        [sys.executable, "-c", code, str(target)],
-        stdout=subprocess.PIPE,
-        env=dict(os.environ, PYTHONPATH=str(ROOT)),
-        text=True,
-    ) as proc:
-        assert proc.stdout.readline().strip() == "ready"
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(10)
-        proc.stdout.close()
+    kill_when_ready(code, str(target))
     assert target.read_bytes() == b'{"old": true}'
     assert [p.name for p in tmp_path.iterdir() if not p.name.startswith(".")] == ["session.json"]
 

@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
-import sys
 import textwrap
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from fakes import kill_when_ready
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -122,16 +119,7 @@ def test_sigkill_while_recording_leaves_no_final_file(tmp_path):
         """
     )
     (tmp_path / "v_0001.avi").write_bytes(b"earlier recording")
-    with subprocess.Popen(
-        [sys.executable, "-c", code, str(tmp_path)],
-        stdout=subprocess.PIPE,
-        env=dict(os.environ, PYTHONPATH=str(ROOT)),
-        text=True,
-    ) as proc:
-        assert proc.stdout.readline().strip() == "ready"
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(10)
-        proc.stdout.close()
+    kill_when_ready(code, str(tmp_path))
     visible = sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith("."))
     assert visible == ["v_0001.avi"]
     assert (tmp_path / "v_0001.avi").read_bytes() == b"earlier recording"
