@@ -52,8 +52,7 @@ def bench_link(config, seconds: float) -> None:
                 break
             v[:] = 2.0 * np.sin(2 * np.pi * 0.5 * (now - t0))
             station.send_tendon_velocities(v)
-            station.command_grippers((True, True, True, True))
-            station.command_ballscrew(0.0)
+            station.command_drive((True, True, True, True), 0.0)
             station.send_heartbeat()
             fb = station.latest()
             if fb is not None and first is None:

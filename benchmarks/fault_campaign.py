@@ -2,7 +2,8 @@
 
 Prints the Markdown table that goes into docs/reliability.md (fault, mode, outcome, measured
 reaction time, stated bound, peak true tension, recovery, verdict) and exits non-zero if any
-case violates its stated outcome. Runs serially (timings on a shared core would lie).
+case violates its stated outcome. Lock-step on a virtual clock: reaction times are the
+control system's, not the host's.
 
     .venv/bin/python benchmarks/fault_campaign.py [--faults a,b] [--modes x,y] [--seed N]
 """
@@ -41,9 +42,9 @@ def main(argv: list[str] | None = None) -> int:
     config = campaign_config()
     print(
         "| fault | mode | outcome | reaction ms | bound ms | peak true tension N | "
-        "recovered | runs | verdict |"
+        "recovered | verdict |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     outcomes: list[Outcome] = []
     t0 = time.perf_counter()
     for f in faults:
@@ -64,17 +65,10 @@ def main(argv: list[str] | None = None) -> int:
         )
         print(f"- {f}: {exp.cause.value if exp.cause else 'ride through'}; {exp.basis}; {fig}")
     failed = [o for o in outcomes if not o.ok]
-    spurious = sum(o.startup_watchdogs for o in outcomes)
-    repeats = [(o.fault, o.mode, s) for o in outcomes for s in o.spurious_stops]
-    print()
-    print(f"Runs repeated for an unexplained link loss (host starvation): {len(repeats)}")
-    for f, m, why in repeats:
-        print(f"- {f} / {m}: {why[:160]}")
     print()
     print(
         f"{len(outcomes)} cases, {len(outcomes) - len(failed)} ok, {len(failed)} failed, "
-        f"{spurious} spurious start-up watchdog latches acknowledged, "
-        f"{time.perf_counter() - t0:.0f} s"
+        f"{time.perf_counter() - t0:.0f} s (lock-step: the figures do not depend on the host)"
     )
     return 1 if failed else 0
 

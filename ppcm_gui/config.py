@@ -137,6 +137,7 @@ class ControlConfig:
     straight_kappa_per_mm: float = _rng(0.0, 0.1)
     limit_fault_margin: float = _rng(0.0, 1.0)
     stretch_rate_gain: float = _rng(0.0, 1.0)
+    realtime: bool = field(metadata={})  # SCHED_FIFO, locked memory, GC in slack (control process)
 
 
 @dataclass(frozen=True)
@@ -279,6 +280,10 @@ def _convert(key: str, value: Any, hint: Any, meta: Any) -> Any:
     if hint is str:
         if not isinstance(value, str) or not value:
             raise ConfigError(f"{key} = {value!r}: expected a non-empty string")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} = {value!r}: expected true or false")
         return value
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):

@@ -86,11 +86,9 @@ class FakeStation:
             if len(self.sent) < 100000:
                 self.sent.append(self.velocity.copy())
 
-    def command_grippers(self, closed: tuple[bool, bool, bool, bool]) -> None:
+    def command_drive(self, closed: tuple[bool, bool, bool, bool], ballscrew: float) -> None:
         self.grippers_cmd = tuple(closed)
-
-    def command_ballscrew(self, velocity_mm_s: float) -> None:
-        self.ballscrew_velocity = float(velocity_mm_s)
+        self.ballscrew_velocity = float(ballscrew)
 
     def send_heartbeat(self) -> None:
         self.heartbeats += 1
@@ -189,11 +187,9 @@ class PlantStation:
     def send_tendon_velocities(self, velocity_mm_s: np.ndarray) -> None:
         self.velocity = np.array(velocity_mm_s, dtype=float)
 
-    def command_grippers(self, closed: tuple[bool, bool, bool, bool]) -> None:
+    def command_drive(self, closed: tuple[bool, bool, bool, bool], ballscrew: float) -> None:
         self.grippers_cmd = tuple(bool(c) for c in closed)
-
-    def command_ballscrew(self, velocity_mm_s: float) -> None:
-        self.ballscrew_velocity = float(velocity_mm_s)
+        self.ballscrew_velocity = float(ballscrew)
 
     def send_heartbeat(self) -> None:
         pass

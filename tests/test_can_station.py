@@ -24,6 +24,7 @@ from ppcm_gui.config import Config, load_config
 from ppcm_gui.devices.can_station import SEND_FAILED, CanDriveStation
 from ppcm_gui.devices.factory import open_station
 from ppcm_gui.devices.protocol import (
+    GRIPPER_CMD_SIGNALS,
     STATION_TO_CONSOLE,
     FeedbackSample,
     FrameId,
@@ -32,6 +33,7 @@ from ppcm_gui.devices.protocol import (
     encode_feedback,
     heartbeat_values,
 )
+from ppcm_gui.devices.sim.lockstep import LockstepSimulator
 from ppcm_gui.devices.sim.plant import Plant
 from ppcm_gui.devices.sim.station_node import StationNode
 from ppcm_gui.devices.station import (
@@ -212,9 +214,9 @@ def test_input_validation_names_the_value_and_range(driver) -> None:
     with pytest.raises(ValueError, match=r"velocity_mm_s\[8\] = 150.0"):
         station.send_tendon_velocities(np.array([0] * 8 + [150.0]))
     with pytest.raises(ValueError, match="4 booleans"):
-        station.command_grippers((True, False, True))  # type: ignore[arg-type]
+        station.command_drive((True, False, True), 0.0)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"ballscrew velocity_mm_s = 60.*\[-50.0, 50.0\]"):
-        station.command_ballscrew(60.0)
+        station.command_drive((True, True, True, True), 60.0)
     assert station.health().tx_frames == 0
 
 
@@ -224,8 +226,7 @@ def test_event_frames_are_rate_limited_and_drive_commands_coalesced(driver) -> N
     n = 0
     while time.perf_counter() - t0 < 0.1:
         station.send_heartbeat()
-        station.command_grippers((True, True, True, True))
-        station.command_ballscrew(0.0)
+        station.command_drive((True, True, True, True), 0.0)
         n += 1
     elapsed = time.perf_counter() - t0
     assert n > 100  # the loop really called far faster than the limits
@@ -313,78 +314,57 @@ def test_close_is_idempotent_and_sends_after_close_do_nothing(driver) -> None:
 
 
 class Console:
-    """A stand-in for the control worker: every 2 ms heartbeat + velocities + drive command."""
+    """A stand-in for the control worker, in lock-step with the station on a virtual clock:
+    every 2 ms the driver receives, then sends heartbeat + velocities + drive command, then the
+    station handles them and runs its period."""
 
-    def __init__(self, station: CanDriveStation) -> None:
-        self.station = station
+    PERIOD_S = 0.002
+
+    def __init__(self, sim: LockstepSimulator) -> None:
+        self.sim = sim
+        self.station = sim.station
         self.velocity = np.zeros(9)
         self.grippers = (True, True, True, True)
         self.ballscrew = 0.0
         self.heartbeats = True
         self.motion = True
         self.last_heartbeat = -1.0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
 
-    def _run(self) -> None:
-        next_t = time.perf_counter()
-        while not self._stop.is_set():
-            if self.motion:
-                self.station.send_tendon_velocities(self.velocity)
-                self.station.command_grippers(self.grippers)
-                self.station.command_ballscrew(self.ballscrew)
-            if self.heartbeats:
-                self.station.send_heartbeat()
-                self.last_heartbeat = time.perf_counter()
-            next_t += 0.002
-            time.sleep(max(0.0, next_t - time.perf_counter()))
+    def run(self, seconds: float) -> None:
+        for _ in range(round(seconds / self.PERIOD_S)):
+            self.step()
 
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(2.0)
+    def until(self, cond: Callable[[], bool], timeout: float = 1.0) -> float:
+        """Simulated seconds until ``cond`` holds."""
+        t0 = self.sim.now
+        while not cond():
+            if self.sim.now - t0 > timeout:
+                raise AssertionError(f"condition not met within {timeout} s (simulated)")
+            self.step()
+        return self.sim.now - t0
+
+    def step(self) -> None:
+        self.sim.receive()
+        if self.motion:
+            self.station.send_tendon_velocities(self.velocity)
+            self.station.command_drive(self.grippers, self.ballscrew)
+        if self.heartbeats:
+            self.station.send_heartbeat()
+            self.last_heartbeat = self.sim.now
+        self.sim.respond()
+        self.sim.clock.advance(self.PERIOD_S)
 
 
 @contextlib.contextmanager
 def _open_link(cfg: Config) -> Iterator[tuple[CanDriveStation, StationNode, Console]]:
-    if ENV_IFACE:
-        node_bus = can.Bus(interface=ENV_IFACE, channel=ENV_CHANNEL, bitrate=cfg.can.bitrate)
-        bus = can.Bus(interface=ENV_IFACE, channel=ENV_CHANNEL, bitrate=cfg.can.bitrate)
-    else:
-        channel = f"test-{uuid.uuid4().hex}"
-        node_bus = can.Bus(interface="virtual", channel=channel)
-        bus = can.Bus(interface="virtual", channel=channel)
-    node = StationNode(node_bus, Plant(cfg, seed=1), cfg)
-    station = CanDriveStation(bus, cfg, description="contract")
-    node.start()
-    console = Console(station)
-    try:
-        _wait(
-            lambda: (fb := station.latest()) is not None and fb.state == StationState.READY,
-            timeout=3.0,
-        )
-        yield station, node, console
-    finally:
-        console.stop()
-        station.close()
-        node.stop()
-        node_bus.shutdown()
-
-
-# Tests that are not about supervision timing get a 0.5 s watchdog and link timeout, so a
-# host loaded by other test runs (GIL + CPU starvation of the console thread) cannot trip them.
-TOLERANT = load_config(use_user_file=False, overrides={"control": {"link_timeout_s": 0.5}})
+    with LockstepSimulator(cfg, seed=1) as sim:
+        console = Console(sim)
+        console.until(lambda: (fb := sim.station.latest()) is not None and fb.state == 1)
+        yield sim.station, sim.node, console
 
 
 @pytest.fixture
 def link() -> Iterator[tuple[CanDriveStation, StationNode, Console]]:
-    with _open_link(TOLERANT) as parts:
-        yield parts
-
-
-@pytest.fixture
-def strict_link() -> Iterator[tuple[CanDriveStation, StationNode, Console]]:
-    """The configured 100 ms watchdog and link timeout."""
     with _open_link(CFG) as parts:
         yield parts
 
@@ -396,127 +376,182 @@ def _state(station: CanDriveStation) -> tuple[StationState, StationFault]:
 
 
 def test_feedback_arrives_and_the_link_is_healthy(link) -> None:
-    station, node, _ = link
-    _wait(lambda: station.health().connected)
+    station, node, console = link
+    assert station.health().connected
     a = station.latest().sample
-    _wait(lambda: station.latest().sample >= a + 25, timeout=2.0)  # 50 ms at 500 Hz
+    console.run(0.05)
+    assert station.latest().sample == a + 25  # 50 ms at 500 Hz, none lost
     b = station.latest()
     assert b.grippers == (GripperState.CLOSED,) * 4 and b.pressure_mpa == pytest.approx(
         0.6, abs=0.01
     )
+    console.run(1.0)
     h = station.health()
-    assert h.rx_frames > 0 and h.tx_frames > 0 and 0.0 < h.bus_load_percent <= 70.0
-    assert not {"bad_crc", "wrong_dlc", "unknown_id", "out_of_range"} & set(h.dropped)
+    assert h.rx_frames > 0 and h.tx_frames > 0 and 50.0 <= h.bus_load_percent <= 70.0
+    assert not h.dropped
     assert node.sim_rejects() == {}
+
+
+def test_feedback_and_heartbeats_flow_between_threads_on_a_real_bus() -> None:
+    """Threaded smoke test (and, with PPCM_TEST_CAN_INTERFACE, on that interface)."""
+    if ENV_IFACE:
+        node_bus = can.Bus(interface=ENV_IFACE, channel=ENV_CHANNEL, bitrate=CFG.can.bitrate)
+        bus = can.Bus(interface=ENV_IFACE, channel=ENV_CHANNEL, bitrate=CFG.can.bitrate)
+    else:
+        channel = f"test-{uuid.uuid4().hex}"
+        node_bus = can.Bus(interface="virtual", channel=channel)
+        bus = can.Bus(interface="virtual", channel=channel)
+    node = StationNode(node_bus, Plant(CFG, seed=1), CFG)
+    station = CanDriveStation(bus, CFG, description="contract")
+    node.start()
+    try:
+        _wait(lambda: station.latest() is not None, timeout=10.0)
+        a = station.latest().sample
+        _wait(lambda: station.latest().sample >= a + 25, timeout=10.0)
+        station.send_heartbeat()  # the node leaves BOOT on a console heartbeat
+        _wait(lambda: node.sim_state()[0] == StationState.READY, timeout=10.0)
+        assert not {"bad_crc", "wrong_dlc", "unknown_id"} & set(station.health().dropped)
+    finally:
+        station.close()
+        node.stop()
+        node_bus.shutdown()
 
 
 def test_velocity_commands_move_the_tendons(link) -> None:
     station, _node, console = link
     v = np.array([4.0, -4.0, 2.0, 0, 0, 0, 1.0, 0, -2.0])
     console.velocity = v
-    time.sleep(0.05)  # past the acceleration ramp
+    console.run(0.05)  # past the acceleration ramp
     fb0 = station.latest()
-    time.sleep(0.3)
+    console.run(0.3)
     fb1 = station.latest()
     rate = (fb1.tendon_position_mm - fb0.tendon_position_mm) / (fb1.t - fb0.t)
-    moving = v != 0
-    # nominally rate == v; a loaded host delays some commands past the staleness limit
-    assert np.all((rate[moving] / v[moving] > 0.3) & (rate[moving] / v[moving] < 1.1)), rate
-    assert np.all(np.abs(rate[~moving]) < 0.05), rate
+    np.testing.assert_allclose(rate, v, atol=0.05)
     console.velocity = np.zeros(9)
 
 
 def test_stale_velocity_commands_stop_the_motors(link) -> None:
     station, _, console = link
     console.velocity = np.full(9, 5.0)
-    time.sleep(0.1)
+    console.run(0.1)
     console.motion = False  # heartbeats continue, velocity frames stop
-    time.sleep(0.05)
+    console.run(0.05)
     p0 = station.latest().tendon_position_mm.copy()
-    time.sleep(0.1)
+    console.run(0.1)
     moved = np.abs(station.latest().tendon_position_mm - p0)
-    assert moved.max() < 0.1  # would be 0.5 mm if the station kept the last command
+    assert moved.max() < 0.02  # would be 0.5 mm if the station kept the last command
+    assert _state(station) == (StationState.READY, StationFault.NONE)  # stopped, not latched
 
 
 def test_gripper_commands_move_the_grippers(link) -> None:
     station, node, console = link
     console.grippers = (False, False, False, True)  # Table I row 1: d (area I) drives tube 1
-    _wait(lambda: station.latest().grippers[:3] == (GripperState.OPEN,) * 3, timeout=3.0)
+    console.until(lambda: station.latest().grippers[:3] == (GripperState.OPEN,) * 3)
     assert station.latest().grippers[3] == GripperState.CLOSED
     console.grippers = (False, True, False, True)  # not in Table I: refused
-    _wait(lambda: StationFault.INVALID_GRIPPER_COMBINATION in _state(station)[1], timeout=2.0)
+    console.until(lambda: StationFault.INVALID_GRIPPER_COMBINATION in _state(station)[1])
     assert station.latest().grippers[1] == GripperState.OPEN
     assert node.sim_rejects().get("invalid_gripper_combination", 0) >= 1
 
 
-def test_missing_console_heartbeat_trips_the_station_watchdog_at_100_ms(strict_link) -> None:
-    station, _node, console = strict_link
+def test_missing_console_heartbeat_trips_the_station_watchdog_at_the_link_timeout(link) -> None:
+    station, _node, console = link
     console.velocity = np.full(9, 3.0)
-    time.sleep(0.05)
+    console.run(0.05)
     console.heartbeats = False
     console.motion = False
     t_last = console.last_heartbeat
-    _wait(lambda: _state(station)[0] == StationState.SAFE_HOLD, timeout=1.0)
-    elapsed = time.perf_counter() - t_last
-    assert 0.09 <= elapsed <= 0.3
+    console.until(lambda: _state(station)[0] == StationState.SAFE_HOLD)
+    elapsed = console.sim.now - t_last
+    timeout = CFG.control.link_timeout_s
+    assert timeout <= elapsed <= timeout + 3 * Console.PERIOD_S  # detected + announced + seen
     assert StationFault.WATCHDOG in _state(station)[1]
+    console.run(0.2)
     assert station.latest().grippers == (GripperState.CLOSED,) * 4
     # heartbeats and motion resume: still latched, nothing moves
     console.heartbeats = console.motion = True
-    time.sleep(0.1)
+    console.run(0.1)
     p0 = station.latest().tendon_position_mm.copy()
-    time.sleep(0.1)
+    console.run(0.1)
     assert _state(station)[0] == StationState.SAFE_HOLD
-    assert np.abs(station.latest().tendon_position_mm - p0).max() < 0.05
+    assert np.abs(station.latest().tendon_position_mm - p0).max() < 0.02
     station.clear_faults()
-    _wait(lambda: _state(station) == (StationState.READY, StationFault.NONE), timeout=0.5)
+    console.until(lambda: _state(station) == (StationState.READY, StationFault.NONE))
     p1 = station.latest().tendon_position_mm.copy()
-    time.sleep(0.1)
-    assert (station.latest().tendon_position_mm - p1).min() > 0.02  # moving again (0.3 nominal)
+    console.run(0.1)
+    assert (station.latest().tendon_position_mm - p1).min() > 0.2  # moving again (0.3 nominal)
 
 
-def test_silent_station_is_reported_as_link_lost_at_100_ms(strict_link) -> None:
-    station, node, _ = strict_link
-    _wait(lambda: station.health().connected)
+def test_silent_station_is_reported_as_link_lost_at_the_link_timeout(link) -> None:
+    station, node, console = link
+    assert station.health().connected
     node.set_silent(True)
-    t0 = time.perf_counter()
-    _wait(lambda: not station.health().connected, timeout=1.0, step=0.001)
-    elapsed = time.perf_counter() - t0
-    assert 0.06 <= elapsed <= 0.3  # heartbeat every 20 ms, timeout 100 ms
-    assert station.health().heartbeat_age_s >= CFG.control.link_timeout_s
+    elapsed = console.until(lambda: not station.health().connected)
+    # the last heartbeat left up to 20 ms before the silence
+    timeout = CFG.control.link_timeout_s
+    assert timeout - 0.02 <= elapsed <= timeout + Console.PERIOD_S
+    assert station.health().heartbeat_age_s >= timeout
     node.set_silent(False)
-    _wait(lambda: station.health().connected, timeout=0.5)
+    console.until(lambda: station.health().connected)
 
 
 def test_emergency_stop_latches_until_cleared(link) -> None:
     station, node, console = link
     console.velocity = np.full(9, 3.0)
-    time.sleep(0.05)
+    console.run(0.05)
     station.emergency_stop()
-    dt = _wait(lambda: _state(station)[0] == StationState.SAFE_HOLD, timeout=1.0)
-    assert dt < 0.3  # one frame each way; ~2 ms unloaded
+    dt = console.until(lambda: _state(station)[0] == StationState.SAFE_HOLD)
+    assert dt <= 2 * Console.PERIOD_S  # one frame each way, announced at once, next sample
     assert StationFault.EMERGENCY_STOP in _state(station)[1]
     assert node.sim_state()[0] == StationState.SAFE_HOLD
-    time.sleep(0.05)
+    console.run(0.05)
     p0 = station.latest().tendon_position_mm.copy()
-    time.sleep(0.15)
-    assert np.abs(station.latest().tendon_position_mm - p0).max() < 0.05
+    console.run(0.15)
+    assert np.abs(station.latest().tendon_position_mm - p0).max() < 0.02
     assert _state(station)[0] == StationState.SAFE_HOLD  # still latched with commands flowing
     station.clear_faults()
-    _wait(lambda: _state(station) == (StationState.READY, StationFault.NONE), timeout=0.5)
+    console.until(lambda: _state(station) == (StationState.READY, StationFault.NONE))
 
 
 def test_frame_loss_leaves_complete_samples_and_a_live_link(link) -> None:
-    station, node, _ = link
+    station, node, console = link
     node.inject_frame_loss(10.0)
-    time.sleep(0.3)
+    console.run(0.3)
     h = station.health()
     assert h.connected
     assert h.dropped.get("incomplete_sample", 0) > 0
     a = station.latest().sample
-    time.sleep(0.1)
+    console.run(0.1)
     assert station.latest().sample > a
     assert node.sim_stats()["lost_frames"] > 0
+
+
+def test_one_drive_frame_per_tick_carries_grippers_and_ballscrew_together(link) -> None:
+    """Regression (issue 12): grippers and ballscrew were two calls, each able to send the
+    frame; when the send limiter opened between them, a frame carried this tick's all-closed
+    grippers with the previous tick's velocity. Every frame must carry one tick's pair."""
+    station, _node, console = link
+    sent: list[tuple[tuple[bool, ...], float]] = []
+    real_send = station._send
+
+    def spy(fid, data):
+        if fid == FrameId.DRIVE_COMMAND:
+            v = P.decode(fid, data).values
+            sent.append(
+                (
+                    tuple(bool(v[n]) for n in GRIPPER_CMD_SIGNALS),
+                    v["BallscrewVelocity"],
+                )
+            )
+        return real_send(fid, data)
+
+    station._send = spy
+    pairs = [((True, True, True, True), 0.0), ((False, False, False, True), 6.0)]
+    for k in range(200):  # alternate every tick, and every few ticks, at every limiter phase
+        closed, v = pairs[(k // (1 + k % 3)) % 2]
+        console.grippers, console.ballscrew = closed, v
+        console.step()
+    assert sent and set(sent) <= set(pairs)
 
 
 def test_open_station_embeds_a_simulator_on_a_private_channel() -> None:

@@ -266,13 +266,13 @@ def test_manual_grippers_close_before_they_open():
     rig = Rig()
     rig.station.ballscrew = 150.0  # area II
     seen = []
-    original = rig.station.command_grippers
+    original = rig.station.command_drive
 
-    def record(closed):
+    def record(closed, ballscrew):
         seen.append(tuple(closed))
-        original(closed)
+        original(closed, ballscrew)
 
-    rig.station.command_grippers = record
+    rig.station.command_drive = record
     rig.worker.send(cmd.SetGrippers((True, True, True, False)))
     rig.run(0.1)
     assert rig.station.grippers_cmd == (True, True, True, False)

@@ -76,6 +76,7 @@ class LoopStats:
     jitter_p99_ms: float
     tick_compute_us: float  # median over the last second
     overruns: int  # ticks that started after their deadline, total
+    note: str = ""  # real-time measures in force, a lowered rate and why (status bar, log)
 
 
 @dataclass(frozen=True, slots=True)

@@ -34,6 +34,12 @@ from ppcm_gui.control.grippers import (
     physical_tube_status,
 )
 from ppcm_gui.control.kinematics import ManipulatorModel
+from ppcm_gui.control.realtime import (
+    GarbageScheduler,
+    RealtimeStatus,
+    enter_realtime,
+    leave_realtime,
+)
 from ppcm_gui.control.snapshot import (
     CalibrationState,
     CalibrationView,
@@ -46,6 +52,7 @@ from ppcm_gui.control.snapshot import (
     TubeStatus,
 )
 from ppcm_gui.devices.station import (
+    STATION_SAMPLE_HZ,
     DriveStation,
     GripperState,
     LinkHealth,
@@ -62,6 +69,16 @@ GOAL_LENGTH_MIN_SPEED_MM_S = 0.5
 ACK_WINDOW_S = 1.0  # after AcknowledgeSafeStop the cause must clear within this time
 STARTUP_GRACE_S = 1.0  # before any motion: link hiccups wait, a latched watchdog is cleared
 STARTUP_CLEAR_WAIT_S = 0.2  # how long the start-up watchdog clear may take to show
+# The worker pauses motion (no latch) while the newest feedback is older than this many periods
+# and resumes with the next fresh sample; only a silence past the link timeout latches.
+FEEDBACK_STALE_PERIODS = 5
+# Headroom probe: the loop's first PROBE_S; if the host cannot hold the configured rate (tick
+# compute p90 above PROBE_COMPUTE_SHARE of the period, or more than PROBE_LATE_SHARE of the
+# ticks late), the loop goes down to FALLBACK_RATE_HZ with every period-based figure scaled.
+PROBE_S = 0.5
+PROBE_COMPUTE_SHARE = 0.6
+PROBE_LATE_SHARE = 0.2
+FALLBACK_RATE_HZ = 250.0
 _SPIN_S = 0.0003  # sleep until this close to the deadline, then spin
 _SWITCH_INTERVAL_S = 0.0005  # GIL hand-over interval while the loop runs (default 5 ms)
 _NO_MOTION = np.zeros(9)
@@ -137,8 +154,17 @@ class ControlWorker:
         on_tick: Callable[[TickRecord], None] | None = None,
         owns_station: bool = False,
         clock: Callable[[], float] = time.perf_counter,
+        realtime: bool = False,
     ) -> None:
+        """``realtime`` applies :mod:`realtime` to the loop thread: only where the worker has
+        its process to itself (the control child process, headless runs), since the garbage
+        collector it manages is the whole interpreter's."""
         self._station = station
+        self._realtime = realtime
+        self._rt_status = RealtimeStatus.off(
+            "real-time off in the configuration" if not realtime else "loop not started"
+        )
+        self._rate_note = ""
         self._backend = backend
         self._clock = clock
         self._owns_station = owns_station
@@ -172,6 +198,8 @@ class ControlWorker:
         self._last_health: LinkHealth | None = None
         self._switch_restored = False
         self._last_ballscrew: tuple[int, float] | None = None  # (tick index, position)
+        self._last_grippers: tuple[bool, bool, bool, bool] = ALL_CLOSED  # last sent
+        self._paused = False  # feedback stale: motion paused, not latched
         self._ticks = 0
         self._sent = np.zeros(9)
         self._seq = 0
@@ -248,32 +276,73 @@ class ControlWorker:
 
     def _run(self) -> None:
         """Deadline scheduling: next += period; sleep to just before it, then spin."""
+        if self._realtime:
+            self._rt_status = enter_realtime()
+        garbage = GarbageScheduler() if self._realtime else None
         clock = self._clock
         next_t = clock()
-        while not self._stop_event.is_set() and not self._shutdown_requested:
-            remaining = next_t - clock()
-            if remaining > _SPIN_S:
-                time.sleep(remaining - _SPIN_S)
-            while clock() < next_t:  # brief spin; sleep(0) hands the GIL to the station threads
-                time.sleep(0)
-            start = clock()
-            late = start - next_t > 0.5 * self._period
-            self.tick(start)
-            next_t += self._period
-            end = clock()
-            behind = end - next_t > 0.5 * self._period
-            if behind:  # the tick overran its period: resynchronise, never burst
-                next_t = end
-            if late or behind:
-                self.overruns += 1
-                self._late_run += 1
-            else:
-                self._late_run = 0
+        probe_end = next_t + PROBE_S
+        probe: list[tuple[float, bool]] = []  # (compute s, late) over the probe window
+        try:
+            while not self._stop_event.is_set() and not self._shutdown_requested:
+                remaining = next_t - clock()
+                if remaining > _SPIN_S:
+                    time.sleep(remaining - _SPIN_S)
+                while clock() < next_t:  # brief spin; sleep(0) hands the GIL to other threads
+                    time.sleep(0)
+                start = clock()
+                late = start - next_t > 0.5 * self._period
+                self.tick(start)
+                next_t += self._period
+                end = clock()
+                behind = end - next_t > 0.5 * self._period
+                if behind:  # the tick overran its period: resynchronise, never burst
+                    next_t = end
+                if late or behind:
+                    self.overruns += 1
+                    self._late_run += 1
+                else:
+                    self._late_run = 0
+                if probe_end is not None:
+                    probe.append((end - start, late or behind))
+                    if end >= probe_end:
+                        probe_end = None
+                        self._probe_headroom(probe)
+                if garbage is not None:
+                    garbage.maybe_collect(next_t - clock(), self._period)
+        finally:
+            if self._realtime:
+                leave_realtime()
         self._hold_station()
+
+    def _probe_headroom(self, probe: list[tuple[float, bool]]) -> None:
+        """Go down to FALLBACK_RATE_HZ if the host could not hold the configured rate."""
+        rate = self.controller.config.control.rate_hz
+        if rate <= FALLBACK_RATE_HZ or len(probe) < 10:
+            return
+        compute = np.array([c for c, _ in probe])
+        p90 = float(np.percentile(compute, 90))
+        late = sum(lt for _, lt in probe) / len(probe)
+        if p90 <= PROBE_COMPUTE_SHARE * self._period and late <= PROBE_LATE_SHARE:
+            return
+        self.controller.update_params({"rate_hz": FALLBACK_RATE_HZ})
+        self._configure_rates()
+        self._t_period = _Ring(int(FALLBACK_RATE_HZ))
+        self._t_compute = _Ring(int(FALLBACK_RATE_HZ))
+        self._late_run = 0
+        self._rate_note = (
+            f"host too slow for {rate:g} Hz (tick p90 {p90 * 1e3:.2f} ms, {100 * late:.0f} % "
+            f"late): running at {FALLBACK_RATE_HZ:g} Hz"
+        )
+        self._message(self._rate_note)
+
+    @property
+    def realtime_status(self) -> RealtimeStatus:
+        return self._rt_status
 
     def tick(self, now: float) -> None:
         """One control tick at time ``now`` (public for lock-step runs and tests)."""
-        t0 = self._clock()
+        t0 = time.perf_counter()  # compute cost is host time, whatever clock ``now`` is on
         self._ticks += 1
         period = self._period if self._last_tick is None else now - self._last_tick
         self._last_tick = now
@@ -295,7 +364,7 @@ class ControlWorker:
             self._station.send_heartbeat()
         except Exception as exc:  # pragma: no cover - a driver that raises on send
             self._message(f"heartbeat failed: {exc}")
-        compute = self._clock() - t0
+        compute = time.perf_counter() - t0
         self._t_period.push(period)
         self._t_compute.push(compute)
         self._record(now, period, compute)
@@ -332,6 +401,8 @@ class ControlWorker:
             return
         if self._startup_hold:
             self._hold_station()
+            return
+        if self._feedback_stale(now, fb):
             return
         dt = min(max(period, 0.2 * self._period), 5.0 * self._period)
         if self._calibrating:
@@ -376,6 +447,23 @@ class ControlWorker:
             self._during_safe_stop(now, fb, health)
             return
         self._send(out.tendon_velocity_mm_s, act.gripper_cmd, act.ballscrew_velocity_mm_s)
+
+    def _feedback_stale(self, now: float, fb: StationFeedback) -> bool:
+        """Ride-through: feedback a few periods old pauses motion (tension held, grippers as
+        they are, no latch); the next fresh sample resumes. The link timeout latches."""
+        age = now - fb.t
+        if age <= FEEDBACK_STALE_PERIODS * self._period:
+            if self._paused:
+                self._paused = False
+                self._message("station feedback fresh again: motion resumed")
+            return False
+        if not self._paused:
+            self._paused = True
+            self._message(f"station feedback {age * 1e3:.0f} ms old: motion paused")
+        self._sent = _NO_MOTION
+        self._station.send_tendon_velocities(_NO_MOTION)
+        self._station.command_drive(self._last_grippers, 0.0)
+        return True
 
     def _push_pull_rate(
         self, tubes: tuple[TubeStatus, ...], ballscrew_mm: float, dt: float
@@ -465,11 +553,17 @@ class ControlWorker:
     def _check_causes(self, now: float, fb: StationFeedback, health: LinkHealth) -> None:
         if self._cause(now, fb, health, latch=True):
             return
-        self._check_break(now, fb.tendon_tension_n)
+        self._check_break(now, fb)
 
-    def _check_break(self, now: float, tensions: np.ndarray) -> None:
-        """A tendon that was taut and stays slack while compensation holds it taut has broken."""
+    def _check_break(self, now: float, fb: StationFeedback) -> None:
+        """A tendon that was taut and stays slack while compensation holds it taut has broken.
+
+        "How long" is counted in station samples, the station's own clock: a late tick that
+        sees one sample after a gap must not take the gap for slack time.
+        """
         c = self.controller.config.control
+        tensions = fb.tendon_tension_n
+        station_t = fb.sample / STATION_SAMPLE_HZ
         active = (
             self.controller.compensation and self.controller.calibrated and not self._calibrating
         )
@@ -478,19 +572,20 @@ class ControlWorker:
         slack = tensions < c.slack_threshold_n
         self._slack_since = np.where(
             slack & self._break_armed,
-            np.where(np.isnan(self._slack_since), now, self._slack_since),
+            np.where(np.isnan(self._slack_since), station_t, self._slack_since),
             math.nan,
         )
         if not active:
             return
-        broken = np.flatnonzero(now - self._slack_since >= c.break_detect_time_s - 1e-9)
+        slack_s = station_t - self._slack_since
+        broken = np.flatnonzero(slack_s >= c.break_detect_time_s - 1e-9)
         if broken.size:
             i = int(broken[0])
             self._break_armed[i] = False
             self._latch(
                 SafeStopCause.TENDON_BREAK,
                 f"tendon {i + 1} at {tensions[i]:.2f} N below the slack threshold "
-                f"{c.slack_threshold_n:g} N for {now - self._slack_since[i]:.3f} s while "
+                f"{c.slack_threshold_n:g} N for {slack_s[i]:.3f} s of station samples while "
                 "it should be taut",
                 now,
             )
@@ -512,11 +607,10 @@ class ControlWorker:
             self._calibration.cancel()
             self._calibrating = False
         self._hold_station()
-        if cause is not SafeStopCause.STATION_FAULT:
-            try:
-                self._station.emergency_stop()
-            except Exception as exc:  # pragma: no cover - driver raising on send
-                self._message(f"emergency stop frame failed: {exc}")
+        try:  # also for a station fault: the station holds already, and so the console says
+            self._station.emergency_stop()
+        except Exception as exc:  # pragma: no cover - driver raising on send
+            self._message(f"emergency stop frame failed: {exc}")
 
     def _during_safe_stop(self, now: float, fb: StationFeedback, health: LinkHealth) -> None:
         """Hold, keep measuring for the display, and clear the latch once acknowledged + clear."""
@@ -550,18 +644,18 @@ class ControlWorker:
     def _hold_station(self) -> None:
         """Tendons stopped, all grippers closed, ballscrew stopped."""
         self._sent = _NO_MOTION
+        self._last_grippers = ALL_CLOSED
         try:
             self._station.send_tendon_velocities(_NO_MOTION)
-            self._station.command_grippers(ALL_CLOSED)
-            self._station.command_ballscrew(0.0)
+            self._station.command_drive(ALL_CLOSED, 0.0)
         except Exception as exc:  # pragma: no cover - a driver that raises on send
             self._message(f"stop command failed: {exc}")
 
     def _send(self, velocity: np.ndarray, grippers: tuple, ballscrew: float) -> None:
         self._sent = velocity
+        self._last_grippers = grippers
         self._station.send_tendon_velocities(velocity)
-        self._station.command_grippers(grippers)
-        self._station.command_ballscrew(ballscrew)
+        self._station.command_drive(grippers, ballscrew)
 
     # ------------------------------------------------------------------ calibration
     @staticmethod
@@ -853,8 +947,9 @@ class ControlWorker:
     def _loop_stats(self) -> LoopStats:
         periods = self._t_period.values()
         compute = self._t_compute.values()
+        note = "; ".join(x for x in (self._rate_note, "real-time: " + self._rt_status.summary) if x)
         if periods.size == 0:
-            return LoopStats(0.0, 0.0, 0.0, 0.0, self.overruns)
+            return LoopStats(0.0, 0.0, 0.0, 0.0, self.overruns, note)
         jitter = np.abs(periods - self._period) * 1e3
         p50, p99 = np.percentile(jitter, (50, 99))
         return LoopStats(
@@ -863,6 +958,7 @@ class ControlWorker:
             jitter_p99_ms=float(p99),
             tick_compute_us=float(np.median(compute) * 1e6),
             overruns=self.overruns,
+            note=note,
         )
 
 

@@ -14,6 +14,7 @@ import math
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 
 import can
 import numpy as np
@@ -30,6 +31,7 @@ from ppcm_gui.devices.protocol import (
     FrameId,
     Protocol,
     ProtocolError,
+    ReceptionClock,
     decode_feedback,
     default_protocol,
     drive_command_values,
@@ -48,6 +50,9 @@ log = logging.getLogger(__name__)
 MIN_EVENT_INTERVAL_S = 0.010  # heartbeat, emergency stop, clear faults: at most 100 frames/s
 MIN_DRIVE_INTERVAL_S = 0.0019  # drive command changes: at most one per 2 ms tick
 DRIVE_REFRESH_S = 0.020  # drive command re-sent this often so the station sees it alive
+# ... and this often while the ballscrew moves: the station stops a moving ballscrew whose
+# command is 25 ms old (ride-through), so motion after the last fresh command stays bounded.
+DRIVE_MOVING_REFRESH_S = 0.010
 SEND_TIMEOUT_S = 0.002  # never block the control tick on a full transmit queue
 BUS_OFF_AFTER_FAILED_SENDS = 10
 BUS_STATE_POLL_S = 0.1
@@ -87,8 +92,14 @@ class CanDriveStation:
         description: str,
         protocol: Protocol | None = None,
         owns_bus: bool = True,
+        clock: Callable[[], float] = time.perf_counter,
+        notifier: bool = True,
     ) -> None:
+        """``notifier=False`` receives only in :meth:`poll` (lock-step runs on a virtual
+        ``clock``: every timestamp and age is then in the caller's time)."""
         self._bus = bus
+        self._clock = clock
+        self._stamp = ReceptionClock(clock)
         self._owns_bus = owns_bus
         self._description = description
         self._link_timeout_s = config.control.link_timeout_s
@@ -118,12 +129,11 @@ class CanDriveStation:
         self._latest: StationFeedback | None = None
         # send-side state (worker thread)
         self._last_sent: dict[int, float] = {}
-        self._drive_closed: tuple[bool, bool, bool, bool] = (True, True, True, True)
-        self._drive_velocity = 0.0
+        self._drive: tuple[tuple[bool, bool, bool, bool], float] = ((True,) * 4, 0.0)
         self._drive_active = False  # nothing sent before the first drive command
         self._drive_dirty = False
         self._listener = _Receiver(self)
-        self._notifier = can.Notifier(bus, [self._listener], timeout=0.02)
+        self._notifier = can.Notifier(bus, [self._listener], timeout=0.02) if notifier else None
 
     # --- DriveStation: commands ----------------------------------------------------------
 
@@ -143,21 +153,27 @@ class CanDriveStation:
         with self._tx_lock:
             for fid, data in encode_tendon_velocities(self._proto, self._counters, v):
                 self._send(fid, data)
-            self._service_drive(time.perf_counter())
+            self._service_drive(self._clock())
 
-    def command_grippers(self, closed: tuple[bool, bool, bool, bool]) -> None:
+    def command_drive(
+        self, closed: tuple[bool, bool, bool, bool], ballscrew_velocity_mm_s: float
+    ) -> None:
         if len(closed) != 4 or not all(isinstance(c, bool | np.bool_) for c in closed):
             raise ValueError(f"closed = {closed!r}: expected 4 booleans for grippers a, b, c, d")
-        self._set_drive(tuple(bool(c) for c in closed), None)  # type: ignore[arg-type]
-
-    def command_ballscrew(self, velocity_mm_s: float) -> None:
-        v = float(velocity_mm_s)
+        v = float(ballscrew_velocity_mm_s)
         if not math.isfinite(v) or abs(v) > BALLSCREW_LIMIT_MM_S:
             raise ValueError(
-                f"ballscrew velocity_mm_s = {velocity_mm_s!r}: out of range, allowed "
+                f"ballscrew velocity_mm_s = {ballscrew_velocity_mm_s!r}: out of range, allowed "
                 f"[-{BALLSCREW_LIMIT_MM_S}, {BALLSCREW_LIMIT_MM_S}] mm/s"
             )
-        self._set_drive(None, v)
+        if self._closed:
+            return
+        pair = (tuple(bool(c) for c in closed), v)
+        with self._tx_lock:
+            if pair != self._drive or not self._drive_active:
+                self._drive, self._drive_dirty = pair, True  # type: ignore[assignment]
+            self._drive_active = True
+            self._service_drive(self._clock())
 
     def send_heartbeat(self) -> None:
         self._send_event(FrameId.CONSOLE_HEARTBEAT, {})
@@ -173,8 +189,23 @@ class CanDriveStation:
     def latest(self) -> StationFeedback | None:
         return self._latest
 
+    def poll(self) -> int:
+        """Receive every frame waiting on the bus now (lock-step mode); returns how many."""
+        n = 0
+        while not self._closed:
+            try:
+                msg = self._bus.recv(0.0)
+            except can.CanError as exc:
+                self._on_rx_error(exc)
+                return n
+            if msg is None:
+                return n
+            self._listener.on_message_received(msg)
+            n += 1
+        return n
+
     def health(self) -> LinkHealth:
-        now = time.perf_counter()
+        now = self._clock()
         bus_off = self._poll_bus_off(now)
         with self._lock:
             age = math.inf if self._last_heartbeat is None else now - self._last_heartbeat
@@ -200,9 +231,10 @@ class CanDriveStation:
             if self._closed:
                 return
             self._closed = True
-        self._notifier.stop(timeout=1.0)
-        if self._notifier.exception is not None:
-            log.warning("drive-station notifier ended with %r", self._notifier.exception)
+        if self._notifier is not None:
+            self._notifier.stop(timeout=1.0)
+            if self._notifier.exception is not None:
+                log.warning("drive-station notifier ended with %r", self._notifier.exception)
         if self._owns_bus:
             self._bus.shutdown()
 
@@ -218,35 +250,22 @@ class CanDriveStation:
         if self._closed:
             return
         with self._tx_lock:
-            now = time.perf_counter()
+            now = self._clock()
             if now - self._last_sent.get(fid, -math.inf) < MIN_EVENT_INTERVAL_S:
                 return  # the previous one is on the bus; this keeps the load budget
             data = self._proto.encode(fid, self._counters.next(fid), values)
             if self._send(fid, data):
                 self._last_sent[fid] = now
 
-    def _set_drive(
-        self, closed: tuple[bool, bool, bool, bool] | None, velocity: float | None
-    ) -> None:
-        if self._closed:
-            return
-        with self._tx_lock:
-            if closed is not None and closed != self._drive_closed:
-                self._drive_closed, self._drive_dirty = closed, True
-            if velocity is not None and velocity != self._drive_velocity:
-                self._drive_velocity, self._drive_dirty = velocity, True
-            if not self._drive_active:
-                self._drive_active = self._drive_dirty = True
-            self._service_drive(time.perf_counter())
-
     def _service_drive(self, now: float) -> None:
         """Send the drive command if it changed (<= 1 per tick) or is due for a refresh."""
         if not self._drive_active:
             return
         since = now - self._last_sent.get(FrameId.DRIVE_COMMAND, -math.inf)
-        if (self._drive_dirty and since >= MIN_DRIVE_INTERVAL_S) or since >= DRIVE_REFRESH_S:
+        refresh = DRIVE_MOVING_REFRESH_S if self._drive[1] else DRIVE_REFRESH_S
+        if (self._drive_dirty and since >= MIN_DRIVE_INTERVAL_S) or since >= refresh:
             fid = FrameId.DRIVE_COMMAND
-            values = drive_command_values(self._drive_closed, self._drive_velocity)
+            values = drive_command_values(*self._drive)
             if self._send(fid, self._proto.encode(fid, self._counters.next(fid), values)):
                 self._last_sent[fid] = now
                 self._drive_dirty = False
@@ -264,7 +283,7 @@ class CanDriveStation:
         with self._lock:
             self._tx_frames += 1
             self._failed_sends_in_row = 0
-        self._meter.add(len(data))
+        self._meter.add(len(data), self._clock())
         return True
 
     # --- receiving (notifier thread) -----------------------------------------------------
@@ -280,7 +299,7 @@ class CanDriveStation:
             self._dropped[RX_ERROR] += 1
 
     def _on_frame(self, msg: can.Message) -> None:
-        now = time.perf_counter()
+        now = self._stamp(msg)  # when it arrived, not when this thread got to it
         if msg.is_error_frame:
             with self._lock:
                 self._bus_errors += 1

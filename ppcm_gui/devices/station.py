@@ -20,6 +20,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 N_TENDONS = 9
+STATION_SAMPLE_HZ = 500.0  # the station's feedback sample rate (protocol): its own clock
 GRIPPERS = ("a", "b", "c", "d")
 
 
@@ -98,11 +99,14 @@ class DriveStation(Protocol):
     def send_tendon_velocities(self, velocity_mm_s: np.ndarray) -> None:
         """Command all 9 winding units for this tick (mm/s, positive pays out)."""
 
-    def command_grippers(self, closed: tuple[bool, bool, bool, bool]) -> None:
-        """Desired state of grippers a, b, c, d (True = closed)."""
+    def command_drive(
+        self, closed: tuple[bool, bool, bool, bool], ballscrew_velocity_mm_s: float
+    ) -> None:
+        """Grippers a, b, c, d (True = closed) and the ballscrew (gripper d) velocity, together.
 
-    def command_ballscrew(self, velocity_mm_s: float) -> None:
-        """Ballscrew (gripper d) velocity; 0 stops it."""
+        One call per tick sets both halves of the one drive frame, so the station never sees
+        this tick's grippers with the previous tick's ballscrew velocity (Table I interlock).
+        """
 
     def send_heartbeat(self) -> None:
         """Tell the station the console's control loop is alive (watchdog)."""

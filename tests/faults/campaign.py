@@ -1,20 +1,21 @@
 """Fault campaign harness: one fault, one motion mode, the real worker on the real simulator.
 
-Each case opens a private simulator on the virtual bus (``open_station``), runs the real
-``ControlWorker`` thread, drives a motion mode like an operator (dead-man refreshed every
-50 ms), injects one fault, and watches the simulator's ground truth (``sim_tensions``, the
-plant's confirmed gripper states) from a monitor thread while the worker reacts. Then it clears
-the fault, acknowledges, and moves again. The outcome is a plain record, so the CI tests, the
-full matrix and ``benchmarks/fault_campaign.py`` judge the same measurement.
+Each case runs the real ``ControlWorker`` against the real station firmware and plant over a
+python-can bus, in lock-step on one virtual clock (``LockstepSimulator``): every control period
+the driver receives, the worker ticks, the station handles what was sent and steps the plant.
+An operator hook drives a motion mode (dead-man refreshed every 50 ms), one fault is injected,
+and a monitor hook watches the simulator's ground truth (``sim_tensions``, the plant's confirmed
+gripper states) while the worker reacts. Then the fault is cleared, acknowledged, and the robot
+moves again. The outcome is a plain record, so the CI tests, the full matrix and
+``benchmarks/fault_campaign.py`` judge the same measurement, and it is the same on a quiet and
+on a loaded host: the host's scheduling is not part of it (``benchmarks/loaded_host.py`` is
+where the threaded console is measured under load).
 
-Reaction time is ``SafeStop.t - t_inject``: both are ``time.perf_counter`` (the worker's clock).
+Reaction time is ``SafeStop.t - t_inject``, both on the virtual clock.
 """
 
 from __future__ import annotations
 
-import math
-import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -25,8 +26,8 @@ from ppcm_gui.control import commands as cmd
 from ppcm_gui.control.grippers import ActuatorState
 from ppcm_gui.control.snapshot import CalibrationState, SafeStopCause
 from ppcm_gui.control.worker import STARTUP_GRACE_S, ControlWorker
-from ppcm_gui.devices.factory import StationHandle, open_station
-from ppcm_gui.devices.sim.plant import PlantFault
+from ppcm_gui.devices.sim.lockstep import LockstepSimulator
+from ppcm_gui.devices.sim.plant import STUCK_SAMPLES, PlantFault
 from ppcm_gui.devices.station import GripperState
 
 FAULT_TENDON = 4  # tendon 5 (group B): taut in every mode, as in test_worker
@@ -141,24 +142,24 @@ def expected(fault: str, mode: str, config: Config) -> Expected:
     """The stated outcome per fault (and mode where it differs); see docs/reliability.md."""
     c = config.control
     period = 1.0 / c.rate_hz
-    hb = 0.02  # station heartbeat interval carrying the fault bits
-    host = 0.04  # scheduling allowance: three Python threads on a shared, loaded 2-core host
-    link = Expected(
-        SafeStopCause.LINK_LOST,
-        c.link_timeout_s + 2 * period + host,
-        "link timeout + 2 periods + host allowance",
-    )
+    # the station holds and announces a fault it detects at once: the console's stop follows
+    # within the period that receives the announcement (bound: 2 periods after detectable)
     station = Expected(
         SafeStopCause.STATION_FAULT,
-        hb + 3 * period + host,
-        "station heartbeat (20 ms) + 3 periods + host allowance",
+        2 * period,
+        "detectable + 2 periods (the station holds and announces at once)",
+    )
+    link = Expected(
+        SafeStopCause.LINK_LOST,
+        c.link_timeout_s + 2 * period,
+        "link timeout + 2 periods",
     )
     if fault in ("station_silent", "bus_off", "frame_loss_50"):
         if fault == "frame_loss_50":  # complete samples get rare: 0.5^6 = 1.6 %
             return Expected(
                 SafeStopCause.LINK_LOST,
                 c.link_timeout_s + 0.3,
-                "link timeout + wait for the first 100 ms gap (random; median ~0.15 s)",
+                "link timeout + wait for the first gap that long (random; seeded)",
             )
         return link
     if fault in ("frame_loss_1", "frame_loss_10"):
@@ -168,14 +169,14 @@ def expected(fault: str, mode: str, config: Config) -> Expected:
             return Expected(None, 0.0, "calibration winds the slack tendon in (no stop)")
         return Expected(
             SafeStopCause.TENDON_BREAK,
-            c.break_detect_time_s + 3 * period + host,
-            "break detection time + 3 periods + host allowance",
+            c.break_detect_time_s + 3 * period,
+            "break detection time (in station samples) + 3 periods",
         )
     if fault == "sensor_stuck":
         return Expected(
             SafeStopCause.STATION_FAULT,
-            25 * (1.0 / 500.0) + hb + 3 * period + host,
-            "25 identical samples (50 ms) + station heartbeat + 3 periods + host allowance",
+            STUCK_SAMPLES / 500.0 + 2 * period,
+            f"{STUCK_SAMPLES} identical samples ({STUCK_SAMPLES * 2} ms) + 2 periods",
         )
     if fault == "sensor_dropped":  # a load cell at 0 N also looks like a broken tendon
         also = () if mode == "calibrating" else (SafeStopCause.TENDON_BREAK,)
@@ -186,8 +187,8 @@ def expected(fault: str, mode: str, config: Config) -> Expected:
         )
         return Expected(
             SafeStopCause.STATION_FAULT,
-            decay + hb + 3 * period + host,
-            "decay to the holding pressure + station heartbeat + 3 periods + host allowance",
+            decay + 2 * period,
+            "decay to the holding pressure + 2 periods",
             # in push-pull the sequencer checks the pressure itself and is often first
             also=(SafeStopCause.GRIPPER_FAULT,) if mode.startswith("push_pull") else (),
         )
@@ -211,10 +212,6 @@ class Outcome:
     max_truth_tension_n: float = 0.0
     ceiling_n: float = 0.0
     recovered: bool = False
-    startup_watchdogs: int = 0  # spurious start-up latches acknowledged by the rig
-    spurious: bool = False  # this run was spoilt by a link loss the fault does not explain
-    spurious_stops: list[str] = field(default_factory=list)  # of earlier, repeated runs
-    attempts: int = 1
     problems: list[str] = field(default_factory=list)
 
     @property
@@ -228,55 +225,45 @@ class Outcome:
         return (
             f"| {self.fault} | {self.mode} | {outcome} | {rt} | {bound} | "
             f"{self.max_truth_tension_n:.1f} | {'yes' if self.recovered else 'NO'} | "
-            f"{self.attempts} | {'ok' if self.ok else 'FAIL: ' + '; '.join(self.problems)} |"
+            f"{'ok' if self.ok else 'FAIL: ' + '; '.join(self.problems)} |"
         )
 
 
-class _Monitor(threading.Thread):
-    """Samples simulator truth and the worker's latch; records what the gripper check needs."""
+class _Monitor:
+    """Samples simulator truth and the worker's latch every ``MONITOR_S`` (a rig hook)."""
 
-    def __init__(self, node: object, worker: ControlWorker) -> None:
-        super().__init__(name="campaign-monitor", daemon=True)
-        self.node, self.worker = node, worker
-        self.stop_event = threading.Event()
-        self.lock = threading.Lock()
+    def __init__(self, rig: Rig) -> None:
+        self.rig = rig
         self.max_tension = 0.0
         self.samples: list[tuple[float, tuple[GripperState, ...], bool]] = []
         self.recording = False
+        self._next = -float("inf")
 
-    def run(self) -> None:
-        while not self.stop_event.wait(MONITOR_S):
-            t = time.perf_counter()
-            tensions = self.node.sim_tensions()
-            grippers = tuple(self.node.plant.read_grippers())
-            latched = self.worker.safe_stop is not None
-            with self.lock:
-                if self.recording:
-                    self.max_tension = max(self.max_tension, float(np.max(tensions)))
-                    self.samples.append((t, grippers, latched))
-
-
-class _Operator(threading.Thread):
-    """Repeats the mode's command (dead-man) until told to stop or a safe stop latches."""
-
-    def __init__(self, worker: ControlWorker, command: cmd.Command) -> None:
-        super().__init__(name="campaign-operator", daemon=True)
-        self.worker, self.command = worker, command
-        self.stop_event = threading.Event()
-
-    def run(self) -> None:
-        while not self.stop_event.is_set() and self.worker.safe_stop is None:
-            self.worker.send(self.command)
-            self.stop_event.wait(REFRESH_S)
+    def __call__(self, now: float) -> None:
+        if not self.recording or now < self._next - 1e-9:
+            return
+        self._next = now + MONITOR_S
+        node = self.rig.node
+        self.max_tension = max(self.max_tension, float(np.max(node.sim_tensions())))
+        self.samples.append(
+            (now, tuple(node.plant.read_grippers()), self.rig.worker.safe_stop is not None)
+        )
 
 
-def _wait(pred: Callable[[], bool], timeout: float, step: float = 0.002) -> bool:
-    end = time.perf_counter() + timeout
-    while time.perf_counter() < end:
-        if pred():
-            return True
-        time.sleep(step)
-    return pred()
+class _Operator:
+    """Repeats the mode's command every ``REFRESH_S`` (dead-man) until stopped or latched."""
+
+    def __init__(self, rig: Rig, command: cmd.Command) -> None:
+        self.rig, self.command = rig, command
+        self.active = True
+        self._next = -float("inf")
+
+    def __call__(self, now: float) -> None:
+        worker = self.rig.worker
+        if not self.active or worker.safe_stop is not None or now < self._next - 1e-9:
+            return
+        self._next = now + REFRESH_S
+        worker.send(self.command)
 
 
 def campaign_config(**control: object) -> Config:
@@ -284,82 +271,134 @@ def campaign_config(**control: object) -> Config:
 
 
 class Rig:
-    """Simulator + real worker thread + commanded-gripper log; a context manager."""
+    """Lock-step simulator + real worker on one virtual clock + commanded-gripper log."""
 
     def __init__(self, config: Config, seed: int = 0, *, ballscrew_mm: float | None = None) -> None:
         self.config = config
-        self.handle: StationHandle = open_station(config, seed=seed)
-        self.node = self.handle.simulator
+        self.sim = LockstepSimulator(config, seed=seed)
+        self.node = self.sim.node
+        self.station = self.sim.station
         if ballscrew_mm is not None:
             # TODO(sim owner): no public initial ballscrew position; d is placed where a previous
             # push-pull left it, so the sequencer starts driving within ~0.5 s, not 10-20 s.
-            with self.node._plant_lock:
-                self.node._plant._ballscrew = float(ballscrew_mm)
-        self.worker = ControlWorker(config, self.handle.station, backend=self.handle.description)
+            self.sim.plant._ballscrew = float(ballscrew_mm)
+        self.worker = ControlWorker(
+            config, self.station, backend=self.sim.description, clock=self.sim.clock
+        )
+        self.period = 1.0 / config.control.rate_hz
+        self.hooks: list[Callable[[float], None]] = []  # called once per period, after the tick
         self.commands: list[tuple[float, tuple[bool, ...]]] = []
-        self.startup_watchdogs = 0
-        self.t_start = math.nan
-        self._cmd_lock = threading.Lock()
-        real = self.handle.station.command_grippers
+        self.t_start = self.sim.now
+        real = self.station.command_drive
 
-        def logged(closed: tuple[bool, bool, bool, bool]) -> None:
-            with self._cmd_lock:
-                if not self.commands or self.commands[-1][1] != tuple(closed):
-                    self.commands.append((time.perf_counter(), tuple(bool(x) for x in closed)))
-            real(closed)
+        def logged(closed: tuple[bool, bool, bool, bool], ballscrew: float) -> None:
+            if not self.commands or self.commands[-1][1] != tuple(closed):
+                self.commands.append((self.sim.now, tuple(bool(x) for x in closed)))
+            real(closed, ballscrew)
 
-        self.handle.station.command_grippers = logged  # type: ignore[method-assign]
+        self.station.command_drive = logged  # type: ignore[method-assign]
+
+    @property
+    def now(self) -> float:
+        return self.sim.now
+
+    def step(self) -> None:
+        """One control period: the driver receives, the worker ticks, the station answers."""
+        now = self.sim.now
+        self.sim.receive()
+        self.worker.tick(now)
+        self.sim.respond()
+        for hook in self.hooks:
+            hook(now)
+        self.sim.clock.advance(self.period)
+
+    def run(self, seconds: float) -> None:
+        for _ in range(max(0, round(seconds / self.period))):
+            self.step()
+
+    def until(self, pred: Callable[[], bool], timeout: float) -> bool:
+        """Run until ``pred`` holds (True) or ``timeout`` simulated seconds pass (False)."""
+        end = self.sim.now + timeout
+        while not pred():
+            if self.sim.now >= end:
+                return False
+            self.step()
+        return True
 
     def __enter__(self) -> Rig:
-        self.t_start = time.perf_counter()
-        self.worker.start()
-        if not _wait(lambda: self.worker.latest_snapshot() is not None, 3.0):
-            raise RuntimeError("worker published no snapshot within 3 s")
-        time.sleep(0.2)  # station READY, first samples in
-        stop = self.worker.safe_stop
-        if stop is not None and "WATCHDOG" in stop.detail:
-            # a start-up watchdog latch the worker did not clear (fixed; counted if it recurs)
-            self.startup_watchdogs += 1
-            self.worker.send(cmd.AcknowledgeSafeStop())
-            _wait(lambda: self.worker.safe_stop is None, 1.0)
+        self.run(0.2)  # station READY, first samples in
+        if self.worker.latest_snapshot() is None:
+            raise RuntimeError("worker published no snapshot within 0.2 s")
+        if self.worker.safe_stop is not None:
+            raise RuntimeError(f"safe stop at start-up: {self.worker.safe_stop}")
         return self
 
     def past_startup_grace(self) -> None:
-        """Sleep until the worker's start-up grace (no motion yet: link waits) is over."""
-        remaining = self.t_start + STARTUP_GRACE_S + 0.1 - time.perf_counter()
-        if remaining > 0:
-            time.sleep(remaining)
+        """Run until the worker's start-up grace (no motion yet: link waits) is over."""
+        self.run(self.t_start + STARTUP_GRACE_S + 0.1 - self.sim.now)
 
     def __exit__(self, *exc: object) -> None:
-        try:
-            self.worker.stop()
-        finally:
-            self.handle.close()
+        self.sim.close()
 
     def gripper_commands_after(self, t: float) -> list[tuple[bool, ...]]:
         """Gripper commands issued after ``t`` (only changes are logged)."""
-        with self._cmd_lock:
-            return [c for ts, c in self.commands if ts > t]
+        return [c for ts, c in self.commands if ts > t]
 
 
-def run_case(
-    fault: str, mode: str, *, seed: int = 0, config: Config | None = None, attempts: int = 3
-) -> Outcome:
-    """Run one fault in one mode; every check appends to ``Outcome.problems``.
-
-    A link loss the injected fault does not explain (before the fault, during recovery, or for
-    a fault that must be ridden through) is host starvation, not the fault's outcome: the case
-    is repeated (up to ``attempts`` runs) and every such stop is kept in ``Outcome.spurious_stops``.
-    """
+def run_case(fault: str, mode: str, *, seed: int = 0, config: Config | None = None) -> Outcome:
+    """Run one fault in one mode; every check appends to ``Outcome.problems``."""
     config = config or campaign_config()
-    spurious: list[str] = []
-    for k in range(attempts):
-        out = _run_once(fault, mode, seed=seed + k, config=config)
-        if not out.spurious or k == attempts - 1:
-            break
-        spurious.append("; ".join(out.problems))
-    out.spurious_stops = spurious + out.spurious_stops
-    out.attempts = k + 1
+    exp = expected(fault, mode, config)
+    out = Outcome(fault, mode, exp, ceiling_n=config.control.tension_ceiling_n)
+    f = FAULTS[fault]
+    with Rig(config, seed, ballscrew_mm=_start_position(mode, config)) as rig:
+        worker, node = rig.worker, rig.node
+        monitor = _Monitor(rig)
+        rig.hooks.append(monitor)
+        operator = None
+        command = MODES[mode]
+        if command is not None and not isinstance(command, cmd.StartCalibration):
+            operator = _Operator(rig, command)
+            rig.hooks.append(operator)
+        if operator is None:  # idle / calibrating mean after the start-up grace period
+            rig.past_startup_grace()
+        if command is not None and operator is None:
+            worker.send(command)
+        if mode.startswith("push_pull"):  # d travels to its area first (up to ~3 s)
+            if not rig.until(lambda: worker.actuator.state is ActuatorState.DRIVING, 5.0):
+                out.problems.append(f"push-pull never started driving: {worker.safe_stop}")
+                return out
+            rig.run(0.2)
+        else:
+            rig.run(WARMUP_S)
+        if worker.safe_stop is not None:
+            out.problems.append(f"safe stop before the fault: {worker.safe_stop}")
+            return out
+        monitor.recording = True
+        q_before = worker.controller.commanded.copy()
+        t_inj = rig.now
+        f.inject(node)
+        wait = exp.bound_s + 0.5 if exp.cause else RIDE_THROUGH_S
+        rig.until(lambda: worker.safe_stop is not None, wait)
+        stop = worker.safe_stop
+        if stop is not None:
+            out.stopped, out.cause, out.detail = True, stop.cause, stop.detail
+            out.reaction_ms = (stop.t - t_inj) * 1e3
+            rig.run(SETTLE_AFTER_STOP_S)
+        if operator is not None:
+            operator.active = False
+        _judge_stop(out, exp, worker, q_before, mode)
+        monitor.recording = False
+        out.max_truth_tension_n = monitor.max_tension
+        if out.max_truth_tension_n > out.ceiling_n:
+            out.problems.append(
+                f"truth tension {out.max_truth_tension_n:.1f} N above the ceiling "
+                f"{out.ceiling_n:g} N"
+            )
+        if stop is not None:
+            _judge_grippers(out, rig, monitor.samples, stop.t, fault)
+        f.clear(node)
+        out.recovered = _recover(out, rig, stopped=stop is not None, mode=mode)
     return out
 
 
@@ -371,89 +410,12 @@ def _start_position(mode: str, config: Config) -> float | None:
     return float(config.drive.area_bounds_mm[k]) + 20.0
 
 
-def _is_link(stop: object) -> bool:
-    """A stop that a starved host produces without any injected fault."""
-    cause = getattr(stop, "cause", None)
-    return cause is SafeStopCause.LINK_LOST or "WATCHDOG" in getattr(stop, "detail", "")
-
-
-def _run_once(fault: str, mode: str, *, seed: int, config: Config) -> Outcome:
-    exp = expected(fault, mode, config)
-    out = Outcome(fault, mode, exp, ceiling_n=config.control.tension_ceiling_n)
-    f = FAULTS[fault]
-    with Rig(config, seed, ballscrew_mm=_start_position(mode, config)) as rig:
-        worker, node = rig.worker, rig.node
-        monitor = _Monitor(node, worker)
-        monitor.start()
-        operator = None
-        command = MODES[mode]
-        if command is not None and not isinstance(command, cmd.StartCalibration):
-            operator = _Operator(worker, command)
-            operator.start()
-        try:
-            if operator is None:  # idle / calibrating mean after the start-up grace period
-                rig.past_startup_grace()
-            if command is not None and operator is None:
-                worker.send(command)
-            if mode.startswith("push_pull"):  # d travels to its area first (up to ~3 s)
-                if not _wait(lambda: worker.actuator.state is ActuatorState.DRIVING, 5.0, 0.01):
-                    out.problems.append(f"push-pull never started driving: {worker.safe_stop}")
-                    out.spurious = worker.safe_stop is not None and _is_link(worker.safe_stop)
-                    return out
-                time.sleep(0.2)
-            else:
-                time.sleep(WARMUP_S)
-            if worker.safe_stop is not None:
-                out.problems.append(f"safe stop before the fault: {worker.safe_stop}")
-                out.spurious = _is_link(worker.safe_stop)
-                return out
-            with monitor.lock:
-                monitor.recording = True
-            q_before = worker.controller.commanded.copy()
-            t_inj = time.perf_counter()
-            f.inject(node)
-            wait = exp.bound_s + 0.5 if exp.cause else RIDE_THROUGH_S
-            _wait(lambda: worker.safe_stop is not None, wait)
-            stop = worker.safe_stop
-            if stop is not None:
-                out.stopped, out.cause, out.detail = True, stop.cause, stop.detail
-                out.reaction_ms = (stop.t - t_inj) * 1e3
-                time.sleep(SETTLE_AFTER_STOP_S)
-            if operator is not None:
-                operator.stop_event.set()
-                operator.join()
-            _judge_stop(out, exp, worker, q_before, mode)
-            with monitor.lock:
-                monitor.recording = False
-                out.max_truth_tension_n = monitor.max_tension
-                samples = list(monitor.samples)
-            if out.max_truth_tension_n > out.ceiling_n:
-                out.problems.append(
-                    f"truth tension {out.max_truth_tension_n:.1f} N above the ceiling "
-                    f"{out.ceiling_n:g} N"
-                )
-            monitor.stop_event.set()  # its sampling load is not part of the recovery
-            monitor.join()
-            if stop is not None:
-                _judge_grippers(out, rig, samples, stop.t, fault)
-            out.startup_watchdogs = rig.startup_watchdogs
-            f.clear(node)
-            out.recovered = _recover(out, rig, stopped=stop is not None, mode=mode)
-        finally:
-            if operator is not None:
-                operator.stop_event.set()
-            monitor.stop_event.set()
-            monitor.join()
-    return out
-
-
 def _judge_stop(
     out: Outcome, exp: Expected, worker: ControlWorker, q_before: np.ndarray, mode: str
 ) -> None:
     if exp.cause is None:
         if out.stopped:
             out.problems.append(f"expected ride-through, got safe stop {out.cause}: {out.detail}")
-            out.spurious = out.cause is SafeStopCause.LINK_LOST or "WATCHDOG" in out.detail
         elif (
             MODES[mode] is not None
             and not isinstance(MODES[mode], cmd.StartCalibration)
@@ -466,8 +428,7 @@ def _judge_stop(
         return
     if not exp.accepts(out.cause):
         out.problems.append(f"cause {out.cause}, expected {exp.cause} ({out.detail})")
-        out.spurious = out.cause is SafeStopCause.LINK_LOST or "WATCHDOG" in out.detail
-    if out.reaction_ms > exp.bound_s * 1e3:
+    if out.reaction_ms > exp.bound_s * 1e3 + 1e-6:
         out.problems.append(f"reaction {out.reaction_ms:.1f} ms > bound {exp.bound_s * 1e3:.0f} ms")
 
 
@@ -503,34 +464,32 @@ def _recover(out: Outcome, rig: Rig, *, stopped: bool, mode: str) -> bool:
     """Fault cleared: acknowledge (if latched), redo an interrupted calibration, then a bend
     must move the robot again."""
     worker, node = rig.worker, rig.node
-    time.sleep(0.3)  # link back, pressure back, fresh samples
+    rig.run(0.3)  # link back, pressure back, fresh samples
     if stopped:
         for _ in range(3):
             worker.send(cmd.AcknowledgeSafeStop())
-            if _wait(lambda: worker.safe_stop is None, 1.2):
+            if rig.until(lambda: worker.safe_stop is None, 1.2):
                 break
         if worker.safe_stop is not None:
             out.problems.append(f"not recoverable: still latched {worker.safe_stop}")
             return False
     elif worker.safe_stop is not None:
         out.problems.append(f"late safe stop {worker.safe_stop}")
-        out.spurious = _is_link(worker.safe_stop)
         return False
-    if mode == "calibrating" and not _recalibrate(out, worker):
+    if mode == "calibrating" and not _recalibrate(out, rig):
         return False
     worker.send(cmd.StopMotion())
-    time.sleep(0.1)
+    rig.run(0.1)
     before = node.sim_configuration()[2, 0]
     k0 = worker.controller.commanded[2, 0]
     for _ in range(8):
         worker.send(cmd.SetSectionVelocity(2, kappa_dot=0.005))
-        time.sleep(REFRESH_S)
+        rig.run(REFRESH_S)
     worker.send(cmd.StopMotion())
-    time.sleep(0.15)
+    rig.run(0.15)
     moved = node.sim_configuration()[2, 0] - before
     if worker.safe_stop is not None:
         out.problems.append(f"safe stop while moving after recovery: {worker.safe_stop}")
-        out.spurious = _is_link(worker.safe_stop)
         return False
     if worker.controller.commanded[2, 0] <= k0 or moved < 5e-4:
         out.problems.append(f"did not move after recovery (distal kappa moved {moved:.2e} 1/mm)")
@@ -538,20 +497,20 @@ def _recover(out: Outcome, rig: Rig, *, stopped: bool, mode: str) -> bool:
     return True
 
 
-def _recalibrate(out: Outcome, worker: ControlWorker) -> bool:
+def _recalibrate(out: Outcome, rig: Rig) -> bool:
     """The operator repeats the calibration the fault interrupted (about 4 s on the simulator)."""
+    worker = rig.worker
     worker.send(cmd.CancelCalibration())
-    time.sleep(0.05)
-    t0 = time.perf_counter()
+    rig.run(0.05)
+    t0 = rig.now
     worker.send(cmd.StartCalibration())
 
     def state() -> CalibrationState | None:
         snap = worker.latest_snapshot()
         return snap.calibration.state if snap is not None and snap.t > t0 + 0.05 else None
 
-    _wait(lambda: state() not in (None, CalibrationState.RUNNING), CALIBRATION_LIMIT_S, 0.02)
+    rig.until(lambda: state() not in (None, CalibrationState.RUNNING), CALIBRATION_LIMIT_S)
     if state() is not CalibrationState.CALIBRATED or worker.safe_stop is not None:
         out.problems.append(f"re-calibration ended {state()}, safe stop {worker.safe_stop}")
-        out.spurious = worker.safe_stop is not None and _is_link(worker.safe_stop)
         return False
     return True

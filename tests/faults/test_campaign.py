@@ -11,8 +11,6 @@ from __future__ import annotations
 import errno
 import json
 import os
-import threading
-import time
 
 import numpy as np
 import pytest
@@ -80,99 +78,73 @@ def test_full_matrix(fault, mode):
 # ----------------------------------------------------------------------------- console side
 
 
-def _wait(pred, timeout: float) -> bool:
-    end = time.perf_counter() + timeout
-    while time.perf_counter() < end:
-        if pred():
-            return True
-        time.sleep(0.002)
-    return pred()
-
-
-def _bend_for(worker: ControlWorker, seconds: float, section: int = 1) -> None:
+def _bend_for(rig: Rig, seconds: float, section: int = 1) -> None:
     for _ in range(max(1, round(seconds / REFRESH_S))):
-        worker.send(cmd.SetSectionVelocity(section, kappa_dot=0.005))
-        time.sleep(REFRESH_S)
+        rig.worker.send(cmd.SetSectionVelocity(section, kappa_dot=0.005))
+        rig.run(REFRESH_S)
 
 
 def test_an_exception_in_the_tick_holds_the_robot_and_the_loop_keeps_running():
     cfg = campaign_config()
     with Rig(cfg) as rig:
         worker, node = rig.worker, rig.node
-        _bend_for(worker, 0.3)
+        _bend_for(rig, 0.3)
         real_step = worker.controller.step
 
         def boom(*args, **kwargs):
             raise RuntimeError("injected controller failure")
 
         worker.controller.step = boom
-        t_inj = time.perf_counter()
+        t_inj = rig.now
         worker.send(cmd.SetSectionVelocity(1, kappa_dot=0.005))
-        assert _wait(lambda: worker.safe_stop is not None, 0.5)
+        assert rig.until(lambda: worker.safe_stop is not None, 0.5)
         stop = worker.safe_stop
         assert stop.cause is SafeStopCause.EXCEPTION
         assert "RuntimeError: injected controller failure" in stop.detail
-        assert stop.t - t_inj < 3 / cfg.control.rate_hz + 0.025
-        time.sleep(0.3)  # grippers confirm closed, motors ramp down
+        assert stop.t - t_inj <= 1 / cfg.control.rate_hz  # the very tick that raised
+        rig.run(0.3)  # grippers confirm closed, motors ramp down
         seq = worker.latest_snapshot().seq
         positions = node.plant.read_tendon_positions()
-        time.sleep(0.3)
-        assert worker.is_alive() and worker.latest_snapshot().seq > seq + 5  # still publishing
+        rig.run(0.3)
+        assert worker.latest_snapshot().seq > seq + 5  # still publishing
         np.testing.assert_allclose(node.plant.read_tendon_positions(), positions, atol=1e-6)
         assert all(g is GripperState.CLOSED for g in node.plant.read_grippers())
         worker.controller.step = real_step
         worker.send(cmd.AcknowledgeSafeStop())
-        assert _wait(lambda: worker.safe_stop is None, 1.5)
+        assert rig.until(lambda: worker.safe_stop is None, 1.5)
         k0 = node.sim_configuration()[1, 0]
-        _bend_for(worker, 0.4)
+        _bend_for(rig, 0.4)
         assert node.sim_configuration()[1, 0] > k0 + 5e-4
 
 
-def test_a_consumer_that_stops_draining_for_2_s_costs_neither_memory_nor_rate():
-    """Baseline: 2 s with a consumer draining at 50 Hz; then 2 s with nobody draining."""
+def test_a_consumer_that_stops_draining_for_2_s_costs_neither_memory_nor_motion():
+    """2 s with a consumer draining at 50 Hz; then 2 s with nobody draining: the same ticks,
+    snapshots and motion, the queue bounded, nothing lost below the bound."""
     cfg = campaign_config()
     with Rig(cfg) as rig:
         worker = rig.worker
-        stop = threading.Event()
 
-        def operator() -> None:  # motion continues while the GUI is stalled
-            while not stop.is_set():
-                worker.send(cmd.SetSectionVelocity(2, kappa_dot=0.002))
-                stop.wait(REFRESH_S)
-
-        th = threading.Thread(target=operator, daemon=True)
-        th.start()
-
-        def window(drain: bool) -> tuple[int, int, list]:
+        def window(drain: bool) -> tuple[int, int, list, float]:
             worker.drain_snapshots()
             ticks0, seq0 = worker._ticks, worker.latest_snapshot().seq
-            end = time.perf_counter() + 2.0
-            while time.perf_counter() < end:
-                time.sleep(0.02)
+            k0 = rig.node.sim_configuration()[2, 0]
+            for _ in range(100):  # 2 s: the operator bends the distal, the GUI drains or not
+                worker.send(cmd.SetSectionVelocity(2, kappa_dot=0.002))
+                rig.run(0.02)
                 if drain:
                     worker.drain_snapshots()
             kept = worker.drain_snapshots()
-            loop = worker.latest_snapshot().loop
-            ticks = worker._ticks - ticks0
-            return ticks, worker.latest_snapshot().seq - seq0, kept, loop.tick_compute_us
+            moved = rig.node.sim_configuration()[2, 0] - k0
+            return worker._ticks - ticks0, worker.latest_snapshot().seq - seq0, kept, moved
 
-        base_ticks, base_snaps, _, base_us = window(drain=True)
-        ticks, produced, kept, us = window(drain=False)
-        stop.set()
-        th.join()
-        # the loop does the same work per tick without a consumer; its rate is the host's
-        # (other processes share the 2 cores), so it is compared coarsely with the baseline
-        assert us <= 1.5 * base_us + 50.0
-        assert ticks >= 0.7 * base_ticks
-        assert produced >= 0.7 * base_snaps
+        base_ticks, base_snaps, _, base_moved = window(drain=True)
+        ticks, produced, kept, moved = window(drain=False)
+        assert ticks == base_ticks and produced == base_snaps
+        assert moved == pytest.approx(base_moved, rel=0.2)  # motion went on while stalled
         assert len(kept) <= SNAPSHOT_QUEUE  # the bound holds whatever the stall
         assert len(kept) >= produced - 1  # below the bound nothing is dropped
         assert [s.seq for s in kept] == list(range(kept[0].seq, kept[-1].seq + 1))
         assert worker.safe_stop is None
-        print(
-            f"\nticks in 2 s: {base_ticks} drained, {ticks} stalled; tick compute "
-            f"{base_us:.0f} / {us:.0f} us; kept {len(kept)} snapshots"
-        )
 
 
 def test_the_snapshot_queue_stays_bounded_however_long_nobody_drains():
@@ -196,34 +168,22 @@ def test_a_dead_console_is_held_by_the_station_watchdog_within_the_link_timeout(
     """Nothing leaves the console any more (process killed): the station must hold alone."""
     cfg = campaign_config()
     with Rig(cfg) as rig:
-        worker, node, station = rig.worker, rig.node, rig.handle.station
-        stop = threading.Event()
-
-        def operator() -> None:
-            while not stop.is_set():
-                worker.send(cmd.SetSectionVelocity(1, kappa_dot=0.005))
-                stop.wait(REFRESH_S)
-
-        th = threading.Thread(target=operator, daemon=True)
-        th.start()
-        time.sleep(0.4)
+        worker, node, station = rig.worker, rig.node, rig.station
+        _bend_for(rig, 0.4)
         moving = node.plant.read_tendon_positions()
-        time.sleep(0.02)
+        worker.send(cmd.SetSectionVelocity(1, kappa_dot=0.005))
+        rig.run(0.02)
         assert np.max(np.abs(node.plant.read_tendon_positions() - moving)) > 1e-3
-        t_kill = time.perf_counter()
+        t_kill = rig.now
         station._send = lambda fid, data: False  # every frame the console sends vanishes
-        assert _wait(lambda: node.sim_state()[0] == StationState.SAFE_HOLD, 0.3)
-        t_hold = time.perf_counter() - t_kill
-        faults = node.sim_state()[1]
-        assert StationFault.WATCHDOG in faults
-        assert t_hold <= cfg.control.link_timeout_s + 0.03
+        assert rig.until(lambda: node.sim_state()[0] == StationState.SAFE_HOLD, 0.3)
+        t_hold = rig.now - t_kill
+        assert StationFault.WATCHDOG in node.sim_state()[1]
+        assert t_hold <= cfg.control.link_timeout_s + 2 / cfg.control.rate_hz
         held = node.plant.read_tendon_positions()
-        time.sleep(0.2)
+        rig.run(0.2)
         np.testing.assert_allclose(node.plant.read_tendon_positions(), held, atol=1e-6)
         assert all(g is GripperState.CLOSED for g in node.plant.read_grippers())
-        stop.set()
-        th.join()
-        print(f"\nstation holds {t_hold * 1e3:.1f} ms after the console fell silent")
 
 
 # ----------------------------------------------------------------------------- start-up bugs

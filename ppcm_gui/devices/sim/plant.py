@@ -31,7 +31,7 @@ from ppcm_gui.devices.station import GripperState, StationFault
 
 MAX_SUBSTEP_S = 0.002  # longer steps are split so slip and motor integration stay accurate
 MAX_STEP_S = 1.0
-STUCK_SAMPLES = 25  # identical noisy readings in a row that reveal a frozen load cell
+STUCK_SAMPLES = 20  # identical noisy readings in a row (40 ms) that reveal a frozen load cell
 _MOVE_EPS_MM_S = 1e-6  # a velocity command above this counts as "commanded to move"
 _DU_MAX = 0.01  # trust region: largest curvature change per Newton iteration [1/mm]
 _DECREMENT_TOL = 1e-10  # Newton decrement [N mm] for convergence: ~30x the energy roundoff

@@ -1,16 +1,24 @@
 """``StationNode``: the drive-station firmware, emulated on a python-can bus.
 
 It behaves like the hardware would: it only sees CAN frames, validates every command like the
-firmware (ID, DLC, CRC, alive counter, range, Table I), runs its own deadline-scheduled loop
-and answers with the feedback sample every period and a heartbeat every 20 ms. The physics sit
-behind the small ``Plant`` API (``sim/plant.py``); the node depends on nothing else of it.
+firmware (ID, DLC, CRC, alive counter, range, Table I), and answers with the feedback sample
+every period and a heartbeat every 20 ms. Like firmware with a CAN receive interrupt, frames
+are handled as they arrive, on a receive thread of their own, and stamped at reception; the
+periodic thread only steps the plant. The physics sit behind the small ``Plant`` API
+(``sim/plant.py``); the node depends on nothing else of it. ``service(now)`` runs the same
+firmware in lock-step on a virtual clock (no threads), for deterministic tests.
 
-Safety behaviour (documented in docs/protocol.md):
+Safety behaviour (documented in docs/protocol.md and docs/reliability.md):
 - no console heartbeat for ``control.link_timeout_s`` once READY -> SAFE_HOLD + WATCHDOG,
-  the emergency-stop frame -> SAFE_HOLD + EMERGENCY_STOP; both stop every motor, close every
-  gripper (``plant.hold()``) and stay latched until ClearFaults arrives with heartbeats current;
-- a velocity group not refreshed for 5 console periods counts as zero, a ballscrew velocity
-  older than 100 ms too, so a stalled console never leaves a motor running.
+  the emergency-stop frame -> SAFE_HOLD + EMERGENCY_STOP, and every fault the station detects
+  itself (pressure, stall, sensor, limits, break) -> SAFE_HOLD at once; each stops every motor,
+  closes every gripper (``plant.hold()``), is announced by an immediate heartbeat (not only the
+  next 20 ms one) and stays latched until ClearFaults arrives with heartbeats current and the
+  cause gone;
+- ride-through: a velocity group not refreshed for ``VELOCITY_STALE_PERIODS`` console periods
+  counts as zero, a moving ballscrew whose drive command is older than ``BALLSCREW_STALE_S``
+  too, so a late console stops motion (tension held) without a latch, and the next fresh
+  command resumes it.
 """
 
 from __future__ import annotations
@@ -43,6 +51,7 @@ from ppcm_gui.devices.protocol import (
     FrameId,
     Protocol,
     ProtocolError,
+    ReceptionClock,
     default_protocol,
     encode_feedback,
     heartbeat_values,
@@ -55,7 +64,9 @@ HEARTBEAT_HZ = 50.0
 # A period that starts late integrates the whole gap (up to this), so a simulator starved by a
 # loaded host stays in real time with the console; the plant splits long steps itself.
 MAX_CATCH_UP_S = 0.05
-BALLSCREW_STALE_S = 0.1
+# The console re-sends a moving ballscrew's drive frame every DRIVE_MOVING_REFRESH_S (10 ms);
+# 2.5 refreshes without one stop the ballscrew: 25 ms at 10 mm/s is 0.25 mm of run-on at most.
+BALLSCREW_STALE_S = 0.025
 # A velocity group older than this many console periods (config.control.rate_hz) counts as
 # zero. 5 (10 ms) rather than 3: on a loaded host the console thread's jitter exceeds 6 ms often
 # enough to lose 20 % of the commanded motion; 10 ms at 20 mm/s is 0.2 mm of run-on at most.
@@ -63,6 +74,15 @@ VELOCITY_STALE_PERIODS = 5
 INVALID_BURST = 5  # rejected commands within INVALID_WINDOW_S -> COMMAND_INVALID
 INVALID_WINDOW_S = 0.1
 ALL_CLOSED = (True, True, True, True)
+# Faults the station detects itself: each holds the robot at once (latched until cleared).
+HOLD_ON = (
+    StationFault.PRESSURE_LOW
+    | StationFault.MOTOR_STALL
+    | StationFault.TENSION_SENSOR
+    | StationFault.TENSION_LIMIT
+    | StationFault.BALLSCREW_LIMIT
+    | StationFault.TENDON_BREAK
+)
 # Table I of the paper: the a, b, c pattern that lets d (closed) drive the tube of its area.
 # a, b, c all closed is valid with d anywhere. An open d holds nothing, so it is never refused
 # (re-gripping, and the power-up calibration that opens every gripper, paper Sec. IV).
@@ -135,6 +155,7 @@ class StationNode:
         self._plant = plant
         self._cfg = config
         self._clock = clock
+        self._stamp = ReceptionClock(clock)
         self._proto = protocol or default_protocol()
         self.rate_hz = float(rate_hz)
         self._period = 1.0 / self.rate_hz
@@ -150,8 +171,13 @@ class StationNode:
         self._rng = random.Random(seed)
         self._plant_lock = threading.RLock()
         self._lock = threading.Lock()  # guards the statistics read by other threads
+        self._fw = threading.RLock()  # firmware state: receive thread vs periodic thread
+        self._tx_lock = threading.Lock()  # alive counters and the bus, from both threads
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._rx_thread: threading.Thread | None = None
+        self._next_t: float | None = None  # lock-step: when the next period is due
+        self._last_step: float | None = None
         # firmware state (node thread only, except the flags set by injection methods)
         self._state = StationState.BOOT
         self._latched = StationFault.NONE
@@ -164,6 +190,8 @@ class StationNode:
         with self._plant_lock:
             grippers = plant.read_grippers()
         self._grip = tuple(g != GripperState.OPEN for g in grippers)
+        with self._plant_lock:
+            self._ballscrew_pos = float(plant.read_ballscrew_position())
         self._plant_faults = StationFault.NONE
         self._reject_times: list[float] = []
         self._sample = 0
@@ -187,6 +215,8 @@ class StationNode:
         if self._thread is not None:
             raise RuntimeError("StationNode already started (a stopped node cannot restart)")
         self._thread = threading.Thread(target=self._run, name="ppcm-station-node", daemon=True)
+        self._rx_thread = threading.Thread(target=self._rx_run, name="ppcm-station-rx", daemon=True)
+        self._rx_thread.start()
         self._thread.start()
 
     def stop(self) -> None:
@@ -194,8 +224,9 @@ class StationNode:
         if self._thread is None:
             return
         self._stop.set()
-        if self._thread is not threading.current_thread():
-            self._thread.join(timeout=2.0)
+        for t in (self._thread, self._rx_thread):
+            if t is not None and t is not threading.current_thread():
+                t.join(timeout=2.0)
 
     @property
     def running(self) -> bool:
@@ -278,43 +309,67 @@ class StationNode:
 
     def sim_frames_per_second(self) -> float:
         """Frames sent and received by the node over the last second."""
-        return self._meter.frames_per_second()
+        return self._meter.frames_per_second(self._clock())
 
     def sim_bus_load_percent(self) -> float:
         """Worst-case-stuffing bus load over the last second, as the node sees the bus."""
-        return self._meter.load_percent()
+        return self._meter.load_percent(self._clock())
 
     # --- the loop ------------------------------------------------------------------------
 
     def _run(self) -> None:
+        """Periodic thread: sleep to each deadline, step the plant, send the sample."""
         next_t = self._clock()
         last_step = next_t
         while not self._stop.is_set():
-            while True:  # wait for the deadline, handling frames as they arrive
-                remaining = next_t - self._clock()
-                if remaining <= 0.0:
-                    break
-                msg = self._recv(remaining)
-                if msg is not None:
-                    self._handle(msg)
+            remaining = next_t - self._clock()
+            if remaining > 0.0 and self._stop.wait(remaining):
+                break
             now = self._clock()
             dt = min(now - last_step, max(MAX_CATCH_UP_S, self._period))
             last_step = now
-            try:
-                self._tick(now, dt)
-            except Exception:  # like a firmware: latch FAULT, hold, keep reporting
-                with self._lock:
-                    self._tick_errors += 1
-                    first = self._tick_errors <= 3
-                if first:
-                    log.exception("station node tick failed")
-                self._enter_fault()
+            self._guarded_tick(now, dt)
             next_t += self._period
             late = self._clock() - next_t
             if late > self._period:  # skip missed periods instead of bursting
                 with self._lock:
                     self._overruns += 1
                 next_t = self._clock() + self._period
+
+    def _rx_run(self) -> None:
+        """Receive thread (the CAN interrupt): each frame handled and stamped on arrival."""
+        while not self._stop.is_set():
+            msg = self._recv(0.05)
+            if msg is not None:
+                self._handle(msg, self._stamp(msg))
+
+    def service(self, now: float) -> None:
+        """Lock-step: handle every frame waiting now, then run the period if it is due."""
+        if self._thread is not None:
+            raise RuntimeError("service() is for a node that was not started (lock-step)")
+        while (msg := self._recv(0.0)) is not None:
+            self._handle(msg, now)
+        if self._next_t is None:
+            self._next_t = self._last_step = now
+        if now + 1e-9 < self._next_t:
+            return
+        assert self._last_step is not None
+        dt = min(max(now - self._last_step, 1e-6), max(MAX_CATCH_UP_S, self._period))
+        self._last_step = now
+        self._guarded_tick(now, dt)
+        self._next_t = max(self._next_t + self._period, now + 0.5 * self._period)
+
+    def _guarded_tick(self, now: float, dt: float) -> None:
+        try:
+            self._tick(now, dt)
+        except Exception:  # like a firmware: latch FAULT, hold, keep reporting
+            with self._lock:
+                self._tick_errors += 1
+                first = self._tick_errors <= 3
+            if first:
+                log.exception("station node tick failed")
+            with self._fw:
+                self._enter_fault()
 
     def _recv(self, timeout: float) -> can.Message | None:
         if self._clock() < self._bus_off_until:
@@ -325,10 +380,43 @@ class StationNode:
             return self._bus.recv(timeout)
         except can.CanError as exc:
             log.debug("station node recv failed: %s", exc)
-            time.sleep(min(timeout, 0.005))
+            if timeout > 0.0:
+                time.sleep(min(timeout, 0.005))
             return None
 
     def _tick(self, now: float, dt: float) -> None:
+        with self._fw:
+            before = self._state
+            velocity, ballscrew, grip = self._commands_now(now)
+            hb_due = now - self._last_hb_sent >= self._hb_interval or self._state != before
+        if hb_due:  # by time, before the plant step, so a slow period does not starve the
+            self._send_heartbeat(now)  # console's supervision
+        with self._plant_lock:
+            self._plant.step(dt, velocity, ballscrew, grip)
+            fb = FeedbackSample(
+                tendon_position_mm=np.asarray(self._plant.read_tendon_positions(), dtype=float),
+                tendon_tension_n=np.asarray(self._plant.read_tensions(), dtype=float),
+                grippers=tuple(self._plant.read_grippers()),  # type: ignore[arg-type]
+                ballscrew_position_mm=float(self._plant.read_ballscrew_position()),
+                pressure_mpa=float(self._plant.read_pressure()),
+            )
+            plant_faults = StationFault(self._plant.faults())
+        with self._fw:
+            self._ballscrew_pos = fb.ballscrew_position_mm
+            self._plant_faults = plant_faults
+            new = plant_faults & HOLD_ON & ~self._latched
+            if new:
+                self._latch(new)  # hold at once, announce at once
+        if new:
+            self._send_heartbeat(now)
+        with self._tx_lock:
+            sample = self._sample
+            self._sample = (self._sample + 1) % 16
+        for fid, data in encode_feedback(self._proto, sample, fb):
+            self._transmit(fid, data, now)
+
+    def _commands_now(self, now: float) -> tuple[np.ndarray, float, tuple[bool, ...]]:
+        """Motor and gripper commands for this period; stale commands count as zero."""
         self._periods += 1
         hb_ok = self._console_hb is not None and now - self._console_hb <= self._watchdog_s
         if self._state == StationState.BOOT and hb_ok:
@@ -346,25 +434,16 @@ class StationNode:
                 ballscrew = self._ballscrew_v
         elif self._state in (StationState.SAFE_HOLD, StationState.FAULT):
             grip = ALL_CLOSED
-        if now - self._last_hb_sent >= self._hb_interval:  # by time, before the plant step,
-            self._last_hb_sent = now  # so a slow period does not starve the console's supervision
+        return velocity, ballscrew, grip
+
+    def _send_heartbeat(self, now: float) -> None:
+        with self._fw:
+            self._last_hb_sent = now
             values = heartbeat_values(self._state, self._fault_bits())
-            fid = FrameId.STATION_HEARTBEAT
-            self._transmit(fid, self._proto.encode(fid, self._counters.next(fid), values), now)
-        with self._plant_lock:
-            self._plant.step(dt, velocity, ballscrew, grip)
-            fb = FeedbackSample(
-                tendon_position_mm=np.asarray(self._plant.read_tendon_positions(), dtype=float),
-                tendon_tension_n=np.asarray(self._plant.read_tensions(), dtype=float),
-                grippers=tuple(self._plant.read_grippers()),  # type: ignore[arg-type]
-                ballscrew_position_mm=float(self._plant.read_ballscrew_position()),
-                pressure_mpa=float(self._plant.read_pressure()),
-            )
-            plant_faults = StationFault(self._plant.faults())
-        self._plant_faults = plant_faults
-        for fid, data in encode_feedback(self._proto, self._sample, fb):
-            self._transmit(fid, data, now)
-        self._sample = (self._sample + 1) % 16
+        fid = FrameId.STATION_HEARTBEAT
+        with self._tx_lock:
+            data = self._proto.encode(fid, self._counters.next(fid), values)
+        self._transmit(fid, data, now)
 
     def _fault_bits(self) -> StationFault:
         return self._latched | self._flags | self._plant_faults
@@ -377,7 +456,8 @@ class StationNode:
                 self._lost += 1
             return
         try:
-            self._bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+            with self._tx_lock:
+                self._bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
         except can.CanError as exc:
             log.debug("station node send failed: %s", exc)
             with self._lock:
@@ -389,8 +469,8 @@ class StationNode:
 
     # --- commands ------------------------------------------------------------------------
 
-    def _handle(self, msg: can.Message) -> None:
-        now = self._clock()
+    def _handle(self, msg: can.Message, now: float) -> None:
+        """One received frame, ``now`` its reception stamp."""
         if msg.is_error_frame:
             return
         data = bytes(msg.data)
@@ -407,9 +487,17 @@ class StationNode:
             )
             self._supervisor.check(d.frame_id, d.counter, now)
         except ProtocolError as exc:
-            self._reject(exc.reason.value, now)
+            with self._fw:
+                self._reject(exc.reason.value, now)
             return
-        fid = d.frame_id
+        with self._fw:
+            announce = self._dispatch(d.frame_id, d.values, now)
+        if announce:
+            self._send_heartbeat(now)
+
+    def _dispatch(self, fid: int, values: dict[str, float], now: float) -> bool:
+        """Apply one valid command; True if the station state changed (announce it now)."""
+        before = self._state
         if fid == FrameId.EMERGENCY_STOP:
             self._latch(StationFault.EMERGENCY_STOP)
         elif fid == FrameId.CONSOLE_HEARTBEAT:
@@ -417,9 +505,10 @@ class StationNode:
         elif fid == FrameId.CLEAR_FAULTS:
             self._clear(now)
         elif fid == FrameId.DRIVE_COMMAND:
-            self._drive_command(d.values, now)
+            self._drive_command(values, now)
         else:
-            self._velocity_command(fid, d.values, now)
+            self._velocity_command(fid, values, now)
+        return self._state != before
 
     def _velocity_command(self, fid: int, values: dict[str, float], now: float) -> None:
         g = VELOCITY_IDS.index(fid)
@@ -440,9 +529,7 @@ class StationNode:
         if self._state != StationState.READY:
             return
         closed = tuple(bool(values[n]) for n in GRIPPER_CMD_SIGNALS)
-        with self._plant_lock:
-            pos = float(self._plant.read_ballscrew_position())
-        if table_i_allows(closed, self._area(pos)):  # type: ignore[arg-type]
+        if table_i_allows(closed, self._area(self._ballscrew_pos)):  # position of the last period  # type: ignore[arg-type]
             self._grip = closed
             self._flags &= ~StationFault.INVALID_GRIPPER_COMBINATION
         else:
@@ -493,6 +580,9 @@ class StationNode:
         hb_ok = self._console_hb is not None and now - self._console_hb <= self._watchdog_s
         if not hb_ok:
             self._reject("clear_without_heartbeat", now)
+            return
+        if self._plant_faults & HOLD_ON:
+            self._reject("clear_while_fault_present", now)
             return
         self._latched = StationFault.NONE
         self._flags = StationFault.NONE
