@@ -84,8 +84,11 @@ def run(config, steps, args) -> int:
             config,
             handle.station,
             backend=handle.description,
-            calibrated=not args.uncalibrated,
+            # real hardware starts uncalibrated whatever the flag: only the simulator is known
+            # to start straight (the same rule as the console's control process)
+            calibrated=not args.uncalibrated and sim is not None,
             on_tick=recorder.put if recorder else None,
+            realtime=config.control.realtime,
         )
         worker.start()
         if args.no_compensation:
@@ -124,6 +127,8 @@ def run(config, steps, args) -> int:
                 f"loop {snap.loop.rate_hz:.0f} Hz, jitter p99 {snap.loop.jitter_p99_ms:.3f} ms, "
                 f"compute {snap.loop.tick_compute_us:.0f} us, overruns {snap.loop.overruns}"
             )
+            if snap.loop.note:
+                say(snap.loop.note)
     finally:
         if worker is not None:
             worker.stop()

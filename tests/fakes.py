@@ -76,6 +76,8 @@ class FakeStation:
         self.closed = False
         self.gripper_override: tuple[GripperState, ...] | None = None  # e.g. a stuck jaw
         self.latency_s = 0.0  # latest() takes this long (a slow driver)
+        self.feedback_age_s = 0.0  # the newest sample arrived this long ago (a late link)
+        self.sample_frozen = False  # no new sample: latest() repeats the last one
         self.tension_per_mm = 0.0  # > 0: tension = F_ref - k * position (winding in tightens)
         self._t_last = clock()
 
@@ -110,14 +112,15 @@ class FakeStation:
                 now = self._clock()
                 self._integrate(now - self._t_last)
                 self._t_last = now
-            self.sample += 1
+            if not self.sample_frozen:
+                self.sample += 1
             states = self.gripper_override or tuple(
                 GripperState.CLOSED if c else GripperState.OPEN for c in self.grippers_cmd
             )
             if self.latency_s:
                 time.sleep(self.latency_s)
             return StationFeedback(
-                t=self._clock(),
+                t=self._clock() - self.feedback_age_s,
                 sample=self.sample,
                 tendon_position_mm=self.positions.copy(),
                 tendon_tension_n=self.tensions.copy(),

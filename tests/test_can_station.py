@@ -62,15 +62,31 @@ def _wait(cond: Callable[[], bool], timeout: float = 1.0, step: float = 0.002) -
 # --- driver in isolation -------------------------------------------------------------------
 
 
+class _Clock:
+    """A virtual clock for the driver: ages and rate limits in simulated time."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
 @pytest.fixture
 def driver() -> Iterator[tuple[CanDriveStation, can.BusABC]]:
-    """A driver on a private virtual channel plus a raw bus to inject station frames."""
+    """A driver on a private virtual channel (receiving on ``poll``, on a virtual clock in
+    ``station.test_clock``) plus a raw bus to inject station frames."""
     channel = f"test-{uuid.uuid4().hex}"
     bus = can.Bus(interface="virtual", channel=channel)
     raw = can.Bus(interface="virtual", channel=channel)
-    station = CanDriveStation(bus, CFG, description=f"virtual:{channel}")
+    clock = _Clock()
+    station = CanDriveStation(
+        bus, CFG, description=f"virtual:{channel}", clock=clock, notifier=False
+    )
+    station.test_clock = clock  # type: ignore[attr-defined]
     yield station, raw
     station.close()
+    bus.shutdown()
     raw.shutdown()
 
 
@@ -222,19 +238,21 @@ def test_input_validation_names_the_value_and_range(driver) -> None:
 
 def test_event_frames_are_rate_limited_and_drive_commands_coalesced(driver) -> None:
     station, raw = driver
-    t0 = time.perf_counter()
-    n = 0
-    while time.perf_counter() - t0 < 0.1:
+    clock = station.test_clock
+    for _ in range(1000):  # 0.1 s of calls every 0.1 ms: far faster than the limits
         station.send_heartbeat()
         station.command_drive((True, True, True, True), 0.0)
-        n += 1
-    elapsed = time.perf_counter() - t0
-    assert n > 100  # the loop really called far faster than the limits
+        clock.t += 0.0001
     seen: dict[int, int] = {}
     while (msg := raw.recv(0.01)) is not None:
         seen[msg.arbitration_id] = seen.get(msg.arbitration_id, 0) + 1
-    assert 1 <= seen[FrameId.CONSOLE_HEARTBEAT] <= 100 * elapsed + 1  # <= 100/s
-    assert 1 <= seen[FrameId.DRIVE_COMMAND] <= 50 * elapsed + 1  # unchanged: 20 ms refresh
+    assert seen[FrameId.CONSOLE_HEARTBEAT] == 10  # at most 100/s
+    assert seen[FrameId.DRIVE_COMMAND] == 5  # unchanged and still: the 20 ms refresh
+    for _ in range(1000):  # the ballscrew moves: refreshed every 10 ms
+        station.command_drive((True, True, True, True), 3.0)
+        clock.t += 0.0001
+    moving = sum(1 for _ in iter(lambda: raw.recv(0.01), None))
+    assert moving == 10
 
 
 class _FailingBus(can.BusABC):

@@ -26,7 +26,7 @@ from ppcm_gui.devices.protocol import (
     encode_tendon_velocities,
     frame_bits_worst_case,
 )
-from ppcm_gui.devices.sim.station_node import StationNode, table_i_allows
+from ppcm_gui.devices.sim.station_node import VELOCITY_STALE_S, StationNode, table_i_allows
 from ppcm_gui.devices.station import GripperState, StationFault, StationState
 
 P = default_protocol()
@@ -200,15 +200,15 @@ def test_boot_until_the_first_heartbeat_and_no_motion_before(rig) -> None:
     _ready(node, console, ls)
 
 
-def test_velocity_commands_are_applied_then_expire_after_five_periods(rig) -> None:
+def test_velocity_commands_are_applied_then_expire_after_the_ride_through_time(rig) -> None:
     node, plant, console, ls = rig
     _ready(node, console, ls)
     v = np.array([1.0, -2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, -9.0])
     ls.run(0.1, each=lambda: console.velocities(v) if round(ls.t * 1e3) % 2 == 0 else None)
     assert np.array_equal(plant.last()[1], v)  # refreshed like a live console: applied
     stale = ls.until(lambda: np.all(plant.last()[1] == 0.0))
-    # ride-through: 5 console periods (10 ms) after the last command, within one node period
-    assert 0.008 <= stale <= 0.010 + 2 / node.rate_hz
+    # ride-through: VELOCITY_STALE_S after the last command, within one node period
+    assert VELOCITY_STALE_S - 0.002 <= stale <= VELOCITY_STALE_S + 2 / node.rate_hz
     assert node.sim_state() == (StationState.READY, StationFault.NONE)  # stopped, not latched
     ls.run(0.02, each=lambda: console.velocities(v))
     assert np.array_equal(plant.last()[1], v)  # the next fresh command resumes
@@ -223,8 +223,8 @@ def test_motion_after_the_last_fresh_command_is_bounded(rig) -> None:
     before = plant.pos.copy()
     ls.run(0.2)  # silence (heartbeats go on: a stalled control tick, not a dead console)
     run_on_mm = float(np.max(plant.pos - before))
-    bound_mm = vmax * (5 / CFG.control.rate_hz + 1 / node.rate_hz)
-    assert 0.0 < run_on_mm <= bound_mm + 1e-9  # 20 mm/s x 12 ms = 0.24 mm of tendon travel
+    bound_mm = vmax * (VELOCITY_STALE_S + 1 / node.rate_hz)
+    assert 0.0 < run_on_mm <= bound_mm + 1e-9  # 20 mm/s x 17 ms = 0.34 mm of tendon travel
 
 
 def test_over_limit_and_corrupt_commands_are_rejected_and_counted(rig) -> None:

@@ -147,8 +147,7 @@ def test_safe_stop_latches_within_two_periods_and_says_why(name):
     stop = rig.worker.safe_stop
     assert stop.cause is cause and detail in stop.detail
     _assert_held(rig)
-    if cause is not SafeStopCause.STATION_FAULT:
-        assert rig.station.estops == 1
+    assert rig.station.estops == 1  # a station fault too: the console answers with its stop
     rig.run(0.05)
     assert rig.snaps[-1].safe_stop == stop
     assert any("SAFE STOP" in m for m in rig.messages())
@@ -164,6 +163,43 @@ def test_tendon_break_is_detected_after_the_detection_time():
     _latch_ticks(rig, limit=4)  # visible after the detection time, then within 2 periods
     assert rig.worker.safe_stop.cause is SafeStopCause.TENDON_BREAK
     assert "tendon 3" in rig.worker.safe_stop.detail
+
+
+def test_break_time_is_counted_in_station_samples_not_in_late_ticks():
+    """A late or starved loop that keeps seeing the same slack sample has seen one sample."""
+    rig = Rig()
+    rig.run(0.1)
+    rig.station.tensions[2] = 0.0
+    rig.station.sample_frozen = True  # no new samples arrive while the ticks go on
+    rig.run(3 * rig.cfg.control.break_detect_time_s)
+    assert rig.worker.safe_stop is None
+    rig.station.sample_frozen = False  # the samples confirm it for the detection time
+    rig.run(rig.cfg.control.break_detect_time_s + 3 * rig.period)
+    assert rig.worker.safe_stop.cause is SafeStopCause.TENDON_BREAK
+    assert "of station samples" in rig.worker.safe_stop.detail
+
+
+def test_stale_feedback_pauses_motion_without_a_latch_and_fresh_feedback_resumes():
+    rig = Rig()
+    bend(rig, section=1)
+    rig.run(0.1)
+    assert np.any(rig.station.velocity != 0.0)
+    k0 = rig.worker.controller.commanded[1, 0]
+    rig.station.feedback_age_s = 0.03  # beyond 5 periods, within the link timeout
+    bend(rig, section=1)
+    rig.run(0.05)
+    assert rig.worker.safe_stop is None
+    assert np.all(rig.station.velocity == 0.0)  # paused: tension held, nothing winds
+    assert rig.worker.controller.commanded[1, 0] == k0  # the goal does not run away meanwhile
+    assert any("motion paused" in m for m in rig.messages())
+    rig.station.feedback_age_s = 0.0
+    bend(rig, section=1)
+    rig.run(0.05)
+    assert np.any(rig.station.velocity != 0.0) and rig.worker.controller.commanded[1, 0] > k0
+    assert any("motion resumed" in m for m in rig.messages())
+    rig.station.feedback_age_s = 2 * rig.cfg.control.link_timeout_s
+    rig.run(0.02)
+    assert rig.worker.safe_stop.cause is SafeStopCause.LINK_LOST
 
 
 def test_slack_with_compensation_off_is_not_a_break():
@@ -315,25 +351,37 @@ def _control_threads() -> list[threading.Thread]:
     return [t for t in threading.enumerate() if t.name == "ppcm-control"]
 
 
-def test_thread_runs_at_rate_and_stops_cleanly():
+def _wait(pred, timeout: float = 30.0) -> bool:
+    """A condition, never a duration: generous for a loaded host."""
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < timeout:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return pred()
+
+
+def test_thread_runs_and_stops_cleanly():
     cfg = default_config()
     station = FakeStation(cfg)
     worker = ControlWorker(cfg, station, backend="fake", model=station.model)
     worker.start()
+    snaps: list = []
     try:
-        for _ in range(10):
+
+        def bent_and_published() -> bool:
             worker.send(cmd.SetSectionVelocity(2, kappa_dot=0.004))
-            time.sleep(0.05)
-        assert worker.is_alive()
-        snaps = worker.drain_snapshots()
-        assert len(snaps) >= 10
-        assert snaps[-1].loop.rate_hz > 300
+            snaps.extend(worker.drain_snapshots())
+            return len(snaps) >= 10 and station.true_configuration()[2, 0] > 0.0005
+
+        assert _wait(bent_and_published)
+        assert worker.is_alive() and snaps[-1].loop.rate_hz > 0
+        assert [s.seq for s in snaps] == list(range(snaps[0].seq, snaps[-1].seq + 1))
     finally:
         worker.stop()
     assert not worker.is_alive() and not _control_threads()
     assert np.all(station.velocity == 0) and station.grippers_cmd == (True, True, True, True)
     assert not station.closed  # not owned: not closed
-    assert station.true_configuration()[2, 0] > 0.0005
 
 
 def test_missed_deadlines_stop_safely():
@@ -342,12 +390,8 @@ def test_missed_deadlines_stop_safely():
     worker = ControlWorker(cfg, station, backend="fake", model=station.model)
     worker.start()
     try:
-        time.sleep(0.1)
-        station.latency_s = 0.004  # two periods per tick
-        t0 = time.perf_counter()
-        while worker.safe_stop is None and time.perf_counter() - t0 < 2.0:
-            time.sleep(0.01)
-        assert worker.safe_stop is not None
+        station.latency_s = 0.01  # longer than a period at any rate the loop may choose
+        assert _wait(lambda: worker.safe_stop is not None)
         assert worker.safe_stop.cause is SafeStopCause.DEADLINE
     finally:
         station.latency_s = 0.0
@@ -360,37 +404,21 @@ def test_missed_deadlines_stop_safely():
 
 @pytest.fixture
 def sim():
-    from ppcm_gui.devices.factory import open_station
+    """The real worker on the real simulator, in lock-step on a virtual clock."""
+    from faults.campaign import Rig as SimRig
 
-    cfg = default_config(link_timeout_s=0.5)  # robust on a loaded 2-core box
-    handle = open_station(cfg, seed=3)
-    worker = ControlWorker(cfg, handle.station, backend=handle.description)
-    worker.start()
-    yield worker, handle
-    worker.stop()
-    handle.close()
-    assert not _control_threads()
-
-
-def _wait(pred, timeout: float = 3.0) -> bool:
-    t0 = time.perf_counter()
-    while time.perf_counter() - t0 < timeout:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return False
+    with SimRig(default_config(), seed=3) as rig:
+        yield rig
 
 
 def test_simulator_bends_the_commanded_section(sim):
-    worker, handle = sim
-    assert _wait(lambda: worker.latest_snapshot() is not None)
     for _ in range(20):
-        worker.send(cmd.SetSectionVelocity(1, kappa_dot=0.005))
-        time.sleep(0.05)
-    worker.send(cmd.StopMotion())
-    time.sleep(0.3)
-    true = handle.simulator.sim_configuration()
-    assert worker.safe_stop is None
+        sim.worker.send(cmd.SetSectionVelocity(1, kappa_dot=0.005))
+        sim.run(0.05)
+    sim.worker.send(cmd.StopMotion())
+    sim.run(0.3)
+    true = sim.node.sim_configuration()
+    assert sim.worker.safe_stop is None
     assert true[1, 0] > 0.003
     assert true[0, 0] < 0.001 and true[2, 0] < 0.001
 
@@ -398,32 +426,28 @@ def test_simulator_bends_the_commanded_section(sim):
 def test_simulator_tendon_break(sim):
     from ppcm_gui.devices.sim.plant import PlantFault
 
-    worker, handle = sim
-    assert _wait(lambda: worker.latest_snapshot() is not None)
-    time.sleep(0.2)
-    handle.simulator.inject_plant_fault(PlantFault.TENDON_BREAK, tendon=4)
-    assert _wait(lambda: worker.safe_stop is not None)
-    assert worker.safe_stop.cause is SafeStopCause.TENDON_BREAK
-    assert "tendon 5" in worker.safe_stop.detail
+    sim.run(0.2)
+    sim.node.inject_plant_fault(PlantFault.TENDON_BREAK, tendon=4)
+    assert sim.until(lambda: sim.worker.safe_stop is not None, 1.0)
+    assert sim.worker.safe_stop.cause is SafeStopCause.TENDON_BREAK
+    assert "tendon 5" in sim.worker.safe_stop.detail
 
 
 def test_simulator_emergency_stop_and_acknowledge(sim):
-    worker, handle = sim
-    assert _wait(lambda: worker.latest_snapshot() is not None)
-    worker.send(cmd.EmergencyStop("test"))
-    assert _wait(lambda: worker.safe_stop is not None)
-    assert _wait(lambda: handle.station.latest().state == StationState.SAFE_HOLD)
-    worker.send(cmd.AcknowledgeSafeStop())
-    assert _wait(lambda: worker.safe_stop is None)
+    sim.worker.send(cmd.EmergencyStop("test"))
+    assert sim.until(lambda: sim.worker.safe_stop is not None, 0.01)
+    assert sim.until(lambda: sim.station.latest().state == StationState.SAFE_HOLD, 0.01)
+    sim.worker.send(cmd.AcknowledgeSafeStop())
+    assert sim.until(lambda: sim.worker.safe_stop is None, 0.1)
 
 
 def test_simulator_silent_station_is_link_lost(sim):
-    worker, handle = sim
-    assert _wait(lambda: worker.latest_snapshot() is not None)
-    time.sleep(0.1)
-    handle.simulator.set_silent(True)
-    assert _wait(lambda: worker.safe_stop is not None)
-    assert worker.safe_stop.cause is SafeStopCause.LINK_LOST
+    sim.past_startup_grace()  # before it, a link hiccup with nothing moved only waits
+    sim.node.set_silent(True)
+    t0 = sim.now
+    assert sim.until(lambda: sim.worker.safe_stop is not None, 1.0)
+    assert sim.worker.safe_stop.cause is SafeStopCause.LINK_LOST
+    assert sim.now - t0 <= sim.config.control.link_timeout_s + 3 * sim.period
 
 
 def test_calibration_opens_the_grippers_then_enables_motion():
@@ -492,7 +516,7 @@ def test_shutdown_command_ends_the_loop():
     worker.start()
     worker.send(cmd.Shutdown())
     assert worker._thread is not None
-    worker._thread.join(2.0)
+    worker._thread.join(30.0)
     assert not worker.is_alive()
     worker.stop()
     assert station.closed  # owned: closed on stop

@@ -387,6 +387,12 @@ def _child_main(
     from ppcm_gui.devices.factory import open_station
 
     _raise_priority(nice)
+    if config.control.realtime:
+        from ppcm_gui.control.realtime import raise_process_threads
+
+        refused = raise_process_threads()
+        if refused:
+            log.info("%s", refused)
 
     handle = worker = None
     reason, stop_timeout = "stopped", 2.0
@@ -398,7 +404,11 @@ def _child_main(
                 (args["sim_calibrated"] if on_sim else False) if calibrated is None else calibrated
             )
             worker = ControlWorker(
-                config, handle.station, backend=handle.description, calibrated=cal
+                config,
+                handle.station,
+                backend=handle.description,
+                calibrated=cal,
+                realtime=config.control.realtime,
             )
             worker.start()
         except BaseException as exc:

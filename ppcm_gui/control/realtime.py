@@ -20,6 +20,7 @@ from dataclasses import dataclass
 log = logging.getLogger(__name__)
 
 RT_PRIORITY = 50  # SCHED_FIFO priority of the loop thread (1..99; kernel IRQ threads are 50)
+SUPPORT_PRIORITY = 40  # the control process's other threads: CAN reception, pipes, simulator
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 GEN0_EVERY_TICKS = 50  # young objects collected at most this often, in slack only
 GEN1_EVERY_TICKS = 2500
@@ -70,6 +71,17 @@ def enter_realtime(priority: int = RT_PRIORITY, *, lock_memory: bool = True) -> 
     return status
 
 
+def raise_process_threads(priority: int = SUPPORT_PRIORITY) -> str:
+    """SCHED_FIFO for the calling thread, before it starts the others: threads inherit it, so
+    the driver's receive thread and the snapshot pipe are not starved by a busy desktop either.
+    Returns "" or why it was refused."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError) as exc:
+        return f"SCHED_FIFO refused for the control process: {_reason(exc)}"
+    return ""
+
+
 def leave_realtime() -> None:
     """Give the collector back (the loop has ended)."""
     gc.unfreeze()
@@ -77,19 +89,24 @@ def leave_realtime() -> None:
 
 
 class GarbageScheduler:
-    """Runs the collector generation by generation, only when the period has slack for it."""
+    """Runs the collector generation by generation, only when the period has slack for it; a
+    collection that falls due in a busy period waits for the next period with slack."""
+
+    _EVERY = ((2, GEN2_EVERY_TICKS), (1, GEN1_EVERY_TICKS), (0, GEN0_EVERY_TICKS))
 
     def __init__(self) -> None:
-        self._ticks = 0
+        self._since = [0, 0, 0]  # ticks since each generation was last collected
 
     def maybe_collect(self, slack_s: float, period_s: float) -> int | None:
         """Collect one generation if due and ``slack_s`` allows; returns the generation run."""
-        self._ticks += 1
+        self._since = [n + 1 for n in self._since]
         if slack_s < 0.5 * period_s:
             return None
-        for gen, every in ((2, GEN2_EVERY_TICKS), (1, GEN1_EVERY_TICKS), (0, GEN0_EVERY_TICKS)):
-            if self._ticks % every == 0:
+        for gen, every in self._EVERY:
+            if self._since[gen] >= every:
                 gc.collect(gen)
+                for g in range(gen + 1):  # collecting a generation collects the younger ones
+                    self._since[g] = 0
                 return gen
         return None
 

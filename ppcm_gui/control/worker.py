@@ -69,9 +69,11 @@ GOAL_LENGTH_MIN_SPEED_MM_S = 0.5
 ACK_WINDOW_S = 1.0  # after AcknowledgeSafeStop the cause must clear within this time
 STARTUP_GRACE_S = 1.0  # before any motion: link hiccups wait, a latched watchdog is cleared
 STARTUP_CLEAR_WAIT_S = 0.2  # how long the start-up watchdog clear may take to show
-# The worker pauses motion (no latch) while the newest feedback is older than this many periods
-# and resumes with the next fresh sample; only a silence past the link timeout latches.
-FEEDBACK_STALE_PERIODS = 5
+# Ride-through: the worker pauses motion (no latch) while the newest feedback is older than this
+# and resumes with the next fresh sample; only a silence past the link timeout latches. Chosen
+# from the feedback ages measured under load (benchmarks/link_gaps.py, docs/reliability.md):
+# p99.9 24 ms with the simulator in the control process on a host at load 18.
+FEEDBACK_STALE_S = 0.025
 # Headroom probe: the loop's first PROBE_S; if the host cannot hold the configured rate (tick
 # compute p90 above PROBE_COMPUTE_SHARE of the period, or more than PROBE_LATE_SHARE of the
 # ticks late), the loop goes down to FALLBACK_RATE_HZ with every period-based figure scaled.
@@ -452,7 +454,7 @@ class ControlWorker:
         """Ride-through: feedback a few periods old pauses motion (tension held, grippers as
         they are, no latch); the next fresh sample resumes. The link timeout latches."""
         age = now - fb.t
-        if age <= FEEDBACK_STALE_PERIODS * self._period:
+        if age <= FEEDBACK_STALE_S:
             if self._paused:
                 self._paused = False
                 self._message("station feedback fresh again: motion resumed")

@@ -105,11 +105,15 @@ class StatusFields:
             )
         lp = snap.loop
         slow = lp.rate_hz < 0.95 * nominal_rate_hz or lp.jitter_p99_ms > 1.0
+        lowered = lp.note.startswith("host too slow")
         self.set_field(
             self.loop,
-            f"loop: {lp.rate_hz:.0f} Hz, jitter p99 {lp.jitter_p99_ms:.2f} ms",
-            theme.WARNING if slow else None,
+            f"loop: {lp.rate_hz:.0f} Hz, jitter p99 {lp.jitter_p99_ms:.2f} ms"
+            + (", RT" if "SCHED_FIFO" in lp.note else ", no RT")
+            + (" (lowered rate)" if lowered else ""),
+            theme.WARNING if slow or lowered else None,
         )
+        self.loop.setToolTip(lp.note or "control loop")
         self.set_field(
             self.bus,
             f"bus load: {link.bus_load_percent:.0f} %",

@@ -15,10 +15,9 @@ Safety behaviour (documented in docs/protocol.md and docs/reliability.md):
   closes every gripper (``plant.hold()``), is announced by an immediate heartbeat (not only the
   next 20 ms one) and stays latched until ClearFaults arrives with heartbeats current and the
   cause gone;
-- ride-through: a velocity group not refreshed for ``VELOCITY_STALE_PERIODS`` console periods
-  counts as zero, a moving ballscrew whose drive command is older than ``BALLSCREW_STALE_S``
-  too, so a late console stops motion (tension held) without a latch, and the next fresh
-  command resumes it.
+- ride-through: a velocity group not refreshed for ``VELOCITY_STALE_S`` counts as zero, a
+  moving ballscrew whose drive command is older than ``BALLSCREW_STALE_S`` too, so a late
+  console stops motion (tension held) without a latch, and the next fresh command resumes it.
 """
 
 from __future__ import annotations
@@ -67,10 +66,12 @@ MAX_CATCH_UP_S = 0.05
 # The console re-sends a moving ballscrew's drive frame every DRIVE_MOVING_REFRESH_S (10 ms);
 # 2.5 refreshes without one stop the ballscrew: 25 ms at 10 mm/s is 0.25 mm of run-on at most.
 BALLSCREW_STALE_S = 0.025
-# A velocity group older than this many console periods (config.control.rate_hz) counts as
-# zero. 5 (10 ms) rather than 3: on a loaded host the console thread's jitter exceeds 6 ms often
-# enough to lose 20 % of the commanded motion; 10 ms at 20 mm/s is 0.2 mm of run-on at most.
-VELOCITY_STALE_PERIODS = 5
+# Ride-through: a velocity group older than this counts as zero, so a late console stops the
+# motors (tension held) without a latch, and its next fresh command resumes them. Chosen from
+# the command ages measured under load (benchmarks/link_gaps.py, docs/reliability.md): p99.9
+# 10.5-14 ms, max 15.4 ms with the host at load 18. Bound on run-on after the last fresh
+# command: 20 mm/s x (15 ms + one 2 ms station period) = 0.34 mm of tendon travel.
+VELOCITY_STALE_S = 0.015
 INVALID_BURST = 5  # rejected commands within INVALID_WINDOW_S -> COMMAND_INVALID
 INVALID_WINDOW_S = 0.1
 ALL_CLOSED = (True, True, True, True)
@@ -160,7 +161,7 @@ class StationNode:
         self.rate_hz = float(rate_hz)
         self._period = 1.0 / self.rate_hz
         self._watchdog_s = config.control.link_timeout_s
-        self._velocity_stale_s = VELOCITY_STALE_PERIODS / config.control.rate_hz
+        self._velocity_stale_s = VELOCITY_STALE_S
         self._tendon_max = config.drive.tendon_speed_max_mm_s
         self._ballscrew_max = config.drive.ballscrew_speed_max_mm_s
         self._hb_interval = 1.0 / HEARTBEAT_HZ - 0.5 * self._period
