@@ -13,7 +13,9 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
+import os
 import re
+import reprlib
 import time
 import unicodedata
 from dataclasses import dataclass, field, replace
@@ -53,6 +55,17 @@ _MAX_BLADE = 9999
 _WINDOWS_RESERVED = {"CON", "PRN", "AUX", "NUL"} | {
     f"{p}{i}" for p in ("COM", "LPT") for i in "123456789"
 }
+
+
+# Bounds of what the console reads back. A real session has thousands of captures; these leave
+# a wide margin above that and keep start-up time and memory bounded for a hostile file.
+MAX_CAPTURES = 20000
+MAX_PLAN_POINTS = 5000
+MAX_VIDEOS = 5000
+MAX_SESSION_BYTES = 32 * 1024 * 1024  # 20k captures take about 7 MB
+MAX_SIDECAR_BYTES = 1024 * 1024  # a sidecar is about 5 kB
+MAX_JSON_DEPTH = 32  # session files and sidecars nest 4 levels
+MAX_JSON_INT_DIGITS = 30
 
 
 class InspectionError(ValueError):
@@ -103,22 +116,41 @@ def capture_stem(esn: str, module: str, stage: str, blade: int | None, location:
 
 def _check_blade(blade: Any) -> int:
     if isinstance(blade, bool) or not isinstance(blade, int) or not 0 <= blade <= _MAX_BLADE:
-        raise InspectionError(f"blade = {blade!r}: allowed integer [0, {_MAX_BLADE}] or None")
+        raise InspectionError(f"blade = {_short(blade)}: allowed integer [0, {_MAX_BLADE}] or None")
     return blade
+
+
+_SURROGATE = re.compile("[\ud800-\udfff]")
 
 
 def _text(d: dict, key: str, where: str, max_len: int = 2000, required: bool = False) -> str:
     v = d.get(key, "")
     if not isinstance(v, str) or len(v) > max_len:
-        raise InspectionError(f"{where}.{key} = {v!r}: expected a string of at most {max_len}")
+        raise InspectionError(
+            f"{where}.{key} = {_short(v)}: expected a string of at most {max_len}"
+        )
+    if _SURROGATE.search(v):
+        # JSON's "\ud800" escapes decode to text no file or report can encode.
+        raise InspectionError(
+            f"{where}.{key} = {v.encode('utf-8', 'backslashreplace').decode()!r}: "
+            "contains a lone surrogate (\\ud800-\\udfff), not valid Unicode text"
+        )
     if required and not v.strip():
         raise InspectionError(f"{where}.{key} = {v!r}: must not be empty")
     return v
 
 
+_PATH_CHARS = re.compile(r"[/\\\0]")
+
+
+def _plain_name(name: str) -> bool:
+    """A file name with no directory part (string test: Path() costs 10 us a record)."""
+    return bool(name) and name not in (".", "..") and not _PATH_CHARS.search(name)
+
+
 def _choice(value: Any, where: str, allowed: tuple[str, ...]) -> str:
     if value not in allowed:
-        raise InspectionError(f"{where} = {value!r}: allowed {', '.join(allowed)}")
+        raise InspectionError(f"{where} = {_short(value)}: allowed {', '.join(allowed)}")
     return value
 
 
@@ -294,7 +326,7 @@ class CaptureRecord:
             raise InspectionError(f"{where} = {d!r}: expected an object")
         for key in ("image", "sidecar"):
             name = _text(d, key, where, 255, required=True)
-            if Path(name).name != name or name.startswith("."):
+            if not _plain_name(name) or name.startswith("."):
                 raise InspectionError(f"{where}.{key} = {name!r}: must be a plain file name")
         point = d.get("point")
         if point is not None and (
@@ -318,15 +350,68 @@ class CaptureRecord:
         )
 
 
-def _read_json(path: Path, what: str) -> dict[str, Any]:
+def _short(value: Any, limit: int = 80) -> str:
+    """``repr`` cut to ``limit`` characters: error messages stay readable for hostile input."""
+    text = reprlib.repr(value) if not isinstance(value, str) else repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _no_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
+def _bounded_int(text: str) -> int:
+    if len(text.lstrip("-")) > MAX_JSON_INT_DIGITS:
+        raise ValueError(
+            f"integer of {len(text.lstrip('-'))} digits: allowed at most {MAX_JSON_INT_DIGITS}"
+        )
+    return int(text)
+
+
+def json_depth(data: Any, limit: int) -> int:
+    """Nesting depth of parsed JSON, level by level without recursion; stops beyond ``limit``."""
+    level = [data] if isinstance(data, dict | list) else []
+    depth = 0
+    while level and depth <= limit:
+        depth += 1
+        nxt: list = []
+        for node in level:
+            values = node.values() if isinstance(node, dict) else node
+            nxt += [v for v in values if isinstance(v, dict | list)]
+        level = nxt
+    return depth
+
+
+_TOO_DEEP = object()
+
+
+def _read_json(path: Path, what: str, max_bytes: int) -> dict[str, Any]:
+    """One JSON object from a file, refused with a clear reason when hostile or oversized.
+
+    The size is checked before reading, so a huge file cannot exhaust memory; nesting beyond
+    the parser's stack (100k ``[``) or beyond MAX_JSON_DEPTH is refused, so nothing later
+    recurses into it; NaN/Infinity and integers of more than MAX_JSON_INT_DIGITS digits are
+    refused by the parser itself.
+    """
     try:
-        text = path.read_text(encoding="utf-8")
+        size = path.stat().st_size
+        if size > max_bytes:
+            raise InspectionError(f"{what} {path}: {size} bytes, allowed at most {max_bytes} bytes")
+        raw = path.read_bytes()
+        text = raw.decode("utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise InspectionError(f"{what} {path}: cannot be read: {exc}") from exc
     try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InspectionError(f"{what} {path}: not valid JSON: {exc}") from exc
+        data = json.loads(text, parse_constant=_no_constant, parse_int=_bounded_int)
+    except RecursionError:
+        data = _TOO_DEEP  # nested deeper than the parser's stack: refused as too deep below
+    except ValueError as exc:
+        raise InspectionError(f"{what} {path}: not valid JSON: {_short(str(exc), 200)}") from exc
+    if data is _TOO_DEEP or json_depth(data, MAX_JSON_DEPTH) > MAX_JSON_DEPTH:
+        raise InspectionError(
+            f"{what} {path}: nested more than {MAX_JSON_DEPTH} levels deep, which no session "
+            "file or sidecar does"
+        )
     if not isinstance(data, dict):
         raise InspectionError(f"{what} {path}: expected a JSON object, got {type(data).__name__}")
     return data
@@ -339,7 +424,7 @@ def _dump(data: dict[str, Any]) -> bytes:
 def read_sidecar(path: Path | str) -> dict[str, Any]:
     """A capture sidecar as a dict, with its image size and observation validated."""
     path = Path(path)
-    data = _read_json(path, "sidecar")
+    data = _read_json(path, "sidecar", MAX_SIDECAR_BYTES)
     img = data.get("image")
     if not isinstance(img, dict):
         raise InspectionError(f"sidecar {path}: 'image' = {img!r}: expected an object")
@@ -348,7 +433,7 @@ def read_sidecar(path: Path | str) -> dict[str, Any]:
         if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 65535:
             raise InspectionError(f"sidecar {path}: image.{key} = {v!r}: allowed [1, 65535]")
     name = img.get("file")
-    if not isinstance(name, str) or Path(name).name != name:
+    if not isinstance(name, str) or not _plain_name(name):
         raise InspectionError(f"sidecar {path}: image.file = {name!r}: must be a plain file name")
     try:
         obs = Observation.from_dict(data.get("observation", {}))
@@ -388,7 +473,7 @@ def saved_configuration(
     [s_min, s_max] and each curvature within kappa_max, so the console can send it as is.
     """
     path = Path(sidecar_path)
-    data = _read_json(path, "sidecar")
+    data = _read_json(path, "sidecar", MAX_SIDECAR_BYTES)
     secs = data.get("sections")
     if not isinstance(secs, list) or len(secs) != len(SECTION_NAMES):
         raise InspectionError(f"sidecar {path}: 'sections' = {secs!r}: expected 3 sections")
@@ -494,6 +579,16 @@ def locate_in_scene(scene: Any, tip_pose: np.ndarray) -> AutoLocation | None:
 # ----------------------------------------------------------------- session
 
 
+def _bounded_list(d: dict, key: str, limit: int) -> list:
+    """``d[key]`` (default empty) checked to be a list of at most ``limit`` entries."""
+    v = d.get(key, [])
+    if not isinstance(v, list):
+        raise InspectionError(f"{key} = {_short(v)}: expected a list")
+    if len(v) > limit:
+        raise InspectionError(f"{key}: {len(v)} entries, allowed at most {limit}")
+    return v
+
+
 def _now_iso() -> str:
     return _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds")
 
@@ -534,6 +629,7 @@ class Session:
     closed: bool = False
     videos: list[str] = field(default_factory=list)  # recordings' file names, oldest first
     recovered: int = 0  # captures found on disk but missing from session.json (crash)
+    skipped: list[str] = field(default_factory=list)  # why stray *.json files were not recovered
 
     # ----- persistence
     def to_dict(self) -> dict[str, Any]:
@@ -563,14 +659,12 @@ class Session:
         """Read and validate ``session.json``; recover captures a crash left out of it."""
         folder = Path(folder)
         path = folder / SESSION_FILE
-        d = _read_json(path, "session file")
+        d = _read_json(path, "session file", MAX_SESSION_BYTES)
         where = f"session file {path}"
         try:
             if d.get("version") != SESSION_VERSION:
                 raise InspectionError(f"version = {d.get('version')!r}: allowed {SESSION_VERSION}")
-            raw_plan = d.get("plan", [])
-            if not isinstance(raw_plan, list):
-                raise InspectionError(f"plan = {raw_plan!r}: expected a list")
+            raw_plan = _bounded_list(d, "plan", MAX_PLAN_POINTS)
             plan = tuple(PlanPoint.from_dict(p, f"plan[{k}]") for k, p in enumerate(raw_plan))
             blade = d.get("blade")
             info = SessionInfo(
@@ -582,9 +676,7 @@ class Session:
                 operator=_text(d, "operator", "session", 120),
                 plan=plan,
             )
-            raw_caps = d.get("captures", [])
-            if not isinstance(raw_caps, list):
-                raise InspectionError(f"captures = {raw_caps!r}: expected a list")
+            raw_caps = _bounded_list(d, "captures", MAX_CAPTURES)
             caps = [
                 CaptureRecord.from_dict(c, f"captures[{k}]", len(plan))
                 for k, c in enumerate(raw_caps)
@@ -600,11 +692,9 @@ class Session:
             if not isinstance(closed, bool):
                 raise InspectionError(f"closed = {closed!r}: expected true or false")
             created = _text(d, "created_utc", "session", 64)
-            videos = d.get("videos", [])
-            if not isinstance(videos, list) or not all(
-                isinstance(v, str) and v and Path(v).name == v for v in videos
-            ):
-                raise InspectionError(f"videos = {videos!r}: expected a list of file names")
+            videos = _bounded_list(d, "videos", MAX_VIDEOS)
+            if not all(isinstance(v, str) and _plain_name(v) for v in videos):
+                raise InspectionError(f"videos = {_short(videos)}: expected a list of file names")
         except InspectionError as exc:
             raise InspectionError(f"{where}: {exc}") from None
         session = cls(folder, info, created, caps, cur, closed, videos)
@@ -612,13 +702,32 @@ class Session:
         return session
 
     def _recover(self) -> None:
-        """Add sidecars of this session that session.json does not list (crash after capture)."""
+        """Add sidecars of this session that session.json does not list (crash after capture).
+
+        Stray or hostile ``*.json`` files are left alone; why each was refused is kept in
+        ``skipped``. Recovery never grows the session beyond MAX_CAPTURES.
+        """
         known = {c.sidecar for c in self.captures}
+        with os.scandir(self.folder) as entries:  # names, not Paths: 10x faster to sort
+            names = sorted(
+                e.name
+                for e in entries
+                if e.name.endswith(".json") and e.name != SESSION_FILE and e.name not in known
+            )
+        candidates = [self.folder / name for name in names]
+        room = MAX_CAPTURES - len(self.captures)
+        if len(candidates) > room:
+            self.skipped.append(
+                f"{self.folder}: {len(candidates)} unlisted *.json files, more than the "
+                f"{room} captures the session may still hold (at most {MAX_CAPTURES}): "
+                "none recovered"
+            )
+            return
         found = []
-        for p in sorted(self.folder.glob("*.json")):
-            if p.name == SESSION_FILE or p.name in known or p.stat().st_size == 0:
-                continue
+        for p in candidates:
             try:
+                if p.stat().st_size == 0:
+                    continue
                 data = read_sidecar(p)
                 ins = data["inspection"]
                 if ins["session_created_utc"] != self.created_utc:
@@ -638,7 +747,9 @@ class Session:
                     ),
                 }
                 found.append(CaptureRecord.from_dict(raw, p.name, len(self.plan)))
-            except (InspectionError, KeyError, TypeError, OSError):
+            except InspectionError as exc:
+                self.skipped.append(str(exc))  # malformed or hostile: say why, leave it alone
+            except (KeyError, TypeError, AttributeError, OSError):
                 continue  # not ours or incomplete: leave the file alone
         if found:
             self.captures.extend(found)
@@ -702,6 +813,11 @@ class Session:
         """
         if self.closed:
             raise InspectionError(f"session {self.folder.name} is closed: reopen it to capture")
+        if len(self.captures) >= MAX_CAPTURES:
+            raise InspectionError(
+                f"session {self.folder.name} holds {len(self.captures)} captures, allowed at "
+                f"most {MAX_CAPTURES}: start a new session"
+            )
         auto = None
         if scene is not None and snapshot is not None:
             auto = locate_in_scene(scene, snapshot.tip_pose)
@@ -800,6 +916,7 @@ class SessionStore:
 
     def __init__(self, root: Path | str) -> None:
         self.root = Path(root)
+        self.skipped: list[str] = []  # why folders were left out of the last list_sessions()
 
     def create(self, info: SessionInfo) -> Session:
         """A new session folder ``ESN_MODULE_<UTC stamp>`` with its session.json."""
@@ -820,6 +937,7 @@ class SessionStore:
     def list_sessions(self) -> list[SessionSummary]:
         """Readable sessions, newest change first; unreadable folders are skipped, not touched."""
         out = []
+        self.skipped = []
         if not self.root.is_dir():
             return out
         for sub in self.root.iterdir():
@@ -827,7 +945,7 @@ class SessionStore:
             if not path.is_file():
                 continue
             try:
-                d = _read_json(path, "session file")
+                d = _read_json(path, "session file", MAX_SESSION_BYTES)
                 updated = d.get("updated_unix")
                 if not isinstance(updated, int | float):
                     updated = path.stat().st_mtime
@@ -842,7 +960,8 @@ class SessionStore:
                         bool(d.get("closed", False)),
                     )
                 )
-            except (InspectionError, OSError, TypeError):
+            except (InspectionError, OSError, TypeError) as exc:
+                self.skipped.append(str(exc))
                 continue
         out.sort(key=lambda s: s.updated_unix, reverse=True)
         return out

@@ -53,7 +53,9 @@ class _Item:
 
 
 def _e(value: object) -> str:
-    return html.escape(str(value), quote=True)
+    """HTML-escaped text; lone surrogates (unencodable) are shown as their ``\\udxxx`` escape."""
+    text = str(value).encode("utf-8", "backslashreplace").decode("utf-8")
+    return html.escape(text, quote=True)
 
 
 def _items(session: Session) -> list[_Item]:

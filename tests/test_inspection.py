@@ -629,3 +629,115 @@ def test_camera_from_extra_is_kept(tmp_path):
     rec = session.capture(IMAGE, extra={"camera": "sim", "frame_seq": 4})
     data = read_sidecar(session.folder / rec.sidecar)
     assert data["camera"] == "sim" and data["frame_seq"] == 4
+
+
+# ----------------------------------------------------------------- hostile files (issue 13)
+
+HOSTILE = {
+    "deep": b"[" * 100_000,
+    "deep_object": b'{"a": ' * 5000 + b"1" + b"}" * 5000,
+    "moderately_deep": b'{"x": ' + b"[" * 200 + b"]" * 200 + b"}",
+    "huge_int": b'{"version": ' + b"7" * 5000 + b"}",
+    "nan": b'{"version": NaN}',
+}
+
+
+@pytest.mark.parametrize("name", sorted(HOSTILE))
+def test_hostile_session_file_is_refused_clearly_and_the_store_still_lists(tmp_path, name):
+    good = new_session(tmp_path)
+    bad = tmp_path / "bad_session"
+    bad.mkdir()
+    (bad / SESSION_FILE).write_bytes(HOSTILE[name])
+    with pytest.raises(InspectionError, match=r"bad_session/session\.json: ") as exc:
+        Session.load(bad)
+    assert len(str(exc.value)) < 400
+    store = SessionStore(tmp_path)
+    assert [s.folder for s in store.list_sessions()] == [good.folder]
+    assert len(store.skipped) == 1 and "bad_session" in store.skipped[0]
+    assert store.reopen_last().folder == good.folder
+    assert (bad / SESSION_FILE).read_bytes() == HOSTILE[name]  # left alone
+
+
+@pytest.mark.parametrize("name", sorted(HOSTILE))
+def test_hostile_stray_json_in_a_session_folder_is_skipped_with_its_reason(tmp_path, name):
+    session = new_session(tmp_path)
+    rec = session.capture(IMAGE)
+    stray = session.folder / "stray.json"
+    stray.write_bytes(HOSTILE[name])
+    again = SessionStore(tmp_path).reopen_last()
+    assert again is not None and again.captures == [rec] and again.recovered == 0
+    assert len(again.skipped) == 1 and "stray.json" in again.skipped[0]
+    assert stray.read_bytes() == HOSTILE[name]
+
+
+@pytest.mark.parametrize(
+    ("raw", "match"),
+    [
+        (b"[" * 100_000, "nested more than 32 levels"),
+        (b'{"v": ' + b"1" * 5000 + b"}", "integer of 5000 digits: allowed at most 30"),
+        (b'{"v": Infinity}', "Infinity is not a number JSON allows"),
+    ],
+)
+def test_hostile_sidecar_reasons(tmp_path, raw, match):
+    path = tmp_path / "x.json"
+    path.write_bytes(raw)
+    with pytest.raises(InspectionError, match=match):
+        read_sidecar(path)
+
+
+def test_oversized_files_are_refused_before_reading(tmp_path, monkeypatch):
+    import ppcm_gui.inspection as insp
+
+    session = new_session(tmp_path)
+    monkeypatch.setattr(insp, "MAX_SESSION_BYTES", 100)
+    with pytest.raises(InspectionError, match=r"\d+ bytes, allowed at most 100 bytes"):
+        Session.load(session.folder)
+
+
+def _session_with_records(tmp_path: Path, n: int) -> Path:
+    session = new_session(tmp_path)
+    data = json.loads((session.folder / SESSION_FILE).read_text())
+    data["captures"] = [
+        {
+            "image": f"x_{k:06d}.png",
+            "sidecar": f"x_{k:06d}.json",
+            "time_utc": "",
+            "stage": "3",
+            "blade": k % 100,
+            "location": "LE",
+            "point": None,
+        }
+        for k in range(n)
+    ]
+    (session.folder / SESSION_FILE).write_text(json.dumps(data))
+    return session.folder
+
+
+def test_capture_count_is_bounded_on_load_and_on_capture(tmp_path, monkeypatch):
+    import ppcm_gui.inspection as insp
+
+    monkeypatch.setattr(insp, "MAX_CAPTURES", 50)
+    folder = _session_with_records(tmp_path, 51)
+    with pytest.raises(InspectionError, match="captures: 51 entries, allowed at most 50"):
+        Session.load(folder)
+    ok = Session.load(_session_with_records(tmp_path / "ok", 50))
+    with pytest.raises(InspectionError, match="holds 50 captures, allowed at most 50"):
+        ok.capture(IMAGE)
+
+
+def test_defaults_bound_a_session_of_200k_records(tmp_path):
+    folder = _session_with_records(tmp_path, 200_000)
+    with pytest.raises(InspectionError, match="allowed at most"):
+        Session.load(folder)
+
+
+def test_lone_surrogate_esn_is_refused_on_load_with_its_escape(tmp_path):
+    session = new_session(tmp_path)
+    path = session.folder / SESSION_FILE
+    data = json.loads(path.read_text())
+    data["esn"] = "\ud800"
+    path.write_text(json.dumps(data))  # ensure_ascii: the file holds the escape "\ud800"
+    with pytest.raises(InspectionError, match=r"esn = '\\\\ud800': contains a lone surrogate"):
+        Session.load(session.folder)
+    with pytest.raises(InspectionError, match="lone surrogate"):
+        SessionInfo("E\udfff", "HPC")

@@ -178,3 +178,11 @@ def test_pdf_report(qapp, session, tmp_path):
     assert data.startswith(b"%PDF-") and data.rstrip().endswith(b"%%EOF")
     assert len(data) > 5000  # text plus four images
     assert data.count(b"/Subtype /Image") + data.count(b"/Subtype/Image") >= 3
+
+
+def test_lone_surrogates_never_break_the_report(session, tmp_path):
+    """Session files refuse them on load; text that reaches the report anyway is escaped."""
+    s, _ = session
+    object.__setattr__(s.info, "esn", "E\ud800")  # bypass validation, as a future caller might
+    path = write_report(s, tmp_path / "r.html")
+    assert "E\\ud800" in path.read_text(encoding="utf-8")
