@@ -296,6 +296,27 @@ def _convert(key: str, value: Any, hint: Any, meta: Any) -> Any:
     raise TypeError(f"unsupported config type {hint} for {key}")  # pragma: no cover
 
 
+def check_control_value(key: str, value: Any) -> Any:
+    """One ``[control]`` value checked like a config file (key, type, range), e.g. by scripts.
+
+    Cross-field rules (tension_ref_n below tension_ceiling_n, ...) need a whole config and are
+    checked when the change is applied.
+    """
+    fields = {f.name: f for f in dataclasses.fields(ControlConfig)}
+    if key not in fields:
+        raise ConfigError(
+            f"control.{key}: unknown key (value {value!r}); allowed keys: "
+            f"{', '.join(sorted(fields))}"
+        )
+    if key == "compensation_mode" and value not in COMPENSATION_MODES:
+        raise ConfigError(
+            f"control.compensation_mode = {value!r}: allowed "
+            f"{', '.join(repr(m) for m in COMPENSATION_MODES)}"
+        )
+    hint = get_type_hints(ControlConfig)[key]
+    return _convert(f"control.{key}", value, hint, fields[key].metadata)
+
+
 def _number(key: str, value: Any, lo: float, hi: float) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ConfigError(f"{key} = {value!r}: expected a number in [{lo}, {hi}]")

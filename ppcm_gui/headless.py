@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         config = load_config(args.config)  # the defaults + the user file, like the console
-        steps = load_script(args.script)
+        steps = load_script(args.script, config)
     except (ConfigError, ScriptError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -106,6 +106,7 @@ def run(config, steps, args) -> int:
             for s in worker.drain_snapshots():
                 for m in s.messages:
                     say(f"  {m}")
+                runner.observe(s)  # a refused step fails the run (exit 1)
                 if s.safe_stop is not None:
                     runner.done = True
                     runner.failure = f"safe stop: {s.safe_stop.cause.value}: {s.safe_stop.detail}"

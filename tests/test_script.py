@@ -184,3 +184,71 @@ def test_headless_refuses_a_bad_script_before_opening_anything(tmp_path, capsys)
     assert main(["--headless", "--script", str(bad)]) == 2
     err = capsys.readouterr().err
     assert "bad.toml:4" in err and "section = 'tip'" in err
+
+
+# ----------------------------------------------------------------- numbers at parse time (issue 13)
+
+
+@pytest.mark.parametrize(
+    ("body", "reason"),
+    [
+        ("calibrate = true\nsection_lengths_mm = [nan, 50, 80]", r"\[0\] \(proximal\) = nan"),
+        ("calibrate = true\nsection_lengths_mm = [40, inf, 80]", r"\[1\] \(middle\) = inf"),
+        ("calibrate = true\nsection_lengths_mm = [40, 50, 1e308]", r"\[2\] \(distal\) = 1e\+308"),
+        ("calibrate = true\nsection_lengths_mm = [40, 50, true]", "expected a number"),
+        ("params = { kp_mm_s_per_n = nan }", r"kp_mm_s_per_n = nan: out of range"),
+        ("params = { kp_mm_s_per_n = inf }", r"kp_mm_s_per_n = inf: out of range"),
+        ("params = { tension_ceiling_n = 1e308 }", r"tension_ceiling_n = 1e\+308: out of range"),
+        ("params = { rate_hz = 'fast' }", r"rate_hz = 'fast': expected a number"),
+        ("params = { elbow_gain = 1 }", "control.elbow_gain: unknown key"),
+        ("params = { compensation_mode = 'fuzzy' }", "compensation_mode = 'fuzzy'"),
+    ],
+)
+def test_non_finite_and_out_of_range_numbers_are_refused_at_parse_time(body, reason):
+    with pytest.raises(ScriptError, match=reason) as err:
+        parse_script(f"[[step]]\nwait_s = 1\n[[step]]\n{body}\n", "s.toml")
+    assert err.value.line is not None and err.value.line >= 3
+
+
+def test_with_a_config_lengths_and_params_are_checked_against_it():
+    from ppcm_gui.config import load_config
+
+    config = load_config(use_user_file=False)
+    ok = "[[step]]\ncalibrate = true\nsection_lengths_mm = [38, 50, 80]\n"
+    assert parse_script(ok, "s.toml", config)[0].section_lengths_mm == (38.0, 50.0, 80.0)
+    with pytest.raises(ScriptError, match=r"\[0\] \(proximal\) = 30: out of range, allowed \[38"):
+        parse_script(ok.replace("38", "30"), "s.toml", config)
+    with pytest.raises(ScriptError, match=r"tension_ref_n = 70\.0: must be below tension_ceiling"):
+        parse_script("[[step]]\nparams = { tension_ref_n = 70 }\n", "s.toml", config)
+
+
+def test_a_step_the_worker_refuses_fails_the_run():
+    from dataclasses import replace
+
+    from test_inspection import make_snapshot
+
+    runner = ScriptRunner(
+        parse_script("[[step]]\nparams = { kp_mm_s_per_n = 0.8 }\n[[step]]\nwait_s = 1\n")
+    )
+    snap = make_snapshot()
+    assert isinstance(runner.update(0.0, snap)[0], cmd.UpdateControlParams)
+    runner.update(0.01, replace(snap, seq=2, messages=("SetGrippers refused: not ours",)))
+    assert runner.failure is None  # a command this script never sent
+    refused = replace(snap, seq=3, messages=("UpdateControlParams refused: rule X",))
+    assert runner.update(0.02, refused) == []
+    assert runner.done and runner.failure == (
+        "step 1 (params): UpdateControlParams refused: rule X"
+    )
+
+
+def test_headless_run_with_a_refused_step_exits_non_zero(tmp_path, capsys):
+    """Motion on an uncalibrated robot is refused by the worker: the run fails (exit 1)."""
+    from ppcm_gui.headless import main
+
+    script = tmp_path / "s.toml"
+    script.write_text('[[step]]\nsection = "distal"\nkappa_dot = 0.002\nduration_s = 0.5\n')
+    user = tmp_path / "user.toml"
+    user.write_text("[control]\nlink_timeout_s = 0.5\n")
+    argv = ["--headless", "--script", str(script), "--config", str(user), "--uncalibrated"]
+    assert main([*argv, "--quiet"]) == 1
+    assert "SetSectionVelocity refused: not calibrated" in capsys.readouterr().err

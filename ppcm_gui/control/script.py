@@ -33,7 +33,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ppcm_gui.config import COMPENSATION_MODES, SECTION_NAMES
+from ppcm_gui.config import (
+    COMPENSATION_MODES,
+    SECTION_NAMES,
+    Config,
+    ConfigError,
+    check_control_value,
+)
 from ppcm_gui.control import commands as cmd
 from ppcm_gui.control.snapshot import CalibrationState, Snapshot
 
@@ -42,6 +48,8 @@ if TYPE_CHECKING:
 
 RESEND_S = 0.05  # velocity refresh period, well inside commands.VELOCITY_TIMEOUT_S
 _GRIPPER_WORDS = {"close_all": (True, True, True, True)}
+_LENGTH_RANGE_MM = (1.0, 2000.0)  # any section length a config allows; a config narrows it
+_LABEL_MAX = 200
 _KINDS = ("section", "wait_s", "grippers", "compensation", "straighten", "calibrate", "params")
 _ALLOWED = {
     "section": {
@@ -92,17 +100,22 @@ class Step:
     line: int | None = None
 
 
-def load_script(path: str | Path) -> list[Step]:
+def load_script(path: str | Path, config: Config | None = None) -> list[Step]:
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise ScriptError(str(path), None, f"cannot be read: {exc}") from exc
-    return parse_script(text, str(path))
+    return parse_script(text, str(path), config)
 
 
-def parse_script(text: str, source: str = "<script>") -> list[Step]:
-    """Validate a whole script; raises ScriptError naming the line and the reason."""
+def parse_script(text: str, source: str = "<script>", config: Config | None = None) -> list[Step]:
+    """Validate a whole script; raises ScriptError naming the line and the reason.
+
+    Every number is checked for type, finiteness and range here, before anything moves. With
+    ``config`` the calibration lengths must also lie in each section's [s_min, s_max] and the
+    ``params`` changes must pass the config's cross-field rules.
+    """
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -118,7 +131,7 @@ def parse_script(text: str, source: str = "<script>") -> list[Step]:
     raw = data.get("step")
     if not isinstance(raw, list) or not raw:
         raise ScriptError(source, None, "no [[step]] tables: nothing to run")
-    return [_parse_step(text, source, i, s) for i, s in enumerate(raw)]
+    return [_parse_step(text, source, i, s, config) for i, s in enumerate(raw)]
 
 
 def _header_lines(text: str) -> list[int]:
@@ -145,7 +158,7 @@ def _key_line(text: str, index: int | None, key: str) -> int | None:
     return headers[index] if index is not None else None
 
 
-def _parse_step(text: str, source: str, i: int, raw: Any) -> Step:
+def _parse_step(text: str, source: str, i: int, raw: Any, config: Config | None) -> Step:
     header = _key_line(text, i, "\0")
 
     def fail(key: str | None, reason: str) -> ScriptError:
@@ -183,8 +196,8 @@ def _parse_step(text: str, source: str, i: int, raw: Any) -> Step:
         return float(v)
 
     label = raw.get("label", "")
-    if not isinstance(label, str):
-        raise fail("label", f"label = {label!r}: expected a string")
+    if not isinstance(label, str) or len(label) > _LABEL_MAX:
+        raise fail("label", f"label = {label!r:.80}: expected a string of at most {_LABEL_MAX}")
     line = header
     if kind == "section":
         name = raw["section"]
@@ -244,25 +257,48 @@ def _parse_step(text: str, source: str, i: int, raw: Any) -> Step:
         if raw["calibrate"] is not True:
             raise fail("calibrate", f"calibrate = {raw['calibrate']!r}: only true is meaningful")
         lengths = raw.get("section_lengths_mm")
-        if lengths is not None and (
-            not isinstance(lengths, list)
-            or len(lengths) != 3
-            or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in lengths)
-        ):
-            raise fail(
-                "section_lengths_mm", f"section_lengths_mm = {lengths!r}: expected 3 numbers"
-            )
+        if lengths is not None:
+            lengths = _section_lengths(lengths, config, lambda r: fail("section_lengths_mm", r))
         return Step(
             kind,
             label,
             duration_s=number("timeout_s", 1.0, 3600.0, 60.0),
-            section_lengths_mm=tuple(float(x) for x in lengths) if lengths else None,
+            section_lengths_mm=lengths,
             line=line,
         )
     params = raw["params"]
     if not isinstance(params, dict) or not params:
         raise fail("params", f"params = {params!r}: expected a non-empty table of [control] keys")
-    return Step(kind, label, params=dict(params), line=line)
+    try:
+        checked = {key: check_control_value(key, value) for key, value in params.items()}
+        if config is not None:
+            from ppcm_gui.control.controller import with_control_changes
+
+            with_control_changes(config, checked)
+    except ConfigError as exc:
+        raise fail("params", f"params: {exc}") from None
+    return Step(kind, label, params=checked, line=line)
+
+
+def _section_lengths(
+    value: Any, config: Config | None, fail: Callable[[str], ScriptError]
+) -> tuple[float, float, float]:
+    """Three finite lengths, each in its section's range (the config's, or any config's)."""
+    if not isinstance(value, list) or len(value) != 3:
+        raise fail(f"section_lengths_mm = {value!r:.80}: expected 3 numbers")
+    out = []
+    for k, (x, name) in enumerate(zip(value, SECTION_NAMES, strict=True)):
+        lo, hi = _LENGTH_RANGE_MM
+        if config is not None:
+            lo, hi = config.sections[k].s_min_mm, config.sections[k].s_max_mm
+        if isinstance(x, bool) or not isinstance(x, int | float):
+            raise fail(f"section_lengths_mm[{k}] ({name}) = {x!r}: expected a number")
+        if not math.isfinite(x) or not lo <= x <= hi:
+            raise fail(
+                f"section_lengths_mm[{k}] ({name}) = {x!r}: out of range, allowed [{lo:g}, {hi:g}]"
+            )
+        out.append(float(x))
+    return (out[0], out[1], out[2])
 
 
 class ScriptRunner:
@@ -275,6 +311,8 @@ class ScriptRunner:
         self._last_send = -math.inf
         self.done = False
         self.failure: str | None = None
+        self._sent: dict[str, int] = {}  # command type name -> step that last sent it
+        self._seen_seq = -1
 
     @property
     def label(self) -> str:
@@ -290,6 +328,8 @@ class ScriptRunner:
     def update(self, now: float, snapshot: Snapshot | None) -> list[cmd.Command]:
         """Commands to send now; advances through the steps."""
         out: list[cmd.Command] = []
+        if snapshot is not None:
+            self.observe(snapshot)
         if self.done:
             return out
         if self.index < 0:
@@ -311,7 +351,31 @@ class ScriptRunner:
             break
         return out
 
+    def observe(self, snapshot: Snapshot) -> None:
+        """Fail the run when the worker refused a command this script sent.
+
+        The worker reports a refusal as a snapshot message ``"<Command> refused: why"``;
+        without this check a refused step counted as done and the run ended "successfully".
+        Pass every snapshot (the latest alone may skip the one carrying the message).
+        """
+        if snapshot.seq == self._seen_seq or self.failure is not None:
+            return
+        self._seen_seq = snapshot.seq
+        for message in snapshot.messages:
+            name, sep, why = message.partition(" refused: ")
+            if sep and name in self._sent:
+                step = self._sent[name]
+                self.failure = f"step {step + 1} ({self.steps[step].kind}): {name} refused: {why}"
+                self.done = True
+                return
+
     def _enter(self, index: int, now: float, out: list[cmd.Command]) -> None:
+        first = len(out)
+        self._enter_step(index, now, out)
+        for c in out[first:]:
+            self._sent[type(c).__name__] = index
+
+    def _enter_step(self, index: int, now: float, out: list[cmd.Command]) -> None:
         self.index = index
         self._t_step = now
         step = self.steps[index]
