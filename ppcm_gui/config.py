@@ -22,6 +22,23 @@ SECTION_NAMES = ("proximal", "middle", "distal")
 USER_CONFIG_ENV = "PPCM_CONFIG"
 COMPENSATION_MODES = ("group", "per_tendon")
 
+# Hardware ratings of the robot, as shipped in resources/ppcm.toml: a user file may make the
+# robot more careful (lower a "max", raise a "min") but never go beyond the rating. ``*`` stands
+# for every section. Programmatic ``overrides`` (tests, the simulator) are not restricted.
+HARDWARE_RATINGS: dict[str, str] = {
+    "tendon.working_tension_max_n": "max",  # [paper] 65 N UHMWPE tendon in practical use
+    "control.tension_ceiling_n": "max",  # the safe-stop threshold on that rating
+    "drive.tendon_speed_max_mm_s": "max",  # winding unit
+    "drive.tendon_accel_max_mm_s2": "max",
+    "drive.ballscrew_speed_max_mm_s": "max",  # gripper d ballscrew
+    "drive.ballscrew_accel_max_mm_s2": "max",
+    "drive.ballscrew_travel_mm": "max",  # mechanical stroke
+    "sections.*.s_max_mm": "max",  # [paper] Table II l_max
+    "sections.*.s_min_mm": "min",  # [paper] Table II l_min
+    "sections.*.bend_capability_deg": "max",  # [paper] Table II bend capability
+    "sections.*.kappa_max_per_mm": "max",  # curvature limit of the tendons and backbone
+}
+
 
 class ConfigError(ValueError):
     """A configuration value is missing, unknown, of the wrong type or out of range."""
@@ -178,6 +195,52 @@ def default_config_path() -> Path:
     return resource_path("ppcm.toml")
 
 
+def _rating_keys() -> list[tuple[str, ...]]:
+    out = []
+    for key in HARDWARE_RATINGS:
+        parts = tuple(key.split("."))
+        if parts[1] == "*":
+            out += [(parts[0], name, parts[2]) for name in SECTION_NAMES]
+        else:
+            out.append(parts)
+    return out
+
+
+def _range_of(parts: tuple[str, ...]) -> tuple[float, float]:
+    cls = {
+        "tendon": TendonConfig,
+        "control": ControlConfig,
+        "drive": DriveConfig,
+        "sections": SectionConfig,
+    }[parts[0]]
+    return next(f for f in dataclasses.fields(cls) if f.name == parts[-1]).metadata["range"]
+
+
+def check_ratings(defaults: dict, user: dict, source: Path | str) -> None:
+    """Refuse a user file that raises a hardware rating above the shipped value (or a minimum
+    below it), naming the key, the value and the allowed range."""
+    for parts in _rating_keys():
+        d, u = defaults, user
+        for p in parts:
+            d = d.get(p) if isinstance(d, dict) else None
+            u = u.get(p) if isinstance(u, dict) else None
+        if isinstance(u, bool) or not isinstance(u, int | float) or not isinstance(d, int | float):
+            continue  # absent, or a type error the full validation reports
+        key = ".".join(parts)
+        lo, hi = _range_of(parts)
+        kind = HARDWARE_RATINGS[key if parts[0] != "sections" else f"sections.*.{parts[-1]}"]
+        if kind == "max" and u > d:
+            raise ConfigError(
+                f"{source}: {key} = {u!r}: a hardware rating ({d:g} in {default_config_path()}); "
+                f"a user file may lower it, never raise it: allowed [{lo:g}, {d:g}]"
+            )
+        if kind == "min" and u < d:
+            raise ConfigError(
+                f"{source}: {key} = {u!r}: a hardware rating ({d:g} in {default_config_path()}); "
+                f"a user file may raise it, never lower it: allowed [{d:g}, {hi:g}]"
+            )
+
+
 def user_config_path() -> Path:
     """The user override file: ``$PPCM_CONFIG`` or ``<config dir>/ppcm-gui/ppcm.toml``."""
     env = os.environ.get(USER_CONFIG_ENV)
@@ -197,16 +260,25 @@ def load_config(
 ) -> Config:
     """Defaults, then the user file (if present), then ``overrides`` (a nested dict), validated.
 
-    ``user_file=None`` means the platform location; a missing user file is not an error,
-    but an unreadable or invalid one is.
+    ``user_file=None`` means ``$PPCM_CONFIG`` or the platform location; a missing file at the
+    platform location is not an error, but a missing explicit or ``$PPCM_CONFIG`` file is, and
+    so is an unreadable or invalid one, or one that raises a hardware rating.
     """
     data = _read_toml(default_config_path())
     if use_user_file:
         path = Path(user_file) if user_file is not None else user_config_path()
+        env = os.environ.get(USER_CONFIG_ENV)
         if path.exists():
-            data = merge(data, _read_toml(path))
+            user = _read_toml(path)
+            check_ratings(data, user, path)
+            data = merge(data, user)
         elif user_file is not None:
             raise ConfigError(f"user config file {path} does not exist")
+        elif env:
+            raise ConfigError(
+                f"{USER_CONFIG_ENV}={env}: config file {path} does not exist "
+                f"(point {USER_CONFIG_ENV} to a config file, or unset it for the defaults)"
+            )
     if overrides:
         data = merge(data, overrides)
     return config_from_dict(data)

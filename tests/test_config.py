@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 import tomllib
 
 import pytest
@@ -219,3 +220,65 @@ def test_fuzz_any_single_change_loads_or_is_refused_clearly(data):
     except ConfigError as exc:
         # The message names the key it is about (possibly a related key for cross-field rules).
         assert "." in str(exc) or "table" in str(exc)
+
+
+# ----------------------------------------------------------------- hardware ratings (issue 13)
+
+
+@pytest.mark.parametrize(
+    ("text", "key", "allowed"),
+    [
+        ("[tendon]\nworking_tension_max_n = 9999.0\n", "tendon.working_tension_max_n", "[0.1, 65]"),
+        ("[control]\ntension_ceiling_n = 9999.0\n", "control.tension_ceiling_n", "[0.1, 65]"),
+        (
+            "[drive]\nballscrew_speed_max_mm_s = 50.0\n",
+            "drive.ballscrew_speed_max_mm_s",
+            "[0.01, 10]",
+        ),
+        ("[sections.distal]\ns_max_mm = 300.0\n", "sections.distal.s_max_mm", "[1, 182]"),
+        (
+            "[sections.middle]\nbend_capability_deg = 120\n",
+            "sections.middle.bend_capability_deg",
+            "[1, 75]",
+        ),
+    ],
+)
+def test_a_user_file_may_not_raise_a_hardware_rating(tmp_path, text, key, allowed):
+    user = tmp_path / "user.toml"
+    user.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_config(user)
+    msg = str(err.value)
+    assert msg.startswith(f"{user}: {key} = ") and "never raise it" in msg
+    assert f"allowed {allowed}" in msg
+
+
+def test_a_user_file_may_not_lower_a_minimum_rating(tmp_path):
+    user = tmp_path / "user.toml"
+    user.write_text("[sections.proximal]\ns_min_mm = 20.0\n")
+    with pytest.raises(
+        ConfigError, match=r"s_min_mm = 20\.0: .*never lower it: allowed \[38, 2000\]"
+    ):
+        load_config(user)
+
+
+def test_a_user_file_may_lower_ratings(tmp_path):
+    user = tmp_path / "user.toml"
+    user.write_text(
+        "[tendon]\nworking_tension_max_n = 40.0\n[control]\ntension_ceiling_n = 30.0\n"
+        "[drive]\nballscrew_speed_max_mm_s = 5.0\n[sections.proximal]\ns_min_mm = 40.0\n"
+    )
+    cfg = load_config(user)
+    assert (cfg.tendon.working_tension_max_n, cfg.control.tension_ceiling_n) == (40.0, 30.0)
+    assert cfg.drive.ballscrew_speed_max_mm_s == 5.0 and cfg.sections[0].s_min_mm == 40.0
+    assert load_config(use_user_file=False, overrides={"drive": {"ballscrew_speed_max_mm_s": 50.0}})
+
+
+def test_ppcm_config_pointing_to_a_missing_file_is_an_error(tmp_path, monkeypatch):
+    missing = tmp_path / "gone.toml"
+    monkeypatch.setenv("PPCM_CONFIG", str(missing))
+    with pytest.raises(
+        ConfigError, match=rf"PPCM_CONFIG={re.escape(str(missing))}: .*does not exist"
+    ):
+        load_config()
+    assert load_config(use_user_file=False).control.rate_hz == 500.0
