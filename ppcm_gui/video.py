@@ -7,6 +7,12 @@ file under a real name and no recording is ever overwritten. MJPG is the codec t
 opencv-python-headless can both write and read back without system codecs. Encoding a 720p
 frame costs a few milliseconds, so ``threaded=True`` moves it off the caller's (GUI) thread; a
 full queue drops the frame and counts it rather than stalling the console.
+
+A full disk: OpenCV's writer fails silently, so the recorder watches for it. About once a
+second of video it checks the free space (recording stops, with the reason, while the file is
+still good) and that the file grows; ``stop()`` then counts the decodable frames and publishes
+only a file that holds every frame it was given. A file that does not is kept as
+``<name>.incomplete.avi`` and ``stop()`` raises :class:`VideoError` saying so.
 """
 
 from __future__ import annotations
@@ -16,10 +22,13 @@ import math
 import os
 import queue
 import re
+import shutil
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -30,6 +39,11 @@ from ppcm_gui.inspection import AutoLocation, Session
 FOURCC = "MJPG"
 EXTENSION = ".avi"
 _STEM = re.compile(r"[A-Za-z0-9_-]{1,64}")
+INCOMPLETE = ".incomplete"
+RESERVE_BYTES = 64 * 1024 * 1024  # free space below this stops a recording (the disk is full)
+# No growth of the file over this many frames means its writes are failing: even a tiny MJPG
+# frame is some 300 bytes, so 2000 of them fill any writer buffer (256 kB) twice.
+STALL_FRAMES = 2000
 
 
 class VideoError(CaptureError):
@@ -44,6 +58,7 @@ class Recording:
     fps: float
     size: tuple[int, int]  # (width, height)
     dropped: int = 0  # frames refused because the encoder queue was full (threaded only)
+    stopped: str = ""  # why recording stopped before stop() (disk nearly full), "" if it did not
 
 
 class VideoRecorder:
@@ -58,7 +73,12 @@ class VideoRecorder:
         size: tuple[int, int],
         threaded: bool = False,
         queue_frames: int = 8,
+        reserve_bytes: int = RESERVE_BYTES,
+        writer_factory: Callable[..., Any] = cv2.VideoWriter,
+        disk_free: Callable[[Path], int] | None = None,
     ) -> None:
+        """``writer_factory`` and ``disk_free`` (bytes free) are injectable: tests fake a full
+        disk with them."""
         if not _STEM.fullmatch(stem):
             raise VideoError(f"video stem {stem!r}: allowed 1-64 of A-Z a-z 0-9 _ -")
         if not (isinstance(fps, int | float) and math.isfinite(fps) and 1.0 <= fps <= 240.0):
@@ -70,14 +90,16 @@ class VideoRecorder:
         self.stem = stem
         self.fps = float(fps)
         self.size = (w, h)
-        self._pattern = re.compile(rf"^\.?{re.escape(stem)}_(\d+)(\.part)?{EXTENSION}$")
+        self._pattern = re.compile(
+            rf"^\.?{re.escape(stem)}_(\d+)(\.part|{re.escape(INCOMPLETE)})?{EXTENSION}$"
+        )
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise VideoError(f"video directory {self.directory}: {exc}") from exc
         self.number = self._next_number()
         self._part = self.directory / f".{stem}_{self.number:04d}.part{EXTENSION}"
-        self._writer = cv2.VideoWriter(
+        self._writer = writer_factory(
             str(self._part), cv2.VideoWriter_fourcc(*FOURCC), self.fps, self.size
         )
         if not self._writer.isOpened():
@@ -86,6 +108,11 @@ class VideoRecorder:
             raise VideoError(f"cannot open a {FOURCC} writer for {self._part}")
         self.frames = 0
         self.dropped = 0
+        self.reserve_bytes = int(reserve_bytes)
+        self._disk_free = disk_free or (lambda d: shutil.disk_usage(d).free)
+        self._check_every = max(1, round(self.fps))  # about once a second of video
+        self._grown = (0, 0)  # (file size, frames) when the file last grew
+        self._halt = ""  # why recording stopped early; frames are refused from then on
         self._t0 = time.monotonic()
         self._result: Recording | None = None
         self._error: Exception | None = None
@@ -123,12 +150,16 @@ class VideoRecorder:
             raise VideoError(f"recording {self._result.path} is already stopped")
         if self._error is not None:
             raise VideoError(f"video encoder failed: {self._error}") from self._error
+        if self._halt:
+            raise VideoError(f"recording stopped: {self._halt}")
         if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
             raise VideoError(f"frame {type(image).__name__}: expected a uint8 numpy array")
         if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)):
             raise VideoError(f"frame shape {image.shape}: allowed (h, w, 3) RGB or (h, w) grey")
         if self._queue is None:
             self._encode(image)
+            if self._halt:
+                raise VideoError(f"recording stopped: {self._halt}")
             return
         try:
             self._queue.put_nowait(image)
@@ -145,6 +176,12 @@ class VideoRecorder:
                     self._error = exc
 
     def _encode(self, image: np.ndarray) -> None:
+        if self._halt:
+            return
+        if self.frames % self._check_every == 0:
+            self._check_disk()
+            if self._halt:
+                return
         if image.ndim == 2:
             bgr = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
         else:
@@ -153,6 +190,35 @@ class VideoRecorder:
             bgr = cv2.resize(bgr, self.size, interpolation=cv2.INTER_AREA)
         self._writer.write(bgr)
         self.frames += 1
+
+    @property
+    def stopped_reason(self) -> str:
+        """Why recording stopped before ``stop()`` (disk nearly full), "" while it records."""
+        return self._halt
+
+    def _check_disk(self) -> None:
+        """Stop recording while the file is still good when the disk is (nearly) full."""
+        try:
+            free = int(self._disk_free(self.directory))
+        except OSError:
+            free = None  # unknown: the growth check and stop()'s verification still hold
+        if free is not None and free < self.reserve_bytes:
+            self._halt = (
+                f"disk nearly full: {free / 1e6:.1f} MB free in {self.directory}, recording "
+                f"needs {self.reserve_bytes / 1e6:.0f} MB; {self.frames} frames kept"
+            )
+            return
+        try:
+            size = os.stat(self._part).st_size
+        except OSError:
+            size = 0
+        if size > self._grown[0]:
+            self._grown = (size, self.frames)
+        elif self.frames - self._grown[1] >= STALL_FRAMES:
+            self._halt = (
+                f"{self._part} stopped growing ({size} bytes after {self.frames} frames): "
+                "its writes are failing (disk full?)"
+            )
 
     def stop(self) -> Recording:
         """Finish the file and publish it under the next free final name; idempotent."""
@@ -163,26 +229,50 @@ class VideoRecorder:
         if self._error is not None:
             raise VideoError(f"video encoder failed: {self._error}") from self._error
         duration = time.monotonic() - self._t0
-        with open(self._part, "rb") as f:
-            os.fsync(f.fileno())
+        problem = ""
+        try:
+            with open(self._part, "rb") as f:
+                os.fsync(f.fileno())
+        except OSError as exc:  # ENOSPC surfaces here on delayed-allocation filesystems
+            problem = f"the file could not be flushed to disk: {exc}"
+        if not problem and self.frames:
+            decodable = _count_frames(self._part)
+            if decodable != self.frames:
+                problem = f"only {decodable} of {self.frames} frames can be read back"
+        if problem:
+            kept = self._publish(INCOMPLETE)
+            self._result = Recording(
+                kept, self.frames, duration, self.fps, self.size, self.dropped, self._halt
+            )
+            raise VideoError(
+                f"recording {self.stem} is broken ({problem}; disk full?): kept as {kept}, "
+                "not published as a recording"
+            )
+        final = self._publish("")
+        self._result = Recording(
+            final, self.frames, duration, self.fps, self.size, self.dropped, self._halt
+        )
+        return self._result
+
+    def _publish(self, suffix: str) -> Path:
+        """Give the part file the next free ``<stem>_NNNN<suffix>.avi`` name, never replacing."""
         number = self.number
         for _ in range(10000):
-            final = self.directory / f"{self.stem}_{number:04d}{EXTENSION}"
+            final = self.directory / f"{self.stem}_{number:04d}{suffix}{EXTENSION}"
             try:
                 os.link(self._part, final)  # atomic, and refuses to replace
             except FileExistsError:
                 number += 1
                 continue
             except OSError as exc:  # pragma: no cover - filesystems without hard links
-                final = self._publish_without_link(number, exc)
+                final = self._publish_without_link(number, suffix, exc)
             break
         else:  # pragma: no cover
             raise VideoError(f"no free video name for {self.stem} in {self.directory}")
         with contextlib.suppress(FileNotFoundError):
             self._part.unlink()
         fsync_dir(self.directory)
-        self._result = Recording(final, self.frames, duration, self.fps, self.size, self.dropped)
-        return self._result
+        return final
 
     def _drain(self) -> None:
         """Let the encoder thread finish every queued frame."""
@@ -191,10 +281,12 @@ class VideoRecorder:
             self._thread.join()
             self._thread = None
 
-    def _publish_without_link(self, number: int, cause: OSError) -> Path:  # pragma: no cover
+    def _publish_without_link(
+        self, number: int, suffix: str, cause: OSError
+    ) -> Path:  # pragma: no cover
         """Reserve a name with an exclusive create, then replace the empty placeholder."""
         for n in range(number, number + 10000):
-            final = self.directory / f"{self.stem}_{n:04d}{EXTENSION}"
+            final = self.directory / f"{self.stem}_{n:04d}{suffix}{EXTENSION}"
             try:
                 os.close(os.open(final, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644))
             except FileExistsError:
@@ -213,8 +305,19 @@ class VideoRecorder:
             self._result = Recording(self._part, self.frames, 0.0, self.fps, self.size)
 
 
+def _count_frames(path: Path) -> int:
+    """Frames that can be read back, 0 when the file does not open (a truncated AVI)."""
+    try:
+        return read_frame_count(path)
+    except VideoError:
+        return 0
+
+
 def read_frame_count(path: Path | str) -> int:
-    """Frames decodable from a video file (reads them all: the header count can lie)."""
+    """Frames decodable from a video file (reads them all: the header count can lie).
+
+    ``grab`` only demuxes (no JPEG decoding), so this costs about one read of the file.
+    """
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise VideoError(f"video {path}: cannot be opened")

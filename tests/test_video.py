@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import textwrap
+import time
 from pathlib import Path
 
 import cv2
@@ -184,3 +185,101 @@ def test_threaded_full_queue_drops_and_counts_instead_of_blocking(tmp_path, monk
     out = rec.stop()
     assert (out.frames, out.dropped) == (3, 3)
     assert read_frame_count(out.path) == 3
+
+
+# ----------------------------------------------------------------- full disk (issue 13)
+
+
+class SilentlyFailingWriter:
+    """cv2.VideoWriter that, like OpenCV on a full disk, drops frames without a word."""
+
+    def __init__(self, path, fourcc, fps, size, *, keep: int) -> None:
+        self._real = cv2.VideoWriter(path, fourcc, fps, size)
+        self._keep = keep
+
+    def isOpened(self) -> bool:
+        return self._real.isOpened()
+
+    def write(self, bgr) -> None:
+        if self._keep > 0:
+            self._real.write(bgr)
+            self._keep -= 1
+
+    def release(self) -> None:
+        self._real.release()
+
+
+class WriterThatWritesNothing:
+    def __init__(self, path, *_args) -> None:
+        Path(path).touch()
+
+    def isOpened(self) -> bool:
+        return True
+
+    def write(self, bgr) -> None:
+        pass
+
+    def release(self) -> None:
+        pass
+
+
+def test_frames_lost_by_the_writer_are_never_published_as_a_recording(tmp_path):
+    rec = VideoRecorder(
+        tmp_path,
+        "v",
+        fps=15,
+        size=(64, 48),
+        writer_factory=lambda *a: SilentlyFailingWriter(*a, keep=8),
+    )
+    for f in frames(15) * 2:
+        rec.write(f)
+    with pytest.raises(
+        VideoError, match=r"only 8 of 30 frames can be read back.*v_0001\.incomplete\.avi"
+    ):
+        rec.stop()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["v_0001.incomplete.avi"]
+    assert read_frame_count(tmp_path / "v_0001.incomplete.avi") == 8  # what there is, kept
+    again = VideoRecorder(tmp_path, "v", fps=15, size=(64, 48))
+    again.write(frames(1)[0])
+    assert again.stop().path.name == "v_0002.avi"  # the broken file's number stays taken
+
+
+@pytest.mark.parametrize("threaded", [False, True])
+def test_recording_stops_cleanly_when_the_disk_fills(tmp_path, threaded):
+    free = [10**12]
+    rec = VideoRecorder(
+        tmp_path, "d", fps=10, size=(64, 48), threaded=threaded, disk_free=lambda d: free[0]
+    )
+    for k, f in enumerate(frames(20)):
+        rec.write(f)
+        for _ in range(5000):  # threaded: wait for the encoder to take the frame
+            if rec.frames > k:
+                break
+            time.sleep(0.001)
+    assert rec.frames == 20 and rec.stopped_reason == ""
+    free[0] = 1000  # another process filled the disk
+    image = frames(1)[0]
+    with pytest.raises(VideoError, match=r"recording stopped: disk nearly full: 0\.0 MB free"):
+        for _ in range(5000):  # threaded, the encoder thread notices: wait for it, not a time
+            rec.write(image)
+            if threaded:
+                time.sleep(0.002)
+    assert rec.stopped_reason.startswith("disk nearly full")
+    out = rec.stop()
+    assert out.path.name == "d_0001.avi" and out.stopped == rec.stopped_reason
+    assert 20 <= out.frames < 5020 and read_frame_count(out.path) == out.frames
+
+
+def test_a_file_that_stops_growing_stops_the_recording(tmp_path):
+    from ppcm_gui.video import STALL_FRAMES
+
+    rec = VideoRecorder(
+        tmp_path, "g", fps=30, size=(16, 16), writer_factory=WriterThatWritesNothing
+    )
+    image = np.zeros((16, 16, 3), np.uint8)
+    with pytest.raises(VideoError, match="stopped growing"):
+        for _ in range(STALL_FRAMES + 60):
+            rec.write(image)
+    with pytest.raises(VideoError, match=r"0 of \d+ frames.*g_0001\.incomplete\.avi"):
+        rec.stop()
+    assert not (tmp_path / "g_0001.avi").exists()
