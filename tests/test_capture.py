@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -200,3 +201,48 @@ def test_telemetry_is_published_only_when_stopped(tmp_path):
     np.testing.assert_allclose(np.diff(table[:k, 0]), 0.002, rtol=1e-3)
     header = path.read_text().splitlines()[0].split(",")
     assert header == TelemetryRecorder.HEADER
+
+
+def _samples(k: int, t0: float = 0.0) -> SimpleNamespace:
+    return SimpleNamespace(
+        t=t0 + np.arange(k) * 0.002,
+        tension_n=np.full((k, 9), 5.0),
+        kappa=np.full((k, 3), 0.01),
+        kappa_cmd=np.full((k, 3), 0.02),
+    )
+
+
+def disk_with_room(limit: int):
+    """os.write on a disk with ``limit`` bytes left: a short write, then ENOSPC."""
+    used = [0]
+
+    def write(fd: int, data) -> int:
+        room = limit - used[0]
+        if room <= 0:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        n = os.write(fd, bytes(data[:room]))
+        used[0] += n
+        return n
+
+    return write
+
+
+def test_telemetry_on_a_full_disk_stops_cleanly_and_keeps_every_complete_row(tmp_path):
+    rec = TelemetryRecorder(tmp_path, write=disk_with_room(5000))
+    results = [rec.write_samples(_samples(10, 100.0 + i)) for i in range(40)]
+    assert results[0] is True and results[-1] is False  # no exception into the caller
+    assert not rec.recording and "No space left on device" in rec.failure
+    assert rec.failure.startswith(f"telemetry recording stopped: write failed after {rec.rows}")
+    assert rec.stop() == rec.path  # stop() after the failure does not raise either
+    assert rec.path.exists() and not list(tmp_path.glob("*.part"))  # published
+    text = rec.path.read_text()
+    assert text.endswith("\n")  # the torn last row was cut off
+    rows = text.splitlines()[1:]
+    assert len(rows) == rec.rows > 0 and all(len(r.split(",")) == 16 for r in rows)
+    assert rec.write_samples(_samples(3)) is False
+
+
+def test_telemetry_that_cannot_write_its_header_leaves_nothing(tmp_path):
+    with pytest.raises(CaptureError, match=r"cannot be written: .*No space left"):
+        TelemetryRecorder(tmp_path, write=disk_with_room(0))
+    assert list(tmp_path.iterdir()) == []

@@ -403,6 +403,25 @@ class TestFakeWindow:
         dt = np.diff(table[:, 0])
         assert table.shape[1] == 16 and np.median(dt) == pytest.approx(1 / 500, rel=0.05)
 
+    def test_telemetry_on_a_full_disk_stops_recording_and_says_so(self, fake_console, qtbot):
+        import errno
+
+        w = fake_console.window
+        w.act_record.trigger()
+        rec = w.recorder
+        qtbot.waitUntil(lambda: rec.rows >= 50, timeout=WAIT_MS)
+
+        def full(fd, data):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        rec._write = full  # the disk fills while recording
+        qtbot.waitUntil(lambda: w.recorder is None, timeout=WAIT_MS)
+        assert not w.act_record.isChecked()
+        msg = w.statusBar().currentMessage()
+        assert msg.startswith("telemetry recording stopped: write failed") and "rows saved" in msg
+        assert rec.path.exists() and rec.path.read_text().count("\n") == rec.rows + 1
+        rec.path.unlink()
+
     def test_three_d_view_falls_back_with_a_note_offscreen(self, fake_console):
         arcs = fake_console.window.arcs
         assert arcs.view3d is None

@@ -483,8 +483,8 @@ class MainWindow(QMainWindow):
             smp = snap.samples
             self.tensions.add_samples(smp.t, smp.tension_n)
             self.sections.add_samples(smp.t, smp.kappa, smp.kappa_cmd)
-            if self.recorder is not None:
-                self.recorder.write_samples(smp)
+            if self.recorder is not None and not self.recorder.write_samples(smp):
+                self._recording_ended()
         latest = self.bridge.latest
         self.hub.set_snapshot(latest)  # the modes steer on the newest snapshot (poller thread)
         section = self.teleop.section
@@ -748,8 +748,16 @@ class MainWindow(QMainWindow):
                 return
             self.statusBar().showMessage(f"recording telemetry to {self.recorder.path}", 5000)
         elif not on and self.recorder is not None:
-            path = self.recorder.stop()
-            self.recorder = None
+            self._recording_ended()
+
+    def _recording_ended(self) -> None:
+        """Publish the CSV; a recording a full disk stopped says so until the next message."""
+        rec, self.recorder = self.recorder, None
+        path = rec.stop()
+        self.act_record.setChecked(False)
+        if rec.failure:
+            self.statusBar().showMessage(f"{rec.failure}; {rec.rows} rows saved: {path}")
+        else:
             self.statusBar().showMessage(f"telemetry saved: {path}", 8000)
 
     def toggle_full_screen(self) -> None:
