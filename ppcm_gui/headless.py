@@ -130,7 +130,10 @@ def run(config, steps, args) -> int:
             worker.stop()
         if recorder is not None:
             recorder.close()
-            if recorder.dropped:
+            if recorder.failure:  # e.g. a full disk: the CSV holds the complete rows only
+                print(f"error: {recorder.failure}", file=sys.stderr)
+                status = status or 1
+            elif recorder.dropped:
                 print(f"warning: {recorder.dropped} telemetry rows dropped", file=sys.stderr)
         handle.close()
     if args.plot and args.record:

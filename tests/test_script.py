@@ -176,6 +176,56 @@ def test_telemetry_recorder_writes_every_tick(tmp_path):
     assert data["gripper_d"][0] == "CLOSED"
 
 
+def _tick(i: int):
+    from ppcm_gui.control.worker import TickRecord
+    from ppcm_gui.devices.station import GripperState
+
+    return TickRecord(
+        t=i * 0.002,
+        commanded=np.full((3, 3), 0.5),
+        measured=np.full((3, 3), 0.25),
+        tension_n=np.full(9, 5.0),
+        position_mm=np.arange(9.0),
+        velocity_mm_s=np.zeros(9),
+        grippers=(GripperState.CLOSED,) * 4,
+        ballscrew_mm=12.5,
+        station_faults=0,
+        safe_stop="",
+        period_s=0.002,
+        compute_s=1e-4,
+        compensation=True,
+    )
+
+
+def test_telemetry_recorder_on_a_full_disk_keeps_every_complete_row(tmp_path):
+    import errno
+    import os
+
+    from ppcm_gui.control.telemetry import TelemetryRecorder, read_telemetry
+
+    used = [0]
+
+    def disk(fd, data):  # 60 kB left, then ENOSPC after a short write
+        room = 60_000 - used[0]
+        if room <= 0:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        n = os.write(fd, bytes(data[:room]))
+        used[0] += n
+        return n
+
+    rec = TelemetryRecorder(tmp_path / "t.csv", write=disk)
+    for i in range(2000):
+        rec.put(_tick(i))
+    rec.close()  # does not raise
+    assert "No space left on device" in rec.failure and "complete rows kept" in rec.failure
+    assert 0 < rec.written < 2000 and rec.written + rec.dropped == 2000
+    raw = (tmp_path / "t.csv").read_bytes()
+    assert raw.endswith(b"\r\n") and len(raw) <= 60_000
+    data = read_telemetry(tmp_path / "t.csv")
+    assert len(data["t_s"]) == rec.written
+    np.testing.assert_allclose(data["t_s"], np.arange(rec.written) * 0.002)
+
+
 def test_headless_refuses_a_bad_script_before_opening_anything(tmp_path, capsys):
     from ppcm_gui.headless import main
 

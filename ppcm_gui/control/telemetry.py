@@ -2,13 +2,18 @@
 
 The loop calls :meth:`TelemetryRecorder.put` once per tick; it only formats nothing and enqueues
 (bounded, never blocking: a stalled disk drops rows and counts them instead of stalling the
-robot). A writer thread turns records into CSV lines. Simulator ground truth is sampled in
-``put`` through a caller-supplied function, so it is time-aligned with the measurement.
+robot). A writer thread turns records into CSV lines, written in whole batches; a failed
+write (a full disk) cuts the torn tail off, stops recording and sets ``failure`` instead of
+killing the thread, so every complete row stays readable. Simulator ground truth is sampled
+in ``put`` through a caller-supplied function, so it is time-aligned with the measurement.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import io
+import os
 import queue
 import threading
 from collections.abc import Callable
@@ -20,6 +25,7 @@ from ppcm_gui.config import SECTION_NAMES
 from ppcm_gui.control.worker import TickRecord
 
 _QUEUE_ROWS = 20000  # 40 s at 500 Hz of disk stall before rows are dropped
+_BATCH_ROWS = 500  # rows per write
 _STOP = object()
 
 
@@ -41,7 +47,14 @@ def columns() -> list[str]:
 class TelemetryRecorder:
     """Write one CSV row per control tick from a background thread."""
 
-    def __init__(self, path: str | Path, *, truth: Callable[[], np.ndarray] | None = None) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        truth: Callable[[], np.ndarray] | None = None,
+        write: Callable[[int, memoryview], int] = os.write,
+    ) -> None:
+        """``write`` (``os.write`` by default) is injectable: tests fake a full disk with it."""
         self.path = Path(path)
         self._truth = truth
         self._queue: queue.Queue = queue.Queue(maxsize=_QUEUE_ROWS)
@@ -49,9 +62,15 @@ class TelemetryRecorder:
         self.dropped = 0
         self.written = 0
         self.truth_errors = 0
-        self._file = open(self.path, "w", newline="")  # noqa: SIM115 - closed by close()
-        self._writer = csv.writer(self._file)
-        self._writer.writerow(columns())
+        self.failure = ""  # why recording stopped early, "" while all is well
+        self._write = write
+        self._good = 0  # bytes of complete rows in the file
+        self._fd: int | None = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        try:
+            self._append(_csv([columns()]))
+        except OSError:
+            self._close_fd()
+            raise
         self._thread = threading.Thread(target=self._run, name="ppcm-telemetry", daemon=True)
         self._thread.start()
 
@@ -69,21 +88,66 @@ class TelemetryRecorder:
             self.dropped += 1
 
     def _run(self) -> None:
-        while True:
-            item = self._queue.get()
-            if item is _STOP:
-                break
-            self._writer.writerow(_row(*item))
-            self.written += 1
-        self._file.flush()
+        stop = False
+        while not stop:
+            batch = [self._queue.get()]
+            while len(batch) < _BATCH_ROWS:
+                try:
+                    batch.append(self._queue.get_nowait())
+                except queue.Empty:
+                    break
+            stop = any(item is _STOP for item in batch)
+            rows = [item for item in batch if item is not _STOP]
+            if not rows:
+                continue
+            if self.failure:
+                self.dropped += len(rows)
+                continue
+            try:
+                self._append(_csv(_row(*item) for item in rows))
+                self.written += len(rows)
+            except OSError as exc:
+                self.failure = (
+                    f"telemetry {self.path}: write failed after {self.written} rows, recording "
+                    f"stopped (complete rows kept): {exc}"
+                )
+                self.dropped += len(rows)
+                with contextlib.suppress(OSError):
+                    os.ftruncate(self._fd, self._good)  # cut the torn row; needs no space
+
+    def _append(self, data: bytes) -> None:
+        view = memoryview(data)
+        done = 0
+        while done < len(data):
+            n = self._write(self._fd, view[done:])
+            if n <= 0:
+                raise OSError(f"short write to {self.path}")
+            done += n
+        self._good += len(data)
 
     def close(self, timeout: float = 10.0) -> None:
-        """Flush everything queued, then close the file (idempotent)."""
-        if self._file.closed:
+        """Write everything queued, then fsync and close the file (idempotent, never raises
+        for a full disk: see ``failure``)."""
+        if self._fd is None:
             return
         self._queue.put(_STOP)
         self._thread.join(timeout)
-        self._file.close()
+        try:
+            os.fsync(self._fd)
+        except OSError as exc:
+            self.failure = self.failure or f"telemetry {self.path}: flush to disk failed: {exc}"
+        self._close_fd()
+
+    def _close_fd(self) -> None:
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            os.close(fd)
+
+
+def _csv(rows) -> bytes:
+    out = io.StringIO()
+    csv.writer(out).writerows(rows)
+    return out.getvalue().encode("utf-8")
 
 
 def _row(rec: TickRecord, truth: np.ndarray | None, phase: str) -> list:
