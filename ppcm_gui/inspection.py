@@ -35,7 +35,8 @@ from ppcm_gui.config import SECTION_NAMES, Config
 from ppcm_gui.control.commands import GoToConfiguration
 
 SESSION_FILE = "session.json"
-SESSION_VERSION = 1
+SESSION_VERSION = 2  # 2 added engine model, work order, scope, percent inspected
+SESSION_VERSIONS = (1, 2)  # versions load() reads; fields a version lacks take defaults
 MODULES = ("fan", "LPC", "IPC", "HPC", "combustor", "HPT", "IPT", "LPT", "other")
 LOCATIONS = ("LE", "TE", "PS", "SS", "tip", "platform", "other")
 CLASSIFICATIONS = (
@@ -49,6 +50,8 @@ CLASSIFICATIONS = (
     "other",
 )
 MARK_KINDS = ("line", "rect", "arrow")
+# The MRO disposition of a finding, judged against a limit (AMM/EM inspection limits).
+DISPOSITIONS = ("serviceable", "monitor", "unserviceable")
 # Field widths keep every stem within CaptureWriter's 64-character prefix limit.
 _WIDTH = {"esn": 20, "module": 12, "stage": 8, "location": 8}
 _MAX_BLADE = 9999
@@ -75,6 +78,11 @@ class InspectionError(ValueError):
 def classification_label(slug: str) -> str:
     """Human text of a classification slug (``coating_loss`` -> ``coating loss``)."""
     return slug.replace("_", " ")
+
+
+def blade_label(blade: int | None) -> str:
+    """A blade number for people: ``unknown`` rather than None, ``?`` or ``-``."""
+    return "unknown" if blade is None else str(blade)
 
 
 # ----------------------------------------------------------------- naming
@@ -258,22 +266,66 @@ class Observation:
     classification: str = "no_finding"
     comment: str = ""
     marks: tuple[Mark, ...] = ()
+    disposition: str = ""  # one of DISPOSITIONS, "" = not yet dispositioned
+    limit: str = ""  # the limit the disposition was judged against, e.g. "EM 72-31 fig 601"
+    inspector: str = ""  # name of the inspector who signed off
+    licence: str = ""  # the inspector's licence / authorisation number
+    signed_off_utc: str = ""  # ISO date-time of the sign-off, "" = not signed off
 
     def __post_init__(self) -> None:
         _choice(self.classification, "classification", CLASSIFICATIONS)
         _text({"comment": self.comment}, "comment", "observation", 10000)
         if not all(isinstance(m, Mark) for m in self.marks):
             raise InspectionError(f"marks = {self.marks!r}: expected Mark objects")
+        if self.disposition:
+            _choice(self.disposition, "disposition", DISPOSITIONS)
+        for key, n in (("limit", 500), ("inspector", 120), ("licence", 64)):
+            _text({key: getattr(self, key)}, key, "observation", n)
+        if self.disposition and not self.limit.strip():
+            raise InspectionError(
+                f"disposition = {self.disposition!r}: name the limit it was judged against"
+            )
+        if self.signed_off_utc:
+            _text({"signed_off_utc": self.signed_off_utc}, "signed_off_utc", "observation", 64)
+            try:
+                _dt.datetime.fromisoformat(self.signed_off_utc)
+            except ValueError:
+                raise InspectionError(
+                    f"signed_off_utc = {self.signed_off_utc!r}: expected an ISO date-time"
+                ) from None
+            missing = [k for k in ("inspector", "licence") if not getattr(self, k).strip()]
+            if self.is_finding and not self.disposition:
+                missing.append("disposition")
+            if missing:
+                raise InspectionError(f"sign-off needs {', '.join(missing)}")
 
     @property
     def is_finding(self) -> bool:
         return self.classification != "no_finding"
+
+    @property
+    def signed_off(self) -> bool:
+        return bool(self.signed_off_utc)
+
+    def sign_off(self, inspector: str, licence: str, when: str | None = None) -> Observation:
+        """This observation signed by ``inspector`` (licence number) now, or at ``when``."""
+        return replace(
+            self,
+            inspector=inspector.strip(),
+            licence=licence.strip(),
+            signed_off_utc=when or _now_iso(),
+        )
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "classification": self.classification,
             "comment": self.comment,
             "marks": [m.to_dict() for m in self.marks],
+            "disposition": self.disposition,
+            "limit": self.limit,
+            "inspector": self.inspector,
+            "licence": self.licence,
+            "signed_off_utc": self.signed_off_utc,
         }
 
     @classmethod
@@ -283,13 +335,25 @@ class Observation:
         marks = d.get("marks", [])
         if not isinstance(marks, list):
             raise InspectionError(f"{where}.marks = {marks!r}: expected a list")
-        return cls(
-            classification=_choice(
-                d.get("classification", "no_finding"), f"{where}.classification", CLASSIFICATIONS
-            ),
-            comment=_text(d, "comment", where, 10000),
-            marks=tuple(Mark.from_dict(m, f"{where}.marks[{i}]") for i, m in enumerate(marks)),
-        )
+        try:  # sidecars written before dispositions existed lack these keys: defaults
+            return cls(
+                classification=_choice(
+                    d.get("classification", "no_finding"),
+                    f"{where}.classification",
+                    CLASSIFICATIONS,
+                ),
+                comment=_text(d, "comment", where, 10000),
+                marks=tuple(Mark.from_dict(m, f"{where}.marks[{i}]") for i, m in enumerate(marks)),
+                disposition=_text(d, "disposition", where, 32),
+                limit=_text(d, "limit", where, 500),
+                inspector=_text(d, "inspector", where, 120),
+                licence=_text(d, "licence", where, 64),
+                signed_off_utc=_text(d, "signed_off_utc", where, 64),
+            )
+        except InspectionError as exc:
+            if str(exc).startswith(where):
+                raise
+            raise InspectionError(f"{where}: {exc}") from None
 
 
 # ----------------------------------------------------------------- sidecars
@@ -593,6 +657,16 @@ def _now_iso() -> str:
     return _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds")
 
 
+def _check_percent(v: Any) -> float | None:
+    if v is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, int | float) or not 0 <= v <= 100:
+        raise InspectionError(
+            f"percent_inspected = {_short(v)}: allowed a number [0, 100] or None (not stated)"
+        )
+    return float(v)
+
+
 @dataclass(frozen=True, slots=True)
 class SessionInfo:
     """The fields an inspector enters when opening a session."""
@@ -604,12 +678,20 @@ class SessionInfo:
     location: str = "LE"
     operator: str = ""
     plan: tuple[PlanPoint, ...] = ()
+    engine_model: str = ""  # e.g. "V2500-A5"
+    work_order: str = ""
+    scope: str = ""  # what the task card asks to inspect
+    percent_inspected: float | None = None  # of the component, as the inspector states it
 
     def __post_init__(self) -> None:
         _text({"esn": self.esn}, "esn", "session", 64, required=True)
         _text({"module": self.module}, "module", "session", 32, required=True)
         _text({"stage": self.stage}, "stage", "session", 40)
         _text({"operator": self.operator}, "operator", "session", 120)
+        _text({"engine_model": self.engine_model}, "engine_model", "session", 64)
+        _text({"work_order": self.work_order}, "work_order", "session", 64)
+        _text({"scope": self.scope}, "scope", "session", 2000)
+        _check_percent(self.percent_inspected)
         if self.blade is not None:
             _check_blade(self.blade)
         _choice(self.location, "session location", LOCATIONS)
@@ -642,6 +724,10 @@ class Session:
             "blade": i.blade,
             "location": i.location,
             "operator": i.operator,
+            "engine_model": i.engine_model,
+            "work_order": i.work_order,
+            "scope": i.scope,
+            "percent_inspected": i.percent_inspected,
             "plan": [p.to_dict() for p in i.plan],
             "created_utc": self.created_utc,
             "updated_unix": time.time(),
@@ -662,8 +748,11 @@ class Session:
         d = _read_json(path, "session file", MAX_SESSION_BYTES)
         where = f"session file {path}"
         try:
-            if d.get("version") != SESSION_VERSION:
-                raise InspectionError(f"version = {d.get('version')!r}: allowed {SESSION_VERSION}")
+            version = d.get("version")
+            if isinstance(version, bool) or version not in SESSION_VERSIONS:
+                raise InspectionError(
+                    f"version = {_short(version)}: allowed {', '.join(map(str, SESSION_VERSIONS))}"
+                )
             raw_plan = _bounded_list(d, "plan", MAX_PLAN_POINTS)
             plan = tuple(PlanPoint.from_dict(p, f"plan[{k}]") for k, p in enumerate(raw_plan))
             blade = d.get("blade")
@@ -675,6 +764,10 @@ class Session:
                 location=_choice(d.get("location", "LE"), "location", LOCATIONS),
                 operator=_text(d, "operator", "session", 120),
                 plan=plan,
+                engine_model=_text(d, "engine_model", "session", 64),
+                work_order=_text(d, "work_order", "session", 64),
+                scope=_text(d, "scope", "session", 2000),
+                percent_inspected=_check_percent(d.get("percent_inspected")),
             )
             raw_caps = _bounded_list(d, "captures", MAX_CAPTURES)
             caps = [
@@ -873,6 +966,25 @@ class Session:
                 return self.captures[k]
         raise InspectionError(f"capture {sidecar!r}: not in session {self.folder.name}")
 
+    def set_blade(self, sidecar: str, blade: int | None) -> CaptureRecord:
+        """Correct the blade of a capture (sidecar and index); file names stay as taken."""
+        if blade is not None:
+            _check_blade(blade)
+        for k, rec in enumerate(self.captures):
+            if rec.sidecar == sidecar or rec.image == sidecar:
+                path = self.folder / rec.sidecar
+                data = read_sidecar(path)
+                ins = data.setdefault("inspection", {})
+                if not isinstance(ins, dict):
+                    raise InspectionError(f"sidecar {path}: 'inspection' is not an object")
+                ins["blade"] = blade
+                ins["blade_set_by_inspector"] = True
+                write_atomic(path, _dump(data))
+                self.captures[k] = replace(rec, blade=blade)
+                self.save()
+                return self.captures[k]
+        raise InspectionError(f"capture {sidecar!r}: not in session {self.folder.name}")
+
     def refresh_observation(self, sidecar: str) -> None:
         """Re-read one sidecar's classification into the index (after an external edit)."""
         for k, rec in enumerate(self.captures):
@@ -985,6 +1097,7 @@ class SessionStore:
 
 __all__ = [
     "CLASSIFICATIONS",
+    "DISPOSITIONS",
     "LOCATIONS",
     "MARK_KINDS",
     "MODULES",
@@ -998,6 +1111,7 @@ __all__ = [
     "SessionInfo",
     "SessionStore",
     "SessionSummary",
+    "blade_label",
     "capture_stem",
     "classification_label",
     "goto_saved_view",

@@ -25,9 +25,14 @@ from ppcm_gui.inspection import (
     Mark,
     Observation,
     Session,
+    blade_label,
     classification_label,
     read_sidecar,
 )
+
+Progress = Callable[[int, int], None]  # (captures done, captures in all)
+SATISFACTORY = "Found satisfactory"
+NOT_INSPECTED = "Not inspected"
 
 MARK_COLOUR = "#ffd400"
 MARK_BGR = (0, 212, 255)
@@ -35,7 +40,7 @@ _CSS = """
 body{font-family:sans-serif;margin:2em;color:#222}
 table{border-collapse:collapse;margin:0.5em 0}
 td,th{border:1px solid #999;padding:3px 8px;text-align:left}
-.finding{color:#b00;font-weight:bold}.ok{color:#070}
+.finding{color:#b00;font-weight:bold}.ok{color:#070}.monitor{color:#a60;font-weight:bold}
 .capture{page-break-inside:avoid;margin:1.5em 0;border-top:1px solid #ccc;padding-top:0.5em}
 .frame{position:relative;display:inline-block;max-width:100%}
 .frame img{display:block;max-width:100%}
@@ -150,14 +155,19 @@ def _pose_text(data: dict | None) -> str:
 def _header(session: Session, title: str) -> list[str]:
     i = session.info
     today = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    percent = "not stated" if i.percent_inspected is None else f"{i.percent_inspected:g} %"
     return [
         "<!DOCTYPE html>",
         f'<html><head><meta charset="utf-8"><title>{_e(title)}</title>',
         f"<style>{_CSS}</style></head><body>",
         f"<h1>{_e(title)}</h1>",
-        "<table>",
+        '<table id="header">',
+        f"<tr><th>Engine model</th><td>{_e(i.engine_model or 'not stated')}</td></tr>",
         f"<tr><th>Engine serial (ESN)</th><td>{_e(i.esn)}</td></tr>",
         f"<tr><th>Module</th><td>{_e(i.module)}</td></tr>",
+        f"<tr><th>Work order</th><td>{_e(i.work_order or 'not stated')}</td></tr>",
+        f"<tr><th>Inspection scope</th><td>{_e(i.scope or 'not stated')}</td></tr>",
+        f'<tr><th>Percent of component inspected</th><td id="percent">{_e(percent)}</td></tr>',
         f"<tr><th>Operator</th><td>{_e(i.operator or '-')}</td></tr>",
         f"<tr><th>Session started</th><td>{_e(session.created_utc)}</td></tr>",
         f"<tr><th>Report date</th><td>{_e(today)}</td></tr>",
@@ -190,18 +200,30 @@ def _plan(session: Session) -> list[str]:
     return out
 
 
-def _stages(session: Session) -> list[str]:
+def _disposition_text(obs: Observation) -> str:
+    if not obs.disposition:
+        return "not dispositioned"
+    return f"{obs.disposition} (limit: {obs.limit})"
+
+
+def _stages(session: Session, items: list[_Item]) -> list[str]:
     out = ["<h2>Findings per stage</h2>", "<table><tr><th>Stage</th><th>Findings</th></tr>"]
+    observed = {it.record.image: it.observation for it in items}
+    inspected = {c.stage for c in session.captures}
     for stage, finds in stage_findings(session).items():
         if finds:
-            text = "; ".join(
-                f"{classification_label(c.classification)} (blade "
-                f"{'?' if c.blade is None else c.blade} {c.location}, {c.image})"
-                for c in finds
-            )
-            cell = f'<td class="finding">{_e(text)}</td>'
+            parts = []
+            for c in finds:
+                obs = observed.get(c.image, Observation(c.classification))
+                parts.append(
+                    f"{classification_label(c.classification)} (blade {blade_label(c.blade)} "
+                    f"{c.location}, {c.image}): {_disposition_text(obs)}"
+                )
+            cell = f'<td class="finding">{_e("; ".join(parts))}</td>'
+        elif stage in inspected:
+            cell = f'<td class="ok">{SATISFACTORY}</td>'
         else:
-            cell = '<td class="ok">no findings</td>'
+            cell = f'<td class="finding">{NOT_INSPECTED}</td>'
         name = _e(stage or "unspecified")
         out.append(f'<tr class="stage" data-stage="{_e(stage)}"><td>{name}</td>{cell}</tr>')
     out.append("</table>")
@@ -216,19 +238,34 @@ def _capture(item: _Item, image_html: Callable[[_Item], str]) -> list[str]:
         f"{m.length_px:.0f} px</li>"
         for k, m in enumerate(obs.marks, 1)
     )
+    disp_cls = {"serviceable": "ok", "monitor": "monitor"}.get(obs.disposition, "finding")
+    signed = (
+        f'<td class="ok">{_e(obs.signed_off_utc[:10])} ({_e(obs.signed_off_utc)})</td>'
+        if obs.signed_off
+        else '<td class="finding">NOT SIGNED OFF</td>'
+    )
+    mro = [
+        f'<tr><th>Disposition</th><td class="{disp_cls}">{_e(_disposition_text(obs))}</td></tr>',
+        f"<tr><th>Inspector</th><td>{_e(obs.inspector or '-')}, licence "
+        f"{_e(obs.licence or '-')}</td></tr>",
+        f'<tr class="sign-off"><th>Signed off</th>{signed}</tr>',
+    ]
+    if not obs.is_finding and not obs.disposition and not obs.signed_off:
+        mro = []  # nothing to disposition
     return [
         f'<div class="capture" data-image="{_e(r.image)}">',
         f"<h3>{_e(r.image)}</h3>",
         image_html(item),
         "<table>",
         f"<tr><th>Location</th><td>stage {_e(r.stage)}, blade "
-        f"{'-' if r.blade is None else r.blade}, {_e(r.location)}"
+        f"{blade_label(r.blade)}, {_e(r.location)}"
         f"{'' if r.point is None else f' (plan point {r.point + 1})'}</td></tr>",
         f"<tr><th>Time</th><td>{_e(r.time_utc)}</td></tr>",
         f"<tr><th>Robot</th><td>{_e(_pose_text(item.sidecar))}</td></tr>",
         f'<tr><th>Observation</th><td class="{cls}">'
         f"{_e(classification_label(obs.classification))}</td></tr>",
         f"<tr><th>Comment</th><td>{_e(obs.comment or '-')}</td></tr>",
+        *mro,
         f"<tr><th>Marks</th><td><ul>{marks}</ul></td></tr>" if obs.marks else "",
         f'<tr><th>Warning</th><td class="finding">{_e(item.error)}</td></tr>' if item.error else "",
         "</table></div>",
@@ -251,16 +288,37 @@ def _html_image(item: _Item) -> str:
     )
 
 
-def report_html(session: Session, image_html: Callable[[_Item], str] = _html_image) -> str:
-    """The report as one HTML string (images embedded)."""
+def _sign_off_summary(items: list[_Item]) -> list[str]:
+    findings = [it for it in items if it.observation.is_finding]
+    open_ = [it for it in findings if not it.observation.signed_off]
+    if not findings:
+        return []
+    cls = "finding" if open_ else "ok"
+    return [
+        f'<p id="sign-off-summary" class="{cls}">{len(findings) - len(open_)} of '
+        f"{len(findings)} findings dispositioned and signed off.</p>"
+    ]
+
+
+def report_html(
+    session: Session,
+    image_html: Callable[[_Item], str] = _html_image,
+    progress: Progress | None = None,
+) -> str:
+    """The report as one HTML string (images embedded); ``progress(done, total)`` per capture."""
     title = f"Borescope inspection report {session.info.esn} {session.info.module}"
-    parts = _header(session, title) + _plan(session) + _stages(session)
-    parts.append("<h2>Captures</h2>")
     items = _items(session)
+    parts = _header(session, title) + _plan(session) + _stages(session, items)
+    parts += _sign_off_summary(items)
+    parts.append("<h2>Captures</h2>")
     if not items:
         parts.append("<p>No captures.</p>")
-    for item in items:
+    for k, item in enumerate(items):
+        if progress is not None:
+            progress(k, len(items))
         parts += _capture(item, image_html)
+    if progress is not None:
+        progress(len(items), len(items))
     parts.append("</body></html>")
     return "\n".join(p for p in parts if p)
 
@@ -270,14 +328,18 @@ def _default_path(session: Session, suffix: str) -> Path:
     return session.folder / f"report_{stamp}{suffix}"
 
 
-def write_report(session: Session, path: Path | str | None = None) -> Path:
+def write_report(
+    session: Session, path: Path | str | None = None, progress: Progress | None = None
+) -> Path:
     """Write the self-contained HTML report (atomically); default in the session folder."""
     path = Path(path) if path is not None else _default_path(session, ".html")
-    write_atomic(path, report_html(session).encode("utf-8"))
+    write_atomic(path, report_html(session, progress=progress).encode("utf-8"))
     return path
 
 
-def write_report_pdf(session: Session, path: Path | str | None = None) -> Path:
+def write_report_pdf(
+    session: Session, path: Path | str | None = None, progress: Progress | None = None
+) -> Path:
     """Print the report to PDF with Qt (needs a QGuiApplication); marks are burnt into copies."""
     from PySide6.QtCore import QBuffer, QByteArray, QIODevice, QMarginsF, QUrl
     from PySide6.QtGui import QImage, QPageLayout, QPageSize, QPdfWriter, QTextDocument
@@ -297,7 +359,7 @@ def write_report_pdf(session: Session, path: Path | str | None = None) -> Path:
         h = math.ceil(page_w_px * bgr.shape[0] / bgr.shape[1])
         return f'<p><img src="{_e(name)}" width="{page_w_px}" height="{h}"></p>'
 
-    doc.setHtml(report_html(session, image_html))
+    doc.setHtml(report_html(session, image_html, progress))
     buffer = QBuffer()
     data = QByteArray()
     buffer.setData(data)

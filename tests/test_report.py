@@ -13,7 +13,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_inspection import IMAGE, make_snapshot
 
-from ppcm_gui.inspection import Mark, Observation, PlanPoint, SessionInfo, SessionStore
+from ppcm_gui.inspection import (
+    InspectionError,
+    Mark,
+    Observation,
+    PlanPoint,
+    SessionInfo,
+    SessionStore,
+)
 from ppcm_gui.report import (
     MARK_BGR,
     burn_marks,
@@ -114,8 +121,9 @@ def test_findings_per_stage_and_plan_coverage(session):
     rows = tree.stage_rows
     assert list(rows)[:3] == ["R1", "S1", "R2"]  # every planned stage, in plan order
     assert "nick" in rows["R1"] and a.image in rows["R1"]
-    assert rows["S1"] == "S1no findings" and rows["R2"] == "R2no findings"
-    assert rows[""] == "unspecifiedno findings"  # the unplanned capture has no stage
+    assert rows["S1"] == "S1Found satisfactory"  # inspected, nothing found
+    assert rows["R2"] == "R2Not inspected"  # planned, never captured: not "satisfactory"
+    assert rows[""] == "unspecifiedFound satisfactory"  # the unplanned capture has no stage
     assert {k: [c.image for c in v] for k, v in stage_findings(s).items()} == {
         "R1": [a.image],
         "S1": [],
@@ -186,3 +194,92 @@ def test_lone_surrogates_never_break_the_report(session, tmp_path):
     object.__setattr__(s.info, "esn", "E\ud800")  # bypass validation, as a future caller might
     path = write_report(s, tmp_path / "r.html")
     assert "E\\ud800" in path.read_text(encoding="utf-8")
+
+
+# ----------------------------------------------------------------- MRO report (issue 17)
+
+
+def test_header_carries_engine_model_esn_work_order_scope_and_percent(tmp_path):
+    info = SessionInfo(
+        "ESN-7",
+        "HPT",
+        engine_model="V2500-A5",
+        work_order="WO-2026-0412",
+        scope="HPT stage 1 blades, LE and tip",
+        percent_inspected=85,
+    )
+    s = SessionStore(tmp_path).create(info)
+    text = report_html(s)
+    for words in ("V2500-A5", "ESN-7", "WO-2026-0412", "HPT stage 1 blades, LE and tip"):
+        assert words in text
+    assert 'Percent of component inspected</th><td id="percent">85 %' in text
+    assert "not stated" in report_html(SessionStore(tmp_path / "b").create(SessionInfo("E", "fan")))
+
+
+def test_findings_carry_disposition_limit_inspector_licence_and_sign_off(session):
+    s, (a, b, *_) = session
+    obs = Observation("nick", "LE nick", (), "monitor", "EM 72-41-00 fig 601: nick <= 0.5 mm")
+    s.set_observation(
+        a.sidecar, obs.sign_off("A. Inspector", "EASA-66-B1-1234", "2026-12-17T10:00:00+00:00")
+    )
+    s.set_observation(b.sidecar, Observation("crack", "tip crack"))
+    tree = parse(report_html(s))
+    text = report_html(s)
+    assert "monitor (limit: EM 72-41-00 fig 601: nick &lt;= 0.5 mm)" in text
+    assert "A. Inspector, licence EASA-66-B1-1234" in text
+    assert "2026-12-17 (2026-12-17T10:00:00+00:00)" in text
+    assert text.count("NOT SIGNED OFF") == 1 and "not dispositioned" in text  # b is open
+    assert "1 of 2 findings dispositioned and signed off" in text
+    assert "monitor (limit" in tree.stage_rows["R1"]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"disposition": "scrap", "limit": "x"}, "disposition = 'scrap': allowed serviceable"),
+        ({"disposition": "monitor"}, "name the limit it was judged against"),
+        ({"signed_off_utc": "2026-12-17T10:00:00"}, "sign-off needs inspector, licence, disp"),
+        ({"signed_off_utc": "yesterday", "inspector": "a", "licence": "1"}, "ISO date-time"),
+    ],
+)
+def test_dispositions_and_sign_offs_are_validated(kwargs, match):
+    with pytest.raises(InspectionError, match=match):
+        Observation("crack", **kwargs)
+
+
+def test_version_1_session_and_old_sidecars_still_load(session):
+    import json
+
+    from ppcm_gui.inspection import SESSION_FILE, Session
+
+    s, (a, *_) = session
+    path = s.folder / SESSION_FILE
+    data = json.loads(path.read_text())
+    data["version"] = 1
+    for key in ("engine_model", "work_order", "scope", "percent_inspected"):
+        del data[key]
+    path.write_text(json.dumps(data))
+    side = s.folder / a.sidecar
+    sd = json.loads(side.read_text())
+    sd["observation"] = {"classification": "nick", "comment": "old", "marks": []}
+    side.write_text(json.dumps(sd))
+    again = Session.load(s.folder)
+    assert again.info.engine_model == "" and again.info.percent_inspected is None
+    assert "not dispositioned" in report_html(again)
+    again.save()
+    assert json.loads(path.read_text())["version"] == 2
+
+
+def test_unknown_blade_reads_unknown_and_can_be_set(session):
+    s, (_, _, c, _) = session
+    assert c.blade is None  # plan point "any blade"
+    text = report_html(s)
+    assert "blade ?" not in text and "blade -," not in text and "blade unknown" in text
+    s.set_blade(c.sidecar, 12)
+    from ppcm_gui.inspection import Session, read_sidecar
+
+    assert read_sidecar(s.folder / c.sidecar)["inspection"]["blade"] == 12
+    assert [r.blade for r in Session.load(s.folder).captures if r.image == c.image] == [12]
+    assert (s.folder / c.image).exists()  # the original keeps its name
+    with pytest.raises(InspectionError, match="blade = -1"):
+        s.set_blade(c.sidecar, -1)
