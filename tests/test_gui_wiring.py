@@ -357,5 +357,6 @@ def test_inspection_capture_uses_the_session_naming(wired, qtbot, monkeypatch):
     monkeypatch.setattr("ppcm_gui.widgets.main_window.annotate_capture", fake_annotate)
     window.strip.annotateRequested.emit(str(cap.image_path))
     assert seen == [(cap.image_path, session)]
-    report = window.write_report()
-    assert report is not None and report.exists()
+    job = window.write_report()  # in the background now
+    assert job is not None and job.join(30) and not job.error
+    assert job.result.exists()

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PySide6.QtCore import QPoint, QPointF, Qt, QTimer
+from PySide6.QtGui import QDesktopServices
 from PySide6.QtWidgets import QApplication, QDialog, QDialogButtonBox, QMessageBox
 
 from ppcm_gui.inspection import (
@@ -210,3 +211,136 @@ def test_existing_marks_are_drawn(qtbot, session):
     drawn = [it for it in dlg.canvas.scene().items() if it is not dlg.canvas.pixmap]
     assert len(drawn) == 3  # arrow path, line path, the line's length label
     assert "50 px" in dlg.mark_list.text()
+
+
+# ------------------------------------------------- MRO fields, report job (issue 17)
+
+
+def test_session_dialog_takes_engine_model_work_order_scope_and_percent(qtbot):
+    dlg = SessionDialog()
+    qtbot.addWidget(dlg)
+    dlg.esn.setText("E1")
+    dlg.engine_model.setText("V2500-A5")
+    dlg.work_order.setText("WO-9")
+    dlg.scope.setText("HPC stages 3-5")
+    dlg.percent.setText("lots")
+    dlg.accept()
+    assert dlg.info is None and "percent inspected = 'lots'" in dlg.error.text()
+    dlg.percent.setText("75 %")
+    dlg.accept()
+    info = dlg.info
+    assert (info.engine_model, info.work_order, info.scope) == (
+        "V2500-A5",
+        "WO-9",
+        "HPC stages 3-5",
+    )
+    assert info.percent_inspected == 75.0
+
+
+def test_report_is_written_off_the_gui_thread_with_progress_and_a_notice(
+    qtbot, session, monkeypatch
+):
+    import threading
+
+    import ppcm_gui.report as report
+
+    for _ in range(3):
+        session.capture(IMAGE)
+    dock = InspectionDock(SessionStore(session.folder.parent))
+    qtbot.addWidget(dock)
+    panel = dock.panel
+    panel.set_session(session)
+    gate, threads = threading.Event(), []
+    real = report.write_report
+
+    def held(sess, path=None, progress=None):
+        threads.append(threading.current_thread())
+        assert gate.wait(30)
+        return real(sess, path, progress)
+
+    monkeypatch.setattr(report, "write_report", held)
+    job = panel.write_report("html")
+    qtbot.waitUntil(lambda: bool(threads), timeout=10000)
+    assert threads[0] is not threading.main_thread()  # the GUI thread stays free meanwhile
+    assert panel.report_running and not panel.btn_report.isEnabled()
+    assert not panel.btn_pdf.isEnabled() and panel.write_report("pdf") is None  # one at a time
+    assert not panel.progress.isHidden()
+    seen = []
+    panel.progress.valueChanged.connect(seen.append)
+    with qtbot.waitSignal(dock.reportWritten, timeout=30000) as sig:
+        gate.set()
+    assert job.result == Path(sig.args[0]) and job.result.is_file()
+    assert 3 in seen and panel.progress.isHidden() and panel.btn_report.isEnabled()
+    assert not panel.notice.isHidden() and str(job.result) in panel.notice.text.text()
+    opened = []
+    monkeypatch.setattr(QDesktopServices, "openUrl", lambda url: opened.append(url) or True)
+    panel.notice.btn_open.click()
+    assert [u.toLocalFile() for u in opened] == [str(job.result)]
+    qtbot.wait(50)
+    assert not panel.notice.isHidden()  # stays until dismissed
+    panel.notice.btn_dismiss.click()
+    assert panel.notice.isHidden()
+
+
+def test_pdf_report_from_the_dock(qtbot, session):
+    session.capture(IMAGE)
+    dock = InspectionDock(SessionStore(session.folder.parent))
+    qtbot.addWidget(dock)
+    dock.panel.set_session(session)
+    with qtbot.waitSignal(dock.reportWritten, timeout=60000) as sig:
+        dock.panel.btn_pdf.click()
+    path = Path(sig.args[0])
+    assert path.suffix == ".pdf" and path.read_bytes().startswith(b"%PDF-")
+
+
+def test_a_failed_report_says_why_and_offers_nothing_to_open(qtbot, session, monkeypatch):
+    import ppcm_gui.report as report
+
+    def fail(*_a, **_k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(report, "write_report", fail)
+    dock = InspectionDock(SessionStore(session.folder.parent))
+    qtbot.addWidget(dock)
+    dock.panel.set_session(session)
+    dock.panel.write_report("html")
+    qtbot.waitUntil(lambda: not dock.panel.notice.isHidden(), timeout=30000)
+    assert "HTML report failed" in dock.panel.notice.text.text()
+    assert "No space left" in dock.panel.notice.text.text()
+    assert dock.panel.notice.btn_open.isHidden() and dock.panel.btn_report.isEnabled()
+
+
+def test_annotation_shows_unknown_blade_lets_it_be_set_and_signs_off(qtbot, session):
+    session.set_current_point(2)  # plan point "4", any blade
+    rec = session.capture(IMAGE)
+    dlg = ObservationDialog(session.folder / rec.image, session)
+    qtbot.addWidget(dlg)
+    assert "blade unknown" in dlg.where.text() and "None" not in dlg.where.text()
+    dlg.blade.setText("23")
+    dlg.classification.setCurrentIndex(dlg.classification.findData("crack"))
+    dlg.disposition.setCurrentIndex(dlg.disposition.findData("unserviceable"))
+    dlg.limit.setText("EM 72-41 fig 601: no cracks")
+    dlg.inspector.setText("A. Inspector")
+    dlg.licence.setText("B1-1234")
+    dlg.sign.setChecked(True)
+    dlg.accept()
+    assert dlg.result() == QDialog.DialogCode.Accepted, dlg.error.text()
+    obs = read_observation(session.folder / rec.sidecar)
+    assert (obs.disposition, obs.licence) == ("unserviceable", "B1-1234") and obs.signed_off
+    assert [c.blade for c in session.captures] == [23]
+    again = ObservationDialog(session.folder / rec.image, session)
+    qtbot.addWidget(again)
+    assert "blade 23" in again.where.text() and again.sign.isChecked()
+    assert again.observation().signed_off_utc == obs.signed_off_utc  # unchanged: same date
+
+
+def test_sign_off_without_licence_is_refused_in_the_dialog(qtbot, session):
+    rec = session.capture(IMAGE)
+    dlg = ObservationDialog(session.folder / rec.image, session)
+    qtbot.addWidget(dlg)
+    dlg.classification.setCurrentIndex(dlg.classification.findData("nick"))
+    dlg.sign.setChecked(True)
+    dlg.accept()
+    assert dlg.result() != QDialog.DialogCode.Accepted
+    assert "sign-off needs" in dlg.error.text() and "licence" in dlg.error.text()
+    assert read_observation(session.folder / rec.sidecar) == Observation()

@@ -3,7 +3,8 @@
 Views only: every change goes through :mod:`ppcm_gui.inspection` (which writes atomically), so
 the widgets hold no state that a crash could lose. The console wires them in with
 ``InspectionDock(store)`` (signals ``sessionChanged``, ``currentPointChanged``,
-``reportWritten``) and ``annotate_capture(parent, path, session)``.
+``reportWritten``) and ``annotate_capture(parent, path, session)``. Reports are written by a
+:class:`ppcm_gui.report_job.ReportJob` thread; the dock only shows its progress and result.
 """
 
 from __future__ import annotations
@@ -12,11 +13,21 @@ import html
 import math
 from pathlib import Path
 
-from PySide6.QtCore import QPointF, QRectF, Qt, Signal
-from PySide6.QtGui import QBrush, QColor, QImage, QPainterPath, QPen, QPixmap, QPolygonF
+from PySide6.QtCore import QObject, QPointF, QRectF, Qt, QUrl, Signal
+from PySide6.QtGui import (
+    QBrush,
+    QColor,
+    QDesktopServices,
+    QImage,
+    QPainterPath,
+    QPen,
+    QPixmap,
+    QPolygonF,
+)
 from PySide6.QtWidgets import (
     QAbstractItemView,
     QButtonGroup,
+    QCheckBox,
     QComboBox,
     QDialog,
     QDialogButtonBox,
@@ -37,6 +48,7 @@ from PySide6.QtWidgets import (
     QListWidgetItem,
     QMessageBox,
     QPlainTextEdit,
+    QProgressBar,
     QPushButton,
     QTableWidget,
     QVBoxLayout,
@@ -45,6 +57,7 @@ from PySide6.QtWidgets import (
 
 from ppcm_gui.inspection import (
     CLASSIFICATIONS,
+    DISPOSITIONS,
     LOCATIONS,
     MODULES,
     InspectionError,
@@ -54,13 +67,27 @@ from ppcm_gui.inspection import (
     Session,
     SessionInfo,
     SessionStore,
+    blade_label,
     classification_label,
     read_sidecar,
     write_observation,
 )
+from ppcm_gui.report_job import ReportJob
 from ppcm_gui.widgets.theme import ACCENT, DANGER, OK, TEXT_DIM
 
 FREE = -1  # "no plan point": captures are named from the session defaults
+
+
+def _parse_percent(text: str) -> float | None:
+    text = text.strip().rstrip("%").strip()
+    if not text:
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise InspectionError(
+            f"percent inspected = {text!r}: expected a number [0, 100] or empty (not stated)"
+        ) from None
 
 
 def _parse_blade(text: str, where: str) -> int | None:
@@ -98,13 +125,24 @@ class SessionDialog(QDialog):
         self.location = QComboBox()
         self.location.addItems(LOCATIONS)
         self.operator = QLineEdit()
+        self.engine_model = QLineEdit()
+        self.engine_model.setPlaceholderText("e.g. V2500-A5")
+        self.work_order = QLineEdit()
+        self.scope = QLineEdit()
+        self.scope.setPlaceholderText("what the task card asks to inspect")
+        self.percent = QLineEdit()
+        self.percent.setPlaceholderText("percent of the component inspected (empty: not stated)")
         form = QFormLayout()
+        form.addRow("Engine model", self.engine_model)
         form.addRow("Engine serial (ESN)", self.esn)
         form.addRow("Module", self.module)
         form.addRow("Stage", self.stage)
         form.addRow("Blade", self.blade)
         form.addRow("Location", self.location)
         form.addRow("Operator", self.operator)
+        form.addRow("Work order", self.work_order)
+        form.addRow("Inspection scope", self.scope)
+        form.addRow("Percent inspected", self.percent)
 
         self.plan = QTableWidget(0, len(self.PLAN_COLUMNS))
         self.plan.setHorizontalHeaderLabels(self.PLAN_COLUMNS)
@@ -179,6 +217,10 @@ class SessionDialog(QDialog):
             location=self.location.currentText(),
             operator=self.operator.text().strip(),
             plan=tuple(plan),
+            engine_model=self.engine_model.text().strip(),
+            work_order=self.work_order.text().strip(),
+            scope=self.scope.text().strip(),
+            percent_inspected=_parse_percent(self.percent.text()),
         )
 
     def accept(self) -> None:
@@ -227,23 +269,37 @@ class InspectionPanel(QWidget):
         self.btn_close = QPushButton("Close")
         self.btn_next = QPushButton("Next point")
         self.btn_report = QPushButton("Report")
+        self.btn_report.setToolTip("Write the self-contained HTML report (in the background)")
+        self.btn_pdf = QPushButton("PDF")
+        self.btn_pdf.setToolTip("Write the report as PDF (in the background)")
         self.btn_new.clicked.connect(self.new_session)
         self.btn_open.clicked.connect(self.open_session)
         self.btn_close.clicked.connect(self.close_session)
         self.btn_next.clicked.connect(self.next_point)
-        self.btn_report.clicked.connect(self.write_report)
+        self.btn_report.clicked.connect(lambda: self.write_report("html"))
+        self.btn_pdf.clicked.connect(lambda: self.write_report("pdf"))
         row = QHBoxLayout()
         for b in (self.btn_new, self.btn_open, self.btn_close):
             row.addWidget(b)
         row2 = QHBoxLayout()
         row2.addWidget(self.btn_next)
         row2.addWidget(self.btn_report)
+        row2.addWidget(self.btn_pdf)
+        self.progress = QProgressBar()
+        self.progress.setFormat("report: %v of %m captures")
+        self.progress.hide()
+        self.notice = ReportNotice(self)
+        self.notice.hide()
+        self._job: ReportJob | None = None
+        self._job_signals: _JobSignals | None = None
         lay = QVBoxLayout(self)
         lay.addWidget(self.header)
         lay.addLayout(row)
         lay.addWidget(QLabel("Plan"))
         lay.addWidget(self.points, 2)
         lay.addLayout(row2)
+        lay.addWidget(self.progress)
+        lay.addWidget(self.notice)
         lay.addWidget(QLabel("Captures (double-click to annotate)"))
         lay.addWidget(self.captures, 1)
         self._updating = False
@@ -348,8 +404,10 @@ class InspectionPanel(QWidget):
     def refresh(self) -> None:
         """Redraw from the session (after a capture or an observation)."""
         s = self._session
-        for b in (self.btn_close, self.btn_next, self.btn_report):
+        for b in (self.btn_close, self.btn_next):
             b.setEnabled(s is not None)
+        for b in (self.btn_report, self.btn_pdf):
+            b.setEnabled(s is not None and not self.report_running)
         self._updating = True
         try:
             self.points.clear()
@@ -375,18 +433,87 @@ class InspectionPanel(QWidget):
         if annotate_capture(self, Path(item.data(Qt.ItemDataRole.UserRole)), self._session):
             self.refresh()
 
-    def write_report(self) -> Path | None:
-        from ppcm_gui.report import write_report
+    @property
+    def report_running(self) -> bool:
+        return self._job is not None and self._job.running
 
-        if self._session is None:
+    def write_report(self, kind: str = "html") -> ReportJob | None:
+        """Start writing the report (``html`` or ``pdf``) in the background; None if busy."""
+        if self._session is None or self.report_running:
             return None
-        try:
-            path = write_report(self._session)
-        except (InspectionError, OSError) as exc:
-            QMessageBox.warning(self, "Report", str(exc))
-            return None
-        self.reportWritten.emit(str(path))
-        return path
+        signals = _JobSignals(self)  # lives in the GUI thread: the job's emits are queued
+        signals.progress.connect(self._report_progress)
+        signals.done.connect(self._report_done)
+        self._job_signals = signals
+        self._job = ReportJob(
+            self._session, kind, on_progress=signals.progress.emit, on_done=signals.done.emit
+        )
+        self.progress.setRange(0, max(1, len(self._session.captures)))
+        self.progress.setValue(0)
+        self.progress.show()
+        self.notice.hide()
+        for b in (self.btn_report, self.btn_pdf):
+            b.setEnabled(False)
+        return self._job.start()
+
+    def _report_progress(self, done: int, total: int) -> None:
+        self.progress.setRange(0, max(1, total))
+        self.progress.setValue(done)
+
+    def _report_done(self, path: Path | None, error: str) -> None:
+        self.progress.hide()
+        for b in (self.btn_report, self.btn_pdf):
+            b.setEnabled(self._session is not None)
+        self.notice.show_result(path, error)
+        if path is not None and not error:
+            self.reportWritten.emit(str(path))
+
+
+class _JobSignals(QObject):
+    """Carries a ReportJob's callbacks from its thread into the GUI thread."""
+
+    progress = Signal(int, int)
+    done = Signal(object, str)
+
+
+class ReportNotice(QWidget):
+    """The result of the last report; stays until dismissed, offers to open the file."""
+
+    def __init__(self, parent: QWidget | None = None) -> None:
+        super().__init__(parent)
+        self.path: Path | None = None
+        self.text = QLabel()
+        self.text.setWordWrap(True)
+        self.text.setTextInteractionFlags(Qt.TextInteractionFlag.TextSelectableByMouse)
+        self.btn_open = QPushButton("Open report")
+        self.btn_open.clicked.connect(self.open_report)
+        self.btn_dismiss = QPushButton("Dismiss")
+        self.btn_dismiss.clicked.connect(self.hide)
+        row = QHBoxLayout()
+        row.addStretch(1)
+        row.addWidget(self.btn_open)
+        row.addWidget(self.btn_dismiss)
+        lay = QVBoxLayout(self)
+        lay.setContentsMargins(0, 0, 0, 0)
+        lay.addWidget(self.text)
+        lay.addLayout(row)
+
+    def show_result(self, path: Path | None, error: str) -> None:
+        self.path = None if error else path
+        if error:
+            self.text.setStyleSheet(f"color: {DANGER};")
+            self.text.setText(error)
+        else:
+            self.text.setStyleSheet(f"color: {OK};")
+            self.text.setText(f"Report written: {path}")
+        self.btn_open.setVisible(self.path is not None)
+        self.show()
+
+    def open_report(self) -> bool:
+        """Open the report in the desktop's viewer (browser / PDF reader)."""
+        if self.path is None:
+            return False
+        return QDesktopServices.openUrl(QUrl.fromLocalFile(str(self.path)))
 
 
 class InspectionDock(QDockWidget):
@@ -565,7 +692,10 @@ class ObservationDialog(QDialog):
         if image.isNull():
             raise InspectionError(f"capture image {self.image_path}: cannot be read")
         obs = Observation.from_dict(data.get("observation", {}))
+        self._loaded = obs
         ins = data.get("inspection", {})
+        ins = ins if isinstance(ins, dict) else {}
+        self._blade0 = ins.get("blade") if isinstance(ins.get("blade"), int) else None
         self.setWindowTitle(f"Observation - {self.image_path.name}")
 
         self.canvas = MarkCanvas(image, self)
@@ -575,7 +705,7 @@ class ObservationDialog(QDialog):
             self.classification.addItem(classification_label(slug), slug)
         self.classification.setCurrentIndex(CLASSIFICATIONS.index(obs.classification))
         self.comment = QPlainTextEdit(obs.comment)
-        self.comment.setPlaceholderText("observation, size estimate, disposition…")
+        self.comment.setPlaceholderText("observation, size estimate…")
         self.comment.setMaximumHeight(90)
 
         tools = QHBoxLayout()
@@ -598,12 +728,35 @@ class ObservationDialog(QDialog):
         self.canvas.marksChanged.connect(self._list_marks)
 
         where = QLabel(
-            f"stage {ins.get('stage', '-')}, blade {ins.get('blade', '-')}, "
+            f"stage {ins.get('stage', '-')}, blade {blade_label(self._blade0)}, "
             f"{ins.get('location', '-')} - original image is never modified"
         )
+        self.where = where
+        self.blade = QLineEdit("" if self._blade0 is None else str(self._blade0))
+        self.blade.setPlaceholderText("unknown - enter the blade number if you know it")
+        self.disposition = QComboBox()
+        self.disposition.addItem("not dispositioned", "")
+        for d in DISPOSITIONS:
+            self.disposition.addItem(d, d)
+        self.disposition.setCurrentIndex(self.disposition.findData(obs.disposition))
+        self.limit = QLineEdit(obs.limit)
+        self.limit.setPlaceholderText("the limit judged against, e.g. EM 72-31-00 fig 601")
+        default_name = obs.inspector or (session.info.operator if session is not None else "")
+        self.inspector = QLineEdit(default_name)
+        self.licence = QLineEdit(obs.licence)
+        self.sign = QCheckBox(
+            f"Signed off {obs.signed_off_utc[:16]}" if obs.signed_off else "Sign off on save"
+        )
+        self.sign.setChecked(obs.signed_off)
         form = QFormLayout()
+        form.addRow("Blade", self.blade)
         form.addRow("Classification", self.classification)
         form.addRow("Comment", self.comment)
+        form.addRow("Disposition", self.disposition)
+        form.addRow("Limit", self.limit)
+        form.addRow("Inspector", self.inspector)
+        form.addRow("Licence no.", self.licence)
+        form.addRow("", self.sign)
         self.error = QLabel()
         self.error.setStyleSheet(f"color: {DANGER};")
         buttons = QDialogButtonBox(
@@ -631,18 +784,41 @@ class ObservationDialog(QDialog):
         )
 
     def observation(self) -> Observation:
-        return Observation(
+        """The entered verdict; a kept sign-off keeps its date unless the verdict changed."""
+        obs = Observation(
             classification=self.classification.currentData(),
             comment=self.comment.toPlainText().strip(),
             marks=tuple(self.canvas.marks),
+            disposition=self.disposition.currentData(),
+            limit=self.limit.text().strip(),
+            inspector=self.inspector.text().strip(),
+            licence=self.licence.text().strip(),
         )
+        if not self.sign.isChecked():
+            return obs
+        old = self._loaded
+        same = old.signed_off and (
+            old.classification,
+            old.disposition,
+            old.limit,
+            old.inspector,
+            old.licence,
+        ) == (obs.classification, obs.disposition, obs.limit, obs.inspector, obs.licence)
+        return obs.sign_off(obs.inspector, obs.licence, old.signed_off_utc if same else None)
 
     def accept(self) -> None:
         try:
             obs = self.observation()
-            if self.session is not None and any(
+            blade = _parse_blade(self.blade.text(), "capture")
+            in_session = self.session is not None and any(
                 c.sidecar == self.sidecar_path.name for c in self.session.captures
-            ):
+            )
+            if blade != self._blade0:
+                if not in_session:
+                    raise InspectionError("the blade can only be set in the capture's session")
+                self.session.set_blade(self.sidecar_path.name, blade)
+                self._blade0 = blade
+            if in_session:
                 self.session.set_observation(self.sidecar_path.name, obs)
             else:
                 write_observation(self.sidecar_path, obs)

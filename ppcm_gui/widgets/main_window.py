@@ -619,11 +619,12 @@ class MainWindow(QMainWindow):
         self.statusBar().showMessage(f"driving back to the view of {sidecar.stem}", 5000)
         return True
 
-    def write_report(self) -> Path | None:
+    def write_report(self):
+        """Start the HTML report in the background (the dock shows progress and the result)."""
         if self.inspection.session is None:
             self.statusBar().showMessage("report: no inspection session open", 5000)
             return None
-        return self.inspection.panel.write_report()
+        return self.inspection.panel.write_report("html")
 
     def _session_changed(self, session) -> None:
         self.act_report.setEnabled(session is not None)

@@ -1,0 +1,70 @@
+"""A report written in a background thread, so the console stays live meanwhile (no Qt).
+
+A report embeds every capture (thousands of PNGs in a large session); written on the GUI
+thread it froze the console for its duration. The job works on a copy of the session's
+index, so captures taken meanwhile change neither the report nor the job. Callbacks run in the
+job's thread: a GUI forwards them through queued signals.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+from collections.abc import Callable
+from pathlib import Path
+
+from ppcm_gui.inspection import InspectionError, Session
+
+KINDS = ("html", "pdf")
+
+
+class ReportJob:
+    """Write one report (``kind`` html or pdf) off the caller's thread.
+
+    ``on_progress(done, total)`` per capture; ``on_done(path, error)`` once, with the written
+    path or the reason it failed (``error`` "" on success).
+    """
+
+    def __init__(
+        self,
+        session: Session,
+        kind: str,
+        path: Path | str | None = None,
+        *,
+        on_progress: Callable[[int, int], None] | None = None,
+        on_done: Callable[[Path | None, str], None] | None = None,
+    ) -> None:
+        if kind not in KINDS:
+            raise InspectionError(f"report kind = {kind!r}: allowed {', '.join(KINDS)}")
+        self.session = dataclasses.replace(session, captures=list(session.captures))
+        self.kind = kind
+        self.path = Path(path) if path is not None else None
+        self._on_progress = on_progress
+        self._on_done = on_done
+        self.result: Path | None = None
+        self.error = ""
+        self._thread = threading.Thread(target=self._run, name=f"report-{kind}", daemon=True)
+
+    def start(self) -> ReportJob:
+        self._thread.start()
+        return self
+
+    def join(self, timeout: float | None = None) -> bool:
+        """Wait for the job; True when it has finished."""
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+    @property
+    def running(self) -> bool:
+        return self._thread.is_alive()
+
+    def _run(self) -> None:
+        from ppcm_gui.report import write_report, write_report_pdf
+
+        write = write_report if self.kind == "html" else write_report_pdf
+        try:
+            self.result = write(self.session, self.path, progress=self._on_progress)
+        except (InspectionError, OSError, ImportError, ValueError) as exc:
+            self.error = f"{self.kind.upper()} report failed: {exc}"
+        if self._on_done is not None:
+            self._on_done(self.result, self.error)
