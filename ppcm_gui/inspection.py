@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import logging
 import math
 import os
 import re
@@ -33,6 +34,8 @@ from ppcm_gui.capture import (
 )
 from ppcm_gui.config import SECTION_NAMES, Config
 from ppcm_gui.control.commands import GoToConfiguration
+
+log = logging.getLogger(__name__)
 
 SESSION_FILE = "session.json"
 SESSION_VERSION = 2  # 2 added engine model, work order, scope, percent inspected
@@ -842,6 +845,7 @@ class Session:
                 found.append(CaptureRecord.from_dict(raw, p.name, len(self.plan)))
             except InspectionError as exc:
                 self.skipped.append(str(exc))  # malformed or hostile: say why, leave it alone
+                log.warning("not recovered: %s", exc)
             except (KeyError, TypeError, AttributeError, OSError):
                 continue  # not ours or incomplete: leave the file alone
         if found:
@@ -1074,6 +1078,7 @@ class SessionStore:
                 )
             except (InspectionError, OSError, TypeError) as exc:
                 self.skipped.append(str(exc))
+                log.warning("session skipped: %s", exc)
                 continue
         out.sort(key=lambda s: s.updated_unix, reverse=True)
         return out
