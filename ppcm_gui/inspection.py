@@ -319,6 +319,17 @@ class Observation:
             signed_off_utc=when or _now_iso(),
         )
 
+    def signed_like(self, previous: Observation, sign: bool) -> Observation:
+        """This verdict, signed when ``sign``: if ``previous`` was signed with the same verdict
+        and signatory its date is kept (re-saving a comment is no new sign-off), else now."""
+        if not sign:
+            return replace(self, signed_off_utc="")
+        key = ("classification", "disposition", "limit", "inspector", "licence")
+        same = previous.signed_off and all(getattr(self, k) == getattr(previous, k) for k in key)
+        return self.sign_off(
+            self.inspector, self.licence, previous.signed_off_utc if same else None
+        )
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "classification": self.classification,

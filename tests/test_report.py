@@ -283,3 +283,12 @@ def test_unknown_blade_reads_unknown_and_can_be_set(session):
     assert (s.folder / c.image).exists()  # the original keeps its name
     with pytest.raises(InspectionError, match="blade = -1"):
         s.set_blade(c.sidecar, -1)
+
+
+def test_re_signing_an_unchanged_verdict_keeps_its_date():
+    first = Observation("nick", "", (), "serviceable", "limit A").sign_off("A", "L1", "2026-01-01")
+    again = Observation("nick", "new comment", (), "serviceable", "limit A", "A", "L1")
+    assert again.signed_like(first, True).signed_off_utc == "2026-01-01"
+    changed = Observation("nick", "", (), "monitor", "limit A", "A", "L1").signed_like(first, True)
+    assert changed.signed_off and changed.signed_off_utc != "2026-01-01"
+    assert not again.signed_like(first, False).signed_off

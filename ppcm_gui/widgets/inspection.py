@@ -398,7 +398,7 @@ class InspectionPanel(QWidget):
         self.header.setText(
             f"<b>{e(s.info.esn)}</b> {e(s.info.module)} - {len(s.captures)} captures, "
             f"{visited}/{len(s.plan)} points visited<br>next capture: {s.stem()}"
-            f" (stage {e(stage or '-')}, blade {'-' if blade is None else blade}, {loc})"
+            f" (stage {e(stage or '-')}, blade {blade_label(blade)}, {loc})"
         )
 
     def refresh(self) -> None:
@@ -794,17 +794,7 @@ class ObservationDialog(QDialog):
             inspector=self.inspector.text().strip(),
             licence=self.licence.text().strip(),
         )
-        if not self.sign.isChecked():
-            return obs
-        old = self._loaded
-        same = old.signed_off and (
-            old.classification,
-            old.disposition,
-            old.limit,
-            old.inspector,
-            old.licence,
-        ) == (obs.classification, obs.disposition, obs.limit, obs.inspector, obs.licence)
-        return obs.sign_off(obs.inspector, obs.licence, old.signed_off_utc if same else None)
+        return obs.signed_like(self._loaded, self.sign.isChecked())
 
     def accept(self) -> None:
         try:
