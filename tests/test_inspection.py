@@ -695,21 +695,17 @@ def test_oversized_files_are_refused_before_reading(tmp_path, monkeypatch):
 
 
 def _session_with_records(tmp_path: Path, n: int) -> Path:
+    """A session.json listing ``n`` captures (text built directly: 200k dicts are slow)."""
     session = new_session(tmp_path)
     data = json.loads((session.folder / SESSION_FILE).read_text())
-    data["captures"] = [
-        {
-            "image": f"x_{k:06d}.png",
-            "sidecar": f"x_{k:06d}.json",
-            "time_utc": "",
-            "stage": "3",
-            "blade": k % 100,
-            "location": "LE",
-            "point": None,
-        }
-        for k in range(n)
-    ]
-    (session.folder / SESSION_FILE).write_text(json.dumps(data))
+    data["captures"] = []
+    head, tail = json.dumps(data).split('"captures": []')
+    rec = (
+        '{"image": "x_%06d.png", "sidecar": "x_%06d.json", "time_utc": "", "stage": "3", '
+        '"blade": 1, "location": "LE", "point": null}'
+    )
+    body = ",".join(rec % (k, k) for k in range(n))
+    (session.folder / SESSION_FILE).write_text(f'{head}"captures": [{body}]{tail}')
     return session.folder
 
 
