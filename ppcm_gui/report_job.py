@@ -8,6 +8,7 @@ job's thread: a GUI forwards them through queued signals.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import threading
 from collections.abc import Callable
@@ -58,13 +59,19 @@ class ReportJob:
     def running(self) -> bool:
         return self._thread.is_alive()
 
+    def _progress(self, done: int, total: int) -> None:
+        if self._on_progress is not None:
+            with contextlib.suppress(RuntimeError):  # the GUI that listened may be gone
+                self._on_progress(done, total)
+
     def _run(self) -> None:
         from ppcm_gui.report import write_report, write_report_pdf
 
         write = write_report if self.kind == "html" else write_report_pdf
         try:
-            self.result = write(self.session, self.path, progress=self._on_progress)
-        except (InspectionError, OSError, ImportError, ValueError) as exc:
+            self.result = write(self.session, self.path, progress=self._progress)
+        except Exception as exc:  # the thread's boundary: every failure is reported, none lost
             self.error = f"{self.kind.upper()} report failed: {exc}"
         if self._on_done is not None:
-            self._on_done(self.result, self.error)
+            with contextlib.suppress(RuntimeError):
+                self._on_done(self.result, self.error)

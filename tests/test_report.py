@@ -292,3 +292,25 @@ def test_re_signing_an_unchanged_verdict_keeps_its_date():
     changed = Observation("nick", "", (), "monitor", "limit A", "A", "L1").signed_like(first, True)
     assert changed.signed_off and changed.signed_off_utc != "2026-01-01"
     assert not again.signed_like(first, False).signed_off
+
+
+def test_report_job_reports_progress_and_any_failure(session, monkeypatch):
+    import ppcm_gui.report as report
+    from ppcm_gui.report_job import ReportJob
+
+    s, caps = session
+    seen, done = [], []
+    job = ReportJob(
+        s, "html", on_progress=lambda a, b: seen.append((a, b)), on_done=lambda *r: done.append(r)
+    )
+    assert job.start().join(60) and not job.error and job.result.is_file()
+    assert seen[-1] == (len(caps), len(caps)) and done == [(job.result, "")]
+
+    def broken(*_a, **_k):
+        raise RuntimeError("Qt went away")
+
+    monkeypatch.setattr(report, "write_report", broken)
+    failed = ReportJob(s, "html", on_done=lambda *r: done.append(r)).start()
+    assert failed.join(60) and done[-1] == (None, "HTML report failed: Qt went away")
+    with pytest.raises(InspectionError, match="report kind = 'docx'"):
+        ReportJob(s, "docx")
