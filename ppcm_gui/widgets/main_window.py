@@ -53,6 +53,7 @@ from ppcm_gui.devices.camera import CameraThread
 from ppcm_gui.devices.joystick import InputDevice
 from ppcm_gui.inputs import InputHub, console_camera, scene_of, sdl_joystick
 from ppcm_gui.inspection import InspectionError, SessionStore, goto_saved_view
+from ppcm_gui.report_job import ReportJob
 from ppcm_gui.resources import resources_dir
 from ppcm_gui.widgets import theme
 from ppcm_gui.widgets.arcs import ArcViews, ShapeFn
@@ -619,7 +620,7 @@ class MainWindow(QMainWindow):
         self.statusBar().showMessage(f"driving back to the view of {sidecar.stem}", 5000)
         return True
 
-    def write_report(self):
+    def write_report(self) -> ReportJob | None:
         """Start the HTML report in the background (the dock shows progress and the result)."""
         if self.inspection.session is None:
             self.statusBar().showMessage("report: no inspection session open", 5000)
