@@ -53,6 +53,7 @@ from ppcm_gui.devices.camera import CameraThread
 from ppcm_gui.devices.joystick import InputDevice
 from ppcm_gui.inputs import InputHub, console_camera, scene_of, sdl_joystick
 from ppcm_gui.inspection import InspectionError, SessionStore, goto_saved_view
+from ppcm_gui.report_job import ReportJob
 from ppcm_gui.resources import resources_dir
 from ppcm_gui.widgets import theme
 from ppcm_gui.widgets.arcs import ArcViews, ShapeFn
@@ -483,8 +484,8 @@ class MainWindow(QMainWindow):
             smp = snap.samples
             self.tensions.add_samples(smp.t, smp.tension_n)
             self.sections.add_samples(smp.t, smp.kappa, smp.kappa_cmd)
-            if self.recorder is not None:
-                self.recorder.write_samples(smp)
+            if self.recorder is not None and not self.recorder.write_samples(smp):
+                self._recording_ended()
         latest = self.bridge.latest
         self.hub.set_snapshot(latest)  # the modes steer on the newest snapshot (poller thread)
         section = self.teleop.section
@@ -619,11 +620,12 @@ class MainWindow(QMainWindow):
         self.statusBar().showMessage(f"driving back to the view of {sidecar.stem}", 5000)
         return True
 
-    def write_report(self) -> Path | None:
+    def write_report(self) -> ReportJob | None:
+        """Start the HTML report in the background (the dock shows progress and the result)."""
         if self.inspection.session is None:
             self.statusBar().showMessage("report: no inspection session open", 5000)
             return None
-        return self.inspection.panel.write_report()
+        return self.inspection.panel.write_report("html")
 
     def _session_changed(self, session) -> None:
         self.act_report.setEnabled(session is not None)
@@ -748,8 +750,16 @@ class MainWindow(QMainWindow):
                 return
             self.statusBar().showMessage(f"recording telemetry to {self.recorder.path}", 5000)
         elif not on and self.recorder is not None:
-            path = self.recorder.stop()
-            self.recorder = None
+            self._recording_ended()
+
+    def _recording_ended(self) -> None:
+        """Publish the CSV; a recording a full disk stopped says so until the next message."""
+        rec, self.recorder = self.recorder, None
+        path = rec.stop()
+        self.act_record.setChecked(False)
+        if rec.failure:
+            self.statusBar().showMessage(f"{rec.failure}; {rec.rows} rows saved: {path}")
+        else:
             self.statusBar().showMessage(f"telemetry saved: {path}", 8000)
 
     def toggle_full_screen(self) -> None:
