@@ -94,8 +94,15 @@ class Arbiter:
     Thread-safe; ``send`` is the worker's (thread-safe, non-blocking) send.
     """
 
-    def __init__(self, send: Callable[[Command], object], sources=SOURCES) -> None:
+    def __init__(
+        self,
+        send: Callable[[Command], object],
+        sources=SOURCES,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        """``clock`` decides what counts as refreshed; tests give one that only they advance."""
         self._send = send
+        self.clock = clock
         self._lock = threading.RLock()
         self._state = {name: _SourceState() for name in sources}
         self._blocked: set[str] = set()
@@ -117,12 +124,12 @@ class Arbiter:
     def owner(self) -> str | None:
         """The source whose motion the worker is following, None when nothing is held."""
         with self._lock:
-            held = self._held(time.perf_counter())
+            held = self._held(self.clock())
             return held[-1][1] if held else None
 
     def submit(self, source: str, command: Command) -> None:
         with self._lock:
-            now = time.perf_counter()
+            now = self.clock()
             st = self._state[source]
             if isinstance(command, MOTION):
                 if source in self._blocked:

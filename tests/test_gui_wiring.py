@@ -3,6 +3,8 @@ the simulated endoscope, the inspection dock, limits on screen."""
 
 from __future__ import annotations
 
+import itertools
+
 import dataclasses
 import math
 import threading
@@ -83,13 +85,10 @@ def test_arbiter_passes_other_commands_and_blocks_a_latched_source():
         arb.sender("mouse")
 
 
-def test_a_source_that_stopped_refreshing_no_longer_counts_as_held(monkeypatch):
-    import ppcm_gui.inputs as inputs
-
+def test_a_source_that_stopped_refreshing_no_longer_counts_as_held():
     clock = [100.0]
-    monkeypatch.setattr(inputs.time, "perf_counter", lambda: clock[0])
     worker: list = []
-    arb = Arbiter(worker.append)
+    arb = Arbiter(worker.append, clock=lambda: clock[0])
     arb.submit("keyboard", _vel(0, 1e-3))
     clock[0] += cmd.VELOCITY_TIMEOUT_S + 0.01  # keyboard went quiet (the worker stopped it)
     arb.submit("joystick", _vel(2, 2e-3))
@@ -215,11 +214,16 @@ def wired(qapp_theme, qtbot, tmp_path):
     )
     window.show()
     window.activateWindow()
+    # Arbitration on a clock that advances 1 us per reading: the order of inputs is kept
+    # exactly, and no source lapses because a loaded host starved the GUI thread's refresh
+    # (the lapse itself is tested with an explicit clock above).
+    steps = itertools.count()
+    window.hub.arbiter.clock = lambda: 1e-6 * next(steps)
     qtbot.waitUntil(lambda: bridge.latest is not None, timeout=WAIT_MS)
     yield window, worker, device
     window.close()
     worker.stop()
-    deadline = time.perf_counter() + 2.0
+    deadline = time.perf_counter() + 30.0  # threads end on a busy host too, just later
     while set(threading.enumerate()) - before and time.perf_counter() < deadline:
         time.sleep(0.01)
     assert not {t.name for t in set(threading.enumerate()) - before if t.is_alive()}
