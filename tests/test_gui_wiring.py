@@ -3,9 +3,8 @@ the simulated endoscope, the inspection dock, limits on screen."""
 
 from __future__ import annotations
 
-import itertools
-
 import dataclasses
+import itertools
 import math
 import threading
 import time
