@@ -31,7 +31,7 @@ import time
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from multiprocessing.connection import Connection, wait
+from multiprocessing.connection import Connection
 from typing import Any
 
 import numpy as np
@@ -152,6 +152,8 @@ class StationProcess:
         self._closing = False
         self._closed = False
         self._failure: str | None = None
+        self._exited = threading.Event()
+        self._exitcode: int | None = None
         self._watcher = threading.Thread(
             target=self._watch, name="ppcm-station-process-watch", daemon=True
         )
@@ -161,11 +163,12 @@ class StationProcess:
 
     @property
     def running(self) -> bool:
-        return not self._closed and self._failure is None and self._proc.is_alive()
+        return not self._closed and self._failure is None and not self._exited.is_set()
 
     @property
     def exitcode(self) -> int | None:
-        return self._proc.exitcode
+        """The child's exit code once it has ended (negative: killed by that signal)."""
+        return self._exitcode
 
     @property
     def failure(self) -> str | None:
@@ -192,7 +195,7 @@ class StationProcess:
                 return
             self._closing = True
             try:
-                if self._proc.is_alive():
+                if not self._exited.is_set():
                     with contextlib.suppress(OSError, ValueError, EOFError):
                         self._conn.send(Stop())
                         deadline = time.monotonic() + timeout
@@ -201,14 +204,12 @@ class StationProcess:
                             if isinstance(msg, Stopped):
                                 self.final_stats = msg.stats
                                 break
-                self._proc.join(timeout)
-                if self._proc.is_alive():  # did not stop in time: end it
+                if not self._exited.wait(timeout):  # did not stop in time: end it
                     log.warning("station process %d did not stop; terminating it", self.pid)
                     self._proc.terminate()
-                    self._proc.join(2.0)
-                    if self._proc.is_alive():
+                    if not self._exited.wait(2.0):
                         self._proc.kill()
-                        self._proc.join()
+                        self._exited.wait()
             finally:
                 self._closed = True
                 self._conn.close()
@@ -224,11 +225,13 @@ class StationProcess:
         self.close()
 
     def _watch(self) -> None:
-        with contextlib.suppress(ValueError, OSError):
-            wait([self._proc.sentinel])
+        """The only thread that reaps the child (so its exit code is always known)."""
+        self._proc.join()
+        self._exitcode = self._proc.exitcode
+        self._exited.set()
         if self._closing:
             return
-        self._failure = f"station process {self.pid} died (exit code {self._proc.exitcode})"
+        self._failure = f"station process {self.pid} died (exit code {self._exitcode})"
         log.error("%s", self._failure)
         if self._on_exit is not None:
             try:
@@ -247,7 +250,7 @@ class StationProcess:
         with self._lock:
             if self._closed:
                 raise StationProcessError("station process is closed")
-            if self._failure is not None or not self._proc.is_alive():
+            if self._failure is not None or self._exited.is_set():
                 raise StationProcessError(
                     self._failure or f"station process {self.pid} is not running"
                 )
@@ -342,12 +345,13 @@ def start_station_process(
     parent_conn, child_conn = ctx.Pipe(duplex=True)
     proc = ctx.Process(
         target=_child_main,
-        args=(config, channel, seed, calibrated, rate_hz, os.getpid(), child_conn),
+        args=(config, channel, directory, seed, calibrated, rate_hz, os.getpid(), child_conn),
         name="ppcm-station",
         daemon=True,
     )
     try:
-        proc.start()
+        with _children_allowed():
+            proc.start()
         child_conn.close()
         if not parent_conn.poll(startup_timeout):
             raise StationProcessError(f"station process: not ready in {startup_timeout} s")
@@ -411,6 +415,7 @@ def open_station_process(
 def _child_main(
     config: Config,
     channel: str,
+    directory: str | None,
     seed: int,
     calibrated: bool,
     rate_hz: float,
@@ -441,6 +446,8 @@ def _child_main(
         stats = node.sim_stats() if node is not None else {}
         if bus is not None:
             bus.shutdown()  # closes the wire (the hub) and removes its socket
+        if directory is not None:  # also when orphaned: nobody else will
+            shutil.rmtree(directory, ignore_errors=True)
         _send_quiet(conn, Stopped(stats))
         conn.close()
 
@@ -471,6 +478,26 @@ def _serve(node: Any, parent_pid: int, conn: Connection) -> None:
             conn.send(reply)
         except (OSError, ValueError):
             return
+
+
+@contextlib.contextmanager
+def _children_allowed():
+    """Let a daemonic process (the console's control process is one) start the station.
+
+    multiprocessing refuses children to daemonic processes because they would be orphaned
+    when the daemon is ended at exit; this child ends itself when orphaned (pipe EOF,
+    re-parenting), so that reason does not hold here. Only the flag is lifted, for the
+    duration of ``start()``.
+    """
+    config = multiprocessing.current_process()._config  # type: ignore[attr-defined]
+    daemonic = config.get("daemon")
+    if daemonic:
+        config["daemon"] = False
+    try:
+        yield
+    finally:
+        if daemonic:
+            config["daemon"] = daemonic
 
 
 def _picklable(exc: BaseException) -> BaseException:
