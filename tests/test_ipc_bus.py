@@ -8,7 +8,6 @@ only upper bounds for something that must happen.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import multiprocessing
 import os
 import shutil
@@ -152,6 +151,31 @@ def test_every_node_hears_every_other_but_not_itself(wire) -> None:
         assert sorted(ids) == sorted(expected)
 
 
+def test_concurrent_senders_each_arrive_in_order_everywhere(wire) -> None:
+    """Two senders interleaving: every receiver gets all frames, each sender's in order.
+
+    (How the two interleave may differ per receiver, on ``virtual`` as on ``ppcm-ipc``.)
+    """
+    s1, s2, r1, r2 = wire(), wire(), wire(), wire()
+    n = 500
+
+    def blast(bus, base):
+        for i in range(n):
+            bus.send(can.Message(arbitration_id=base, data=i.to_bytes(2, "little")))
+
+    threads = [threading.Thread(target=blast, args=(s, b)) for s, b in ((s1, 1), (s2, 2))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30.0)
+    for r in (r1, r2):
+        got = [r.recv(5.0) for _ in range(2 * n)]
+        for base in (1, 2):
+            mine = [int.from_bytes(m.data, "little") for m in got if m.arbitration_id == base]
+            assert mine == list(range(n))
+        assert r.recv(0) is None
+
+
 def test_filters_apply(wire) -> None:
     a = wire()
     b = wire(can_filters=[{"can_id": 0x200, "can_mask": 0x7F0, "extended": False}])
@@ -204,6 +228,13 @@ def path(short_dir) -> str:
     return os.path.join(short_dir, "w.sock")
 
 
+@pytest.fixture
+def small_buffers(monkeypatch) -> None:
+    """Small kernel buffers and backlog, so a full wire takes few frames to reach."""
+    monkeypatch.setattr(ipc_bus, "SOCKET_BUFFER", 32 << 10)
+    monkeypatch.setattr(ipc_bus, "BACKLOG", 300)
+
+
 def test_the_entry_point_opens_it(path) -> None:
     with can.Bus(interface="ppcm-ipc", channel=path) as bus:
         assert isinstance(bus, IpcBus)
@@ -212,37 +243,6 @@ def test_the_entry_point_opens_it(path) -> None:
         with can.Bus(interface="ppcm-ipc", channel=path) as other:
             assert not other.owns_hub
     assert not os.path.exists(path)  # the owner removed its socket
-
-
-def test_all_receivers_see_one_order(path) -> None:
-    """Two senders interleaving: both receivers see the same sequence, like on a wire.
-
-    (python-can's ``virtual`` bus does not promise this: each receiver's queue is filled by
-    the sending thread, so two senders can interleave differently per receiver.)
-    """
-    with contextlib.ExitStack() as stack:
-        s1, s2, r1, r2 = (stack.enter_context(IpcBus(path)) for _ in range(4))
-        _one_order(s1, s2, r1, r2)
-
-
-def _one_order(s1, s2, r1, r2) -> None:
-    n = 500
-
-    def blast(bus, base):
-        for i in range(n):
-            bus.send(can.Message(arbitration_id=base, data=i.to_bytes(2, "little")))
-
-    threads = [threading.Thread(target=blast, args=(s, b)) for s, b in ((s1, 1), (s2, 2))]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(30.0)
-    seqs = [[r.recv(5.0) for _ in range(2 * n)] for r in (r1, r2)]
-    keys = [[(m.arbitration_id, bytes(m.data)) for m in s] for s in seqs]
-    assert keys[0] == keys[1]
-    for base in (1, 2):  # and each sender's frames in its own order
-        mine = [int.from_bytes(d, "little") for i, d in keys[0] if i == base]
-        assert mine == list(range(n))
 
 
 def test_asyncio_notifier_uses_fileno(path) -> None:
@@ -271,11 +271,10 @@ def test_asyncio_notifier_uses_fileno(path) -> None:
     assert asyncio.run(main()) == list(range(100))
 
 
-def test_back_pressure_blocks_the_sender_and_loses_nothing(path) -> None:
-    """A receiver that does not read: the sender's send() blocks, nothing is dropped."""
-    n = 60_000  # well beyond the hub's queue plus the kernel buffers
+def test_back_pressure_blocks_the_sender_and_loses_nothing(path, small_buffers) -> None:
+    """A receiver that does not read: the sender queues, then its send() blocks; no loss."""
+    n = 5_000  # well beyond the sender's backlog plus the kernel buffers
     with IpcBus(path) as a, IpcBus(path) as b:
-        hub = a._hub
         sent = [0]
 
         def blast() -> None:
@@ -285,25 +284,53 @@ def test_back_pressure_blocks_the_sender_and_loses_nothing(path) -> None:
 
         t = threading.Thread(target=blast, daemon=True)
         t.start()
-        _wait(lambda: hub.paused > 0)  # the wire is full: the hub stopped reading the sender
+        _wait(lambda: a.backlog() >= ipc_bus.BACKLOG)  # the receiver's link is full
         assert t.is_alive() and sent[0] < n
         got = [int.from_bytes(b.recv(10.0).data, "little") for _ in range(n)]
         t.join(10.0)
         assert got == list(range(n))
         assert b.recv(0) is None
+        assert a.backlog() == 0
 
 
-def test_a_send_that_cannot_complete_raises_and_every_accepted_frame_arrives(path) -> None:
+def test_the_backlog_drains_on_recv_alone(path, small_buffers) -> None:
+    """Frames queued for a lagging node go out when the sender only receives afterwards."""
+    with IpcBus(path) as a, IpcBus(path) as b:
+        i = 0
+        while a.backlog() == 0:  # fill the kernel buffers until the sender must queue
+            a.send(can.Message(arbitration_id=3, data=i.to_bytes(4, "little")))
+            i += 1
+        queued = a.backlog()
+        assert queued > 0
+        got = []
+        while len(got) < i:
+            m = b.recv(0.05)
+            if m is None:
+                a.recv(0.01)  # the sender's receive path flushes its backlog
+                continue
+            got.append(int.from_bytes(m.data, "little"))
+        assert got == list(range(i))
+
+
+def test_a_send_that_cannot_complete_raises_and_every_accepted_frame_arrives(
+    path, small_buffers
+) -> None:
     with IpcBus(path) as a, IpcBus(path) as b:
         accepted = 0
         with pytest.raises(can.CanOperationError, match="buffer full"):
             for i in range(1_000_000):
                 a.send(can.Message(arbitration_id=2, data=i.to_bytes(4, "little")), timeout=0.05)
                 accepted += 1
+        assert accepted >= ipc_bus.BACKLOG
         got = []
-        while (m := b.recv(1.0)) is not None:
+        while len(got) < accepted:
+            m = b.recv(0.05)
+            if m is None:
+                a.recv(0)  # lets the sender flush its backlog
+                continue
             got.append(int.from_bytes(m.data, "little"))
         assert got == list(range(accepted))
+        assert b.recv(0.05) is None  # and the refused frame never arrives
 
 
 def test_a_stale_socket_file_is_replaced(path) -> None:
@@ -321,17 +348,45 @@ def test_without_create_hub_a_missing_hub_is_an_error(path) -> None:
         IpcBus(path, create_hub=False)
 
 
-def test_the_wire_cut_is_reported_to_the_others(path) -> None:
-    owner, other = IpcBus(path), IpcBus(path)
+def test_a_node_that_leaves_is_just_gone(path) -> None:
+    """Like a real wire: the others carry on, also when the registry's owner leaves."""
+    owner, b, c = IpcBus(path), IpcBus(path), IpcBus(path)
     try:
+        owner.send(FRAMES[0])
+        assert b.recv(5.0) is not None and c.recv(5.0) is not None
         owner.shutdown()
-        with pytest.raises(can.CanOperationError, match="gone"):
-            other.recv(5.0)
-        with pytest.raises(can.CanOperationError):
-            for _ in range(3):  # the first may still be accepted by the dying socket
-                other.send(FRAMES[0])
+        assert not os.path.exists(path)  # nobody new can join this wire ...
+        with pytest.raises(can.CanInitializationError):
+            IpcBus(path, create_hub=False)
+        b.send(FRAMES[1])  # ... but the links made stay up
+        assert c.recv(5.0).arbitration_id == FRAMES[1].arbitration_id
+        _wait(lambda: (b.recv(0), b.peers == 1)[1])  # b notices the owner's link is closed
+        c.shutdown()
+        _wait(lambda: (b.recv(0), b.peers == 0)[1])
+        b.send(FRAMES[2])  # alone on the wire: like virtual, a send to nobody succeeds
     finally:
-        other.shutdown()
+        for bus in (c, b, owner):
+            bus.shutdown()
+
+
+def test_shutdown_wakes_a_blocked_recv(path) -> None:
+    """recv(None) in another thread ends with CanOperationError instead of hanging."""
+    with IpcBus(path) as a:
+        got: list[object] = []
+
+        def blocked() -> None:
+            try:
+                got.append(a.recv(None))
+            except can.CanOperationError as exc:
+                got.append(exc)
+
+        t = threading.Thread(target=blocked)
+        t.start()
+        _wait(lambda: a._in_recv == 1)
+        a.shutdown()
+        t.join(10.0)
+        assert not t.is_alive()
+        assert isinstance(got[0], can.CanOperationError)
 
 
 def test_abstract_socket_channel_leaves_no_file() -> None:
@@ -346,6 +401,7 @@ def test_a_standalone_hub(path) -> None:
         assert not a.owns_hub
         _wait(lambda: hub.nodes == 2)
         a.send(FRAMES[0])
+        assert a.peers == 1 and b.peers == 1
         assert b.recv(5.0) is not None
     assert not os.path.exists(path)
 
@@ -358,7 +414,7 @@ def test_a_non_ppcm_peer_is_refused(path) -> None:
         rogue.settimeout(5.0)
         assert rogue.recv(64) == b""  # closed by the hub
         rogue.close()
-        assert hub.nodes == 1
+        assert hub.nodes == 1 and hub.joined == 1
 
 
 def _echo_node(path: str, ready) -> None:

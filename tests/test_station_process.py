@@ -12,7 +12,6 @@ import threading
 import time
 from pathlib import Path
 
-import can
 import numpy as np
 import pytest
 
@@ -165,6 +164,7 @@ def test_a_crashed_child_is_reported() -> None:
     sim = start_station_process(CONFIG, on_exit=told.append)
     bus = sim.open_bus()
     try:
+        assert wait_for(lambda: bus.recv(0.05) is not None and bus.peers == 1)
         directory = os.path.dirname(sim.channel)
         os.kill(sim.pid, signal.SIGKILL)
         assert wait_for(lambda: sim.failure is not None)
@@ -173,9 +173,8 @@ def test_a_crashed_child_is_reported() -> None:
         assert not sim.running
         with pytest.raises(StationProcessError, match="died"):
             sim.sim_stats()
-        with pytest.raises(can.CanOperationError, match="gone"):  # the wire is cut too
-            while True:
-                bus.recv(WAIT_S)
+        # the console's bus sees the station leave the wire (and hears nothing more)
+        assert wait_for(lambda: bus.recv(0.05) is None and bus.peers == 0)
     finally:
         bus.shutdown()
         sim.close()

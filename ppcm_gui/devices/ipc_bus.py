@@ -2,30 +2,38 @@
 
 ``can.Bus(interface="ppcm-ipc", channel="/tmp/x/station.sock")`` (registered through the
 ``can.interface`` entry point in pyproject.toml). Every bus on a channel is a node on the same
-wire: a frame sent on one reaches every other, in one order for all of them, and the sender
-only when it asked for ``receive_own_messages``. See docs/protocol.md ("Cross-process
-transport") for the guarantees and docs/performance.md for measured latency.
+wire: a frame sent on one reaches every other node, and the sender only when it asked for
+``receive_own_messages``. See docs/protocol.md ("Cross-process transport") for the guarantees
+and docs/performance.md for the measured latency.
 
-Topology: a star. The channel is a unix-domain ``SOCK_SEQPACKET`` socket served by an
-:class:`IpcHub` (a broker thread). The first bus opened on a channel with no hub listening
-starts one in its own process and owns it: the hub lives until that bus shuts down, then
-every other node sees the wire cut (``recv``/``send`` raise ``CanOperationError``). A hub can
-also be run on its own (``IpcHub(path)`` or ``python -m ppcm_gui.devices.ipc_bus PATH``).
-A channel starting with ``@`` is a Linux abstract socket (no file at all).
+Topology: a full mesh of direct links, set up by a registry. The channel is a unix-domain
+``SOCK_SEQPACKET`` socket served by an :class:`IpcHub` (a thread that only introduces nodes;
+no frame passes through it). A joining node gets one ``socketpair`` link to each node already
+there, handed over with ``SCM_RIGHTS``; a frame goes straight from the sender's process to each
+receiver's, in one kernel hop (a relaying hub costs a second wake-up, and under CPU load that
+hop was the slowest part: docs/performance.md). The first bus opened on a channel with no
+registry listening starts one in its own process; when that bus shuts down no new node can
+join, but the links already made keep working. A hub can also run on its own (``IpcHub(path)``
+or ``python -m ppcm_gui.devices.ipc_bus PATH``). A channel starting with ``@`` is a Linux
+abstract socket (no file at all).
 
-Wire format: one frame per packet (the kernel keeps packet boundaries, so a readable
-``fileno()`` always means a whole frame, as an asyncio ``can.Notifier`` needs), little-endian
+Wire format: one frame per packet (the kernel keeps packet boundaries), little-endian
 ``<dIBB`` = timestamp (``time.time()`` at send, or the message's own with
 ``preserve_timestamps``), arbitration id, flags, dlc; then the data bytes (0-64).
+``fileno()`` is an epoll descriptor that is readable while a frame (or link work) waits, so an
+asyncio ``can.Notifier`` works too.
 
-Guarantees: ordered (one broker serialises the wire), loss-free (unix sockets do not drop; the
-hub queues per receiver and, when a receiver falls ``HIGH_WATER`` frames behind, stops reading
-from the senders, whose ``send`` then blocks and, past its timeout, raises; a frame is never
-dropped silently). A node that disconnects loses only the frames addressed to it.
+Guarantees: every frame of one sender reaches every other node in the order sent; the frames
+of two senders may interleave differently at two receivers (as on python-can's ``virtual``
+bus). Loss-free: unix sockets never drop; when a receiver lags, the sender queues up to
+``BACKLOG`` frames for it (sent on its next ``send``/``recv``), past that ``send`` blocks and,
+past its timeout, raises, and then no node got the frame. A node that leaves (or dies) is
+simply gone, as on a real wire: the others carry on and stop hearing it.
 """
 
 from __future__ import annotations
 
+import array
 import collections
 import contextlib
 import errno
@@ -55,14 +63,16 @@ F_ERROR = 0x04
 F_FD = 0x08
 F_BRS = 0x10
 F_ESI = 0x20
-F_ECHO = 0x80  # set by the hub on the copy it returns to the sender (is_rx False)
-_FLAGS_AT = 12  # byte offset of the flags in FRAME
-HELLO = b"ppcm-ipc/1"  # client -> hub: HELLO + one option byte; hub -> client: HELLO + b" ok"
-_OPT_OWN = 0x01  # the client wants its own frames back
-HIGH_WATER = 8192  # frames queued for one receiver before the hub stops reading senders
-LOW_WATER = 2048  # ... and resumes below this
-SOCKET_BUFFER = 4 << 20  # asked of the kernel per socket (it clamps without privileges)
+HELLO = b"ppcm-ipc/2"  # node -> hub: HELLO; hub -> node: PEER (one per link), then HELLO + OK
+OK = b" ok"
+PEER = b"peer"  # hub -> node, carries one link descriptor (SCM_RIGHTS)
+BACKLOG = 8192  # frames a sender queues for one lagging receiver (~1.8 s at 4,500 frames/s)
+SOCKET_BUFFER = 4 << 20  # asked of the kernel per link (clamped to wmem_max unprivileged)
 CONNECT_TIMEOUT_S = 5.0
+_SO_SNDBUFFORCE = getattr(socket, "SO_SNDBUFFORCE", 32 if sys.platform == "linux" else None)
+_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33 if sys.platform == "linux" else None)
+_SEND_FLAGS = socket.MSG_DONTWAIT | getattr(socket, "MSG_NOSIGNAL", 0)
+_CMSG_FDS = socket.CMSG_SPACE(struct.calcsize("i"))
 
 
 def _address(channel: str) -> str:
@@ -70,11 +80,8 @@ def _address(channel: str) -> str:
 
 
 def _tune(sock: socket.socket) -> None:
-    """Large kernel buffers: a receiver may lag a burst of thousands of frames."""
-    for force, plain in (
-        (getattr(socket, "SO_SNDBUFFORCE", None), socket.SO_SNDBUF),
-        (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF),
-    ):
+    """Large kernel buffers (root may force them past wmem_max; else the kernel clamps)."""
+    for force, plain in ((_SO_SNDBUFFORCE, socket.SO_SNDBUF), (_SO_RCVBUFFORCE, socket.SO_RCVBUF)):
         try:
             if force is None:
                 raise OSError
@@ -99,7 +106,7 @@ def encode(msg: can.Message, timestamp: float) -> bytes:
     return FRAME.pack(timestamp, msg.arbitration_id, flags, msg.dlc) + data
 
 
-def decode(packet: bytes, channel: Any = None) -> can.Message:
+def decode(packet: bytes, channel: Any = None, *, is_rx: bool = True) -> can.Message:
     ts, arb_id, flags, dlc = FRAME.unpack_from(packet)
     return can.Message(
         timestamp=ts,
@@ -110,7 +117,7 @@ def decode(packet: bytes, channel: Any = None) -> can.Message:
         is_fd=bool(flags & F_FD),
         bitrate_switch=bool(flags & F_BRS),
         error_state_indicator=bool(flags & F_ESI),
-        is_rx=not flags & F_ECHO,
+        is_rx=is_rx,
         dlc=dlc,
         data=packet[FRAME.size :],
         channel=channel,
@@ -118,24 +125,26 @@ def decode(packet: bytes, channel: Any = None) -> can.Message:
     )
 
 
-class _Client:
-    __slots__ = ("echo", "out", "reading", "registered", "sock", "writing")
+def _send_fd(sock: socket.socket, tag: bytes, fd: int) -> None:
+    sock.sendmsg([tag], [(socket.SOL_SOCKET, socket.SCM_RIGHTS, array.array("i", [fd]))])
 
-    def __init__(self, sock: socket.socket, echo: bool) -> None:
-        self.sock = sock
-        self.echo = echo
-        self.out: collections.deque[bytes] = collections.deque()
-        self.reading = True
-        self.writing = False
-        self.registered = False
+
+def _recv_fds(sock: socket.socket, flags: int = 0) -> tuple[bytes, list[int]]:
+    data, ancdata, _, _ = sock.recvmsg(64, _CMSG_FDS * 4, flags)
+    fds: list[int] = []
+    for level, kind, payload in ancdata:
+        if level == socket.SOL_SOCKET and kind == socket.SCM_RIGHTS:
+            arr = array.array("i")
+            arr.frombytes(payload[: len(payload) - len(payload) % arr.itemsize])
+            fds.extend(arr)
+    return data, fds
+
+
+# --- the registry ------------------------------------------------------------------------
 
 
 class IpcHub:
-    """The wire: accepts nodes on ``path`` and relays every frame to every other node.
-
-    One thread, non-blocking sockets, one queue per receiver; never drops a frame of a
-    connected receiver (see the module docstring for back-pressure).
-    """
+    """Introduces the nodes of a channel to each other; no frame passes through it."""
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = os.fspath(path)
@@ -151,19 +160,20 @@ class IpcHub:
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_r, False)
         self._sel = selectors.DefaultSelector()
-        self._clients: dict[socket.socket, _Client] = {}
-        self._pending: set[socket.socket] = set()  # accepted, greeting not yet read
+        self._members: list[socket.socket] = []  # control connections, in joining order
+        self._pending: set[socket.socket] = set()  # accepted, hello not yet read
         self._stop = False
         self._closed = False
-        self.frames = 0  # relayed (statistics; read without a lock)
-        self.paused = 0  # times the hub stopped reading because a receiver lagged
+        self.joined = 0  # nodes introduced so far (statistics)
         self._thread = threading.Thread(target=self._run, name="ppcm-ipc-hub", daemon=True)
         self._thread.start()
 
-    # --- lifecycle -----------------------------------------------------------------------
+    @property
+    def nodes(self) -> int:
+        return len(self._members)
 
     def close(self) -> None:
-        """Stop relaying, disconnect every node, remove the socket file; idempotent."""
+        """Stop introducing nodes and remove the socket file; idempotent. Links stay up."""
         if self._closed:
             return
         self._closed = True
@@ -179,48 +189,34 @@ class IpcHub:
         os.close(self._wake_r)
         os.close(self._wake_w)
 
-    @property
-    def nodes(self) -> int:
-        return len(self._clients)
-
     def __enter__(self) -> IpcHub:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    # --- the loop ------------------------------------------------------------------------
-
     def _run(self) -> None:
         sel = self._sel
-        sel.register(self._listener, selectors.EVENT_READ, None)
-        sel.register(self._wake_r, selectors.EVENT_READ, None)
+        sel.register(self._listener, selectors.EVENT_READ, "listen")
+        sel.register(self._wake_r, selectors.EVENT_READ, "wake")
         try:
             while not self._stop:
-                for key, events in sel.select():
-                    if key.fileobj is self._listener:
+                for key, _ in sel.select():
+                    if key.data == "listen":
                         self._accept()
-                    elif key.fileobj == self._wake_r:
+                    elif key.data == "wake":
                         with contextlib.suppress(OSError):
                             os.read(self._wake_r, 64)
-                    elif isinstance(key.data, socket.socket):
-                        self._greet(key.data)
+                    elif key.data == "hello":
+                        self._greet(key.fileobj)  # type: ignore[arg-type]
                     else:
-                        client = key.data
-                        if client.sock not in self._clients:
-                            continue  # dropped earlier in this round
-                        if events & selectors.EVENT_WRITE:
-                            self._flush(client)
-                        if events & selectors.EVENT_READ and client.sock in self._clients:
-                            self._read(client)
-                self._pace()
-        except Exception:  # pragma: no cover - a bug here must still release the nodes
+                        self._member_readable(key.fileobj)  # type: ignore[arg-type]
+        except Exception:  # pragma: no cover - a bug here must still release the sockets
             log.exception("ppcm-ipc hub failed")
         finally:
-            for client in list(self._clients.values()):
-                self._drop(client)
-            for sock in self._pending:
+            for sock in [*self._members, *self._pending]:
                 sock.close()
+            self._members.clear()
             sel.close()
             self._listener.close()
 
@@ -235,10 +231,10 @@ class IpcHub:
                 return
             sock.setblocking(False)
             self._pending.add(sock)
-            self._sel.register(sock, selectors.EVENT_READ, sock)  # greeting pending
+            self._sel.register(sock, selectors.EVENT_READ, "hello")
 
     def _greet(self, sock: socket.socket) -> None:
-        """The node's hello: from now on it is on the wire, and told so before any frame."""
+        """Link the new node to every member, then tell it it is on the wire."""
         try:
             hello = sock.recv(64)
         except (BlockingIOError, InterruptedError):
@@ -247,106 +243,86 @@ class IpcHub:
             hello = b""
         self._sel.unregister(sock)
         self._pending.discard(sock)
-        try:
-            if not (len(hello) == len(HELLO) + 1 and hello.startswith(HELLO)):
-                raise OSError(f"not a ppcm-ipc node (hello {hello[:16]!r})")
-            _tune(sock)
-            sock.send(HELLO + b" ok")
-        except OSError as exc:
-            log.warning("ppcm-ipc hub: refused a connection: %s", exc)
+        if hello != HELLO:
+            if hello:
+                log.warning("ppcm-ipc hub: refused a node (hello %r)", hello[:16])
             sock.close()
             return
-        client = _Client(sock, echo=bool(hello[-1] & _OPT_OWN))
-        self._clients[sock] = client
-        self._sel.register(sock, selectors.EVENT_READ, client)
-        client.registered = True
-
-    def _read(self, src: _Client) -> None:
-        receivers = [c for c in self._clients.values() if c is not src]
-        for _ in range(256):  # bounded, so one busy sender cannot starve the others
-            try:
-                packet = src.sock.recv(MAX_PACKET + 1)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                packet = b""
-            if not packet:
-                self._drop(src)
-                break
-            if len(packet) < FRAME.size or len(packet) > MAX_PACKET:
-                log.warning("ppcm-ipc hub: dropped a malformed packet (%d bytes)", len(packet))
-                continue
-            self.frames += 1
-            for c in receivers:
-                c.out.append(packet)
-            if src.echo:
-                flags = packet[_FLAGS_AT] | F_ECHO
-                src.out.append(packet[:_FLAGS_AT] + bytes((flags,)) + packet[_FLAGS_AT + 1 :])
-        for c in list(self._clients.values()):
-            if c.out and not c.writing:
-                self._flush(c)
-
-    def _flush(self, client: _Client) -> None:
-        out, sock = client.out, client.sock
+        links: list[socket.socket] = []
         try:
-            while out:
-                sock.send(out[0])
-                out.popleft()
+            for member in list(self._members):
+                a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+                try:
+                    _tune(a)
+                    _tune(b)
+                    try:
+                        _send_fd(member, PEER, b.fileno())
+                    except OSError as exc:  # not reading its control link: take it off
+                        log.warning("ppcm-ipc hub: dropped an unresponsive node: %s", exc)
+                        self._remove(member)
+                        a.close()
+                        continue
+                finally:
+                    b.close()
+                links.append(a)
+            sock.setblocking(True)
+            sock.settimeout(CONNECT_TIMEOUT_S)
+            for a in links:
+                _send_fd(sock, PEER, a.fileno())
+            sock.send(HELLO + OK)
+            sock.setblocking(False)
+        except OSError as exc:
+            log.warning("ppcm-ipc hub: a node left while joining: %s", exc)
+            sock.close()
+            return
+        finally:
+            for a in links:
+                a.close()
+        self._members.append(sock)
+        self._sel.register(sock, selectors.EVENT_READ, "member")
+        self.joined += 1
+
+    def _member_readable(self, sock: socket.socket) -> None:
+        try:
+            data = sock.recv(64)
         except (BlockingIOError, InterruptedError):
-            pass
+            return
         except OSError:
-            self._drop(client)
-            return
-        want = bool(out)
-        if want != client.writing:
-            client.writing = want
-            self._update(client)
+            data = b""
+        if not data:  # the node left
+            self._remove(sock)
 
-    def _pace(self) -> None:
-        """Back-pressure: read a node only while every *other* node's queue has room."""
-        lagging = [c for c in self._clients.values() if len(c.out) >= HIGH_WATER]
-        if not lagging and all(c.reading for c in self._clients.values()):
-            return
-        full = {c for c in self._clients.values() if len(c.out) > LOW_WATER}
-        for c in list(self._clients.values()):
-            reading = not (full - {c})
-            if reading != c.reading:
-                if not reading and c.reading:
-                    self.paused += 1
-                c.reading = reading
-                self._update(c)
-
-    def _update(self, client: _Client) -> None:
-        events = (selectors.EVENT_READ if client.reading else 0) | (
-            selectors.EVENT_WRITE if client.writing else 0
-        )
-        if events and client.registered:
-            self._sel.modify(client.sock, events, client)
-        elif events:
-            self._sel.register(client.sock, events, client)
-            client.registered = True
-        elif client.registered:  # selectors refuses an empty mask
-            self._sel.unregister(client.sock)
-            client.registered = False
-
-    def _drop(self, client: _Client) -> None:
-        self._clients.pop(client.sock, None)
-        if client.registered:
+    def _remove(self, sock: socket.socket) -> None:
+        if sock in self._members:
+            self._members.remove(sock)
             with contextlib.suppress(KeyError, ValueError):
-                self._sel.unregister(client.sock)
-            client.registered = False
-        client.out.clear()
-        client.sock.close()
+                self._sel.unregister(sock)
+        sock.close()
+
+
+# --- a node ------------------------------------------------------------------------------
+
+_PEER, _OWN_TX, _OWN_RX, _CTRL, _WAKE = range(5)
+
+
+class _Link:
+    __slots__ = ("backlog", "fd", "kind", "sock")
+
+    def __init__(self, sock: socket.socket, kind: int) -> None:
+        self.sock = sock
+        self.fd = sock.fileno()
+        self.kind = kind
+        self.backlog: collections.deque[bytes] = collections.deque()
 
 
 class IpcBus(can.BusABC):
     """A node on a ``ppcm-ipc`` channel (see the module docstring).
 
     :param channel: the socket path (or ``@name`` for an abstract socket).
-    :param receive_own_messages: get the frames this bus sends back, in wire order.
+    :param receive_own_messages: also receive the frames this bus sends (``is_rx`` False).
     :param preserve_timestamps: send the message's own timestamp instead of ``time.time()``.
-    :param create_hub: start a hub in this process when none listens on ``channel``.
-    :param connect_timeout: how long to wait for the hub's greeting.
+    :param create_hub: start a registry in this process when none listens on ``channel``.
+    :param connect_timeout: how long to wait for the registry to link this node.
     """
 
     def __init__(
@@ -361,21 +337,32 @@ class IpcBus(can.BusABC):
     ) -> None:
         if channel is None or not str(channel):
             raise CanInitializationError("ppcm-ipc needs a channel: a socket path or @name")
-        path = os.fspath(channel) if not isinstance(channel, str) else channel
-        self._hub: IpcHub | None = None
-        self._sock: socket.socket | None = None
+        path = channel if isinstance(channel, str) else os.fspath(channel)
         self.preserve_timestamps = bool(preserve_timestamps)
         self.receive_own_messages = bool(receive_own_messages)
-        opts = _OPT_OWN if self.receive_own_messages else 0
+        self._lock = threading.RLock()  # the link table (short holds only)
+        self._send_lock = threading.Lock()  # one send at a time
+        self._links: dict[int, _Link] = {}
+        self._closed = False
+        self._in_recv = 0  # threads inside _recv_internal (shutdown waits for them)
+        self._rr = 0
+        self._ep = select.epoll()
+        self._hub: IpcHub | None = None
+        wake_r, self._wake_w = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        self._add(wake_r, _WAKE)
         try:
-            self._sock, self._hub = _open(path, bool(create_hub), opts, float(connect_timeout))
+            ctrl, peers, self._hub = _open(path, bool(create_hub), float(connect_timeout))
         except OSError as exc:
+            self._teardown()
             raise CanInitializationError(f"ppcm-ipc: cannot join {path!r}: {exc}") from exc
-        self._rpoll = select.poll()
-        self._rpoll.register(self._sock, select.POLLIN)
-        self._wpoll = select.poll()
-        self._wpoll.register(self._sock, select.POLLOUT)
-        self._send_lock = threading.Lock()
+        self._add(ctrl, _CTRL)
+        for sock in peers:
+            self._add(sock, _PEER)
+        if self.receive_own_messages:
+            own_tx, own_rx = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+            _tune(own_tx)
+            self._add(own_tx, _OWN_TX)
+            self._add(own_rx, _OWN_RX)
         self.channel = path
         self.channel_info = f"ppcm-ipc {path}" + (" (hub)" if self._hub else "")
         super().__init__(channel=path, can_filters=can_filters, **kwargs)
@@ -384,97 +371,242 @@ class IpcBus(can.BusABC):
     def owns_hub(self) -> bool:
         return self._hub is not None
 
+    @property
+    def peers(self) -> int:
+        """Other nodes this bus is linked to now."""
+        with self._lock:
+            return sum(1 for link in self._links.values() if link.kind == _PEER)
+
+    def backlog(self) -> int:
+        """Frames queued here for the most lagging receiver (0 when every node keeps up)."""
+        with self._lock:
+            return max((len(lk.backlog) for lk in self._links.values()), default=0)
+
     def fileno(self) -> int:
-        if self._sock is None:
+        if self._closed:
             raise CanOperationError("ppcm-ipc: the bus is shut down")
-        return self._sock.fileno()
+        return self._ep.fileno()
+
+    # --- receiving -----------------------------------------------------------------------
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        sock = self._sock
-        if sock is None:
-            raise CanOperationError("ppcm-ipc: the bus is shut down")
+        self._in_recv += 1  # (a race on this count only shortens shutdown's grace wait)
         try:
+            return self._receive(timeout)
+        finally:
+            self._in_recv -= 1
+
+    def _receive(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        deadline = None if timeout is None else time.monotonic() + max(0.0, timeout)
+        while True:
+            if self._closed:
+                raise CanOperationError("ppcm-ipc: the bus is shut down")
+            left = -1.0 if deadline is None else max(0.0, deadline - time.monotonic())
             try:
-                packet = sock.recv(MAX_PACKET, socket.MSG_DONTWAIT)
-            except BlockingIOError:
-                if timeout is not None and timeout <= 0:
+                events = self._ep.poll(left)
+            except (OSError, ValueError) as exc:
+                if self._closed:
                     return None, False
-                ms = None if timeout is None else max(1, int(timeout * 1000.0 + 0.999))
-                if not self._rpoll.poll(ms):
-                    return None, False
-                try:
-                    packet = sock.recv(MAX_PACKET, socket.MSG_DONTWAIT)
-                except BlockingIOError:
-                    return None, False
-        except OSError as exc:
-            raise CanOperationError(f"ppcm-ipc: receive failed: {exc}") from exc
-        if not packet:
-            if self._is_shutdown:
+                raise CanOperationError(f"ppcm-ipc: receive failed: {exc}") from exc
+            if not events:
                 return None, False
-            raise CanOperationError(f"ppcm-ipc: the hub at {self.channel!r} is gone")
-        return decode(packet, self.channel), False
+            self._rr += 1
+            k = self._rr % len(events)
+            for fd, ev in events[k:] + events[:k]:  # fair among the links ready
+                link = self._links.get(fd)
+                if link is None:
+                    continue
+                if ev & select.EPOLLOUT:
+                    with self._lock:
+                        self._flush(link)
+                if link.kind == _WAKE:
+                    return None, False  # shutdown() from another thread
+                if link.kind == _CTRL:
+                    with self._lock:
+                        self._service_control()
+                    continue
+                if not ev & (select.EPOLLIN | select.EPOLLHUP | select.EPOLLERR):
+                    continue
+                try:
+                    packet = link.sock.recv(MAX_PACKET, socket.MSG_DONTWAIT)
+                except (BlockingIOError, InterruptedError):
+                    continue
+                except OSError:
+                    packet = b""
+                if not packet:  # that node left the wire
+                    with self._lock:
+                        self._drop(link)
+                    continue
+                return decode(packet, self.channel, is_rx=link.kind != _OWN_RX), False
+            if deadline is not None and time.monotonic() >= deadline:
+                return None, False
+
+    # --- sending -------------------------------------------------------------------------
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        """Put ``msg`` on the wire; blocks while the wire is full, raises past ``timeout``."""
-        sock = self._sock
-        if sock is None:
-            raise CanOperationError("ppcm-ipc: the bus is shut down")
+        """Put ``msg`` on the wire: to every other node, or (past ``timeout``) to none."""
         packet = encode(msg, msg.timestamp if self.preserve_timestamps else time.time())
         deadline = None if timeout is None else time.monotonic() + timeout
-        flags = socket.MSG_DONTWAIT | getattr(socket, "MSG_NOSIGNAL", 0)
-        with self._send_lock:
-            while True:
-                try:
-                    sock.send(packet, flags)
-                    return
-                except BlockingIOError:
-                    pass
-                except OSError as exc:
-                    raise CanOperationError(f"ppcm-ipc: send failed: {exc}") from exc
-                if deadline is None:
-                    ms = None
+        with self._send_lock:  # one sender at a time; the link table only in short holds
+            with self._lock:
+                if self._closed:
+                    raise CanOperationError("ppcm-ipc: the bus is shut down")
+                self._service_control()  # a node that has joined must get this frame
+                targets = [lk for lk in self._links.values() if lk.kind in (_PEER, _OWN_TX)]
+                for link in targets:
+                    if link.backlog:
+                        self._flush(link)
+                full = [lk for lk in targets if len(lk.backlog) >= BACKLOG]
+            while full:  # all or nothing: wait (without the table lock) until all have room
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    raise CanOperationError(
+                        f"ppcm-ipc: transmit buffer full ({len(full)} node(s) not reading; "
+                        "the frame was not sent)"
+                    )
+                poller = select.poll()
+                for link in full:
+                    poller.register(link.fd, select.POLLOUT)
+                wait_ms = 100 if left is None else max(1, min(100, int(left * 1000.0 + 0.999)))
+                poller.poll(wait_ms)  # bounded, so a shutdown meanwhile is seen
+                with self._lock:
+                    if self._closed:
+                        raise CanOperationError("ppcm-ipc: the bus is shut down")
+                    for link in full:
+                        if link.fd in self._links:
+                            self._flush(link)
+                    full = [
+                        lk for lk in full if lk.fd in self._links and len(lk.backlog) >= BACKLOG
+                    ]
+            with self._lock:
+                for link in targets:
+                    if link.fd not in self._links:
+                        continue
+                    if not link.backlog:
+                        try:
+                            link.sock.send(packet, _SEND_FLAGS)
+                            continue
+                        except (BlockingIOError, InterruptedError):
+                            pass
+                        except OSError:  # that node left the wire
+                            self._drop(link)
+                            continue
+                    link.backlog.append(packet)
+                    if len(link.backlog) == 1:
+                        self._watch_out(link, True)
+
+    def _flush(self, link: _Link) -> None:
+        """Send what is queued for a lagging node, as far as it takes it (lock held)."""
+        q = link.backlog
+        try:
+            while q:
+                link.sock.send(q[0], _SEND_FLAGS)
+                q.popleft()
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            self._drop(link)
+            return
+        self._watch_out(link, False)
+
+    def _watch_out(self, link: _Link, on: bool) -> None:
+        """While a backlog waits, the epoll set (fileno) also wakes when the link has room."""
+        if link.fd not in self._links:
+            return
+        mask = select.EPOLLOUT | (select.EPOLLIN if link.kind == _PEER else 0)
+        if not on:
+            mask = select.EPOLLIN if link.kind == _PEER else 0
+        with contextlib.suppress(OSError, ValueError):
+            if mask:
+                if link.kind == _PEER:
+                    self._ep.modify(link.fd, mask)
+                else:  # _OWN_TX is registered only while it has a backlog
+                    self._ep.register(link.fd, mask)
+            else:
+                self._ep.unregister(link.fd)
+
+    # --- the link table (lock held) ------------------------------------------------------
+
+    def _add(self, sock: socket.socket, kind: int) -> None:
+        sock.setblocking(False)
+        link = _Link(sock, kind)
+        self._links[link.fd] = link
+        if kind != _OWN_TX:
+            self._ep.register(link.fd, select.EPOLLIN)
+
+    def _drop(self, link: _Link) -> None:
+        if self._links.pop(link.fd, None) is None:
+            return
+        with contextlib.suppress(OSError, ValueError):
+            self._ep.unregister(link.fd)
+        link.backlog.clear()
+        link.sock.close()
+
+    def _service_control(self) -> None:
+        """New links from the registry; its end means only that no one else can join."""
+        ctrl = next((lk for lk in self._links.values() if lk.kind == _CTRL), None)
+        while ctrl is not None:
+            try:
+                data, fds = _recv_fds(ctrl.sock, socket.MSG_DONTWAIT)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                data, fds = b"", []
+            if not data:
+                self._drop(ctrl)
+                return
+            for fd in fds:
+                sock = socket.socket(fileno=fd)
+                if data == PEER:
+                    self._add(sock, _PEER)
                 else:
-                    left = deadline - time.monotonic()
-                    if left <= 0:
-                        raise CanOperationError(
-                            "ppcm-ipc: transmit buffer full (a receiver is not keeping up)"
-                        )
-                    ms = max(1, int(left * 1000.0 + 0.999))
-                self._wpoll.poll(ms)
+                    sock.close()
+
+    # --- lifecycle -----------------------------------------------------------------------
 
     def shutdown(self) -> None:
         if self._is_shutdown:
             return
         super().shutdown()
-        sock, self._sock = self._sock, None
-        if sock is not None:
+        with self._lock:
+            self._closed = True
             with contextlib.suppress(OSError):
-                sock.shutdown(socket.SHUT_RDWR)  # wakes a thread blocked in recv
-            sock.close()
+                self._wake_w.send(b"x")  # a thread blocked in recv returns ...
+        deadline = time.monotonic() + 1.0
+        while self._in_recv > 0 and time.monotonic() < deadline:
+            time.sleep(0.001)  # ... before its epoll set is closed under it
+        with self._lock:
+            self._teardown()
+
+    def _teardown(self) -> None:
+        for link in list(self._links.values()):
+            self._drop(link)
+        self._wake_w.close()
+        self._ep.close()
         if self._hub is not None:
             self._hub.close()
 
 
 def _open(
-    path: str, create_hub: bool, opts: int, timeout: float
-) -> tuple[socket.socket, IpcHub | None]:
-    """Join the hub on ``path``; start one when none listens (and ``create_hub``)."""
+    path: str, create_hub: bool, timeout: float
+) -> tuple[socket.socket, list[socket.socket], IpcHub | None]:
+    """Join the registry on ``path``; start one when none listens (and ``create_hub``)."""
     try:
-        return _connect(path, opts, timeout), None
+        return (*_connect(path, timeout), None)
     except (FileNotFoundError, ConnectionRefusedError):
         if not create_hub:
             raise
-    with _dir_lock(path):  # one process at a time decides who starts the hub
+    with _dir_lock(path):  # one process at a time decides who starts the registry
         try:
-            return _connect(path, opts, timeout), None
+            return (*_connect(path, timeout), None)
         except (FileNotFoundError, ConnectionRefusedError):
             pass
         if not path.startswith("@"):
             with contextlib.suppress(FileNotFoundError):
-                os.unlink(path)  # a stale file: its hub is gone (connect was refused)
+                os.unlink(path)  # a stale file: its registry is gone (connect was refused)
         hub = IpcHub(path)
     try:
-        return _connect(path, opts, timeout), hub
+        return (*_connect(path, timeout), hub)
     except BaseException:
         hub.close()
         raise
@@ -493,25 +625,34 @@ def _dir_lock(path: str):
         os.close(fd)  # releases the lock
 
 
-def _connect(path: str, opts: int, timeout: float) -> socket.socket:
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+def _connect(path: str, timeout: float) -> tuple[socket.socket, list[socket.socket]]:
+    """The control connection and one link per node already on the wire."""
+    ctrl = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    peers: list[socket.socket] = []
     try:
-        sock.settimeout(timeout)
-        sock.connect(_address(path))
-        _tune(sock)
-        sock.sendall(HELLO + bytes((opts,)))
-        reply = sock.recv(64)  # the hub greets once the node is on the wire
-        if reply != HELLO + b" ok":
-            raise OSError(errno.EPROTO, f"unexpected greeting {reply[:16]!r}")
-        sock.settimeout(None)
-        return sock
+        ctrl.settimeout(timeout)
+        ctrl.connect(_address(path))
+        ctrl.sendall(HELLO)
+        while True:
+            data, fds = _recv_fds(ctrl)
+            socks = [socket.socket(fileno=fd) for fd in fds]
+            if data == PEER:
+                peers.extend(socks)
+                continue
+            for s in socks:
+                s.close()
+            if data == HELLO + OK:
+                return ctrl, peers
+            raise OSError(errno.EPROTO, f"unexpected answer {data[:16]!r} from the registry")
     except BaseException:
-        sock.close()
+        for s in peers:
+            s.close()
+        ctrl.close()
         raise
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m ppcm_gui.devices.ipc_bus PATH``: run a hub until interrupted."""
+    """``python -m ppcm_gui.devices.ipc_bus PATH``: run a registry until interrupted."""
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 1:
         print("usage: python -m ppcm_gui.devices.ipc_bus SOCKET_PATH|@NAME", file=sys.stderr)

@@ -2,8 +2,8 @@
 
 ``start_station_process(config)`` spawns a child (``multiprocessing`` "spawn" context, never
 fork: the parent may have Qt loaded) that builds a ``Plant`` and a ``StationNode`` on an
-``IpcBus``; the child hosts the wire (the hub thread), so the relay work is the simulator's,
-not the control loop's. The parent gets a :class:`StationProcess`: it has the public method
+``IpcBus``; the child owns the channel's registry (frames go straight between the two
+processes, nothing relays them). The parent gets a :class:`StationProcess`: it has the public method
 names of ``StationNode`` (fault injection, ``sim_*`` ground truth, ``stop``, ``running``), so
 it can stand in for ``StationHandle.simulator``; each call is one request/response on a pipe
 of small frozen dataclasses. The console opens its own bus on ``handle.channel``
@@ -13,7 +13,8 @@ Lifecycle: ``close()`` (alias ``stop()``) asks the child to stop its node and it
 waits for it, and removes the private socket directory, also after a crash. The child stops
 by itself when its parent goes (pipe EOF or re-parenting). A child that dies unasked is
 reported: ``failure`` says how, ``on_exit`` is called from a watcher thread, a later call
-raises :class:`StationProcessError`, and the console's bus sees the wire cut at once.
+raises :class:`StationProcessError`; on the wire the station simply falls silent, as a dead
+node on a real bus does, so the console's link supervision reports it too.
 """
 
 from __future__ import annotations
