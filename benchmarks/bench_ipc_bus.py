@@ -14,9 +14,8 @@ Transports, each in its own fresh processes, in one run:
 
 * ``virtual`` (baseline): python-can's in-process bus, sender and receiver threads in this
   process (virtual cannot cross processes; this is today's embedded simulator).
-* ``ppcm-ipc``: this project's plugin; the sender in a spawned child that hosts the hub (as
-  the station process does), the receiver in this process.
-* ``ppcm-ipc-hubproc``: the same with the hub in a process of its own (a third process).
+* ``ppcm-ipc``: this project's plugin; the sender in a spawned child that owns the channel's
+  registry (as the station process does), the receiver in this process; frames go direct.
 * ``remote``: python-can-remote (``pip install python-can-remote``): a RemoteServer on
   127.0.0.1 (websocket over TCP, wrapping a virtual bus) in a spawned process, sender and
   receiver each a client.
@@ -133,7 +132,7 @@ def _ipc_hub(path: str, conn) -> None:
 
 
 def _ipc_sender(path: str, seconds: float, rate: float, burst: int, conn) -> None:
-    with can.Bus(interface="ppcm-ipc", channel=path) as bus:  # hosts the hub, like the station
+    with can.Bus(interface="ppcm-ipc", channel=path) as bus:  # owns the registry, like the station
         conn.send(("ready", os.getpid()))
         if conn.recv() != "go":
             return
@@ -233,8 +232,7 @@ def run_ipc(seconds: float, rate: float, burst: int, hub_process: bool = False) 
             cpu = sum(_cpu_s(x) for x in pids) - cpu0
             here.send("done")
         p.join(10.0)
-        where = "hub process" if hub_process else "hub in sender"
-        return _summary(f"ppcm-ipc ({where})", sent, rx, cpu, seconds)
+        return _summary("ppcm-ipc (direct unix seqpacket)", sent, rx, cpu, seconds)
     finally:
         if hub_here is not None:
             hub_here.send("stop")
@@ -314,13 +312,12 @@ def main(argv: list[str] | None = None) -> int:
         "--only",
         nargs="*",
         default=None,
-        help="subset of: virtual ppcm-ipc ppcm-ipc-hubproc remote canhub",
+        help="subset of: virtual ppcm-ipc remote canhub",
     )
     args = p.parse_args(argv)
     runs = {
         "virtual": run_virtual,
         "ppcm-ipc": run_ipc,
-        "ppcm-ipc-hubproc": lambda *a: run_ipc(*a, hub_process=True),
         "remote": run_remote,
         "canhub": run_canhub,
     }
