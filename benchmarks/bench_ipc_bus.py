@@ -123,14 +123,6 @@ class Receiver:
 # --- child processes ---------------------------------------------------------------------
 
 
-def _ipc_hub(path: str, conn) -> None:
-    from ppcm_gui.devices.ipc_bus import IpcHub
-
-    with IpcHub(path):
-        conn.send(("ready", os.getpid()))
-        conn.recv()
-
-
 def _ipc_sender(path: str, seconds: float, rate: float, burst: int, conn) -> None:
     with can.Bus(interface="ppcm-ipc", channel=path) as bus:  # owns the registry, like the station
         conn.send(("ready", os.getpid()))
@@ -207,17 +199,11 @@ def run_virtual(seconds: float, rate: float, burst: int) -> dict:
     return _summary("virtual (in-process)", sent[0], rx, cpu, seconds)
 
 
-def run_ipc(seconds: float, rate: float, burst: int, hub_process: bool = False) -> dict:
+def run_ipc(seconds: float, rate: float, burst: int) -> dict:
     ctx = multiprocessing.get_context("spawn")
     d = tempfile.mkdtemp(prefix="ppcm-bench-")
     path = os.path.join(d, "wire.sock")
-    hub = hub_here = None
     pids = [os.getpid()]
-    if hub_process:
-        hub_here, hub_there = ctx.Pipe()
-        hub = ctx.Process(target=_ipc_hub, args=(path, hub_there), daemon=True)
-        hub.start()
-        pids.append(hub_here.recv()[1])
     here, there = ctx.Pipe()
     p = ctx.Process(target=_ipc_sender, args=(path, seconds, rate, burst, there), daemon=True)
     p.start()
@@ -234,13 +220,9 @@ def run_ipc(seconds: float, rate: float, burst: int, hub_process: bool = False) 
         p.join(10.0)
         return _summary("ppcm-ipc (direct unix seqpacket)", sent, rx, cpu, seconds)
     finally:
-        if hub_here is not None:
-            hub_here.send("stop")
-        for proc in (p, hub):
-            if proc is not None:
-                proc.join(5.0)
-                if proc.is_alive():
-                    proc.kill()
+        p.join(5.0)
+        if p.is_alive():
+            p.kill()
         shutil.rmtree(d, ignore_errors=True)
 
 

@@ -44,6 +44,8 @@ def test_wheel_contains_resources(wheel):
     text = zipfile.ZipFile(wheel).read(entry).decode()
     assert "ppcm-gui = ppcm_gui.app:main" in text
     assert "ppcm-sim = ppcm_gui.devices.sim.cli:main" in text
+    assert "[can.interface]" in text  # can.Bus(interface="ppcm-ipc", ...)
+    assert "ppcm-ipc = ppcm_gui.devices.ipc_bus:IpcBus" in text
 
 
 def test_installed_wheel_finds_its_resources(wheel, tmp_path):

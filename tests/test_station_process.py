@@ -29,7 +29,9 @@ from ppcm_gui.devices.sim.station_process import (
 )
 from ppcm_gui.devices.station import StationFault, StationState
 
-CONFIG = load_config(use_user_file=False)
+# A 0.5 s watchdog and link timeout: a host loaded by other test runs must not trip them here
+# (these tests are about the transport and the process, not supervision timing).
+CONFIG = load_config(use_user_file=False, overrides={"control": {"link_timeout_s": 0.5}})
 WAIT_S = 30.0
 
 
