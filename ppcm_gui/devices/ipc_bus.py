@@ -473,14 +473,12 @@ class IpcBus(can.BusABC):
                     if self._closed:
                         raise CanOperationError("ppcm-ipc: the bus is shut down")
                     for link in full:
-                        if link.fd in self._links:
+                        if self._live(link):
                             self._flush(link)
-                    full = [
-                        lk for lk in full if lk.fd in self._links and len(lk.backlog) >= BACKLOG
-                    ]
+                    full = [lk for lk in full if self._live(lk) and len(lk.backlog) >= BACKLOG]
             with self._lock:
                 for link in targets:
-                    if link.fd not in self._links:
+                    if not self._live(link):
                         continue
                     if not link.backlog:
                         try:
@@ -511,7 +509,7 @@ class IpcBus(can.BusABC):
 
     def _watch_out(self, link: _Link, on: bool) -> None:
         """While a backlog waits, the epoll set (fileno) also wakes when the link has room."""
-        if link.fd not in self._links:
+        if not self._live(link):
             return
         mask = select.EPOLLOUT | (select.EPOLLIN if link.kind == _PEER else 0)
         if not on:
@@ -534,9 +532,14 @@ class IpcBus(can.BusABC):
         if kind != _OWN_TX:
             self._ep.register(link.fd, select.EPOLLIN)
 
+    def _live(self, link: _Link) -> bool:
+        """Still in the table (by identity: a closed link's fd number may be reused)."""
+        return self._links.get(link.fd) is link
+
     def _drop(self, link: _Link) -> None:
-        if self._links.pop(link.fd, None) is None:
+        if not self._live(link):
             return
+        del self._links[link.fd]
         with contextlib.suppress(OSError, ValueError):
             self._ep.unregister(link.fd)
         link.backlog.clear()
