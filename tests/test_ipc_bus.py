@@ -293,23 +293,16 @@ def test_back_pressure_blocks_the_sender_and_loses_nothing(path, small_buffers) 
         assert a.backlog() == 0
 
 
-def test_the_backlog_drains_on_recv_alone(path, small_buffers) -> None:
-    """Frames queued for a lagging node go out when the sender only receives afterwards."""
+def test_the_backlog_drains_by_itself(path, small_buffers) -> None:
+    """Frames queued for a lagging node go out without any further call on the sender."""
     with IpcBus(path) as a, IpcBus(path) as b:
         i = 0
-        while a.backlog() == 0:  # fill the kernel buffers until the sender must queue
+        while a.backlog() < 100:  # fill the kernel buffers until the sender must queue
             a.send(can.Message(arbitration_id=3, data=i.to_bytes(4, "little")))
             i += 1
-        queued = a.backlog()
-        assert queued > 0
-        got = []
-        while len(got) < i:
-            m = b.recv(0.05)
-            if m is None:
-                a.recv(0.01)  # the sender's receive path flushes its backlog
-                continue
-            got.append(int.from_bytes(m.data, "little"))
+        got = [int.from_bytes(b.recv(10.0).data, "little") for _ in range(i)]
         assert got == list(range(i))
+        _wait(lambda: a.backlog() == 0 and a._flusher is None)  # and the flusher is gone
 
 
 def test_a_send_that_cannot_complete_raises_and_every_accepted_frame_arrives(
@@ -322,13 +315,7 @@ def test_a_send_that_cannot_complete_raises_and_every_accepted_frame_arrives(
                 a.send(can.Message(arbitration_id=2, data=i.to_bytes(4, "little")), timeout=0.05)
                 accepted += 1
         assert accepted >= ipc_bus.BACKLOG
-        got = []
-        while len(got) < accepted:
-            m = b.recv(0.05)
-            if m is None:
-                a.recv(0)  # lets the sender flush its backlog
-                continue
-            got.append(int.from_bytes(m.data, "little"))
+        got = [int.from_bytes(b.recv(10.0).data, "little") for _ in range(accepted)]
         assert got == list(range(accepted))
         assert b.recv(0.05) is None  # and the refused frame never arrives
 

@@ -20,14 +20,15 @@ abstract socket (no file at all).
 Wire format: one frame per packet (the kernel keeps packet boundaries), little-endian
 ``<dIBB`` = timestamp (``time.time()`` at send, or the message's own with
 ``preserve_timestamps``), arbitration id, flags, dlc; then the data bytes (0-64).
-``fileno()`` is an epoll descriptor that is readable while a frame (or link work) waits, so an
+``fileno()`` is an epoll descriptor that is readable while a frame (or link news) waits, so an
 asyncio ``can.Notifier`` works too.
 
 Guarantees: every frame of one sender reaches every other node in the order sent; the frames
 of two senders may interleave differently at two receivers (as on python-can's ``virtual``
 bus). Loss-free: unix sockets never drop; when a receiver lags, the sender queues up to
-``BACKLOG`` frames for it (sent on its next ``send``/``recv``), past that ``send`` blocks and,
-past its timeout, raises, and then no node got the frame. A node that leaves (or dies) is
+``BACKLOG`` frames for it (a flusher thread, alive only meanwhile, sends them as the receiver
+makes room), past that ``send`` blocks and, past its timeout, raises, and then no node got the
+frame. A node that leaves (or dies) is
 simply gone, as on a real wire: the others carry on and stop hearing it.
 """
 
@@ -346,6 +347,7 @@ class IpcBus(can.BusABC):
         self._closed = False
         self._in_recv = 0  # threads inside _recv_internal (shutdown waits for them)
         self._rr = 0
+        self._flusher: threading.Thread | None = None  # runs only while a backlog waits
         self._ep = select.epoll()
         self._hub: IpcHub | None = None
         wake_r, self._wake_w = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
@@ -416,9 +418,6 @@ class IpcBus(can.BusABC):
                 link = self._links.get(fd)
                 if link is None:
                     continue
-                if ev & select.EPOLLOUT:
-                    with self._lock:
-                        self._flush(link)
                 if link.kind == _WAKE:
                     return None, False  # shutdown() from another thread
                 if link.kind == _CTRL:
@@ -490,8 +489,11 @@ class IpcBus(can.BusABC):
                             self._drop(link)
                             continue
                     link.backlog.append(packet)
-                    if len(link.backlog) == 1:
-                        self._watch_out(link, True)
+                    if self._flusher is None:
+                        self._flusher = threading.Thread(
+                            target=self._flush_backlogs, name="ppcm-ipc-flush", daemon=True
+                        )
+                        self._flusher.start()
 
     def _flush(self, link: _Link) -> None:
         """Send what is queued for a lagging node, as far as it takes it (lock held)."""
@@ -504,24 +506,24 @@ class IpcBus(can.BusABC):
             return
         except OSError:
             self._drop(link)
-            return
-        self._watch_out(link, False)
 
-    def _watch_out(self, link: _Link, on: bool) -> None:
-        """While a backlog waits, the epoll set (fileno) also wakes when the link has room."""
-        if not self._live(link):
-            return
-        mask = select.EPOLLOUT | (select.EPOLLIN if link.kind == _PEER else 0)
-        if not on:
-            mask = select.EPOLLIN if link.kind == _PEER else 0
-        with contextlib.suppress(OSError, ValueError):
-            if mask:
-                if link.kind == _PEER:
-                    self._ep.modify(link.fd, mask)
-                else:  # _OWN_TX is registered only while it has a backlog
-                    self._ep.register(link.fd, mask)
-            else:
-                self._ep.unregister(link.fd)
+    def _flush_backlogs(self) -> None:
+        """Thread, only while some backlog waits: sends it as the receivers make room."""
+        while True:
+            with self._lock:
+                waiting = [lk for lk in self._links.values() if lk.backlog]
+                if self._closed or not waiting:
+                    self._flusher = None
+                    return
+            poller = select.poll()
+            for link in waiting:
+                poller.register(link.fd, select.POLLOUT)
+            with contextlib.suppress(OSError, ValueError):
+                poller.poll(100)  # bounded, so a shutdown meanwhile is seen
+            with self._lock:
+                for link in waiting:
+                    if self._live(link):
+                        self._flush(link)
 
     # --- the link table (lock held) ------------------------------------------------------
 
@@ -578,6 +580,9 @@ class IpcBus(can.BusABC):
         deadline = time.monotonic() + 1.0
         while self._in_recv > 0 and time.monotonic() < deadline:
             time.sleep(0.001)  # ... before its epoll set is closed under it
+        flusher = self._flusher
+        if flusher is not None:
+            flusher.join(1.0)
         with self._lock:
             self._teardown()
 
