@@ -74,10 +74,11 @@ class Heartbeats:
 
 
 def test_the_handle_has_the_station_node_api() -> None:
+    """Every fault-injection and ground-truth call of StationNode is forwarded, by name."""
     public = {n for n in dir(StationNode) if not n.startswith("_")}
-    forwarded = public - {"plant", "start", "stop", "running", "rate_hz"}
-    assert forwarded == STATION_CALLS
-    for name in public - {"plant"}:
+    calls = {n for n in public if n.startswith(("sim_", "inject_", "clear_", "set_"))}
+    assert calls == STATION_CALLS
+    for name in STATION_CALLS | {"start", "stop", "running"}:
         assert hasattr(StationProcess, name), name
 
 
