@@ -109,10 +109,14 @@ class WorkerProcess:
         seed: int = 0,
         sim_calibrated: bool = True,
         calibrated: bool | None = None,
+        sim_process: bool = True,
         nice: int = CHILD_NICE,
         startup_timeout: float = STARTUP_TIMEOUT_S,
     ) -> None:
         """``calibrated=None``: the simulator as ``sim_calibrated``, hardware uncalibrated.
+
+        ``sim_process``: the embedded simulator runs in a third process (its own interpreter),
+        so the control loop's interpreter holds only the loop, the driver and the pipes.
 
         ``nice`` is added to the child's niceness (negative = higher priority; needs
         CAP_SYS_NICE or RLIMIT_NICE, otherwise the child logs it and runs at normal priority).
@@ -130,6 +134,7 @@ class WorkerProcess:
             "bitrate": bitrate,
             "seed": seed,
             "sim_calibrated": sim_calibrated,
+            "sim_process": sim_process,
         }
         self._config = config
         self._calibrated = calibrated

@@ -59,12 +59,15 @@ def open_station(
     seed: int = 0,
     sim_calibrated: bool = True,
     sim_rate_hz: float = 500.0,
+    sim_process: bool = False,
 ) -> StationHandle:
     """Open the drive station described by ``config.can`` (arguments override it).
 
     ``embedded_simulator=None`` means "only for the virtual interface". With the simulator on a
     non-virtual interface (e.g. ``socketcan`` on a ``vcan`` channel) the node gets its own bus
-    object on the same channel, like a second device on the wire.
+    object on the same channel, like a second device on the wire. ``sim_process`` runs the
+    simulator in a process of its own on the ``ppcm-ipc`` transport (``sim/station_process``),
+    so its plant solve never shares the control loop's interpreter.
     """
     iface = interface or config.can.interface
     chan = channel or config.can.channel
@@ -72,6 +75,12 @@ def open_station(
     if not isinstance(rate, int) or not 10_000 <= rate <= 8_000_000:
         raise ValueError(f"bitrate = {rate!r}: out of range, allowed [10000, 8000000]")
     simulate = iface == "virtual" if embedded_simulator is None else embedded_simulator
+    if simulate and sim_process and iface == "virtual":
+        from ppcm_gui.devices.sim.station_process import open_station_process
+
+        return open_station_process(
+            config, seed=seed, sim_calibrated=sim_calibrated, sim_rate_hz=sim_rate_hz, bitrate=rate
+        )
     if iface == "virtual" and simulate:
         chan = f"{chan}-{uuid.uuid4().hex[:8]}"
     buses: list[can.BusABC] = []
