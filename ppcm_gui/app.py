@@ -21,7 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ppcm_gui import __version__
+from ppcm_gui import __version__, paths
 from ppcm_gui.config import ConfigError, load_config, user_config_path
 
 log = logging.getLogger("ppcm_gui")
@@ -38,6 +38,7 @@ class ConsoleOptions:
     settings_path: Path | None = None
     capture_dir: Path | None = None
     config_file: Path | None = None
+    can_source: str = ""  # where interface/channel/bitrate came from (shown, logged)
     in_process: bool = False  # control worker + station in this process (else a child process)
     child_nice: int = 0  # niceness change of the control process (negative: best effort)
     extra: dict = field(default_factory=dict)
@@ -47,17 +48,27 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ppcm-gui", description="PPCM inspection console")
     p.add_argument("--version", action="version", version=f"ppcm-gui {__version__}")
     p.add_argument("--headless", action="store_true", help="scripted run without a GUI")
-    p.add_argument("--interface", help="python-can interface (default: config; virtual = sim)")
+    p.add_argument(
+        "--interface",
+        help="python-can interface (default: ppcm config, then python-can's own configuration "
+        "CAN_INTERFACE / ~/.canrc, then virtual = the embedded simulator)",
+    )
     p.add_argument("--channel", help="python-can channel, e.g. can0")
     p.add_argument("--bitrate", type=int, help="CAN bitrate in bit/s")
     p.add_argument(
         "--camera",
         help="'sim[:scene]' (simulated endoscope; default on the simulator), 'test[:WxH[@fps]]' "
-        "(test pattern; default on hardware), a device index or a stream URL",
+        "(test pattern; default on hardware), a device index or /dev/videoN, a stream URL, or "
+        "'gst:<GStreamer pipeline>' (default: the last choice)",
     )
     p.add_argument("--config", type=Path, help="user configuration file (TOML)")
     p.add_argument("--settings", type=Path, help="settings file (window layout, last choices)")
-    p.add_argument("--captures", type=Path, help="directory for captures and recordings")
+    p.add_argument(
+        "--captures",
+        type=Path,
+        help="inspection data root for this run: captures, sessions, telemetry, video, reports "
+        "(default: File > Inspection data folder, else the platform's user data directory)",
+    )
     p.add_argument("--seed", type=int, default=0, help="simulator seed")
     p.add_argument("--uncalibrated", action="store_true", help="simulator starts uncalibrated")
     p.add_argument(
@@ -68,11 +79,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--screenshot", type=Path, help="render offscreen, save a PNG, exit")
     p.add_argument("--after", type=float, default=3.0, help="seconds of simulation before it")
     p.add_argument("--print-config-path", action="store_true", help="print the user config path")
+    p.add_argument(
+        "--print-paths", action="store_true", help="print config, data, log and cache places"
+    )
+    h = p.add_argument_group(
+        "scripted run without a GUI (with --headless; see ppcm-gui --headless --help)"
+    )
+    h.add_argument("--script", type=Path, help="TOML script of timed steps")
+    h.add_argument("--record", type=Path, help="CSV telemetry at the control rate")
+    h.add_argument("--plot", type=Path, help="PNG of curvature over time (needs --record)")
+    h.add_argument("--no-compensation", action="store_true", help="tension compensation off")
+    h.add_argument("--quiet", action="store_true", help="no progress lines")
     return p
 
 
-def _default_capture_dir() -> Path:
-    return Path.home() / "ppcm-captures"
+_HEADLESS_ONLY = ("script", "record", "plot", "no_compensation", "quiet")
 
 
 class Session:
@@ -198,6 +219,25 @@ class Session:
                 handle.close()
 
 
+def _settings(path: Path | None):
+    """The settings store: ``--settings`` as an INI file, else the platform's own place."""
+    from PySide6.QtCore import QSettings
+
+    if path is not None:
+        return QSettings(str(path), QSettings.Format.IniFormat)
+    return QSettings(paths.APP, "console")
+
+
+def connect_failure_text(exc: BaseException) -> str:
+    """One line for a failed connect: the adapter's own explanation, else type and message."""
+    from ppcm_gui.devices.factory import StationOpenError
+
+    text = " ".join(str(exc).split())
+    if isinstance(exc, StationOpenError) or (text and type(exc).__name__ == "StationOpenError"):
+        return text
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
 def fault_actions(session: Session, notify: Callable[[str], None]):
     """Simulator menu entries for the plant's faults (empty on hardware)."""
     if not session.has_simulator:
@@ -262,19 +302,17 @@ class Console:
         shape_fn=None,
         camera_source=None,
     ) -> None:
-        from PySide6.QtCore import QSettings
+        from PySide6.QtCore import QTimer
 
         from ppcm_gui.bridge import WorkerBridge
         from ppcm_gui.devices.camera import CameraError, CameraThread
+        from ppcm_gui.eventlog import EventLog
         from ppcm_gui.inputs import console_camera
         from ppcm_gui.widgets.main_window import MainWindow
 
         self.config = config
         self.options = options
-        if options.settings_path is not None:
-            self.settings = QSettings(str(options.settings_path), QSettings.Format.IniFormat)
-        else:
-            self.settings = QSettings("ppcm-gui", "console")
+        self.settings = _settings(options.settings_path)
         self.bridge = WorkerBridge()
         self.session = Session(
             config, options, self.bridge, open_station=open_station, make_worker=make_worker
@@ -303,8 +341,8 @@ class Console:
             camera_error = str(exc)
         except Exception as exc:  # a camera driver failure must never stop the console
             camera_error = f"{spec}: {type(exc).__name__}: {exc}"
-        capture_dir = options.capture_dir or Path(
-            self.settings.value("captures/dir", str(_default_capture_dir()))
+        capture_dir = paths.data_root(
+            options.capture_dir, self.settings.value(paths.DATA_ROOT_KEY, "")
         )
         self.window = MainWindow(
             config,
@@ -316,10 +354,29 @@ class Console:
         )
         self.window.connectRequested.connect(self._connect_requested)
         self.window.closing.connect(self.shutdown)
+        self.camera_error = camera_error
         if camera_error:
-            self.window.statusBar().showMessage(f"camera: {camera_error}", 15000)
+            log.error("camera: %s", camera_error)
+            self.window.statusBar().showMessage(f"camera: {camera_error}", 30000)
+            self.window.show_problem("Camera not opened", f"camera: {camera_error}")
+        self.events = EventLog()
+        self.bridge.safeStopChanged.connect(self.events.safe_stop)
+        self.bridge.messagesArrived.connect(self.events.messages)
+        self.bridge.workerDied.connect(self._worker_died)
+        self._fault_timer = QTimer(self.window)
+        self._fault_timer.setInterval(200)  # station faults: read from the newest snapshot
+        self._fault_timer.timeout.connect(self._watch_faults)
+        self._fault_timer.start()
         self._closed = False
         self._connect_requested(True)
+
+    def _watch_faults(self) -> None:
+        snap = self.bridge.latest
+        if snap is not None:
+            self.events.station_faults(snap.station_faults)
+
+    def _worker_died(self) -> None:
+        self.events.worker_died(str(getattr(self.session.worker, "exit_reason", "") or ""))
 
     def _notify(self, text: str) -> None:
         self.window.statusBar().showMessage(text, 8000)
@@ -328,14 +385,19 @@ class Console:
         if on:
             try:
                 self.session.connect()
-            except Exception as exc:
-                log.exception("connect failed")
-                self.window.set_connected(False, f"connect failed: {exc}")
-                self._notify(f"connect failed: {exc}")
+            except Exception as exc:  # one line in the log and on screen, never a traceback
+                reason = connect_failure_text(exc)
+                self.events.connect_failed(reason)
+                self.window.set_connected(False, f"connect failed: {reason}")
+                self._notify(f"connect failed: {reason}")
                 return
+            self.events.connected(self.session.description, self.options.can_source)
             self.window.set_connected(True)
+            if self.options.can_source:
+                self._notify(f"connected: {self.options.can_source}")
         else:
             self.session.disconnect()
+            self.events.disconnected("by operator")
             self.window.set_connected(False, "disconnected by operator")
         self.window.set_simulator_actions(fault_actions(self.session, self._notify))
 
@@ -344,7 +406,11 @@ class Console:
         if self._closed:
             return
         self._closed = True
+        self._fault_timer.stop()
         try:
+            if self.session.connected:
+                self.events.disconnected("console closed")
+            self.events.close()
             self.session.disconnect()
         finally:
             if self.camera is not None:
@@ -374,9 +440,22 @@ def main(argv: list[str] | None = None) -> int:
         from ppcm_gui.headless import main as headless_main
 
         return headless_main(argv)
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    given = [f"--{k.replace('_', '-')}" for k in _HEADLESS_ONLY if getattr(args, k)]
+    if given:
+        parser.error(f"{', '.join(given)} only with --headless (a scripted run without a GUI)")
     if args.print_config_path:
         print(user_config_path())
+        return 0
+    if args.print_paths:
+        settings = _settings(args.settings)
+        root = paths.data_root(args.captures, settings.value(paths.DATA_ROOT_KEY, ""))
+        print(f"config    {user_config_path()}")
+        print(f"settings  {settings.fileName()}")
+        print(f"data      {root}  (File > Inspection data folder)")
+        print(f"logs      {paths.log_dir()}")
+        print(f"cache     {paths.cache_dir()}")
         return 0
     if args.after < 0 or args.after > 3600:
         print(f"ppcm-gui: --after {args.after}: out of range, allowed [0, 3600] s", file=sys.stderr)
@@ -386,31 +465,63 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"ppcm-gui: {exc}", file=sys.stderr)
         return 2
+    from ppcm_gui.devices.can_config import resolve_can
+    from ppcm_gui.devices.factory import StationOpenError
+
+    try:
+        can_choice = resolve_can(config, args.interface, args.channel, args.bitrate)
+    except StationOpenError as exc:
+        print(f"ppcm-gui: {exc}", file=sys.stderr)
+        return 2
+    if args.camera is not None:
+        problem = camera_problem(args.camera)
+        if problem and args.screenshot is not None:
+            print(f"ppcm-gui: {problem}", file=sys.stderr)
+            return 2
+        if problem:  # the window opens anyway (the robot needs no camera) and says so too
+            print(f"ppcm-gui: {problem}", file=sys.stderr)
     if args.screenshot is not None:
         os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+    from ppcm_gui.logs import close_logging, setup_logging
+    from ppcm_gui.qtcheck import explain_platform_failure
+
+    log_file = setup_logging()
+    log.info("ppcm-gui %s starting; log %s; %s", __version__, log_file, can_choice.summary)
+    hint = explain_platform_failure()
+    if hint:
+        print(f"ppcm-gui: {hint}", file=sys.stderr)
+        close_logging()
+        return 2
     from PySide6.QtWidgets import QApplication
 
     from ppcm_gui.widgets.theme import apply_theme
 
     app = QApplication.instance() or QApplication([sys.argv[0]])
     app.setApplicationName("ppcm-gui")
+    app.setDesktopFileName("ppcm-gui")
     apply_theme(app)
     options = ConsoleOptions(
-        interface=args.interface,
-        channel=args.channel,
-        bitrate=args.bitrate,
+        interface=can_choice.interface,
+        channel=can_choice.channel,
+        bitrate=can_choice.bitrate,
         camera=args.camera,
         seed=args.seed,
         sim_calibrated=not args.uncalibrated,
         settings_path=args.settings,
         capture_dir=args.captures,
         config_file=args.config,
+        can_source=can_choice.summary,
         in_process=args.in_process,
     )
     console = Console(config, options)
+    console.window.log_dir = log_file.parent if log_file is not None else paths.log_dir()
+    console.window.can_source = can_choice.summary
     try:
         if args.screenshot is not None:
-            console.window.resize(1600, 1000)
+            if console.camera_error:
+                print(f"ppcm-gui: camera: {console.camera_error}", file=sys.stderr)
+                console.window.close()
+                return 2
             console.window.show()
             return _screenshot(console, app, args.screenshot, args.after)
         console.window.show()
@@ -418,6 +529,24 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         console.shutdown()
         _join_stragglers()
+        log.info("ppcm-gui stopped")
+        close_logging()
+
+
+def camera_problem(spec: str) -> str:
+    """Why ``--camera spec`` cannot work ("" if it may), without opening a device."""
+    from ppcm_gui.devices.camera import CameraError, check_scene, open_camera
+    from ppcm_gui.inputs import scene_of
+
+    name = scene_of(spec)
+    try:
+        if name is not None:
+            check_scene(name, spec)
+        else:
+            open_camera(spec)  # parses and validates only; nothing is opened before start()
+    except CameraError as exc:
+        return str(exc)
+    return ""
 
 
 def _join_stragglers(timeout: float = 1.0) -> None:

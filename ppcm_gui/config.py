@@ -183,10 +183,9 @@ def user_config_path() -> Path:
     env = os.environ.get(USER_CONFIG_ENV)
     if env:
         return Path(env)
-    base = os.environ.get("XDG_CONFIG_HOME") or os.path.join(Path.home(), ".config")
-    if os.name == "nt":  # pragma: no cover - platform branch
-        base = os.environ.get("APPDATA", base)
-    return Path(base) / "ppcm-gui" / "ppcm.toml"
+    from ppcm_gui.paths import config_dir
+
+    return config_dir() / "ppcm.toml"
 
 
 def load_config(

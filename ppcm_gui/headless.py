@@ -3,12 +3,15 @@
 Runs on the embedded simulator by default (or hardware with ``--interface``), records
 control-rate telemetry (with simulator ground truth when there is one) and optionally a
 curvature plot. The script is validated completely before the station is even opened.
-Exit codes: 0 done, 1 the run ended in a safe stop or a failed step, 2 bad arguments/script.
+Exit codes: 0 done, 1 the run ended in a safe stop or a failed step, 2 bad arguments/script,
+3 the CAN adapter or an output file could not be opened (one line says what and what to try).
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -16,6 +19,7 @@ from pathlib import Path
 from ppcm_gui.config import ConfigError, load_config
 from ppcm_gui.control import commands as cmd
 from ppcm_gui.control.script import ScriptError, ScriptRunner, load_script
+from ppcm_gui.devices.factory import BitrateError
 
 POLL_S = 0.01
 
@@ -26,7 +30,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--script", required=True, type=Path, help="TOML script of timed steps")
     p.add_argument("--record", type=Path, help="CSV telemetry at the control rate")
     p.add_argument("--plot", type=Path, help="PNG of curvature over time (needs --record)")
-    p.add_argument("--interface", help="python-can interface (default: config, virtual = sim)")
+    p.add_argument(
+        "--interface",
+        help="python-can interface (default: ppcm config, then python-can's own configuration "
+        "CAN_INTERFACE / ~/.canrc, then virtual = the embedded simulator)",
+    )
     p.add_argument("--channel", help="python-can channel")
     p.add_argument("--bitrate", type=int, help="CAN bitrate")
     p.add_argument(
@@ -48,6 +56,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from ppcm_gui.logs import close_logging, setup_logging
+
+    setup_logging(stderr_level=logging.ERROR)  # python-can's warnings go to the file, not here
+    try:
+        return _main(args)
+    finally:
+        close_logging()
+
+
+def _main(args) -> int:
     try:
         config = load_config(args.config)  # the defaults + the user file, like the console
         steps = load_script(args.script)
@@ -57,13 +75,59 @@ def main(argv: list[str] | None = None) -> int:
     if args.plot and not args.record:
         print("error: --plot needs --record", file=sys.stderr)
         return 2
-    return run(config, steps, args)
+    for flag, path in (("--record", args.record), ("--plot", args.plot)):
+        problem = output_problem(path)
+        if problem:
+            print(f"error: {flag} {path}: {problem}", file=sys.stderr)
+            return 2
+    from ppcm_gui.devices.can_config import resolve_can
+    from ppcm_gui.devices.factory import StationOpenError
+
+    try:
+        choice = resolve_can(config, args.interface, args.channel, args.bitrate)
+        args.interface, args.channel, args.bitrate = (
+            choice.interface,
+            choice.channel,
+            choice.bitrate,
+        )
+        args.can_source = choice.summary
+        return run(config, steps, args)
+    except BitrateError as exc:
+        return _fail(str(exc), 2)
+    except StationOpenError as exc:
+        return _fail(str(exc), 3)
+    except OSError as exc:  # an output file failed after the checks (disk full, permissions)
+        name = exc.filename or "a file"
+        return _fail(f"cannot write {name}: {exc.strerror or exc}; check the disk and the path", 3)
+
+
+def _fail(message: str, code: int) -> int:
+    """One line on stderr and in the log; the exit code."""
+    logging.getLogger("ppcm_gui.headless").info("headless run refused: %s", message)
+    print(f"error: {message}", file=sys.stderr)
+    return code
+
+
+def output_problem(path: Path | None) -> str:
+    """Why ``path`` cannot be written as a new output file ("" when it can), checked up front so
+    a typo fails before the station is opened."""
+    if path is None:
+        return ""
+    parent = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        return "is a directory; give a file name"
+    if not parent.is_dir():
+        return f"directory {parent} does not exist; create it first or choose another path"
+    if not os.access(parent, os.W_OK):
+        return f"directory {parent} is not writable; choose another path"
+    return ""
 
 
 def run(config, steps, args) -> int:
     from ppcm_gui.control.telemetry import TelemetryRecorder, curvature_plot, read_telemetry
     from ppcm_gui.control.worker import ControlWorker
     from ppcm_gui.devices.factory import open_station
+    from ppcm_gui.eventlog import EventLog
 
     handle = open_station(
         config,
@@ -73,6 +137,8 @@ def run(config, steps, args) -> int:
         seed=args.seed,
         sim_calibrated=not args.uncalibrated,
     )
+    events = EventLog()
+    events.connected(handle.description, getattr(args, "can_source", ""))
     recorder = None
     worker = None
     status = 0
@@ -93,6 +159,8 @@ def run(config, steps, args) -> int:
         runner = ScriptRunner(steps)
         say = (lambda *_: None) if args.quiet else (lambda *a: print(*a, flush=True))
         say(f"running {args.script} on {handle.description} ({len(steps)} steps)")
+        if getattr(args, "can_source", ""):
+            say(args.can_source)
         label = None
         while not runner.done:
             snap = worker.latest_snapshot()
@@ -104,6 +172,7 @@ def run(config, steps, args) -> int:
                 label = runner.label
                 say(f"step {runner.index + 1}/{len(steps)} {label}")
             for s in worker.drain_snapshots():
+                events.snapshot(s)
                 for m in s.messages:
                     say(f"  {m}")
                 if s.safe_stop is not None:
@@ -116,6 +185,7 @@ def run(config, steps, args) -> int:
         worker.send(cmd.StopMotion())
         time.sleep(0.05)
         if runner.failure:
+            events.messages([f"run failed: {runner.failure}"])
             print(f"run failed: {runner.failure}", file=sys.stderr)
             status = 1
         snap = worker.latest_snapshot()
@@ -132,6 +202,8 @@ def run(config, steps, args) -> int:
             if recorder.dropped:
                 print(f"warning: {recorder.dropped} telemetry rows dropped", file=sys.stderr)
         handle.close()
+        events.close()
+        events.disconnected("run ended")
     if args.plot and args.record:
         import cv2
         import numpy as np

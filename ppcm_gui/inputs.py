@@ -339,11 +339,12 @@ SIM_INTERNAL_SCALE = 0.35
 
 def console_camera(spec: str, *, seed: int = 0, internal_scale: float = SIM_INTERNAL_SCALE):
     """``devices.camera.open_camera``, with the simulated endoscope at ``internal_scale``."""
-    from ppcm_gui.devices.camera import CameraError, RenderedSource, open_camera
+    from ppcm_gui.devices.camera import CameraError, RenderedSource, check_scene, open_camera
 
     name = scene_of(spec)
     if name is None:
         return open_camera(spec, seed=seed)
+    check_scene(name, spec)  # a misspelt scene fails with the list of real ones
     try:
         from ppcm_gui.devices.sim.endoscope import EndoscopeRenderer
         from ppcm_gui.devices.sim.scene import Scene

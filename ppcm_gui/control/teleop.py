@@ -14,7 +14,6 @@ re-sent on every update so the worker's dead-man timeout never fires during a he
 from __future__ import annotations
 
 import math
-import os
 import re
 import tomllib
 from collections.abc import Callable
@@ -222,8 +221,9 @@ def load_mapping(path: Path) -> Mapping:
 
 
 def user_mapping_dir() -> Path:
-    base = os.environ.get("XDG_CONFIG_HOME") or os.path.join(Path.home(), ".config")
-    return Path(base) / "ppcm-gui" / "input"
+    from ppcm_gui.paths import config_dir
+
+    return config_dir() / "input"
 
 
 def load_mappings(user_dir: Path | None = None) -> tuple[dict[str, Mapping], list[str]]:

@@ -10,12 +10,15 @@ or the GUI.
 from __future__ import annotations
 
 import math
+import os
 import re
+import sys
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import cv2
@@ -159,9 +162,13 @@ class OpenCVSource:
         lost_after: int = 15,
         retry_s: float = 1.0,
         clock: Callable[[], float] = time.perf_counter,
+        api: int = cv2.CAP_ANY,
+        name: str | None = None,
     ):
         self.spec = spec
-        self._name = f"camera {spec}" if isinstance(spec, int) else f"stream {spec}"
+        self.api = api
+        default = f"camera {spec}" if isinstance(spec, int) else f"stream {spec}"
+        self._name = name or default
         self.description = self._name
         self.nominal_fps = float(fps) if fps else 30.0
         self._request = (width, height, fps)
@@ -176,7 +183,10 @@ class OpenCVSource:
         self.connected = False
 
     def _connect(self) -> None:
-        cap = cv2.VideoCapture(self.spec)
+        if self.api == cv2.CAP_ANY:
+            cap = cv2.VideoCapture(self.spec)
+        else:
+            cap = cv2.VideoCapture(self.spec, self.api)
         if not cap.isOpened():
             cap.release()
             raise CameraError(f"camera {self.spec!r} cannot be opened (no device or stream)")
@@ -297,14 +307,88 @@ def simulated_endoscope(scene: str = "compressor", *, fps: float = 30.0, seed: i
 
 
 _PATTERN = re.compile(r"^test(?::(\d+)x(\d+)(?:@(\d+(?:\.\d+)?))?)?$")
+GST_PREFIX = "gst:"
+SPEC_HELP = (
+    "'test[:WxH[@fps]]', 'sim[:scene]', a device index (0, 1, …) or /dev/videoN, "
+    "a URL (rtsp://, http://), a video file, or 'gst:<GStreamer pipeline ending in appsink>'"
+)
+
+
+def scene_names() -> tuple[str, ...]:
+    """The simulated endoscope's scenes (``resources/scenes/*.toml``)."""
+    from ppcm_gui.resources import resources_dir
+
+    return tuple(sorted(p.stem for p in (resources_dir() / "scenes").glob("*.toml")))
+
+
+def check_scene(name: str, spec: str) -> None:
+    """Refuse an unknown scene with the list of real ones (a typo must not look like a camera)."""
+    names = scene_names()
+    if name not in names:
+        choices = ", ".join(f"sim:{n}" for n in names)
+        raise CameraError(f"camera {spec!r}: no simulated scene {name!r}; try one of: {choices}")
+
+
+@dataclass(frozen=True, slots=True)
+class CameraDevice:
+    """A camera the OS reports: ``spec`` for ``--camera`` / the settings, ``label`` to show."""
+
+    spec: str
+    label: str
+
+
+def list_cameras(
+    sysfs: Path = Path("/sys/class/video4linux"), probe: int = 4
+) -> list[CameraDevice]:
+    """Video capture devices with their names where the OS gives them.
+
+    Linux: V4L2's sysfs (name, and only the first node of each device: the others carry
+    metadata). Elsewhere OpenCV gives no names, so indices 0..probe-1 are tried briefly.
+    """
+    if sys.platform.startswith("linux"):
+        return _v4l2_devices(sysfs)
+    found = []
+    for index in range(probe):  # pragma: no cover - platform branch
+        cap = cv2.VideoCapture(index)
+        try:
+            if cap.isOpened():
+                found.append(CameraDevice(str(index), f"Camera {index}"))
+        finally:
+            cap.release()
+    return found
+
+
+def _v4l2_devices(sysfs: Path) -> list[CameraDevice]:
+    out = []
+    if not sysfs.is_dir():
+        return out
+    for node in sorted(sysfs.glob("video*"), key=lambda p: _natural(p.name)):
+        try:
+            name = (node / "name").read_text(encoding="utf-8", errors="replace").strip()
+            index = (node / "index").read_text().strip() if (node / "index").exists() else "0"
+        except OSError:
+            continue
+        if index != "0":
+            continue
+        number = node.name[len("video") :]
+        if not number.isdigit():
+            continue
+        out.append(CameraDevice(number, f"{name or 'camera'} (/dev/{node.name})"))
+    return out
+
+
+def _natural(name: str) -> tuple[str, int]:
+    digits = name.lstrip("abcdefghijklmnopqrstuvwxyz")
+    return (name[: len(name) - len(digits)], int(digits) if digits.isdigit() else -1)
 
 
 def open_camera(spec: str | None, *, seed: int = 0) -> CameraSource:
     """Source for a ``--camera`` value: None/"test[:WxH[@fps]]", "sim[:scene]" (simulated
-    endoscope), a device index, or a URL/path."""
+    endoscope), a device index or ``/dev/videoN``, a URL/path, or "gst:<pipeline>"."""
     text = "test" if spec is None else str(spec).strip()
     if text == "sim" or text.startswith("sim:"):
         scene = text[4:] or "compressor"
+        check_scene(scene, text)
         try:
             return simulated_endoscope(scene, seed=seed)
         except Exception as exc:
@@ -321,9 +405,20 @@ def open_camera(spec: str | None, *, seed: int = 0) -> CameraSource:
             raise CameraError(f"camera index {index}: out of range, allowed 0..63")
         return OpenCVSource(index)
     if not text:
-        raise CameraError(
-            "camera '': expected 'test', 'test:WxH[@fps]', a device index or a URL/path"
-        )
+        raise CameraError(f"camera '': expected {SPEC_HELP}")
+    if text.startswith(GST_PREFIX) or "appsink" in text:
+        pipeline = text[len(GST_PREFIX) :].strip() if text.startswith(GST_PREFIX) else text
+        if not pipeline:
+            raise CameraError("camera 'gst:': the GStreamer pipeline is empty")
+        if not cv2.videoio_registry.hasBackend(cv2.CAP_GSTREAMER):
+            raise CameraError(
+                f"camera {text!r}: this OpenCV build has no GStreamer backend; install an OpenCV "
+                "built with it (e.g. Debian's python3-opencv in a venv with system site packages)"
+                " or give a device index or URL"
+            )
+        return OpenCVSource(pipeline, api=cv2.CAP_GSTREAMER, name="GStreamer pipeline")
+    if "://" not in text and not os.path.exists(text) and "%" not in text:
+        raise CameraError(f"camera {text!r}: no such device, file or URL; expected {SPEC_HELP}")
     return OpenCVSource(text)
 
 

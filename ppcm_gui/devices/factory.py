@@ -8,6 +8,7 @@ caller gets a ``CanDriveStation`` and never needs to know which.
 
 from __future__ import annotations
 
+import errno
 import uuid
 from dataclasses import dataclass, field
 
@@ -15,6 +16,54 @@ import can
 
 from ppcm_gui.config import Config
 from ppcm_gui.devices.can_station import CanDriveStation
+
+
+class StationOpenError(RuntimeError):
+    """The bus or adapter cannot be opened; the message is one line: what failed, what to try."""
+
+
+class BitrateError(StationOpenError, ValueError):
+    """The bitrate is out of range (also a ValueError: it is a bad argument)."""
+
+
+_TRY_SIM = "or try --interface virtual for the embedded simulator"
+
+
+def explain_bus_error(exc: BaseException, interface: str, channel: str, bitrate: int) -> str:
+    """One line naming the adapter that failed, python-can's reason and what to try."""
+    what = f"cannot open CAN interface {interface!r} channel {channel!r}"
+    reason = " ".join(str(exc).split()).rstrip(".") or type(exc).__name__
+    if isinstance(exc, can.CanInterfaceNotImplementedError) and "Unknown interface" in reason:
+        known = ", ".join(sorted(can.VALID_INTERFACES))
+        return f"unknown python-can interface {interface!r}; try one of: {known}"
+    if "library" in reason.lower() or isinstance(
+        exc, can.CanInterfaceNotImplementedError | ImportError
+    ):
+        return (
+            f"{what}: {reason}; install the adapter vendor's driver library "
+            f"(for pcan: PCAN-Basic), {_TRY_SIM}"
+        )
+    code = getattr(exc, "errno", None)
+    if code == errno.EAFNOSUPPORT:
+        return (
+            f"{what}: SocketCAN is not available in this kernel ({reason}); load it with "
+            f"'sudo modprobe can_raw', {_TRY_SIM}"
+        )
+    if code in (errno.ENODEV, errno.ENXIO) or "no such device" in reason.lower():
+        return (
+            f"{what}: no such device ({reason}); check 'ip link show {channel}' and bring it up "
+            f"with 'sudo ip link set {channel} up type can bitrate {bitrate}', {_TRY_SIM}"
+        )
+    return (
+        f"{what} at {bitrate} bit/s: {reason}; check the adapter, channel and bitrate, {_TRY_SIM}"
+    )
+
+
+def _bus(interface: str, channel: str, bitrate: int) -> can.BusABC:
+    try:
+        return can.Bus(interface=interface, channel=channel, bitrate=bitrate)
+    except (can.CanError, OSError, ImportError, ValueError, TypeError) as exc:
+        raise StationOpenError(explain_bus_error(exc, interface, channel, bitrate)) from exc
 
 
 @dataclass
@@ -64,13 +113,17 @@ def open_station(
 
     ``embedded_simulator=None`` means "only for the virtual interface". With the simulator on a
     non-virtual interface (e.g. ``socketcan`` on a ``vcan`` channel) the node gets its own bus
-    object on the same channel, like a second device on the wire.
+    object on the same channel, like a second device on the wire. An adapter that cannot be
+    opened raises :class:`StationOpenError` with a one-line reason and what to try.
     """
     iface = interface or config.can.interface
     chan = channel or config.can.channel
     rate = bitrate or config.can.bitrate
     if not isinstance(rate, int) or not 10_000 <= rate <= 8_000_000:
-        raise ValueError(f"bitrate = {rate!r}: out of range, allowed [10000, 8000000]")
+        raise BitrateError(
+            f"bitrate = {rate!r}: out of range, allowed [10000, 8000000] bit/s; "
+            "try --bitrate 1000000 (or the adapter's configured rate)"
+        )
     simulate = iface == "virtual" if embedded_simulator is None else embedded_simulator
     if iface == "virtual" and simulate:
         chan = f"{chan}-{uuid.uuid4().hex[:8]}"
@@ -81,11 +134,11 @@ def open_station(
             from ppcm_gui.devices.sim.plant import Plant
             from ppcm_gui.devices.sim.station_node import StationNode
 
-            node_bus = can.Bus(interface=iface, channel=chan, bitrate=rate)
+            node_bus = _bus(iface, chan, rate)
             buses.append(node_bus)
             plant = Plant(config, seed=seed, calibrated=sim_calibrated)
             node = StationNode(node_bus, plant, config, rate_hz=sim_rate_hz, seed=seed)
-        bus = can.Bus(interface=iface, channel=chan, bitrate=rate)
+        bus = _bus(iface, chan, rate)
         buses.append(bus)
         description = f"{iface}:{chan}" + (" (simulator)" if simulate else "")
         station = CanDriveStation(bus, config, description=description)

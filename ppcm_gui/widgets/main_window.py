@@ -17,11 +17,21 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from PySide6.QtCore import QEvent, QObject, QSettings, QSize, Qt, QTimer, Signal
-from PySide6.QtGui import QAction, QActionGroup, QIcon, QImage, QKeySequence, QShortcut
+from PySide6.QtCore import QEvent, QObject, QRect, QSettings, QSize, Qt, QTimer, QUrl, Signal
+from PySide6.QtGui import (
+    QAction,
+    QActionGroup,
+    QDesktopServices,
+    QIcon,
+    QImage,
+    QKeySequence,
+    QShortcut,
+)
 from PySide6.QtWidgets import (
     QApplication,
     QDockWidget,
+    QFileDialog,
+    QInputDialog,
     QLabel,
     QMainWindow,
     QMessageBox,
@@ -32,6 +42,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
+from ppcm_gui import paths
 from ppcm_gui.bridge import WorkerBridge
 from ppcm_gui.capture import (
     Capture,
@@ -49,7 +60,7 @@ from ppcm_gui.control.commands import (
 )
 from ppcm_gui.control.kinematics import ManipulatorModel
 from ppcm_gui.control.teleop import MODES, load_mappings, mapping_for
-from ppcm_gui.devices.camera import CameraThread
+from ppcm_gui.devices.camera import SPEC_HELP, CameraThread, list_cameras
 from ppcm_gui.devices.joystick import InputDevice
 from ppcm_gui.inputs import InputHub, console_camera, scene_of, sdl_joystick
 from ppcm_gui.inspection import InspectionError, SessionStore, goto_saved_view
@@ -72,6 +83,8 @@ TICK_MS = 30  # ~33 Hz: plots and video refresh every tick
 SLOW_EVERY = 3  # numbers and arc shapes every 3rd tick (~11 Hz): readable, and cheaper
 STALE_SNAPSHOT_S = 0.3
 SETTINGS_VERSION = 1
+#: First-start size when the screen has room; otherwise the available screen area is used.
+PREFERRED_SIZE = QSize(1600, 1000)
 #: Scenes of the simulated endoscope offered in View > Camera (resources/scenes/*.toml).
 SCENES = ("compressor", "turbine")
 
@@ -131,6 +144,9 @@ class MainWindow(QMainWindow):
         )
         self._connected = bridge.attached
         self._pre_fullscreen_state = None
+        self.log_dir: Path | None = None  # set by the app (Help > Open log folder)
+        self.can_source = ""  # set by the app: which CAN configuration was used
+        self.last_problem: QMessageBox | None = None
 
         # ----- views
         self.banner = SafeStopBanner()
@@ -392,6 +408,10 @@ class MainWindow(QMainWindow):
             self.act_quit,
         ):
             m.addSeparator() if a is None else m.addAction(a)
+        m.insertAction(
+            self.act_quit, self._action("Inspection data folder…", self.choose_data_root)
+        )
+        m.insertSeparator(self.act_quit)
         m = menu.addMenu("&Robot")
         for a in (self.act_connect, self.act_calibrate, self.act_home, self.act_ack):
             m.addAction(a)
@@ -403,18 +423,12 @@ class MainWindow(QMainWindow):
         m = menu.addMenu("&View")
         for a in (self.act_freeze, self.act_rotate, self.act_full):
             m.addAction(a)
-        cams = m.addMenu("Camera")
+        self.camera_menu = m.addMenu("Camera")
         self.camera_group = QActionGroup(self)
         self.camera_group.setExclusionPolicy(QActionGroup.ExclusionPolicy.ExclusiveOptional)
         self.camera_actions: dict[str, QAction] = {}
-        choices = [("test", "Test pattern")]
-        choices += [(f"sim:{name}", f"Scene: {name} (simulated endoscope)") for name in SCENES]
-        for spec, label in choices:
-            act = cams.addAction(label, lambda spec=spec: self.set_camera(spec))
-            act.setCheckable(True)
-            self.camera_group.addAction(act)
-            self.camera_actions[spec] = act
-        self._check_camera_action()
+        self.camera_menu.aboutToShow.connect(self.refresh_camera_menu)
+        self.refresh_camera_menu()
         m.addSeparator()
         for dock in self.docks.values():
             m.addAction(dock.toggleViewAction())
@@ -425,6 +439,8 @@ class MainWindow(QMainWindow):
         self.sim_menu.setEnabled(False)
         m = menu.addMenu("&Help")
         m.addAction("Keys and shortcuts", self._show_keys)
+        m.addAction("Open log folder", self.open_log_folder)
+        m.addAction("Where files go…", self._show_paths)
 
     def set_simulator_actions(self, actions: list[tuple[str, Callable[[], object]]]) -> None:
         """Fault-injection entries (label, callback) supplied by the app; empty on hardware."""
@@ -446,8 +462,9 @@ class MainWindow(QMainWindow):
             state = s.value("window/state")
             if state is not None:
                 self.restoreState(state, SETTINGS_VERSION)
+            self.fit_to_screen(only_if_too_big=True)  # the screen may be smaller than last time
         else:
-            self.resize(1600, 1000)
+            self.fit_to_screen()
             self.resizeDocks(
                 [self.docks["sections"], self.docks["arcs"]], [300, 380], Qt.Orientation.Horizontal
             )
@@ -463,6 +480,33 @@ class MainWindow(QMainWindow):
         self.tensions.set_window(window if window in WINDOWS_S else 20)
         rot = int(s.value("video/rotation", 0))
         self.video.set_rotation(rot if rot in (0, 90, 180, 270) else 0)
+
+    def fit_to_screen(self, *, only_if_too_big: bool = False) -> QRect:
+        """Size the window to the available screen area (task bars excluded), centred.
+
+        ``PREFERRED_SIZE`` where it fits; on smaller screens (1366x768 upwards) the docks share
+        what is left, as their contents scroll or shrink rather than push the status bar off.
+        """
+        screen = self.screen() or QApplication.primaryScreen()
+        if screen is None:
+            self.resize(PREFERRED_SIZE)
+            return self.geometry()
+        avail = screen.availableGeometry()
+        frame = self.frameGeometry().size() - self.geometry().size()
+        room = QSize(avail.width() - frame.width(), avail.height() - frame.height())
+        current = self.size()
+        if (
+            only_if_too_big
+            and current.width() <= room.width()
+            and current.height() <= room.height()
+        ):
+            return self.geometry()
+        size = PREFERRED_SIZE.boundedTo(room)
+        self.resize(size)
+        x = avail.x() + max(0, (avail.width() - size.width() - frame.width()) // 2)
+        y = avail.y() + max(0, (avail.height() - size.height() - frame.height()) // 2)
+        self.move(x, y)
+        return self.geometry()
 
     def save_settings(self) -> None:
         s = self.settings
@@ -691,7 +735,8 @@ class MainWindow(QMainWindow):
             cam = CameraThread(console_camera(spec))
             cam.start()
         except Exception as exc:  # a camera failure must never stop the console
-            self.statusBar().showMessage(f"camera {spec}: {exc}", 10000)
+            self.statusBar().showMessage(f"camera {spec}: {exc}", 15000)
+            self.show_problem("Camera not opened", str(exc))
             self._check_camera_action()
             return False
         old, self.camera = self.camera, cam
@@ -704,6 +749,46 @@ class MainWindow(QMainWindow):
         self.settings.setValue("camera/spec", spec)
         self._check_camera_action()
         return True
+
+    def refresh_camera_menu(self) -> None:
+        """Test pattern, simulated scenes, the cameras the OS reports now, and "Other…"."""
+        menu = self.camera_menu
+        for act in self.camera_group.actions():
+            self.camera_group.removeAction(act)
+        menu.clear()
+        self.camera_actions = {}
+        choices = [("test", "Test pattern")]
+        choices += [(f"sim:{name}", f"Scene: {name} (simulated endoscope)") for name in SCENES]
+        try:
+            devices = list_cameras()
+        except OSError:
+            devices = []
+        choices += [(d.spec, f"Camera {d.spec}: {d.label}") for d in devices]
+        known = {spec for spec, _ in choices}
+        if (
+            self.camera_spec
+            and self.camera_spec not in known
+            and scene_of(self.camera_spec) is None
+        ):
+            choices.append((self.camera_spec, f"Last used: {self.camera_spec}"))
+        for spec, label in choices:
+            act = menu.addAction(label, lambda spec=spec: self.set_camera(spec))
+            act.setCheckable(True)
+            self.camera_group.addAction(act)
+            self.camera_actions[spec] = act
+        if not devices:
+            none = menu.addAction("(no camera device found)")
+            none.setEnabled(False)
+        menu.addSeparator()
+        menu.addAction("Other: URL, file or GStreamer pipeline…", self._ask_camera)
+        self._check_camera_action()
+
+    def _ask_camera(self) -> None:
+        text, ok = QInputDialog.getText(
+            self, "Camera", f"Camera: {SPEC_HELP}", text=self.camera_spec or "rtsp://"
+        )
+        if ok and text.strip():
+            self.set_camera(text.strip())
 
     def _check_camera_action(self) -> None:
         name = scene_of(self.camera_spec)
@@ -832,6 +917,56 @@ class MainWindow(QMainWindow):
     def focusOutEvent(self, event) -> None:
         self.teleop.stop_all()
         super().focusOutEvent(event)
+
+    def show_problem(self, title: str, text: str) -> QMessageBox:
+        """A non-modal warning that stays until dismissed (the console keeps running)."""
+        box = QMessageBox(
+            QMessageBox.Icon.Warning, title, text, QMessageBox.StandardButton.Ok, self
+        )
+        box.setModal(False)
+        box.setAttribute(Qt.WidgetAttribute.WA_DeleteOnClose)
+        box.show()
+        self.last_problem = box
+        return box
+
+    def open_log_folder(self) -> bool:
+        folder = Path(self.log_dir or paths.log_dir())
+        folder.mkdir(parents=True, exist_ok=True)
+        ok = QDesktopServices.openUrl(QUrl.fromLocalFile(str(folder)))
+        if not ok:
+            self.statusBar().showMessage(f"log folder: {folder}", 15000)
+        return ok
+
+    def choose_data_root(self) -> Path | None:
+        """The one setting for the inspection data root; used from the next start."""
+        folder = QFileDialog.getExistingDirectory(
+            self, "Inspection data folder (captures, sessions, reports)", str(self.capture_dir)
+        )
+        if not folder:
+            return None
+        return self.set_data_root(Path(folder))
+
+    def set_data_root(self, folder: Path) -> Path:
+        self.settings.setValue(paths.DATA_ROOT_KEY, str(folder))
+        self.settings.sync()
+        self.statusBar().showMessage(
+            f"inspection data folder: {folder} (used from the next start; now {self.capture_dir})",
+            15000,
+        )
+        return folder
+
+    def _show_paths(self) -> None:
+        from ppcm_gui.config import user_config_path
+
+        QMessageBox.information(
+            self,
+            "Where files go",
+            f"Inspection data: {self.capture_dir}\n"
+            f"Logs: {self.log_dir or paths.log_dir()}\n"
+            f"User configuration: {user_config_path()}\n"
+            f"Settings: {self.settings.fileName()}\n"
+            f"CAN: {self.can_source or 'see the log'}",
+        )
 
     def _show_keys(self) -> None:
         QMessageBox.information(

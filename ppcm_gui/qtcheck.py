@@ -1,0 +1,80 @@
+"""Before Qt starts: can its platform plugin load? If not, one line naming what is missing.
+
+When ``libqxcb.so`` cannot load, Qt aborts with a hint about ``libxcb-cursor0`` whatever is
+really missing. The plugin's own dependency list (``ldd`` on the plugin, which resolves the
+whole chain) names the real gaps; they are reported with their Debian/Ubuntu package names.
+Only the xcb plugin on Linux is checked (offscreen, wayland and other systems pass through).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+_MISSING = re.compile(r"^\s*(\S+)\s+=>\s+not found", re.MULTILINE)
+
+
+def xcb_plugin() -> Path | None:
+    """The xcb platform plugin PySide6 would load, if present."""
+    try:
+        import PySide6
+    except ImportError:  # pragma: no cover - a broken install fails at import anyway
+        return None
+    path = Path(PySide6.__file__).parent / "Qt" / "plugins" / "platforms" / "libqxcb.so"
+    return path if path.is_file() else None
+
+
+def missing_libraries(plugin: Path, ldd: str | None = None) -> list[str]:
+    """Shared libraries the plugin needs and the loader cannot find (sorted, unique)."""
+    ldd = ldd or shutil.which("ldd")
+    if ldd is None:
+        return []
+    try:
+        out = subprocess.run(
+            [ldd, str(plugin)], capture_output=True, text=True, timeout=10, check=False
+        ).stdout
+    except (OSError, subprocess.SubprocessError):
+        return []
+    return sorted(set(_MISSING.findall(out)))
+
+
+def debian_package(soname: str) -> str:
+    """Debian's package name for a shared library: libxcb-icccm.so.4 -> libxcb-icccm4."""
+    m = re.match(r"^(lib[^.]+)\.so\.(\d+)", soname)
+    if not m:
+        return soname
+    name, major = m.group(1).lower(), m.group(2)
+    return f"{name}-{major}" if name[-1].isdigit() else f"{name}{major}"
+
+
+def explain_platform_failure(env: dict | None = None, plugin: Path | None = None) -> str:
+    """ "" when Qt's platform plugin can load (or is not checked), else the one-line reason."""
+    env = os.environ if env is None else env
+    if not sys.platform.startswith("linux"):
+        return ""
+    platform = env.get("QT_QPA_PLATFORM", "")
+    if platform and not platform.startswith("xcb"):
+        return ""
+    if not platform and env.get("WAYLAND_DISPLAY") and not env.get("DISPLAY"):
+        return ""
+    if not env.get("DISPLAY"):
+        return (
+            "no X display (DISPLAY is not set); start it from a desktop session, under "
+            "'xvfb-run', or without a display with QT_QPA_PLATFORM=offscreen"
+        )
+    plugin = plugin or xcb_plugin()
+    if plugin is None:
+        return ""
+    missing = missing_libraries(plugin)
+    if not missing:
+        return ""
+    packages = " ".join(dict.fromkeys(debian_package(m) for m in missing))
+    return (
+        f"Qt's xcb platform plugin cannot load: missing {', '.join(missing)}; on Debian/Ubuntu "
+        f"install them with 'sudo apt-get install {packages}' (or run without a display with "
+        "QT_QPA_PLATFORM=offscreen)"
+    )
