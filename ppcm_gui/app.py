@@ -82,6 +82,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--print-paths", action="store_true", help="print config, data, log and cache places"
     )
+    p.add_argument(
+        "--install-desktop-entry",
+        action="store_true",
+        help="add the console with its icon to this user's desktop menu (Linux), then exit",
+    )
     h = p.add_argument_group(
         "scripted run without a GUI (with --headless; see ppcm-gui --headless --help)"
     )
@@ -448,6 +453,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.print_config_path:
         print(user_config_path())
         return 0
+    if args.install_desktop_entry:
+        from ppcm_gui.desktop import main as install_desktop_entry
+
+        return install_desktop_entry()
     if args.print_paths:
         settings = _settings(args.settings)
         root = paths.data_root(args.captures, settings.value(paths.DATA_ROOT_KEY, ""))
@@ -498,7 +507,12 @@ def main(argv: list[str] | None = None) -> int:
 
     app = QApplication.instance() or QApplication([sys.argv[0]])
     app.setApplicationName("ppcm-gui")
-    app.setDesktopFileName("ppcm-gui")
+    app.setDesktopFileName("ppcm-gui")  # matches the installed .desktop entry
+    from PySide6.QtGui import QIcon
+
+    from ppcm_gui.resources import resource_path
+
+    app.setWindowIcon(QIcon(str(resource_path("icons", "ppcm-gui.svg"))))
     apply_theme(app)
     options = ConsoleOptions(
         interface=can_choice.interface,
@@ -522,6 +536,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"ppcm-gui: camera: {console.camera_error}", file=sys.stderr)
                 console.window.close()
                 return 2
+            if os.environ.get("QT_QPA_PLATFORM") == "offscreen":
+                console.window.resize(1600, 1000)  # no real screen to fit: the full layout
             console.window.show()
             return _screenshot(console, app, args.screenshot, args.after)
         console.window.show()

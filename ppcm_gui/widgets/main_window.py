@@ -31,11 +31,13 @@ from PySide6.QtWidgets import (
     QApplication,
     QDockWidget,
     QFileDialog,
+    QFrame,
     QInputDialog,
     QLabel,
     QMainWindow,
     QMessageBox,
     QPushButton,
+    QScrollArea,
     QSizePolicy,
     QToolBar,
     QVBoxLayout,
@@ -121,6 +123,7 @@ class MainWindow(QMainWindow):
         """``joystick`` builds the input device inside the poller thread (None: no joystick)."""
         super().__init__()
         self.setWindowTitle("PPCM inspection console")
+        self.setWindowIcon(icon("ppcm-gui"))
         self.config = config
         self.bridge = bridge
         self.settings = settings
@@ -241,9 +244,16 @@ class MainWindow(QMainWindow):
 
     # ------------------------------------------------------------------ construction
     def _dock(self, key: str, title: str, widget: QWidget, where) -> None:
+        """A dock whose content scrolls when the screen is too small for its natural size."""
         dock = QDockWidget(title, self)
         dock.setObjectName(f"dock_{key}")
-        dock.setWidget(widget)
+        scroll = QScrollArea()
+        scroll.setObjectName(f"scroll_{key}")
+        scroll.setWidgetResizable(True)
+        scroll.setFrameShape(QFrame.Shape.NoFrame)
+        scroll.setWidget(widget)
+        scroll.setMinimumSize(120, 80)
+        dock.setWidget(scroll)
         self.addDockWidget(where, dock)
         self.docks[key] = dock
 

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 
 import can
 
+from ppcm_gui import __version__
 from ppcm_gui.config import ConfigError, load_config
 
 
@@ -22,6 +23,7 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="ppcm-sim", description="Emulated PPCM drive station on a python-can bus."
     )
+    p.add_argument("--version", action="version", version=f"ppcm-sim {__version__}")
     p.add_argument("--interface", required=True, help="python-can interface, e.g. socketcan")
     p.add_argument("--channel", required=True, help="adapter channel, e.g. can0 or vcan0")
     p.add_argument("--bitrate", type=int, default=None, help="bit/s (default from config)")
