@@ -25,6 +25,7 @@ from pathlib import Path
 
 import cantools
 import numpy as np
+from crccheck.crc import Crc8Autosar, Crc8Base
 
 from ppcm_gui.devices.station import N_TENDONS, GripperState, StationFault, StationState
 from ppcm_gui.resources import resource_path
@@ -108,22 +109,37 @@ class ProtocolError(Exception):
         self.reason = reason
 
 
-def crc8_h2f(data: bytes | bytearray | memoryview, crc: int = 0xFF) -> int:
-    """AUTOSAR CRC8H2F (poly 0x2F, init 0xFF, xor-out 0xFF), table driven for speed."""
+#: The CRC itself is crccheck's definition: ``Crc8Autosar`` is AUTOSAR's CRC8H2F (width 8,
+#: poly 0x2F, init 0xFF, xor-out 0xFF, not reflected; check value 0xDF).
+CRC8H2F = Crc8Autosar
+
+
+def crc8_h2f(data: bytes | bytearray | memoryview, crc: int = CRC8H2F._initvalue) -> int:
+    """AUTOSAR CRC8H2F of ``data``, identical to ``crccheck.crc.Crc8Autosar.calc``.
+
+    A lookup table built by crccheck's own algorithm: crccheck computes bit by bit, which
+    measured 16-22 us per 8-byte frame against 0.9 us here, at several thousand frames a second
+    in both the console and the station.
+    """
     table = _CRC8_TABLE
     for byte in data:
         crc = table[crc ^ byte]
-    return crc ^ 0xFF
+    return crc ^ CRC8H2F._xor_output
 
 
 def _crc8_table() -> tuple[int, ...]:
-    table = []
-    for i in range(256):
-        c = i
-        for _ in range(8):
-            c = ((c << 1) ^ 0x2F) & 0xFF if c & 0x80 else (c << 1) & 0xFF
-        table.append(c)
-    return tuple(table)
+    """Register after one byte from zero, for each byte value, by crccheck's algorithm."""
+
+    class _Register(Crc8Base):
+        _poly = CRC8H2F._poly
+        _initvalue = 0
+        _xor_output = 0
+        _reflect_input = False
+        _reflect_output = False
+
+    if CRC8H2F._reflect_input or CRC8H2F._reflect_output:  # pragma: no cover - the table's premise
+        raise RuntimeError("CRC8H2F is not reflected; crccheck's definition changed")
+    return tuple(_Register.calc(bytes((i,))) for i in range(256))
 
 
 _CRC8_TABLE = _crc8_table()
