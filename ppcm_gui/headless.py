@@ -124,7 +124,7 @@ def output_problem(path: Path | None) -> str:
 
 
 def run(config, steps, args) -> int:
-    from ppcm_gui.control.telemetry import TelemetryRecorder, curvature_plot, read_telemetry
+    from ppcm_gui.control.telemetry import TelemetryRecorder, read_telemetry
     from ppcm_gui.control.worker import ControlWorker
     from ppcm_gui.devices.factory import open_station
     from ppcm_gui.eventlog import EventLog
@@ -205,8 +205,9 @@ def run(config, steps, args) -> int:
         events.close()
         events.disconnected("run ended")
     if args.plot and args.record:
-        import cv2
         import numpy as np
+
+        from ppcm_gui.plot import save_curvature_plot
 
         data = read_telemetry(args.record)
         names = ("proximal", "middle", "distal")
@@ -214,7 +215,7 @@ def run(config, steps, args) -> int:
         meas = np.column_stack([data[f"{n}_kappa_meas"] for n in names])
         cmd_k = np.column_stack([data[f"{n}_kappa_cmd"] for n in names])
         shown = truth if np.all(np.isfinite(truth)) else meas
-        cv2.imwrite(str(args.plot), curvature_plot(data["t_s"], shown, cmd_k))
+        save_curvature_plot(args.plot, data["t_s"], shown, cmd_k)
     return status
 
 

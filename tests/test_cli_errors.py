@@ -193,3 +193,24 @@ def test_ppcm_sim_has_a_version(capsys):
         main(["--version"])
     assert exc.value.code == 0
     assert __version__ in capsys.readouterr().out
+
+
+def test_the_headless_plot_has_readable_distinct_y_labels(tmp_path):
+    import cv2
+    import numpy as np
+
+    from ppcm_gui.plot import axis_labels, curvature_plot_widget, save_curvature_plot
+
+    t = np.linspace(100.0, 120.0, 2000)
+    kappa = np.column_stack([1e-4 * np.sin(t), 2e-4 * np.cos(t / 3), np.full_like(t, 3e-4)])
+    plot = curvature_plot_widget(t, kappa, kappa * 0.9)
+    try:
+        labels = [s for s in axis_labels(plot) if s]
+    finally:
+        plot.close()
+    assert len(set(labels)) >= 3, labels  # not "0.000" on every tick
+    assert any(float(s) != 0.0 for s in labels)
+    assert all(abs(float(s)) < 1e-3 for s in labels)
+    out = save_curvature_plot(tmp_path / "k.png", t, kappa, kappa * 0.9)
+    img = cv2.imread(str(out))
+    assert img is not None and img.shape[:2] == (420, 900)
