@@ -104,6 +104,18 @@ def qimage_to_rgb(image: QImage) -> np.ndarray:
     return buf[:, : 3 * w].reshape(h, w, 3).copy()
 
 
+def scrolling(widget: QWidget, key: str) -> QScrollArea:
+    """``widget`` in a scroll area: a dock whose content scrolls when the screen is too small
+    for its natural size, instead of pushing the status bar off the screen."""
+    scroll = QScrollArea()
+    scroll.setObjectName(f"scroll_{key}")
+    scroll.setWidgetResizable(True)
+    scroll.setFrameShape(QFrame.Shape.NoFrame)
+    scroll.setWidget(widget)
+    scroll.setMinimumSize(120, 80)
+    return scroll
+
+
 class MainWindow(QMainWindow):
     connectRequested = Signal(bool)  # True: connect, False: disconnect
     closing = Signal()
@@ -181,17 +193,20 @@ class MainWindow(QMainWindow):
         self.strip = CaptureStrip()
         self.docks: dict[str, QDockWidget] = {}
         area = Qt.DockWidgetArea
-        self._dock("tensions", "Tendon tensions", self.tensions, area.BottomDockWidgetArea)
+        self._dock(
+            "tensions", "Tendon tensions", self.tensions, area.BottomDockWidgetArea, scroll=False
+        )
         self._dock("captures", "Captures", self.strip, area.BottomDockWidgetArea)
         self._dock("sections", "Sections", self.sections, area.LeftDockWidgetArea)
         self._dock("grippers", "Grippers and push-pull", self.grippers, area.LeftDockWidgetArea)
-        self._dock("arcs", "Arc shapes", self.arcs, area.RightDockWidgetArea)
+        self._dock("arcs", "Arc shapes", self.arcs, area.RightDockWidgetArea, scroll=False)
         self._dock("pad", "Teleoperation", self.pad, area.RightDockWidgetArea)
         self.tabifyDockWidget(self.docks["tensions"], self.docks["captures"])
         self.docks["tensions"].raise_()
         self.inspection = InspectionDock(SessionStore(self.capture_dir / "sessions"))
         self.addDockWidget(area.RightDockWidgetArea, self.inspection)
         self.docks["inspection"] = self.inspection
+        self.inspection.setWidget(scrolling(self.inspection.widget(), "inspection"))
         self.tabifyDockWidget(self.docks["arcs"], self.inspection)
         self.setMinimumSize(0, 0)  # tabifying fixes the current minimum; let the layout decide
         self.docks["arcs"].raise_()
@@ -243,17 +258,11 @@ class MainWindow(QMainWindow):
         self.timer.start()
 
     # ------------------------------------------------------------------ construction
-    def _dock(self, key: str, title: str, widget: QWidget, where) -> None:
-        """A dock whose content scrolls when the screen is too small for its natural size."""
+    def _dock(self, key: str, title: str, widget: QWidget, where, *, scroll: bool = True) -> None:
+        """A dock; panels of fixed rows scroll on small screens, plots (``scroll=False``) shrink."""
         dock = QDockWidget(title, self)
         dock.setObjectName(f"dock_{key}")
-        scroll = QScrollArea()
-        scroll.setObjectName(f"scroll_{key}")
-        scroll.setWidgetResizable(True)
-        scroll.setFrameShape(QFrame.Shape.NoFrame)
-        scroll.setWidget(widget)
-        scroll.setMinimumSize(120, 80)
-        dock.setWidget(scroll)
+        dock.setWidget(scrolling(widget, key) if scroll else widget)
         self.addDockWidget(where, dock)
         self.docks[key] = dock
 
@@ -475,13 +484,8 @@ class MainWindow(QMainWindow):
             self.fit_to_screen(only_if_too_big=True)  # the screen may be smaller than last time
         else:
             self.fit_to_screen()
-            self.resizeDocks(
-                [self.docks["sections"], self.docks["arcs"]], [300, 380], Qt.Orientation.Horizontal
-            )
-            self.resizeDocks([self.docks["tensions"]], [320], Qt.Orientation.Vertical)
-            self.resizeDocks(
-                [self.docks["arcs"], self.docks["pad"]], [520, 200], Qt.Orientation.Vertical
-            )
+            self._first_layout_pending = True  # dock split once the window has its real size
+            self._first_start_layout()
         self.teleop.set_section(int(s.value("teleop/section", 2)))
         self._section_changed(self.teleop.section)
         self.pad.set_speed_percent(int(s.value("teleop/speed_percent", 50)))
@@ -490,6 +494,27 @@ class MainWindow(QMainWindow):
         self.tensions.set_window(window if window in WINDOWS_S else 20)
         rot = int(s.value("video/rotation", 0))
         self.video.set_rotation(rot if rot in (0, 90, 180, 270) else 0)
+
+    def _first_start_layout(self) -> None:
+        """Dock split of a first start, in proportion to the window (1366x768 upwards)."""
+        h = max(self.height(), 600)
+        tensions = max(190, min(320, int(h * 0.25)))
+        pad = max(150, min(220, int(h * 0.22)))
+        self.resizeDocks(
+            [self.docks["sections"], self.docks["arcs"]], [320, 425], Qt.Orientation.Horizontal
+        )
+        self.resizeDocks([self.docks["tensions"]], [tensions], Qt.Orientation.Vertical)
+        self.resizeDocks(
+            [self.docks["arcs"], self.docks["pad"]],
+            [h - tensions - pad, pad],
+            Qt.Orientation.Vertical,
+        )
+
+    def showEvent(self, event) -> None:
+        super().showEvent(event)
+        if getattr(self, "_first_layout_pending", False):
+            self._first_layout_pending = False
+            QTimer.singleShot(0, self._first_start_layout)  # now the layout has real sizes
 
     def fit_to_screen(self, *, only_if_too_big: bool = False) -> QRect:
         """Size the window to the available screen area (task bars excluded), centred.
