@@ -11,6 +11,9 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+# A workstation's own python-can configuration (~/.canrc, CAN_INTERFACE) must not send the
+# tests, or the consoles they start in subprocesses, to real hardware.
+os.environ.setdefault("PPCM_PYTHON_CAN_CONFIG", "0")
 
 import math
 import threading

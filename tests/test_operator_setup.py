@@ -18,6 +18,7 @@ from ppcm_gui.devices.factory import StationOpenError
 
 @pytest.fixture
 def no_host_can(monkeypatch):
+    monkeypatch.setenv("PPCM_PYTHON_CAN_CONFIG", "1")  # the suite turns it off elsewhere
     for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
         monkeypatch.delenv(var, raising=False)
     monkeypatch.setattr(can.util, "CONFIG_FILES", [])
@@ -78,7 +79,11 @@ def test_a_python_can_config_naming_no_real_interface_is_refused(config, no_host
         resolve_can(config)
 
 
-def test_python_can_not_configured(no_host_can):
+def test_python_can_not_configured(no_host_can, monkeypatch):
+    assert python_can_source() == ({}, "")
+    monkeypatch.setenv("CAN_INTERFACE", "socketcan")
+    assert python_can_source()[0] == {"interface": "socketcan"}
+    monkeypatch.setenv("PPCM_PYTHON_CAN_CONFIG", "0")  # the opt-out (and the suite's default)
     assert python_can_source() == ({}, "")
 
 

@@ -10,6 +10,8 @@ works here without repeating it. Precedence, first that names an interface wins:
 4. the built-in default: the embedded simulator.
 
 The source is reported so the operator can see why a given adapter was opened.
+``PPCM_PYTHON_CAN_CONFIG=0`` skips step 3 (the test suite sets it, so a workstation's own
+``~/.canrc`` never sends the tests to real hardware).
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ import can
 import can.util
 
 from ppcm_gui.devices.factory import StationOpenError
+
+IGNORE_ENV = "PPCM_PYTHON_CAN_CONFIG"
 
 
 @dataclass(frozen=True)
@@ -39,9 +43,12 @@ class CanChoice:
 def python_can_source(path: str | os.PathLike | None = None) -> tuple[dict, str]:
     """python-can's own configuration (environment, then its files) and which source gave it.
 
-    Returns ``({}, "")`` when python-can is not configured. ``path`` replaces the config-file
-    search (tests); the environment is read as python-can reads it.
+    Returns ``({}, "")`` when python-can is not configured or ``PPCM_PYTHON_CAN_CONFIG=0``.
+    ``path`` replaces the config-file search (tests); the environment is read as python-can
+    reads it.
     """
+    if os.environ.get(IGNORE_ENV, "1").strip() == "0":
+        return {}, ""
     env = can.util.load_environment_config()
     if env.get("interface") or env.get("bustype"):
         names = ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG")
