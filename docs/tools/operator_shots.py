@@ -9,7 +9,8 @@ The console runs on the embedded simulator (turbine scene) and is driven through
 bridge the keyboard uses: a bend of the distal section, then an emergency stop for
 the banner. Pictures are PNGs (the whole window at 64 levels per channel), each < 300 KB. A loaded
 machine can miss the 0.1 s station heartbeat (a real LINK_LOST safe stop), so the link timeout
-is raised to 0.5 s for these pictures only.
+is raised to 0.5 s for these pictures only, and ``PPCM_SHOT_NICE=-10`` (as root) raises the
+control process's priority over the other work on the machine.
 """
 
 from __future__ import annotations
@@ -52,7 +53,12 @@ def main(out_dir: str = "docs") -> int:
     apply_theme(app)
     tmp = Path(tempfile.mkdtemp(prefix="ppcm-operator-shots-"))
     config = load_config(use_user_file=False, overrides={"control": {"link_timeout_s": 0.5}})
-    opts = ConsoleOptions(settings_path=tmp / "s.ini", capture_dir=tmp, camera="sim:turbine")
+    opts = ConsoleOptions(
+        settings_path=tmp / "s.ini",
+        capture_dir=tmp,
+        camera="sim:turbine",
+        child_nice=int(os.environ.get("PPCM_SHOT_NICE", "0")),
+    )
     console = Console(config, opts)
     w = console.window
     w.show()
