@@ -58,6 +58,7 @@ def test_the_command_line_wins_and_channel_overrides_any_source(config, no_host_
     monkeypatch.setenv("CAN_CHANNEL", "can0")
     choice = resolve_can(config, "virtual")
     assert choice.interface == "virtual" and choice.source == "command line"
+    assert resolve_can(config, "virtual", "x", 500_000).source == "command line"
     choice = resolve_can(config, channel="can1")
     assert (choice.interface, choice.channel) == ("socketcan", "can1")
     assert "environment" in choice.source and "command line" in choice.source
@@ -273,6 +274,22 @@ def test_missing_xcb_libraries_are_named_with_their_packages(tmp_path):
     assert "cursor" not in text  # not Qt's misleading hint
     assert qtcheck.explain_platform_failure({"QT_QPA_PLATFORM": "offscreen"}, plugin) == ""
     assert "DISPLAY" in qtcheck.explain_platform_failure({}, plugin)
+
+
+def test_help_and_file_menus_offer_the_log_folder_and_the_data_root(
+    fake_console, tmp_path, monkeypatch
+):
+    from ppcm_gui.widgets import main_window
+
+    w = fake_console.window
+    texts = [a.text() for m in w.menuBar().actions() for a in m.menu().actions()]
+    assert "Open log folder" in texts and "Where files go…" in texts
+    assert "Inspection data folder…" in texts
+    opened = []
+    monkeypatch.setattr(main_window.QDesktopServices, "openUrl", lambda url: opened.append(url))
+    w.log_dir = tmp_path / "logs"
+    w.open_log_folder()
+    assert [u.toLocalFile() for u in opened] == [str(tmp_path / "logs")]
 
 
 def test_the_window_fits_the_available_screen(fake_console):

@@ -114,7 +114,7 @@ def resolve_can(
     iface = str(base["interface"])
     chan = channel or base.get("channel") or own.channel
     rate = bitrate or base.get("bitrate") or own.bitrate
-    if channel or bitrate:
+    if (channel or bitrate) and source != "command line":
         source += " + command line"
     return CanChoice(iface, str(chan), _int(rate), source)
 
