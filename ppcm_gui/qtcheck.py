@@ -3,7 +3,8 @@
 When ``libqxcb.so`` cannot load, Qt aborts with a hint about ``libxcb-cursor0`` whatever is
 really missing. The plugin's own dependency list (``ldd`` on the plugin, which resolves the
 whole chain) names the real gaps; they are reported with their Debian/Ubuntu package names.
-Only the xcb plugin on Linux is checked (offscreen, wayland and other systems pass through).
+Only the xcb plugin on Linux is checked, when Qt would take it (offscreen, a Wayland session
+without an explicit ``QT_QPA_PLATFORM=xcb`` and other systems pass through).
 """
 
 from __future__ import annotations
@@ -59,8 +60,8 @@ def explain_platform_failure(env: dict | None = None, plugin: Path | None = None
     platform = env.get("QT_QPA_PLATFORM", "")
     if platform and not platform.startswith("xcb"):
         return ""
-    if not platform and env.get("WAYLAND_DISPLAY") and not env.get("DISPLAY"):
-        return ""
+    if not platform and env.get("WAYLAND_DISPLAY"):
+        return ""  # Qt may take its wayland plugin there: only an explicit xcb is checked
     if not env.get("DISPLAY"):
         return (
             "no X display (DISPLAY is not set); start it from a desktop session, under "

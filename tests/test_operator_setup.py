@@ -273,6 +273,7 @@ def test_missing_xcb_libraries_are_named_with_their_packages(tmp_path):
     assert "\n" not in text and "apt-get install libxcb-icccm4 libxcb-keysyms1" in text
     assert "cursor" not in text  # not Qt's misleading hint
     assert qtcheck.explain_platform_failure({"QT_QPA_PLATFORM": "offscreen"}, plugin) == ""
+    assert qtcheck.explain_platform_failure({"WAYLAND_DISPLAY": "wayland-0"}, plugin) == ""
     assert "DISPLAY" in qtcheck.explain_platform_failure({}, plugin)
 
 
