@@ -482,13 +482,11 @@ def main(argv: list[str] | None = None) -> int:
     except StationOpenError as exc:
         print(f"ppcm-gui: {exc}", file=sys.stderr)
         return 2
-    if args.camera is not None:
-        problem = camera_problem(args.camera)
-        if problem and args.screenshot is not None:
+    if args.camera is not None and args.screenshot is not None:
+        problem = camera_problem(args.camera)  # the GUI opens anyway and says it in a dialog
+        if problem:
             print(f"ppcm-gui: {problem}", file=sys.stderr)
             return 2
-        if problem:  # the window opens anyway (the robot needs no camera) and says so too
-            print(f"ppcm-gui: {problem}", file=sys.stderr)
     if args.screenshot is not None:
         os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
     from ppcm_gui.logs import close_logging, setup_logging

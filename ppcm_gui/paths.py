@@ -36,9 +36,24 @@ def default_data_root() -> Path:
     return platformdirs.user_data_path(APP, appauthor=False) / "inspections"
 
 
+#: Where captures went before the platform places (kept in use if it holds data).
+LEGACY_DATA_ROOT = Path.home() / "ppcm-captures"
+
+
 def data_root(cli: Path | None = None, saved: object = None) -> Path:
-    """The inspection data root: the command line, else the saved setting, else the default."""
+    """The inspection data root: the command line, else the saved setting, else the default.
+
+    An existing ``~/ppcm-captures`` with data in it (the old default) stays the root until the
+    operator chooses another, so no earlier session disappears from the console.
+    """
     if cli is not None:
         return Path(cli).expanduser()
     text = str(saved or "").strip()
-    return Path(text).expanduser() if text else default_data_root()
+    if text:
+        return Path(text).expanduser()
+    try:
+        if LEGACY_DATA_ROOT.is_dir() and any(LEGACY_DATA_ROOT.iterdir()):
+            return LEGACY_DATA_ROOT
+    except OSError:
+        pass
+    return default_data_root()

@@ -103,8 +103,11 @@ def test_places_follow_the_platform_conventions(monkeypatch, tmp_path):
     assert paths.default_data_root() == tmp_path / "d" / "ppcm-gui" / "inspections"
 
 
-def test_one_setting_chooses_the_inspection_data_root(tmp_path):
+def test_one_setting_chooses_the_inspection_data_root(tmp_path, monkeypatch):
+    monkeypatch.setattr(paths, "LEGACY_DATA_ROOT", tmp_path / "ppcm-captures")
     assert paths.data_root(None, "") == paths.default_data_root()
+    (tmp_path / "ppcm-captures" / "sessions").mkdir(parents=True)  # the old default, in use
+    assert paths.data_root(None, "") == tmp_path / "ppcm-captures"
     assert paths.data_root(None, str(tmp_path)) == tmp_path
     assert paths.data_root(tmp_path / "cli", str(tmp_path)) == tmp_path / "cli"
 
