@@ -52,8 +52,14 @@ def debian_package(soname: str) -> str:
     return f"{name}-{major}" if name[-1].isdigit() else f"{name}{major}"
 
 
-def explain_platform_failure(env: dict | None = None, plugin: Path | None = None) -> str:
-    """ "" when Qt's platform plugin can load (or is not checked), else the one-line reason."""
+def explain_platform_failure(
+    env: dict | None = None, plugin: Path | None = None, cache: Path | None = None
+) -> str:
+    """The one-line reason Qt's platform plugin cannot load; empty when it can or is not checked.
+
+    A passed check is remembered in ``cache`` (default: the user cache directory) for this
+    plugin file, so only the first start pays for ``ldd`` (about 0.2 s on a loaded machine).
+    """
     env = os.environ if env is None else env
     if not sys.platform.startswith("linux"):
         return ""
@@ -70,8 +76,23 @@ def explain_platform_failure(env: dict | None = None, plugin: Path | None = None
     plugin = plugin or xcb_plugin()
     if plugin is None:
         return ""
+    if cache is None:
+        from ppcm_gui.paths import cache_dir
+
+        cache = cache_dir() / "qt-platform-ok"
+    stamp = _stamp(plugin)
+    try:
+        if cache.read_text(encoding="utf-8") == stamp:
+            return ""
+    except OSError:
+        pass
     missing = missing_libraries(plugin)
     if not missing:
+        try:
+            cache.parent.mkdir(parents=True, exist_ok=True)
+            cache.write_text(stamp, encoding="utf-8")
+        except OSError:
+            pass  # no cache: the check simply runs again next time
         return ""
     packages = " ".join(dict.fromkeys(debian_package(m) for m in missing))
     return (
@@ -79,3 +100,11 @@ def explain_platform_failure(env: dict | None = None, plugin: Path | None = None
         f"install them with 'sudo apt-get install {packages}' (or run without a display with "
         "QT_QPA_PLATFORM=offscreen)"
     )
+
+
+def _stamp(plugin: Path) -> str:
+    try:
+        st = plugin.stat()
+    except OSError:
+        return ""
+    return f"{plugin}\n{st.st_size}\n{st.st_mtime_ns}\n"

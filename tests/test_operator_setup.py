@@ -268,9 +268,18 @@ def test_missing_xcb_libraries_are_named_with_their_packages(tmp_path):
     if not sys.platform.startswith("linux"):
         return
     orig = qtcheck.missing_libraries
+    cache = tmp_path / "cache" / "qt-platform-ok"
     try:
         qtcheck.missing_libraries = lambda p: orig(p, str(fake))
-        text = qtcheck.explain_platform_failure({"DISPLAY": ":0"}, plugin)
+        text = qtcheck.explain_platform_failure({"DISPLAY": ":0"}, plugin, cache)
+        assert not cache.exists()  # a failed check is never remembered
+        qtcheck.missing_libraries = lambda p: []
+        assert qtcheck.explain_platform_failure({"DISPLAY": ":0"}, plugin, cache) == ""
+        assert cache.exists()
+        qtcheck.missing_libraries = lambda p: orig(p, str(fake))
+        assert qtcheck.explain_platform_failure({"DISPLAY": ":0"}, plugin, cache) == ""  # cached
+        plugin.write_bytes(b"changed")  # another Qt: checked again
+        assert "libxcb-icccm4" in qtcheck.explain_platform_failure({"DISPLAY": ":0"}, plugin, cache)
     finally:
         qtcheck.missing_libraries = orig
     assert "\n" not in text and "apt-get install libxcb-icccm4 libxcb-keysyms1" in text
