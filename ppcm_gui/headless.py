@@ -96,9 +96,14 @@ def _main(args) -> int:
         return _fail(str(exc), 2)
     except StationOpenError as exc:
         return _fail(str(exc), 3)
+    except BrokenPipeError:  # stdout closed early (``| head``): not an error of the run
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     except OSError as exc:  # an output file failed after the checks (disk full, permissions)
-        name = exc.filename or "a file"
-        return _fail(f"cannot write {name}: {exc.strerror or exc}; check the disk and the path", 3)
+        if not exc.filename:
+            raise
+        reason = exc.strerror or exc
+        return _fail(f"cannot write {exc.filename}: {reason}; check the disk and the path", 3)
 
 
 def _fail(message: str, code: int) -> int:

@@ -37,7 +37,7 @@ class CanChoice:
 
     @property
     def summary(self) -> str:
-        return f"CAN {self.interface}:{self.channel} at {self.bitrate} bit/s (from {self.source})"
+        return f"CAN {self.interface}:{self.channel} at {self.bitrate} bit/s, from {self.source}"
 
 
 def python_can_source(path: str | os.PathLike | None = None) -> tuple[dict, str]:
