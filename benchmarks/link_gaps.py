@@ -45,21 +45,22 @@ OPERATION = (
 )
 
 
-def phase(seconds: float, realtime: bool) -> dict[str, np.ndarray | int]:
+def phase(seconds: float, realtime: bool, sim_process: bool) -> dict[str, np.ndarray | int]:
     config = load_config(use_user_file=False)
     if realtime:  # as the control process does: its threads inherit SCHED_FIFO 40
         raise_process_threads()
     try:
-        return _phase(config, seconds, realtime)
+        return _phase(config, seconds, realtime, sim_process)
     finally:
         if realtime:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
-def _phase(config, seconds: float, realtime: bool) -> dict[str, np.ndarray | int]:
-    handle = open_station(config)
+def _phase(config, seconds: float, realtime: bool, sim_process: bool) -> dict:
+    handle = open_station(config, sim_process=sim_process)
     periods: list[float] = []
     ages: list[float] = []
+    hb_ages: list[float] = []
     cmd_ages: list[float] = []
     station = handle.station
     real_latest = station.latest
@@ -71,17 +72,26 @@ def _phase(config, seconds: float, realtime: bool) -> dict[str, np.ndarray | int
         return fb
 
     station.latest = latest  # type: ignore[method-assign]
+    real_health = station.health
+
+    def health():
+        h = real_health()
+        hb_ages.append(h.heartbeat_age_s)
+        return h
+
+    station.health = health  # type: ignore[method-assign]
     node = handle.simulator
-    real_commands_now = node._commands_now
+    if not sim_process:  # the station's view: how old the newest velocity command is
+        real_commands_now = node._commands_now
 
-    def commands_now(now):  # the station's view: how old the newest velocity command is
-        out = real_commands_now(now)
-        newest = max(node._vel_t)
-        if newest > -1e30:
-            cmd_ages.append(now - newest)
-        return out
+        def commands_now(now):
+            out = real_commands_now(now)
+            newest = max(node._vel_t)
+            if newest > -1e30:
+                cmd_ages.append(now - newest)
+            return out
 
-    node._commands_now = commands_now
+        node._commands_now = commands_now
     worker = ControlWorker(
         config,
         station,
@@ -110,6 +120,7 @@ def _phase(config, seconds: float, realtime: bool) -> dict[str, np.ndarray | int
     return {
         "period": np.array(periods[500:]) * 1e3,
         "age": np.array(ages[500:]) * 1e3,
+        "hb_age": np.array(hb_ages[500:]) * 1e3,
         "cmd_age": np.array(cmd_ages[500:]) * 1e3,
         "stops": stops,
         "note": note,
@@ -130,6 +141,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--hogs", type=int, default=os.cpu_count() or 2)
     ap.add_argument("--no-realtime", action="store_true")
+    ap.add_argument(
+        "--sim-process",
+        action="store_true",
+        help="the simulator in a process of its own (as the console runs it)",
+    )
     args = ap.parse_args(argv)
     config = load_config(use_user_file=False)
     thresholds = {
@@ -138,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
         "link timeout / watchdog": config.control.link_timeout_s * 1e3,
     }
     results = {}
-    results["quiet"] = phase(args.seconds, not args.no_realtime)
+    results["quiet"] = phase(args.seconds, not args.no_realtime, args.sim_process)
     hogs = [
         subprocess.Popen(
             [sys.executable, "-c", "while True: pass"],
@@ -148,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     ]
     try:
         time.sleep(1.0)
-        results[f"{args.hogs} hogs"] = phase(args.seconds, not args.no_realtime)
+        results[f"{args.hogs} hogs"] = phase(args.seconds, not args.no_realtime, args.sim_process)
     finally:
         for h in hogs:
             h.kill()
@@ -160,6 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{'':<34}{'p50':>9}{'p99':>9}{'p99.9':>9}{'max':>9}")
         print(_row("loop period (heartbeat gap)", r["period"]))
         print(_row("feedback age at the tick", r["age"]))
+        print(_row("station heartbeat age at the tick", r["hb_age"]))
         print(_row("velocity command age at station", r["cmd_age"]))
         print(
             "  ticks past the thresholds: "

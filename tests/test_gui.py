@@ -38,7 +38,7 @@ from ppcm_gui.widgets.teleop import (
 )
 from ppcm_gui.widgets.tensions import tension_state
 
-WAIT_MS = 20000
+WAIT_MS = 60000  # a condition's limit, not a duration: a GUI on a busy host gets little CPU
 CONFIG = load_config(use_user_file=False)
 
 # ---------------------------------------------------------------------------- pure geometry

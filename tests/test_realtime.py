@@ -99,11 +99,15 @@ def test_a_host_too_slow_for_the_rate_runs_at_the_fallback_rate_and_says_so():
         t[0] += worker._period
     snap = worker.drain_snapshots()[-1]
     assert "running at 250 Hz" in snap.loop.note and "tick p90 1.80 ms" in snap.loop.note
+    assert worker._probe_headroom([(0.99 * period, True)] * 250)  # as low as it goes: done
     assert snap.safe_stop is None
 
 
 def test_a_host_with_headroom_keeps_the_configured_rate():
     worker, _, _ = _worker()
     period = 1 / worker.config.control.rate_hz
-    worker._probe_headroom([(0.2 * period, False)] * 240 + [(0.9 * period, True)] * 10)
+    assert not worker._probe_headroom([(0.2 * period, False)] * 240 + [(0.9 * period, True)] * 10)
     assert worker.config.control.rate_hz == 500.0 and worker._rate_note == ""
+    # the loop keeps probing: a later window the host cannot hold lowers the rate then
+    assert worker._probe_headroom([(0.7 * period, False)] * 150 + [(0.95 * period, True)] * 100)
+    assert worker.config.control.rate_hz == FALLBACK_RATE_HZ

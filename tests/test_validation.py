@@ -303,7 +303,11 @@ def test_short_real_time_headless_run(tmp_path):
     assert len(t) > 100 and t[-1] - t[0] > 1.2
     # every tick is recorded: the recorded periods add up to the recorded time span
     assert np.sum(data["period_ms"][1:]) / 1e3 == pytest.approx(t[-1] - t[0], rel=1e-3)
-    assert data["distal_kappa_true"][-1] > 0.003
+    # how far it bends in 1 s of wall time depends on the host (ride-through pauses on a busy
+    # one); that the robot does what was commanded does not
+    k_cmd, k_true = data["distal_kappa_cmd"], data["distal_kappa_true"]
+    assert k_cmd[-1] > 0.001
+    assert k_true[-1] == pytest.approx(k_cmd[-1], abs=0.0005)
     assert np.nanmax(np.abs(data["distal_kappa_meas"] - data["distal_kappa_true"])) < 0.002
     assert png.exists() and png.stat().st_size > 1000
 

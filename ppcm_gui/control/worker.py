@@ -74,11 +74,13 @@ STARTUP_CLEAR_WAIT_S = 0.2  # how long the start-up watchdog clear may take to s
 # from the feedback ages measured under load (benchmarks/link_gaps.py, docs/reliability.md):
 # p99.9 24 ms with the simulator in the control process on a host at load 18.
 FEEDBACK_STALE_S = 0.025
-# Headroom probe: the loop's first PROBE_S; if the host cannot hold the configured rate (tick
-# compute p90 above PROBE_COMPUTE_SHARE of the period, or more than PROBE_LATE_SHARE of the
-# ticks late), the loop goes down to FALLBACK_RATE_HZ with every period-based figure scaled.
+# Headroom probe, over every PROBE_S window of the loop: if the host cannot hold the configured
+# rate (tick compute p90 above PROBE_COMPUTE_SHARE of the period, or more than PROBE_LATE_SHARE
+# of the ticks late), the loop goes down to FALLBACK_RATE_HZ with every period-based figure
+# scaled, and says so; it does not go back up by itself (a host that was too slow once is
+# likely to be again; reconnecting starts at the configured rate).
 PROBE_S = 0.5
-PROBE_COMPUTE_SHARE = 0.6
+PROBE_COMPUTE_SHARE = 0.85
 PROBE_LATE_SHARE = 0.2
 FALLBACK_RATE_HZ = 250.0
 _SPIN_S = 0.0003  # sleep until this close to the deadline, then spin
@@ -308,8 +310,9 @@ class ControlWorker:
                 if probe_end is not None:
                     probe.append((end - start, late or behind))
                     if end >= probe_end:
-                        probe_end = None
-                        self._probe_headroom(probe)
+                        lowered = self._probe_headroom(probe)
+                        probe = []
+                        probe_end = None if lowered else end + PROBE_S
                 if garbage is not None:
                     garbage.maybe_collect(next_t - clock(), self._period)
         finally:
@@ -317,16 +320,19 @@ class ControlWorker:
                 leave_realtime()
         self._hold_station()
 
-    def _probe_headroom(self, probe: list[tuple[float, bool]]) -> None:
-        """Go down to FALLBACK_RATE_HZ if the host could not hold the configured rate."""
+    def _probe_headroom(self, probe: list[tuple[float, bool]]) -> bool:
+        """Go down to FALLBACK_RATE_HZ if the host could not hold the configured rate over the
+        window; True once the rate is as low as it goes (the probe stops)."""
         rate = self.controller.config.control.rate_hz
-        if rate <= FALLBACK_RATE_HZ or len(probe) < 10:
-            return
+        if rate <= FALLBACK_RATE_HZ:
+            return True
+        if len(probe) < 10:
+            return False
         compute = np.array([c for c, _ in probe])
         p90 = float(np.percentile(compute, 90))
         late = sum(lt for _, lt in probe) / len(probe)
         if p90 <= PROBE_COMPUTE_SHARE * self._period and late <= PROBE_LATE_SHARE:
-            return
+            return False
         self.controller.update_params({"rate_hz": FALLBACK_RATE_HZ})
         self._configure_rates()
         self._t_period = _Ring(int(FALLBACK_RATE_HZ))
@@ -337,6 +343,7 @@ class ControlWorker:
             f"late): running at {FALLBACK_RATE_HZ:g} Hz"
         )
         self._message(self._rate_note)
+        return True
 
     @property
     def realtime_status(self) -> RealtimeStatus:
