@@ -75,13 +75,13 @@ STARTUP_CLEAR_WAIT_S = 0.2  # how long the start-up watchdog clear may take to s
 # p99.9 24 ms with the simulator in the control process on a host at load 18.
 FEEDBACK_STALE_S = 0.025
 # Headroom probe, over every PROBE_S window of the loop: if the host cannot hold the configured
-# rate (tick compute p90 above PROBE_COMPUTE_SHARE of the period, or more than PROBE_LATE_SHARE
-# of the ticks late), the loop goes down to FALLBACK_RATE_HZ with every period-based figure
-# scaled, and says so; it does not go back up by itself (a host that was too slow once is
-# likely to be again; reconnecting starts at the configured rate).
+# rate (more than PROBE_LATE_SHARE of the ticks late, or a tick compute p90 longer than
+# PROBE_COMPUTE_SHARE of the period, i.e. no slack left at all), the loop goes down to
+# FALLBACK_RATE_HZ with every period-based figure scaled, and says so; it does not go back up by
+# itself (a host that was too slow once is likely to be again; reconnecting starts afresh).
 PROBE_S = 0.5
-PROBE_COMPUTE_SHARE = 0.85
-PROBE_LATE_SHARE = 0.2
+PROBE_COMPUTE_SHARE = 1.0
+PROBE_LATE_SHARE = 0.1
 FALLBACK_RATE_HZ = 250.0
 _SPIN_S = 0.0003  # sleep until this close to the deadline, then spin
 _SWITCH_INTERVAL_S = 0.0005  # GIL hand-over interval while the loop runs (default 5 ms)
@@ -195,6 +195,7 @@ class ControlWorker:
         self._manual_active = False  # a manual SetGrippers state is held by the actuator
         self._break_armed = np.zeros(9, dtype=bool)
         self._slack_since = np.full(9, math.nan)
+        self._slack_watch = False  # any tendon in _slack_since (skips the arrays when none)
         self._t_start: float | None = None
         self._last_tick: float | None = None
         self._last_out: ControlOutput | None = None
@@ -578,9 +579,15 @@ class ControlWorker:
         )
         taut_level = max(2.0 * c.slack_threshold_n, 0.5 * c.tension_ref_n)
         self._break_armed |= tensions > taut_level
-        slack = tensions < c.slack_threshold_n
+        watched = (tensions < c.slack_threshold_n) & self._break_armed
+        if not watched.any():  # the usual tick: nothing slack that was taut
+            if self._slack_watch:
+                self._slack_since[:] = math.nan
+                self._slack_watch = False
+            return
+        self._slack_watch = True
         self._slack_since = np.where(
-            slack & self._break_armed,
+            watched,
             np.where(np.isnan(self._slack_since), station_t, self._slack_since),
             math.nan,
         )
