@@ -57,7 +57,9 @@ def phase(seconds: float, realtime: bool, sim_process: bool) -> dict[str, np.nda
 
 
 def _phase(config, seconds: float, realtime: bool, sim_process: bool) -> dict:
-    handle = open_station(config, sim_process=sim_process)
+    # as the console's control process: with the simulator in its own process, the loop also
+    # receives itself (no driver thread beside it)
+    handle = open_station(config, sim_process=sim_process, receive_in_loop=sim_process)
     periods: list[float] = []
     ages: list[float] = []
     hb_ages: list[float] = []

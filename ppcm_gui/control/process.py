@@ -135,6 +135,7 @@ class WorkerProcess:
             "seed": seed,
             "sim_calibrated": sim_calibrated,
             "sim_process": sim_process,
+            "receive_in_loop": True,  # no receive thread beside the loop in its interpreter
         }
         self._config = config
         self._calibrated = calibrated

@@ -164,6 +164,10 @@ class ControlWorker:
         its process to itself (the control child process, headless runs), since the garbage
         collector it manages is the whole interpreter's."""
         self._station = station
+        # a driver built without its receive thread (``poll``) is drained by the loop itself
+        self._receive = (
+            getattr(station, "poll", None) if getattr(station, "polled", False) else None
+        )
         self._realtime = realtime
         self._rt_status = RealtimeStatus.off(
             "real-time off in the configuration" if not realtime else "loop not started"
@@ -359,6 +363,8 @@ class ControlWorker:
         if self._t_start is None:
             self._t_start = now
         try:
+            if self._receive is not None:  # a driver without a receive thread: drain it here
+                self._receive()
             fb = self._station.latest()
             if fb is not None and self._want_nominal_calibration:
                 self.controller.calibrate(fb.tendon_position_mm)  # station starts calibrated

@@ -189,6 +189,11 @@ class CanDriveStation:
     def latest(self) -> StationFeedback | None:
         return self._latest
 
+    @property
+    def polled(self) -> bool:
+        """True when only :meth:`poll` receives (no notifier thread): the owner must call it."""
+        return self._notifier is None
+
     def poll(self) -> int:
         """Receive every frame waiting on the bus now (lock-step mode); returns how many."""
         n = 0

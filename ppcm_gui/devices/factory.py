@@ -109,6 +109,7 @@ def open_station(
     sim_calibrated: bool = True,
     sim_rate_hz: float = 500.0,
     sim_process: bool = False,
+    receive_in_loop: bool = False,
 ) -> StationHandle:
     """Open the drive station described by ``config.can`` (arguments override it).
 
@@ -116,8 +117,11 @@ def open_station(
     non-virtual interface (e.g. ``socketcan`` on a ``vcan`` channel) the node gets its own bus
     object on the same channel, like a second device on the wire. ``sim_process`` runs the
     simulator in a process of its own on the ``ppcm-ipc`` transport (``sim/station_process``),
-    so its plant solve never shares the control loop's interpreter. An adapter that cannot be
-    opened raises :class:`StationOpenError` with a one-line reason and what to try.
+    so its plant solve never shares the control loop's interpreter. ``receive_in_loop``: the
+    driver has no receive thread; the control loop drains the bus at the start of each tick
+    (``CanDriveStation.poll``), so no thread competes with the loop for the interpreter. An
+    adapter that cannot be opened raises :class:`StationOpenError` with a one-line reason and
+    what to try.
     """
     iface = interface or config.can.interface
     chan = channel or config.can.channel
@@ -132,7 +136,12 @@ def open_station(
         from ppcm_gui.devices.sim.station_process import open_station_process
 
         return open_station_process(
-            config, seed=seed, sim_calibrated=sim_calibrated, sim_rate_hz=sim_rate_hz, bitrate=rate
+            config,
+            seed=seed,
+            sim_calibrated=sim_calibrated,
+            sim_rate_hz=sim_rate_hz,
+            bitrate=rate,
+            notifier=not receive_in_loop,
         )
     if iface == "virtual" and simulate:
         chan = f"{chan}-{uuid.uuid4().hex[:8]}"
@@ -150,7 +159,9 @@ def open_station(
         bus = _bus(iface, chan, rate)
         buses.append(bus)
         description = f"{iface}:{chan}" + (" (simulator)" if simulate else "")
-        station = CanDriveStation(bus, config, description=description)
+        station = CanDriveStation(
+            bus, config, description=description, notifier=not receive_in_loop
+        )
     except BaseException:
         for b in buses:
             b.shutdown()

@@ -387,6 +387,7 @@ def open_station_process(
     sim_calibrated: bool = True,
     sim_rate_hz: float = 500.0,
     bitrate: int | None = None,
+    notifier: bool = True,
 ):
     """Like ``factory.open_station`` for the simulator, with the station in its own process.
 
@@ -401,7 +402,7 @@ def open_station_process(
     try:
         bus = sim.open_bus(bitrate=bitrate or config.can.bitrate)
         description = f"{INTERFACE}:{sim.channel} (simulator process {sim.pid})"
-        station = CanDriveStation(bus, config, description=description)
+        station = CanDriveStation(bus, config, description=description, notifier=notifier)
     except BaseException:
         if bus is not None:
             bus.shutdown()
