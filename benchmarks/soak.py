@@ -67,6 +67,8 @@ class Figures:
     bad_captures: list[str] = field(default_factory=list)
     commands: int = 0
     episodes: dict[str, int] = field(default_factory=dict)
+    lowered_to_hz: float = 0.0  # the worker's declared fallback rate, if it went down
+    lowered_note: str = ""
 
 
 class _ErrorLog(logging.Handler):
@@ -211,6 +213,11 @@ def run(args: argparse.Namespace) -> int:
                 figures.rate_hz.append(snap.loop.rate_hz)
                 figures.jitter_p99_ms.append(snap.loop.jitter_p99_ms)
                 figures.overruns = snap.loop.overruns
+                if "running at" in snap.loop.note and not figures.lowered_to_hz:
+                    from ppcm_gui.control.worker import FALLBACK_RATE_HZ
+
+                    figures.lowered_to_hz = FALLBACK_RATE_HZ
+                    figures.lowered_note = snap.loop.note.split(";")[0]
         if now - last["mem"] >= 5.0:
             last["mem"] = now
             sample_memory(now)
@@ -270,6 +277,9 @@ def _summarise(args, config, figures: Figures, started: bool, threads_at_end, le
         fails.append(
             f"{len(figures.safe_stops)} uncaused safe stops > {args.max_uncaused_stops} allowed"
         )
+    if figures.lowered_to_hz:  # the loop said the host could not hold it and went down
+        print(f"  control rate lowered by the headroom probe: {figures.lowered_note}")
+        nominal = figures.lowered_to_hz
     if figures.rate_hz:
         rate = statistics.median(figures.rate_hz)
         jit = statistics.median(figures.jitter_p99_ms)

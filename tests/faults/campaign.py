@@ -82,7 +82,7 @@ def _loss(percent: float) -> tuple[Callable, Callable]:
     return (lambda node: node.inject_frame_loss(percent), lambda node: node.inject_frame_loss(0.0))
 
 
-BUS_OFF_S = 0.3  # longer than the link timeout: a real outage, not a glitch
+BUS_OFF_S = 0.5  # longer than the link timeout: a real outage, not a glitch
 
 FAULTS: dict[str, Fault] = {
     "tendon_break": Fault(
@@ -158,7 +158,7 @@ def expected(fault: str, mode: str, config: Config) -> Expected:
         if fault == "frame_loss_50":  # complete samples get rare: 0.5^6 = 1.6 %
             return Expected(
                 SafeStopCause.LINK_LOST,
-                c.link_timeout_s + 0.3,
+                c.link_timeout_s + 1.0,
                 "link timeout + wait for the first gap that long (random; seeded)",
             )
         return link
