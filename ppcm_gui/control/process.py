@@ -42,28 +42,10 @@ from typing import Any
 from ppcm_gui.config import Config
 from ppcm_gui.control.commands import Command
 from ppcm_gui.control.snapshot import Snapshot
+from ppcm_gui.devices.station import SIMULATOR_CALLS
 
 log = logging.getLogger(__name__)
 
-SIMULATOR_CALLS = frozenset(
-    {
-        "inject_plant_fault",
-        "clear_plant_fault",
-        "inject_frame_loss",
-        "set_silent",
-        "inject_bus_off",
-        "sim_configuration",
-        "sim_tensions",
-        "sim_section_lengths",
-        "sim_free_lengths",
-        "sim_energy",
-        "sim_state",
-        "sim_rejects",
-        "sim_stats",
-        "sim_frames_per_second",
-        "sim_bus_load_percent",
-    }
-)
 SNAPSHOT_QUEUE = 256  # as the worker's own queue: ~5 s at 50 Hz
 STARTUP_TIMEOUT_S = 60.0  # spawn + imports + opening the bus; seconds on a loaded 2-core box
 CALL_TIMEOUT_S = 5.0

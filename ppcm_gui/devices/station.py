@@ -21,6 +21,27 @@ import numpy as np
 
 N_TENDONS = 9
 STATION_SAMPLE_HZ = 500.0  # the station's feedback sample rate (protocol): its own clock
+# What a simulated station offers beside the protocol: fault injection and ground truth, the
+# methods a simulator handle forwards across a process boundary (and nothing else).
+SIMULATOR_CALLS = frozenset(
+    {
+        "inject_plant_fault",
+        "clear_plant_fault",
+        "inject_frame_loss",
+        "set_silent",
+        "inject_bus_off",
+        "sim_configuration",
+        "sim_tensions",
+        "sim_section_lengths",
+        "sim_free_lengths",
+        "sim_energy",
+        "sim_state",
+        "sim_rejects",
+        "sim_stats",
+        "sim_frames_per_second",
+        "sim_bus_load_percent",
+    }
+)
 GRIPPERS = ("a", "b", "c", "d")
 
 

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from ppcm_gui.config import Config
-from ppcm_gui.devices.station import StationFault, StationState
+from ppcm_gui.devices.station import SIMULATOR_CALLS, StationFault, StationState
 
 log = logging.getLogger(__name__)
 
@@ -49,26 +49,7 @@ STOP_TIMEOUT_S = 10.0
 _ORPHAN_POLL_S = 0.25  # child: how often it checks that its parent is still there
 SOCKET_NAME = "can.sock"
 
-# The StationNode methods a handle forwards (kept in step with control/process.py's list).
-STATION_CALLS = frozenset(
-    {
-        "inject_plant_fault",
-        "clear_plant_fault",
-        "inject_frame_loss",
-        "set_silent",
-        "inject_bus_off",
-        "sim_configuration",
-        "sim_tensions",
-        "sim_section_lengths",
-        "sim_free_lengths",
-        "sim_energy",
-        "sim_state",
-        "sim_rejects",
-        "sim_stats",
-        "sim_frames_per_second",
-        "sim_bus_load_percent",
-    }
-)
+STATION_CALLS = SIMULATOR_CALLS  # the StationNode methods a handle forwards
 
 
 class StationProcessError(RuntimeError):
