@@ -1,0 +1,1 @@
+"""Blade-by-blade survey: live blade counting, automatic capture, coverage (no Qt)."""
