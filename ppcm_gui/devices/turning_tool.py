@@ -91,7 +91,21 @@ class TurningTool(Protocol):
 
     def set_direction(self, direction: Direction) -> None: ...
 
+    def turn_by(self, degrees: float) -> None:
+        """Turn by ``degrees`` of spool angle (signed: < 0 = reverse) at the set speed, stop."""
+
     def index(self, blades: int, blade_count: int) -> None:
         """Turn by ``blades`` pitches of a ``blade_count`` stage (signed: < 0 = reverse), stop."""
 
     def state(self) -> ToolState: ...
+
+
+def index_degrees(blades: int, blade_count: int) -> float:
+    """Spool angle of ``blades`` pitches of a ``blade_count`` stage (checked)."""
+    if isinstance(blades, bool) or not isinstance(blades, int) or blades == 0:
+        raise TurningToolError(f"index by {blades!r} blades: expected a non-zero integer")
+    if isinstance(blade_count, bool) or not isinstance(blade_count, int):
+        raise TurningToolError(f"blade_count = {blade_count!r}: expected an integer in [1, 500]")
+    if not 1 <= blade_count <= 500:
+        raise TurningToolError(f"blade_count = {blade_count}: allowed [1, 500]")
+    return blades * 360.0 / blade_count

@@ -21,6 +21,12 @@ locks on the group turning least but not zero, and in it on the candidate whose 
 varied least (the loop furthest from the origin, so noise cannot flip it). The count from the
 zero blade is then that candidate's turns, also for the frames before the lock. A region one to
 four pitches long works.
+
+Whatever in the region does not move with the rotor (the LED's highlight, the vignetting, a
+stator row behind) adds a constant to each coefficient: it moves the loop away from the origin,
+and a loop that no longer encloses the origin stops winding. So the phase is taken about the
+loop's centre, a running mean of the coefficient weighted by how far its phase moved (about one
+blade's worth): it follows the loop, not the clock, so it is the same at 0.1 and at 10 rpm.
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ SAMPLES = 64  # profile points along the region
 FREQUENCIES = tuple(float(f) for f in np.arange(0.5, 4.01, 0.25))  # cycles per region
 MAX_STEP_TURNS = 0.35  # a larger phase step between two frames is flagged "too fast"
 LEARN_TURNS = 1.25  # blades the pattern must move before the counter locks on a frequency
+CENTRE_RATE = 1.0  # loop-centre update per turn of phase (about one blade of memory)
 MIN_LOOP_RATIO = 0.2  # amplitude min/max a candidate needs over the learning (loop off 0)
 
 
@@ -185,10 +192,12 @@ class BladeCounter:
         self.sign = 0  # 0 = not known yet
         self.frequency_index: int | None = None
         self._phase: np.ndarray | None = None  # (F,) last wrapped phases
+        self._centre = np.zeros(len(FREQUENCIES), complex)  # (F,) loop centres
         self._turns = np.zeros(len(FREQUENCIES))  # (F,) unwrapped since the zero blade
         self._amp_lo = np.full(len(FREQUENCIES), np.inf)
         self._amp_hi = np.zeros(len(FREQUENCIES))
         self._recent: list[float] = []
+        self._offset = 0  # blade number of the zero reference
         self.state: CountState | None = None
 
     @property
@@ -219,14 +228,19 @@ class BladeCounter:
     def reset(self) -> None:
         self.frequency_index, self._phase, self.state, self.sign = None, None, None, 0
         self._turns[:] = 0.0
+        self._centre[:] = 0.0
         self._amp_lo[:] = np.inf
         self._amp_hi[:] = 0.0
         self._recent = []
 
-    def set_zero(self, image: np.ndarray, frame: int = 0) -> CountState:
-        """The blade now in the region is blade 0 (the inspector's marked blade)."""
+    def set_zero(self, image: np.ndarray, frame: int = 0, *, blade: int = 0) -> CountState:
+        """The blade now in the region is blade 0 (the inspector's marked blade), or blade
+        ``blade`` when a survey resumes with the spool turned to where that blade is framed
+        as the zero blade was."""
         self.reset()
+        self._offset = int(blade)
         c = coefficients(profile(image, self.region))
+        self._centre[:] = 0.0
         self._phase = np.angle(c)
         self._track_amplitude(np.abs(c))
         self.state = self._state(frame, self._contrast(np.abs(c), image), "learning")
@@ -255,11 +269,16 @@ class BladeCounter:
         if contrast < self.min_contrast:
             self.state = self._state(frame, contrast, "low contrast")
             return self.state
-        ph = np.angle(c)
+        rel = c - self._centre
+        ph = np.angle(rel)
         step = ((ph - self._phase + math.pi) % (2 * math.pi) - math.pi) / (2 * math.pi)
         self._phase = ph
         self._turns += step
-        self._track_amplitude(amp)
+        self._track_amplitude(np.abs(rel))
+        # The centre follows the loop by phase travelled (speed-independent), then the phase
+        # is re-taken about the new centre so the next step starts from where it is now.
+        self._centre += np.minimum(1.0, CENTRE_RATE * np.abs(step)) * (c - self._centre)
+        self._phase = np.angle(c - self._centre)
         if self.frequency_index is None:
             self._learn()
         fault = "learning" if self.frequency_index is None else ""
@@ -301,7 +320,7 @@ class BladeCounter:
         if k is None:
             return CountState(frame, 0.0, None, 0, 0, contrast, False, fault)
         sign = self.sign or 1
-        turns = sign * float(self._turns[k])
+        turns = self._offset + sign * float(self._turns[k])
         passes = math.floor(turns + 0.5)
         blade = passes if self.blade_count is None else passes % self.blade_count
         drift = sign * sum(self._recent)

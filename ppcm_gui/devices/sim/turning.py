@@ -23,7 +23,14 @@ from collections.abc import Callable
 import numpy as np
 
 from ppcm_gui.devices.sim.scene import BladeArrays, Scene
-from ppcm_gui.devices.turning_tool import Direction, ToolState, TurningToolError, check_rpm
+from ppcm_gui.devices.turning_tool import (
+    MAX_RPM,
+    Direction,
+    ToolState,
+    TurningToolError,
+    check_rpm,
+    index_degrees,
+)
 
 
 class SpoolRotation:
@@ -88,11 +95,13 @@ class SimulatedTurningTool:
         clock: Callable[[], float] = time.monotonic,
         has_encoder: bool = True,
         rpm: float = 0.35,
+        max_rpm: float = MAX_RPM,
     ) -> None:
         self.spool = spool
         self.description = f"simulated turning tool ({spool.scene.name})"
         self._clock = clock
         self._has_encoder = has_encoder
+        self._max_rpm = float(max_rpm)  # above MAX_RPM only for the counting campaign
         self._lock = threading.Lock()
         self._connected = False
         self._running = False
@@ -128,7 +137,7 @@ class SimulatedTurningTool:
         self.update()
 
     def set_speed(self, rpm: float) -> None:
-        rpm = check_rpm(rpm)
+        rpm = check_rpm(rpm) if rpm <= MAX_RPM or rpm > self._max_rpm else float(rpm)
         with self._lock:
             self._advance()
             self._rpm = rpm
@@ -138,16 +147,17 @@ class SimulatedTurningTool:
             self._advance()
             self._dir = Direction(direction)
 
-    def index(self, blades: int, blade_count: int) -> None:
-        if isinstance(blades, bool) or not isinstance(blades, int) or blades == 0:
-            raise TurningToolError(f"index by {blades!r} blades: expected a non-zero integer")
-        if not 1 <= blade_count <= 500:
-            raise TurningToolError(f"blade_count = {blade_count}: allowed [1, 500]")
+    def turn_by(self, degrees: float) -> None:
+        if not math.isfinite(degrees) or abs(degrees) > 3600.0:
+            raise TurningToolError(f"turn by {degrees!r} deg: allowed finite, |deg| <= 3600")
         with self._lock:
             self._need()
             self._advance()
-            self._target = self._pos + blades * 360.0 / blade_count
+            self._target = self._pos + float(degrees)
             self._running = True
+
+    def index(self, blades: int, blade_count: int) -> None:
+        self.turn_by(index_degrees(blades, blade_count))
 
     def state(self) -> ToolState:
         self.update()
