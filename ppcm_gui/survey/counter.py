@@ -40,6 +40,7 @@ import numpy as np
 SAMPLES = 64  # profile points along the region
 FREQUENCIES = tuple(float(f) for f in np.arange(0.5, 4.01, 0.25))  # cycles per region
 MAX_STEP_TURNS = 0.35  # a larger phase step between two frames is flagged "too fast"
+LEARN_MAX_STEP = 0.45  # a candidate that stepped further while learning may have aliased
 LEARN_TURNS = 1.25  # blades the pattern must move before the counter locks on a frequency
 CENTRE_RATE = 1.0  # loop-centre update per turn of phase (about one blade of memory)
 MIN_LOOP_RATIO = 0.2  # amplitude min/max a candidate needs over the learning (loop off 0)
@@ -196,6 +197,7 @@ class BladeCounter:
         self._turns = np.zeros(len(FREQUENCIES))  # (F,) unwrapped since the zero blade
         self._amp_lo = np.full(len(FREQUENCIES), np.inf)
         self._amp_hi = np.zeros(len(FREQUENCIES))
+        self._max_step = np.zeros(len(FREQUENCIES))  # largest phase step while learning
         self._recent: list[float] = []
         self._offset = 0  # blade number of the zero reference
         self.state: CountState | None = None
@@ -216,6 +218,11 @@ class BladeCounter:
         return 0.1 * 10.0 ** (-2.0 * self._sensitivity)
 
     @property
+    def reference_blade(self) -> int:
+        """Number given to the blade in the region when the reference was set."""
+        return self._offset
+
+    @property
     def frequency(self) -> float | None:
         """The locked blade frequency in cycles per region length, None while learning."""
         return None if self.frequency_index is None else FREQUENCIES[self.frequency_index]
@@ -231,6 +238,7 @@ class BladeCounter:
         self._centre[:] = 0.0
         self._amp_lo[:] = np.inf
         self._amp_hi[:] = 0.0
+        self._max_step[:] = 0.0
         self._recent = []
 
     def set_zero(self, image: np.ndarray, frame: int = 0, *, blade: int = 0) -> CountState:
@@ -280,6 +288,7 @@ class BladeCounter:
         self._centre += np.minimum(1.0, CENTRE_RATE * np.abs(step)) * (c - self._centre)
         self._phase = np.angle(c - self._centre)
         if self.frequency_index is None:
+            np.maximum(self._max_step, np.abs(step), out=self._max_step)
             self._learn()
         fault = "learning" if self.frequency_index is None else ""
         if self.frequency_index is not None:
@@ -297,8 +306,9 @@ class BladeCounter:
     def _learn(self) -> None:
         t = np.abs(self._turns)
         ratio = self._amp_lo / np.maximum(self._amp_hi, 1e-12)
-        # A loop that comes near the origin winds on some blades and not on others: unusable.
-        moving = (t >= 0.6) & (ratio >= MIN_LOOP_RATIO)
+        # A loop that comes near the origin winds on some blades and not on others, and a
+        # candidate that stepped by nearly half a turn may have aliased: both unusable.
+        moving = (t >= 0.6) & (ratio >= MIN_LOOP_RATIO) & (self._max_step <= LEARN_MAX_STEP)
         if not moving.any():
             return
         least = float(t[moving].min())
