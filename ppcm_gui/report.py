@@ -28,6 +28,7 @@ from ppcm_gui.inspection import (
     classification_label,
     read_sidecar,
 )
+from ppcm_gui.survey.report_section import survey_sections
 
 MARK_COLOUR = "#ffd400"
 MARK_BGR = (0, 212, 255)
@@ -253,6 +254,7 @@ def report_html(session: Session, image_html: Callable[[_Item], str] = _html_ima
     """The report as one HTML string (images embedded)."""
     title = f"Borescope inspection report {session.info.esn} {session.info.module}"
     parts = _header(session, title) + _plan(session) + _stages(session)
+    parts += survey_sections(session)  # per-stage blade-by-blade coverage (ppcm_gui/survey)
     parts.append("<h2>Captures</h2>")
     items = _items(session)
     if not items:
