@@ -293,7 +293,9 @@ def simulated_endoscope(scene: str = "compressor", *, fps: float = 30.0, seed: i
     def render(pose: np.ndarray, t: float) -> np.ndarray:
         return renderer.render(pose, t)
 
-    return RenderedSource(render, fps=fps, description=f"simulated endoscope ({scene})")
+    source = RenderedSource(render, fps=fps, description=f"simulated endoscope ({scene})")
+    source.renderer = renderer  # type: ignore[attr-defined]  # a sim turning tool turns its scene
+    return source
 
 
 _PATTERN = re.compile(r"^test(?::(\d+)x(\d+)(?:@(\d+(?:\.\d+)?))?)?$")

@@ -65,6 +65,7 @@ from ppcm_gui.widgets.mapping_dialog import MappingDialog
 from ppcm_gui.widgets.pad import MODE_LABELS, MODE_TIPS, TeleopPad
 from ppcm_gui.widgets.sections import SectionsPanel
 from ppcm_gui.widgets.status import SafeStopBanner, StatusFields
+from ppcm_gui.widgets.survey import install_survey
 from ppcm_gui.widgets.teleop import KEY_ACTIONS, KEY_SECTIONS, HeldActions, RateLimits, TeleopDriver
 from ppcm_gui.widgets.tensions import WINDOWS_S, TensionPlots
 
@@ -207,6 +208,7 @@ class MainWindow(QMainWindow):
         self.bridge.safeStopChanged.connect(self._safe_stop_changed)
         self.bridge.messagesArrived.connect(self._messages)
         self.bridge.workerDied.connect(self._worker_died)
+        self.survey = install_survey(self)  # turning tool, blade counter, survey (issue 15)
 
         self._restore_settings()
         self.inspection.sessionChanged.connect(self._session_changed)
