@@ -270,6 +270,7 @@ class SurveyHook:
         window.tabifyDockWidget(window.docks["arcs"], self.dock)
         window.docks["arcs"].raise_()
         self.dock.errorRaised.connect(lambda text: window.statusBar().showMessage(text, 8000))
+        self.dock.ring.imageRequested.connect(self._open_image)
         self.region_item = TrackingRegionItem(window.video.image)
         self.label = QLabel("turning tool: none")
         self.label.setObjectName("survey_status")
@@ -296,6 +297,12 @@ class SurveyHook:
 
     def safe_stop(self) -> None:
         self.console.safe_stop()
+
+    def _open_image(self, name: str) -> None:
+        """A captured slot was clicked: the observation editor on its image."""
+        session = self.window.inspection.session
+        if session is not None:
+            self.window.annotate(session.folder / name)
 
     def refresh(self) -> None:
         status = self.console.status()
