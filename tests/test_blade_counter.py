@@ -115,3 +115,14 @@ def test_reduced_campaign_on_the_simulator(view):
     assert r.miscounts == 0, r
     assert r.max_error < 0.45 and abs(r.final_error) < 0.45
     assert r.locked_after < 2.0
+
+
+def test_orient_makes_the_tools_direction_forward():
+    bc = BladeCounter(TrackingRegion(0.5, 0.5, 0.85, 0.2), blade_count=30)
+    bc.set_zero(blades(0.0, 90.0), 0)
+    for k in range(1, 40):
+        state = bc.update(blades(-0.08 * 90.0 * k, 90.0, frame=k), k)  # pattern moves left
+    assert state.locked and state.turns > 2.5  # the first motion counts as forward
+    bc.orient(-1)  # ... but the tool was turning in reverse
+    assert bc.state.turns < -2.5 and bc.state.direction == -1
+    assert bc.state.blade == bc.state.passes % 30

@@ -262,6 +262,8 @@ class BladeCounter:
             return
         raw = np.sign(self._turns[k]) or 1.0
         self.sign = int(raw) * forward_sign
+        if self.state is not None:  # re-expressed with the new sign
+            self.state = self._state(self.state.frame, self.state.contrast, self.state.fault)
 
     def update(self, image: np.ndarray, frame: int, *, still: bool = True) -> CountState:
         """Count one frame. ``still`` is the robot's word that the probe does not move."""

@@ -75,6 +75,7 @@ class CountingService:
         self._thread: threading.Thread | None = None
         self._seq = -1
         self._zero_pos: float | None = None
+        self._oriented = False
         self._survey: BladeSurvey | None = None
         self._last_event = ""
         self._costs: list[float] = []
@@ -148,6 +149,7 @@ class CountingService:
             self._last_event = "zero blade: no video"
             return
         self.counter.set_zero(frame.image, frame.seq, blade=blade)
+        self._oriented = False
         st = self._tool_state()
         self._zero_pos = None if st is None else st.position_deg
         self._last_event = f"blade {blade} set in the region"
@@ -195,9 +197,12 @@ class CountingService:
         state = self.counter.update(frame.image, frame.seq, still=still[0])
         self._costs = [*self._costs[-63:], time.perf_counter() - t0]
         tool = self._tool_state()
+        if state.locked and not self._oriented and tool is not None and tool.running:
+            # Forward is the tool's forward, whichever way the spool turned while learning.
+            self.counter.orient(tool.direction.sign)
+            self._oriented = True
+            state = self.counter.state
         if self._survey is not None:
-            if state.locked and self.counter.sign == 0 and tool is not None:
-                self.counter.orient(tool.direction.sign)
             for ev in self._survey.feed(frame.image, state, snap):
                 self.events.append(ev)
                 if ev.kind == "captured":
