@@ -10,7 +10,6 @@ pass in increasing order), so the check needs nothing from the image.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -142,11 +141,6 @@ class SimulatedSurveyRig:
         """Ground-truth blades passed since the zero blade (forward > 0)."""
         return (self.tool.true_position_deg - zero_position_deg) / self.pitch_deg
 
-    def blade_in_view(self) -> int:
-        """Ground-truth blade index at the image centre ray, or -1 if none is there."""
-        hit = self.scene.blade_at_ray(self.pose[:3, 3], self.pose[:3, 2])
-        return -1 if hit is None or hit.stage != self.view.stage else hit.blade
-
 
 @dataclass(frozen=True, slots=True)
 class CountResult:
@@ -206,12 +200,6 @@ def count_run(
     return CountResult(
         rig.view.name, rpm, revolutions, frames, miscounts, worst, final, faults, locked_after
     )
-
-
-def iter_frames(rig: SimulatedSurveyRig, n: int) -> Iterator[tuple[int, np.ndarray]]:
-    for _ in range(n):
-        img = rig.step()
-        yield rig.frame, img
 
 
 __all__ = [
