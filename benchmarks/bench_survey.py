@@ -23,7 +23,7 @@ import time
 import cv2
 import numpy as np
 
-from ppcm_gui.devices.camera import CameraThread, RenderedSource
+from ppcm_gui.devices.camera import CameraThread, RenderedSource, TestPatternSource
 from ppcm_gui.inspection import SessionInfo, SessionStore
 from ppcm_gui.survey.counter import BladeCounter
 from ppcm_gui.survey.service import CountingService
@@ -87,7 +87,7 @@ def survey_60(rpm: float) -> None:
 
 
 def video_rate(seconds: float) -> None:
-    print(f"3. video rate of the simulated endoscope at 1280x720 over {seconds:g} s")
+    print(f"3. video rate at 1280x720 over {seconds:g} s, counting off / on (same process)")
     rig = SimulatedSurveyRig(VIEWS["compressor R1"], width=1280)
     rig.tool._clock = time.monotonic  # real time for this part
     rig.tool.connect()
@@ -98,30 +98,36 @@ def video_rate(seconds: float) -> None:
         rig.tool.update()
         return rig.renderer.render(pose, t)
 
-    for counting in (False, True):
-        cam = CameraThread(RenderedSource(render, fps=30.0))
-        cam.set_tip_pose(rig.pose)
-        cam.start()
-        svc = None
-        if counting:
-            svc = CountingService(
-                cam.latest, counter=BladeCounter(rig.view.region), require_still=False
-            )
-            svc.start()
-            while cam.latest() is None:
-                time.sleep(0.01)
-            svc.set_zero()
-        time.sleep(1.0)
-        n0, t0 = cam.stats().frames, time.perf_counter()
-        time.sleep(seconds)
-        fps = (cam.stats().frames - n0) / (time.perf_counter() - t0)
-        extra = ""
-        if svc is not None:
-            v = svc.view()
-            extra = f", counting median {v.frame_ms:.2f} ms/frame, locked {v.count.locked}"
-            svc.stop()
-        cam.stop()
-        print(f"  counting {'on ' if counting else 'off'}: {fps:5.1f} frames/s{extra}")
+    sources = {
+        "test pattern (paced 30/s, cheap)": lambda: TestPatternSource(1280, 720, 30.0),
+        "simulated endoscope": lambda: RenderedSource(render, fps=30.0),
+    }
+    for label, make in sources.items():
+        for counting in (False, True):
+            cam = CameraThread(make())
+            cam.set_tip_pose(rig.pose)
+            cam.start()
+            svc = None
+            if counting:
+                svc = CountingService(
+                    cam.latest, counter=BladeCounter(rig.view.region), require_still=False
+                )
+                svc.start()
+                while cam.latest() is None:
+                    time.sleep(0.01)
+                svc.set_zero()
+            time.sleep(1.0)
+            n0, t0 = cam.stats().frames, time.perf_counter()
+            time.sleep(seconds)
+            fps = (cam.stats().frames - n0) / (time.perf_counter() - t0)
+            extra = ""
+            if svc is not None:
+                v = svc.view()
+                extra = f", counting median {v.frame_ms:.2f} ms/frame"
+                svc.stop()
+            cam.stop()
+            on = "on " if counting else "off"
+            print(f"  {label:>32}, counting {on}: {fps:5.1f} frames/s{extra}")
 
 
 def main() -> None:
