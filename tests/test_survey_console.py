@@ -4,7 +4,9 @@ the e-stop and safe stops, the status bar shows the tool and the count."""
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
+import pytest
 from PySide6.QtCore import Qt
 
 from ppcm_gui.control.snapshot import SafeStop, SafeStopCause
@@ -106,3 +108,30 @@ class TestInConsole:
         hook.refresh()
         assert "turning tool" in hook.label.text()
         hook.console.disconnect_tool()
+
+
+def test_reshoot_captures_the_counted_blade_like_a_survey_capture(tmp_path):
+    import numpy as np
+
+    from ppcm_gui.inspection import SessionInfo, SessionStore
+    from ppcm_gui.survey.counter import CountState
+    from ppcm_gui.survey.survey import BladeSurvey, SurveyPlan
+
+    class _F:
+        image = np.full((36, 64, 3), 80, np.uint8)
+        seq = 3
+
+    console = SurveyConsole(lambda: _F(), lambda: None)
+    try:
+        session = SessionStore(tmp_path).create(SessionInfo("E2", "HPC"))
+        plan = SurveyPlan("R1", 26, "LE")
+        with pytest.raises(TurningToolError, match="not counting"):
+            console.capture_blade_in_view(session, plan)
+        locked = CountState(3, 30.1, 4, 30, 1, 0.2, True)  # 30 passes: blade 4 of 26
+        view = console.service.view()
+        console.service.view = lambda: replace(view, count=locked)
+        rec = console.capture_blade_in_view(session, plan)
+        assert (rec.stage, rec.blade, rec.location) == ("R1", 4, "LE")
+        assert 4 not in BladeSurvey(session, plan).missing()
+    finally:
+        console.close()

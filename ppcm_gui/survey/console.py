@@ -13,7 +13,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from ppcm_gui.devices.turning_tool import Direction, ToolState, TurningTool, TurningToolError
-from ppcm_gui.inspection import Session
+from ppcm_gui.inspection import CaptureRecord, Session
+from ppcm_gui.survey.capture import survey_capture
 from ppcm_gui.survey.counter import BladeCounter, TrackingRegion
 from ppcm_gui.survey.coverage import StageCoverage, stage_coverage
 from ppcm_gui.survey.service import CountingService, CountView
@@ -48,6 +49,7 @@ class SurveyConsole:
         tool_factory: Callable[[str, Any], TurningTool] | None = None,
     ) -> None:
         self._scene = scene
+        self._frames, self._snapshot = frames, snapshot
         self._factory = tool_factory or open_turning_tool
         self.tool: TurningTool | None = None
         self.service = CountingService(frames, snapshot=snapshot, counter=BladeCounter())
@@ -107,6 +109,32 @@ class SurveyConsole:
         survey = BladeSurvey(session, plan)
         self.service.start_survey(survey, rpm)
         return survey
+
+    def capture_blade_in_view(self, session: Session, plan: SurveyPlan) -> CaptureRecord:
+        """Re-shoot: capture the newest frame as the counted blade in the region (after
+        indexing to a missing blade), named and stored like a survey capture."""
+        count = self.service.view().count
+        if count is None or not count.locked or count.fault:
+            raise TurningToolError("capture blade: the counter is not counting (zero blade?)")
+        frame = self._frames()
+        if frame is None:
+            raise TurningToolError("capture blade: no camera frame")
+        blade = count.passes % plan.blade_count
+        return survey_capture(
+            session,
+            frame.image,
+            self._snapshot(),
+            stage=plan.stage,
+            blade=blade,
+            location=plan.location,
+            survey={
+                "blade_count": plan.blade_count,
+                "turns": count.turns,
+                "phase": count.phase,
+                "frame": count.frame,
+                "reshoot": True,
+            },
+        )
 
     def cancel_survey(self) -> None:
         self.service.cancel_survey()

@@ -141,8 +141,11 @@ class SurveyDock(QDockWidget):
         row = QHBoxLayout()
         self.survey_button = QPushButton("Start survey")
         self.cancel_button = QPushButton("Cancel")
+        self.reshoot_button = QPushButton("Capture blade in view")
+        self.reshoot_button.setToolTip("Re-shoot: capture the counted blade (click a missing slot)")
         row.addWidget(self.survey_button)
         row.addWidget(self.cancel_button)
+        row.addWidget(self.reshoot_button)
         sf.addRow(row)
         self.ring = CoverageRing()
         sf.addRow(self.ring)
@@ -165,6 +168,7 @@ class SurveyDock(QDockWidget):
         )
         self.survey_button.clicked.connect(self._start_survey)
         self.cancel_button.clicked.connect(lambda: self._do(self.console.cancel_survey))
+        self.reshoot_button.clicked.connect(self._capture_blade)
 
     # ----- actions
     def _do(self, fn: Callable[[], object]) -> None:
@@ -205,19 +209,25 @@ class SurveyDock(QDockWidget):
     def _region_changed(self) -> None:
         self._do(lambda: self.console.set_region(self.region()))
 
+    def plan(self) -> SurveyPlan:
+        return SurveyPlan(
+            self.stage.text().strip(), self.blades.value(), self.location.currentText()
+        )
+
+    def _capture_blade(self) -> None:
+        session = self._session()
+        if session is None:
+            self.errorRaised.emit("capture blade: open an inspection session first")
+            return
+        self._do(lambda: self.console.capture_blade_in_view(session, self.plan()))
+
     def _start_survey(self) -> None:
         session = self._session()
         if session is None:
             self.errorRaised.emit("survey: open an inspection session first")
             return
 
-        def go() -> None:
-            plan = SurveyPlan(
-                self.stage.text().strip(), self.blades.value(), self.location.currentText()
-            )
-            self.console.start_survey(session, plan, self.rpm.value())
-
-        self._do(go)
+        self._do(lambda: self.console.start_survey(session, self.plan(), self.rpm.value()))
 
     # ----- presentation
     def refresh(self, status: SurveyStatus) -> None:
