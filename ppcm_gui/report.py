@@ -29,6 +29,7 @@ from ppcm_gui.inspection import (
     classification_label,
     read_sidecar,
 )
+from ppcm_gui.survey.report_section import survey_sections
 
 Progress = Callable[[int, int], None]  # (captures done, captures in all)
 SATISFACTORY = "Found satisfactory"
@@ -310,6 +311,7 @@ def report_html(
     items = _items(session)
     parts = _header(session, title) + _plan(session) + _stages(session, items)
     parts += _sign_off_summary(items)
+    parts += survey_sections(session)  # per-stage blade-by-blade coverage (ppcm_gui/survey)
     parts.append("<h2>Captures</h2>")
     if not items:
         parts.append("<p>No captures.</p>")
