@@ -26,7 +26,7 @@ from faults.campaign import (
 )
 from ppcm_gui.capture import CaptureError, CaptureWriter
 from ppcm_gui.control import commands as cmd
-from ppcm_gui.control.snapshot import SafeStopCause
+from ppcm_gui.control.snapshot import CalibrationState, SafeStopCause
 from ppcm_gui.control.worker import SNAPSHOT_QUEUE, ControlWorker
 from ppcm_gui.devices.station import GripperState, StationFault, StationState
 
@@ -324,3 +324,78 @@ def test_disk_full_while_indexing_a_session_loses_no_capture(tmp_path, monkeypat
     assert len(reopened.captures) == 2 and reopened.recovered == 1  # the capture is found
     for rec in reopened.captures:
         assert (session.folder / rec.image).stat().st_size > 0
+
+
+# ----------------------------------------------------------------------------- a late loop
+
+
+def _late_ticks(rig: Rig, seed: int, gap_max_s: float) -> None:
+    """The worker skips ticks now and then (a starved host), the station keeps its periods."""
+    rng = np.random.default_rng(seed)
+    real_tick = rig.worker.tick
+    skip_until = [0.0]
+
+    def tick(now: float) -> None:
+        if now < skip_until[0]:
+            return
+        real_tick(now)
+        if rng.random() < 0.05:
+            skip_until[0] = now + rng.uniform(0.0, gap_max_s)
+
+    rig.worker.tick = tick
+
+
+def _bends_deg(rig: Rig) -> np.ndarray:
+    c = rig.node.sim_configuration()
+    h = rig.config.geometry.disk_height_mm
+    n = np.array([s.n_segments for s in rig.config.sections], dtype=float)
+    return np.degrees(c[:, 0] * (c[:, 2] - n * h))
+
+
+def test_a_late_loop_neither_stops_nor_couples_the_sections():
+    """Issue 12's symptoms on a starved host: bending the distal bent the others, false
+    tendon breaks, stops. Ticks skipped for up to 60 ms (below the link timeout): no stop, the
+    other sections stay within 1 deg, the distal bends, and a hold does not drift."""
+    cfg = campaign_config()
+    with Rig(cfg) as rig:
+        rig.past_startup_grace()
+        _late_ticks(rig, seed=1, gap_max_s=0.06)
+        before = _bends_deg(rig)
+        for _ in range(40):  # 2 s of distal bending, refreshed every 50 ms
+            rig.worker.send(cmd.SetSectionVelocity(2, kappa_dot=0.004))
+            rig.run(REFRESH_S)
+        rig.worker.send(cmd.StopMotion())
+        rig.run(0.3)
+        after = _bends_deg(rig)
+        assert rig.worker.safe_stop is None
+        assert after[2] - before[2] > 10.0  # less than on time (ride-through pauses), but bends
+        assert np.all(np.abs(after[:2] - before[:2]) < 1.0), after - before
+        rig.worker.send(cmd.EmergencyStop("hold"))
+        rig.run(0.1)
+        held = _bends_deg(rig)
+        rig.run(3.0)  # held with nothing commanded: no drift (truth)
+        assert np.all(np.abs(_bends_deg(rig) - held) < 0.5)
+        rig.worker.send(cmd.AcknowledgeSafeStop())
+        assert rig.until(lambda: rig.worker.safe_stop is None, 1.0)
+        for _ in range(20):  # push-pull right after the acknowledge
+            rig.worker.send(cmd.SetSectionVelocity(0, s_dot=5.0))
+            rig.run(REFRESH_S)
+        assert rig.worker.safe_stop is None
+
+
+def test_calibrating_the_calibrated_simulator_succeeds():
+    """Issue 12: Calibrate on the calibrated simulator made all nine tendons slack."""
+    cfg = campaign_config()
+    with Rig(cfg) as rig:
+        rig.past_startup_grace()
+        t0 = rig.now
+        rig.worker.send(cmd.StartCalibration())
+
+        def done() -> bool:
+            snap = rig.worker.latest_snapshot()
+            return snap.t > t0 + 0.1 and snap.calibration.state is not CalibrationState.RUNNING
+
+        assert rig.until(done, 15.0)
+        assert rig.worker.latest_snapshot().calibration.state is CalibrationState.CALIBRATED
+        assert rig.worker.safe_stop is None
+        assert np.all(rig.node.sim_tensions() > cfg.control.slack_threshold_n)
