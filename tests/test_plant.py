@@ -367,11 +367,48 @@ def test_invalid_combinations_are_refused_and_the_previous_command_kept(abc, are
     assert StationFault.INVALID_GRIPPER_COMBINATION not in plant.faults()
 
 
-def test_any_combination_is_accepted_while_d_is_open():
-    plant = Plant(CFG)
+def test_d_open_is_accepted_only_with_a_b_c_closed_or_all_open():
+    """Table I (devices/table_i.py): d open needs a, b, c closed (re-grip) or all open
+    (calibration); the other 6 patterns hold a tube by nothing and are refused."""
+    accepted = []
     for abc in itertools.product((False, True), repeat=3):
+        plant = Plant(CFG)
         plant.step(DT, ZERO, 0.0, (*abc, False))
-        assert StationFault.INVALID_GRIPPER_COMBINATION not in plant.faults()
+        if StationFault.INVALID_GRIPPER_COMBINATION not in plant.faults():
+            accepted.append(abc)
+    assert accepted == [(False, False, False), (True, True, True)]
+
+
+def test_a_tube_held_by_nothing_does_not_slide():
+    """The issue's case: middle bent, a closed, b, c, d open: refused, every tube stays held."""
+    plant = plant_in_area(2)
+    run(plant, 0.3, grip=(True, False, False, True))
+    run(
+        plant,
+        0.5,
+        vel=np.array([0, 0, 0, -4.0, 2.0, 2.0, 0, 0, 0]),
+        grip=(True, False, False, True),
+    )
+    run(plant, 0.3, grip=ALL_CLOSED)
+    s0 = plant.sim_section_lengths()
+    run(plant, 1.0, grip=(True, False, False, False))
+    assert StationFault.INVALID_GRIPPER_COMBINATION in plant.faults()
+    assert plant.read_grippers() == (GripperState.CLOSED,) * 4
+    np.testing.assert_allclose(plant.sim_section_lengths(), s0, atol=1e-9)
+
+
+def test_the_plant_the_station_and_the_sequencer_share_one_table_i():
+    from ppcm_gui.control import grippers
+    from ppcm_gui.devices import table_i
+    from ppcm_gui.devices.sim.station_node import table_i_allows
+
+    assert grippers._TABLE_I is table_i.TABLE_I
+    for combo in itertools.product((False, True), repeat=4):
+        for area in (1, 2, 3):
+            plant = plant_in_area(area)
+            plant.step(DT, ZERO, 0.0, combo)
+            ok = StationFault.INVALID_GRIPPER_COMBINATION not in plant.faults()
+            assert ok is table_i_allows(combo, area), (combo, area)
 
 
 def test_gripper_timing():

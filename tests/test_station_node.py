@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from ppcm_gui.config import load_config
-from ppcm_gui.control.grippers import InvalidGripperState, tube_status
+from ppcm_gui.control.grippers import BackboneActuator, InvalidGripperState, area_of, tube_status
 from ppcm_gui.devices.protocol import (
     AliveCounters,
     FrameId,
@@ -177,17 +177,41 @@ def _ready(node: StationNode, console: RawConsole, ls: Lockstep) -> None:
 
 @pytest.mark.parametrize("area", [0, 1, 2, 3])
 def test_table_i_interlock_matches_the_sequencer_table(area: int) -> None:
+    """One Table I: the firmware allows what the sequencer's manual command allows, plus the
+    power-up calibration's all-open. A tube is never clamped by nothing (issue 13)."""
+    act = BackboneActuator(CFG.drive, CFG.sections)
+    pos = {0: -5.0, 1: 30.0, 2: 150.0, 3: 250.0}[area]
+    assert area_of(pos, CFG.drive) == area if area else True
     for combo in itertools.product((False, True), repeat=4):
         a, b, c, d = combo
-        if not d:
-            expected = True  # an open d holds nothing, never refused
-        else:
+        try:
+            BackboneActuator(CFG.drive, CFG.sections).set_manual(combo, pos)
+            expected = True
+        except InvalidGripperState:
+            expected = combo == (False, False, False, False)  # calibration, station only
+        if d:
             try:
                 tube_status(a, b, c, area)
-                expected = True
+                assert expected
             except InvalidGripperState:
-                expected = False
+                assert not expected
         assert table_i_allows(combo, area) is expected, (combo, area)
+    del act
+
+
+def test_station_refuses_d_open_with_a_tube_held_by_nothing(rig) -> None:
+    """The issue's case: a closed, b, c, d open lets tube 2 slide; refused and counted."""
+    node, plant, console, ls = rig
+    _ready(node, console, ls)
+    console.drive((True, True, True, False), 0.0)  # d open for a re-grip: allowed
+    ls.run(0.02)
+    assert plant.last()[3] == (True, True, True, False)
+    for abc in [(True, False, False), (False, True, False), (True, True, False)]:
+        console.drive((*abc, False), 0.0)
+        ls.run(0.02)
+        assert plant.last()[3] == (True, True, True, False), abc  # previous command kept
+        assert StationFault.INVALID_GRIPPER_COMBINATION in node.sim_state()[1]
+    assert node.sim_rejects()["invalid_gripper_combination"] == 3
 
 
 def test_boot_until_the_first_heartbeat_and_no_motion_before(rig) -> None:

@@ -18,31 +18,27 @@ import numpy as np
 
 from ppcm_gui.config import SECTION_NAMES, DriveConfig, SectionsConfig
 from ppcm_gui.control.snapshot import TubeStatus
+from ppcm_gui.devices import table_i
 from ppcm_gui.devices.station import GRIPPERS, GripperState
+from ppcm_gui.devices.table_i import AREA_NAMES
 
 _C, _M, _F = TubeStatus.CONTROLLABLE, TubeStatus.MOVABLE, TubeStatus.FIXED
-AREA_NAMES = ("outside every area", "I", "II", "III")
 
-# Table I: (a, b, c closed?) -> (d area -> tube statuses). "Any" is spelled out as 1..3.
-_TABLE_I: dict[tuple[bool, bool, bool], dict[int, tuple[TubeStatus, TubeStatus, TubeStatus]]] = {
-    (False, False, False): {1: (_C, _M, _M)},
-    (True, False, False): {2: (_F, _C, _M)},
-    (True, True, False): {3: (_F, _F, _C)},
-    (True, True, True): {0: (_F, _F, _F), 1: (_F, _F, _F), 2: (_F, _F, _F), 3: (_F, _F, _F)},
-}
+# Table I: the one definition (devices/table_i.py), shared with the station and the plant.
+_TABLE_I = table_i.TABLE_I
 # The a, b, c pattern that makes tube k+1 controllable with d in area k+1 (k = section index).
 RELEASE_PATTERN: tuple[tuple[bool, bool, bool], ...] = (
     (False, False, False),
     (True, False, False),
     (True, True, False),
 )
-ALL_CLOSED = (True, True, True, True)
+ALL_CLOSED = table_i.ALL_CLOSED
 STILL_MM = 0.002  # ballscrew travel per step below which it counts as stopped
 STILL_TICKS = 2  # ... for this many consecutive steps before the jaws close
 _VALID_IN_AREA = {
     area: {abc for abc, row in _TABLE_I.items() if area in row} for area in (0, 1, 2, 3)
 }
-_D_OPEN = (True, True, True, False)
+_D_OPEN = table_i.D_OPEN
 
 
 class InvalidGripperState(ValueError):
@@ -243,13 +239,11 @@ class BackboneActuator:
         if len(closed) != 4:
             raise InvalidGripperState(f"closed = {closed!r}: expected 4 states (a, b, c, d)")
         cmd = (bool(closed[0]), bool(closed[1]), bool(closed[2]), bool(closed[3]))
+        area = area_of(ballscrew_mm, self._drive)
         if cmd[3]:
-            tube_status(cmd[0], cmd[1], cmd[2], area_of(ballscrew_mm, self._drive))
-        elif cmd[:3] != (True, True, True):
-            raise InvalidGripperState(
-                f"{_describe(*cmd[:3], area_of(ballscrew_mm, self._drive))} with d open holds "
-                "a tube by nothing: d may only open while a, b, c are closed"
-            )
+            tube_status(cmd[0], cmd[1], cmd[2], area)
+        elif (why := table_i.refusal(cmd, area)) is not None:
+            raise InvalidGripperState(why)
         # Close before opening: first the union of what is closed now and in the target (valid
         # whenever both are, as an area has one non-all-closed row), then, confirmed, the target.
         self._cmd = tuple(now_c or new_c for now_c, new_c in zip(self._cmd, cmd, strict=True))

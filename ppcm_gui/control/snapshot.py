@@ -13,14 +13,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ppcm_gui.devices.station import GripperState, LinkHealth, StationFault
+from ppcm_gui.devices.table_i import TubeStatus
 
-
-class TubeStatus(enum.Enum):
-    """Table I tube status."""
-
-    CONTROLLABLE = "Controllable"
-    MOVABLE = "Movable"
-    FIXED = "Fixed"
+__all__ = ["TubeStatus"]  # re-exported: Table I lives in devices/table_i.py
 
 
 class SafeStopCause(enum.Enum):

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ppcm_gui.config import Config, ConfigError
+from ppcm_gui.devices import table_i
 from ppcm_gui.devices.sim.geometry import (
     N_SECTIONS,
     N_TENDONS,
@@ -45,12 +46,10 @@ _MOTOR_STALL = int(StationFault.MOTOR_STALL)
 _TENSION_SENSOR = int(StationFault.TENSION_SENSOR)
 _BALLSCREW_LIMIT = int(StationFault.BALLSCREW_LIMIT)
 
-# Table I: gripper a, b, c closed? -> areas of gripper d allowed while d is closed.
+# Table I: gripper a, b, c closed? -> areas of gripper d allowed while d is closed. Derived from
+# the one definition in devices/table_i.py (shared with the station and the console).
 VALID_COMBINATIONS: dict[tuple[bool, bool, bool], frozenset[int]] = {
-    (False, False, False): frozenset({1}),
-    (True, False, False): frozenset({2}),
-    (True, True, False): frozenset({3}),
-    (True, True, True): frozenset({1, 2, 3}),
+    abc: frozenset(a for a in row if a != 0) for abc, row in table_i.TABLE_I.items()
 }
 
 
@@ -68,8 +67,9 @@ _PER_TENDON = {PlantFault.TENDON_BREAK, PlantFault.SENSOR_STUCK, PlantFault.SENS
 
 
 def is_valid_combination(closed_abc: tuple[bool, bool, bool], d_area: int) -> bool:
-    """True if (a, b, c closed?, area of d) is one of Table I's rows (checked when d closes)."""
-    return d_area in VALID_COMBINATIONS.get(tuple(bool(x) for x in closed_abc), frozenset())
+    """True if (a, b, c closed?, area of d) is one of Table I's rows with d closed."""
+    abc = tuple(bool(x) for x in closed_abc)
+    return d_area != 0 and table_i.allows((*abc, True), d_area)  # type: ignore[arg-type]
 
 
 def _bending_stiffness(config: Config) -> np.ndarray:
@@ -303,10 +303,14 @@ class _Grippers:
         self.jaw = np.ones(4)  # 0 open .. 1 closed
 
     def request(self, cmd: tuple[bool, bool, bool, bool], d_area: int) -> bool:
-        """Accept a new command unless it closes d in a combination Table I forbids."""
+        """Accept a new command unless Table I forbids it (devices/table_i.py).
+
+        Refused: d closed outside its area's row, and d open unless a, b, c are closed (or all
+        four open: the power-up calibration). The previous command is kept.
+        """
         if cmd == self.command:
             return True
-        if cmd[3] and not is_valid_combination(cmd[:3], d_area):
+        if not table_i.allows(cmd, d_area, calibration=True):
             return False
         self.command = cmd
         return True

@@ -37,6 +37,7 @@ import can
 import numpy as np
 
 from ppcm_gui.config import Config
+from ppcm_gui.devices import table_i
 from ppcm_gui.devices.protocol import (
     CONSOLE_TO_STATION,
     GRIPPER_CMD_SIGNALS,
@@ -84,10 +85,6 @@ HOLD_ON = (
     | StationFault.BALLSCREW_LIMIT
     | StationFault.TENDON_BREAK
 )
-# Table I of the paper: the a, b, c pattern that lets d (closed) drive the tube of its area.
-# a, b, c all closed is valid with d anywhere. An open d holds nothing, so it is never refused
-# (re-gripping, and the power-up calibration that opens every gripper, paper Sec. IV).
-_TABLE_I = {1: (False, False, False), 2: (True, False, False), 3: (True, True, False)}
 
 
 class PlantLike(TypingProtocol):
@@ -110,11 +107,13 @@ class PlantLike(TypingProtocol):
 
 
 def table_i_allows(closed: tuple[bool, bool, bool, bool], d_area: int) -> bool:
-    """Firmware interlock on a gripper command (``d_area`` 1..3, 0 outside every area)."""
-    a, b, c, d = closed
-    if not d or (a and b and c):
-        return True
-    return _TABLE_I.get(d_area) == (a, b, c)
+    """Firmware interlock on a gripper command (``d_area`` 1..3, 0 outside every area).
+
+    The one Table I definition (``devices/table_i.py``): with d closed a Table I row of d's
+    area; with d open a, b, c closed (re-gripping) or every gripper open (the power-up
+    calibration). Nothing else: a tube is never clamped by nothing.
+    """
+    return table_i.allows(closed, d_area, calibration=True)
 
 
 class _LockedPlant:
