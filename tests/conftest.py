@@ -11,6 +11,13 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+# The SecOC pairing key (devices/secoc.py) of the tests' robot: never the user's own file.
+if "PPCM_STATION_KEY" not in os.environ:
+    import tempfile
+
+    os.environ["PPCM_STATION_KEY"] = os.path.join(
+        tempfile.mkdtemp(prefix="ppcm-test-key-"), "station.key"
+    )
 
 import math
 import threading

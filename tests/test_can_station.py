@@ -140,7 +140,11 @@ def _bad_frames() -> list[tuple[str, can.Message]]:
     cmd = P.encode(FrameId.CONSOLE_HEARTBEAT, 0, {})
     msg = P.database.get_message_by_frame_id(FrameId.STATION_HEARTBEAT)
     over = bytearray(
-        msg.encode({"Crc": 0, "Counter": 2, "State": 9, "Faults": 0}, scaling=False, strict=False)
+        msg.encode(
+            {"Crc": 0, "Counter": 2, "State": 9, "Faults": 0, "Freshness": 1},
+            scaling=False,
+            strict=False,
+        )
     )
     from ppcm_gui.devices.protocol import e2e_crc
 

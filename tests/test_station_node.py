@@ -23,9 +23,11 @@ from ppcm_gui.devices.protocol import (
     FrameId,
     default_protocol,
     drive_command_values,
+    encode_clear_faults,
     encode_tendon_velocities,
     frame_bits_worst_case,
 )
+from ppcm_gui.devices.secoc import load_or_create_key
 from ppcm_gui.devices.sim.station_node import VELOCITY_STALE_S, StationNode, table_i_allows
 from ppcm_gui.devices.station import GripperState, StationFault, StationState
 
@@ -103,6 +105,20 @@ class RawConsole:
 
     def drive(self, closed, ballscrew: float) -> None:
         self.frame(FrameId.DRIVE_COMMAND, drive_command_values(closed, ballscrew))
+
+    def freshness(self, received: list[can.Message] | None = None) -> int:
+        """The challenge of the newest station heartbeat received so far (or in ``received``)."""
+        for m in received if received is not None else iter(lambda: self.bus.recv(0), None):
+            if m.arbitration_id == FrameId.STATION_HEARTBEAT:
+                self._freshness = int(P.decode(m.arbitration_id, bytes(m.data)).values["Freshness"])
+        return getattr(self, "_freshness", 0)
+
+    def clear(self, *, key: bytes | None = None, freshness: int | None = None) -> None:
+        """An authenticated ClearFaults (the pairing key, the newest challenge by default)."""
+        fid = FrameId.CLEAR_FAULTS
+        f = self.freshness() if freshness is None else freshness
+        k = load_or_create_key() if key is None else key
+        self.send(fid, encode_clear_faults(P, self.counters.next(fid), k, f))
 
 
 def _wait(cond: Callable[[], bool], timeout: float = 5.0) -> None:
@@ -269,7 +285,7 @@ def test_over_limit_and_corrupt_commands_are_rejected_and_counted(rig) -> None:
     assert np.all(plant.last()[1] == 0.0)
     # 5 bad commands within 100 ms (foreign IDs do not count)
     assert StationFault.COMMAND_INVALID in node.sim_state()[1]
-    console.frame(FrameId.CLEAR_FAULTS)
+    console.clear()
     ls.until(lambda: node.sim_state()[1] == StationFault.NONE)
 
 
@@ -303,13 +319,13 @@ def test_watchdog_latches_hold_and_clear_needs_a_live_heartbeat(rig) -> None:
     assert node.sim_state()[1] == StationFault.WATCHDOG and plant.holds == 1
     assert plant.last()[3] == (True, True, True, True)
     ls.run(0.15)
-    console.frame(FrameId.CLEAR_FAULTS)  # heartbeat stale: refused
+    console.clear()  # heartbeat stale: refused
     ls.run(0.002)
     assert node.sim_rejects().get("clear_without_heartbeat") == 1
     assert node.sim_state()[0] == StationState.SAFE_HOLD
     ls.beat = True
     ls.run(0.02)
-    console.frame(FrameId.CLEAR_FAULTS)
+    console.clear()
     ls.until(lambda: node.sim_state() == (StationState.READY, StationFault.NONE))
     assert plant.released == 1
 
@@ -325,14 +341,19 @@ def test_emergency_stop_frame_latches_immediately(rig) -> None:
     assert plant.holds == 1
     announced = [m for m in iter(lambda: console.bus.recv(0), None)]
     hb = [P.decode(m.arbitration_id, bytes(m.data)) for m in announced]
+    console.freshness(announced)
     assert any(
         d.frame_id == FrameId.STATION_HEARTBEAT and d.values["State"] == StationState.SAFE_HOLD
         for d in hb
     )  # announced by its own heartbeat at once, not only in the next 20 ms one
     console.velocities(np.full(9, 5.0))
-    ls.run(0.02)
+    ls.run(0.01)
     assert np.all(plant.last()[1] == 0.0)
-    console.frame(FrameId.CLEAR_FAULTS)
+    console.clear()  # the emergency stop's frame is 10 ms old: its cause persists
+    ls.run(0.002)
+    assert node.sim_rejects().get("clear_while_fault_present") == 1
+    ls.run(0.02)
+    console.clear()
     ls.until(lambda: node.sim_state() == (StationState.READY, StationFault.NONE))
 
 
@@ -375,13 +396,13 @@ def test_a_fault_the_station_detects_holds_at_once_and_clears_only_when_gone(fau
         # the period that saw the fault holds; nothing moves in the periods after it
         assert node.sim_state() == (StationState.SAFE_HOLD, fault) and plant.holds == 1
         assert all(np.all(st[1] == 0.0) for st in plant.steps[n + 1 :])
-        console.frame(FrameId.CLEAR_FAULTS)  # cause still present: refused
+        console.clear()  # cause still present: refused
         ls.run(0.005)
         assert node.sim_rejects().get("clear_while_fault_present") == 1
         assert node.sim_state()[0] == StationState.SAFE_HOLD
         plant.fault = StationFault.NONE
-        ls.run(0.004)
-        console.frame(FrameId.CLEAR_FAULTS)
+        ls.run(0.025)  # the refused clear renewed the challenge: the next heartbeat has it
+        console.clear()
         ls.until(lambda: node.sim_state() == (StationState.READY, StationFault.NONE))
     finally:
         node_bus.shutdown()
@@ -394,7 +415,7 @@ def test_transmit_rate_and_bus_load_match_the_frame_mix(rig) -> None:
     fps = node.sim_frames_per_second()
     # 6 feedback frames per period + 50 Hz heartbeat
     assert fps == pytest.approx(3050, rel=0.01)
-    expected_bits_per_s = 500 * (5 * 135 + frame_bits_worst_case(6)) + 50 * 95
+    expected_bits_per_s = 500 * (5 * 135 + frame_bits_worst_case(6)) + 50 * 135
     assert node.sim_bus_load_percent() == pytest.approx(expected_bits_per_s / 1e4, rel=0.02)
 
 

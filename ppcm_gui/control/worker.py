@@ -67,8 +67,8 @@ GOAL_LENGTH_TOL_MM = 0.2  # GoToConfiguration: a section length this close is re
 GOAL_LENGTH_GAIN_PER_S = 2.0  # push-pull speed per mm of remaining length error
 GOAL_LENGTH_MIN_SPEED_MM_S = 0.5
 ACK_WINDOW_S = 1.0  # after AcknowledgeSafeStop the cause must clear within this time
-STARTUP_GRACE_S = 1.0  # before any motion: link hiccups wait, a latched watchdog is cleared
-STARTUP_CLEAR_WAIT_S = 0.2  # how long the start-up watchdog clear may take to show
+CLEAR_RETRY_S = 0.05  # inside that window a refused clear is asked again this often
+STARTUP_GRACE_S = 1.0  # before any motion: link hiccups wait (no latch)
 # Ride-through: the worker pauses motion (no latch) while the newest feedback is older than this
 # and resumes with the next fresh sample; only a silence past the link timeout latches. Chosen
 # from the feedback ages measured under load (benchmarks/link_gaps.py, docs/reliability.md):
@@ -187,6 +187,7 @@ class ControlWorker:
         self._messages: list[str] = []
         self._safe_stop: SafeStop | None = None
         self._ack_deadline: float | None = None
+        self._clear_sent_t = -math.inf  # the last authenticated clear, inside an ack window
         self._velocity_t: float | None = None  # when the last velocity command arrived
         self._goal_lengths: np.ndarray | None = None  # GoToConfiguration's s, one tube at a time
         self._goal_section: int | None = None  # the tube being pushed toward its goal length
@@ -208,7 +209,6 @@ class ControlWorker:
         self._late_run = 0
         self.overruns = 0
         self._startup_cleared = False
-        self._startup_clear_t: float | None = None  # start-up clear sent at
         self._startup_hold = False
         self._moved = False  # any motion command accepted yet (ends the start-up grace)
         self._configure_rates()
@@ -391,11 +391,8 @@ class ControlWorker:
                 f"({self._period * 500:.2f} ms)",
                 now,
             )
-        clearing = self._startup_watchdog(now, fb)
+        self._startup_watchdog(now, fb)
         self._startup_hold = False
-        if clearing:  # the station is clearing a watchdog latched before we ran: hold, wait
-            self._hold_station()
-            return
         if self._safe_stop is None:
             self._check_causes(now, fb, health)
         if self._safe_stop is not None:
@@ -488,30 +485,26 @@ class ControlWorker:
             self._t_start is not None and now - self._t_start < STARTUP_GRACE_S and not self._moved
         )
 
-    def _startup_watchdog(self, now: float, fb: StationFeedback) -> bool:
-        """A station that latched its watchdog before this loop ran is cleared once.
+    def _startup_watchdog(self, now: float, fb: StationFeedback) -> None:
+        """A station that latched its watchdog before this loop ran becomes a safe stop.
 
-        Returns True while that clear is on its way: the feedback still shows the old latch
-        for a heartbeat or two, and must not be taken for a new station fault.
+        It is never cleared without the operator (issue 13): the watchdog latched because the
+        previous control loop stopped (a crash, a kill, a restart), possibly in mid-motion,
+        and the operator, not the new loop, must decide that the robot may be released. The
+        acknowledge sends the authenticated clear; the station refuses it while its cause
+        persists.
         """
-        latched = fb.state == StationState.SAFE_HOLD and fb.faults == StationFault.WATCHDOG
-        if self._startup_clear_t is not None:
-            if latched and now - self._startup_clear_t < STARTUP_CLEAR_WAIT_S:
-                return True
-            self._startup_clear_t = None
-            return False
         if self._startup_cleared or self._t_start is None:
-            return False
-        if now - self._t_start > STARTUP_GRACE_S:
-            self._startup_cleared = True
-            return False
-        if latched:
-            self._station.clear_faults()
-            self._startup_cleared = True
-            self._startup_clear_t = now
-            self._message("station watchdog latched before the console started: cleared")
-            return True
-        return False
+            return
+        self._startup_cleared = True
+        if fb.state == StationState.SAFE_HOLD and StationFault.WATCHDOG in fb.faults:
+            self._latch(
+                SafeStopCause.STATION_FAULT,
+                "the station has held the robot since before this console started (watchdog "
+                f"latched, faults {_fault_names(fb.faults)}): check the robot, then acknowledge "
+                "to release it",
+                now,
+            )
 
     def _cause(self, now: float, fb: StationFeedback, health: LinkHealth, *, latch: bool) -> str:
         """First active safe-stop cause ("" if none); latches it when ``latch``."""
@@ -642,6 +635,15 @@ class ControlWorker:
         elif now > self._ack_deadline:
             self._ack_deadline = None
             self._message(f"safe stop not cleared, cause still present: {reason}")
+        elif (
+            fb.state in (StationState.SAFE_HOLD, StationState.FAULT)
+            and now - self._clear_sent_t >= CLEAR_RETRY_S
+        ):
+            # Still inside the operator's acknowledge window: the station refused (its cause
+            # persisted a moment longer, or the clear answered a challenge it had renewed),
+            # so ask again with the newest challenge; never after the window.
+            self._station.clear_faults()
+            self._clear_sent_t = now
 
     def _hold_station(self) -> None:
         """Tendons stopped, all grippers closed, ballscrew stopped."""
@@ -744,8 +746,9 @@ class ControlWorker:
         elif isinstance(c, cmd.EmergencyStop):
             self._latch(SafeStopCause.EMERGENCY_STOP, c.reason, now)
         elif isinstance(c, cmd.AcknowledgeSafeStop):
-            if self._safe_stop is not None:
+            if self._safe_stop is not None:  # the only place a clear is sent from
                 self._station.clear_faults()
+                self._clear_sent_t = now
                 self._ack_deadline = now + ACK_WINDOW_S
         elif isinstance(c, cmd.StartCalibration):
             if self._safe_stop is not None:

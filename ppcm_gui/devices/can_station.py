@@ -20,6 +20,7 @@ import can
 import numpy as np
 
 from ppcm_gui.config import Config
+from ppcm_gui.devices import secoc
 from ppcm_gui.devices.protocol import (
     COUNTER_MODULO,
     FEEDBACK_IDS,
@@ -35,6 +36,7 @@ from ppcm_gui.devices.protocol import (
     decode_feedback,
     default_protocol,
     drive_command_values,
+    encode_clear_faults,
     encode_tendon_velocities,
 )
 from ppcm_gui.devices.station import (
@@ -94,9 +96,16 @@ class CanDriveStation:
         owns_bus: bool = True,
         clock: Callable[[], float] = time.perf_counter,
         notifier: bool = True,
+        key: bytes | None = None,
     ) -> None:
         """``notifier=False`` receives only in :meth:`poll` (lock-step runs on a virtual
-        ``clock``: every timestamp and age is then in the caller's time)."""
+        ``clock``: every timestamp and age is then in the caller's time). ``key``: the robot's
+        pairing key for the authenticated ClearFaults; None reads (on first pairing creates)
+        the user's pairing key file (``devices/secoc.py``)."""
+        self._key = bytes(key) if key is not None else secoc.load_or_create_key()
+        if len(self._key) != secoc.KEY_BYTES:
+            raise ValueError(f"key: {len(self._key)} bytes, expected {secoc.KEY_BYTES}")
+        self._freshness = 0  # the station's SecOC challenge from its newest heartbeat
         self._bus = bus
         self._clock = clock
         self._stamp = ReceptionClock(clock)
@@ -182,7 +191,19 @@ class CanDriveStation:
         self._send_event(FrameId.EMERGENCY_STOP, {"Source": 1})
 
     def clear_faults(self) -> None:
-        self._send_event(FrameId.CLEAR_FAULTS, {})
+        """Authenticated clear answering the newest heartbeat's challenge (one per 10 ms)."""
+        if self._closed:
+            return
+        fid = FrameId.CLEAR_FAULTS
+        with self._tx_lock:
+            now = self._clock()
+            if now - self._last_sent.get(fid, -math.inf) < MIN_EVENT_INTERVAL_S:
+                return
+            with self._lock:
+                freshness = self._freshness
+            data = encode_clear_faults(self._proto, self._counters.next(fid), self._key, freshness)
+            if self._send(fid, data):
+                self._last_sent[fid] = now
 
     # --- DriveStation: supervision -------------------------------------------------------
 
@@ -326,6 +347,7 @@ class CanDriveStation:
                 self._last_heartbeat = now
                 self._state = StationState(int(decoded.values["State"]))
                 self._faults = StationFault(int(decoded.values["Faults"]))
+                self._freshness = int(decoded.values["Freshness"])
             else:
                 self._assemble(decoded.frame_id, decoded.counter, decoded.values, now)
 

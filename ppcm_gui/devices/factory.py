@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import can
 
 from ppcm_gui.config import Config
+from ppcm_gui.devices import secoc
 from ppcm_gui.devices.can_station import CanDriveStation
 
 
@@ -76,6 +77,7 @@ def open_station(
         chan = f"{chan}-{uuid.uuid4().hex[:8]}"
     buses: list[can.BusABC] = []
     node = None
+    key = secoc.load_or_create_key()  # the robot's pairing key; the simulator gets the same
     try:
         if simulate:
             from ppcm_gui.devices.sim.plant import Plant
@@ -84,11 +86,11 @@ def open_station(
             node_bus = can.Bus(interface=iface, channel=chan, bitrate=rate)
             buses.append(node_bus)
             plant = Plant(config, seed=seed, calibrated=sim_calibrated)
-            node = StationNode(node_bus, plant, config, rate_hz=sim_rate_hz, seed=seed)
+            node = StationNode(node_bus, plant, config, rate_hz=sim_rate_hz, seed=seed, key=key)
         bus = can.Bus(interface=iface, channel=chan, bitrate=rate)
         buses.append(bus)
         description = f"{iface}:{chan}" + (" (simulator)" if simulate else "")
-        station = CanDriveStation(bus, config, description=description)
+        station = CanDriveStation(bus, config, description=description, key=key)
     except BaseException:
         for b in buses:
             b.shutdown()

@@ -27,6 +27,7 @@ import can
 import cantools
 import numpy as np
 
+from ppcm_gui.devices import secoc
 from ppcm_gui.devices.station import N_TENDONS, GripperState, StationFault, StationState
 from ppcm_gui.resources import resource_path
 
@@ -467,8 +468,25 @@ def decode_feedback(values: Mapping[str, float]) -> FeedbackSample:
     )
 
 
-def heartbeat_values(state: StationState, faults: StationFault) -> dict[str, float]:
-    return {"State": int(state), "Faults": int(faults)}
+def heartbeat_values(
+    state: StationState, faults: StationFault, freshness: int = 1
+) -> dict[str, float]:
+    """Heartbeat signals; ``freshness`` is the station's SecOC challenge (``secoc.py``)."""
+    return {"State": int(state), "Faults": int(faults), "Freshness": int(freshness)}
+
+
+def encode_clear_faults(proto: Protocol, counter: int, key: bytes, freshness: int) -> bytes:
+    """An authenticated ClearFaults answering the station's ``freshness`` (docs/protocol.md)."""
+    fid = FrameId.CLEAR_FAULTS
+    low = int(freshness) % (1 << secoc.FRESHNESS_TX_BITS)
+    unsigned = proto.encode(fid, counter, {"FreshnessLow": low, "Mac": 0})
+    mac = secoc.clear_mac(key, fid, clear_auth_payload(unsigned), freshness)
+    return proto.encode(fid, counter, {"FreshnessLow": low, "Mac": mac})
+
+
+def clear_auth_payload(data: bytes | bytearray) -> bytes:
+    """The bytes of a ClearFaults frame its MAC covers: counter byte and freshness (1..3)."""
+    return bytes(data[1:4])
 
 
 def _clip(x: float, lo: float, hi: float) -> float:

@@ -204,9 +204,18 @@ def _startup_rig(**control):
     return cfg, station, worker, tick
 
 
-def test_a_watchdog_latched_before_the_console_started_is_cleared_without_a_safe_stop():
+def test_a_watchdog_latched_before_the_console_started_waits_for_the_operator():
+    """Issue 13: the console never clears without the operator's acknowledge, not even the
+    watchdog a previous control process left latched (it may have stopped mid-motion)."""
     _, station, worker, tick = _startup_rig()
     station.state, station.faults = StationState.SAFE_HOLD, StationFault.WATCHDOG
+    tick(20)
+    assert station.clears == 0
+    assert worker.safe_stop is not None and worker.safe_stop.cause is SafeStopCause.STATION_FAULT
+    assert "since before this console started" in worker.safe_stop.detail
+    tick(500)  # a second: still nothing cleared
+    assert station.clears == 0
+    worker.send(cmd.AcknowledgeSafeStop())
     tick(20)
     assert station.clears == 1
     assert worker.safe_stop is None

@@ -37,7 +37,7 @@ import can
 import numpy as np
 
 from ppcm_gui.config import Config
-from ppcm_gui.devices import table_i
+from ppcm_gui.devices import secoc, table_i
 from ppcm_gui.devices.protocol import (
     CONSOLE_TO_STATION,
     GRIPPER_CMD_SIGNALS,
@@ -52,6 +52,7 @@ from ppcm_gui.devices.protocol import (
     Protocol,
     ProtocolError,
     ReceptionClock,
+    clear_auth_payload,
     default_protocol,
     encode_feedback,
     heartbeat_values,
@@ -73,6 +74,9 @@ BALLSCREW_STALE_S = 0.025
 # 10.5-14 ms, max 15.4 ms with the host at load 18. Bound on run-on after the last fresh
 # command: 20 mm/s x (15 ms + one 2 ms station period) = 0.34 mm of tendon travel.
 VELOCITY_STALE_S = 0.015
+# An emergency stop's cause persists while its frames keep coming (a held button resends at
+# 50 Hz or more): a clear within this long after the last EmergencyStop frame is refused.
+ESTOP_PERSIST_S = 0.02
 INVALID_BURST = 5  # rejected commands within INVALID_WINDOW_S -> COMMAND_INVALID
 INVALID_WINDOW_S = 0.1
 ALL_CLOSED = (True, True, True, True)
@@ -148,11 +152,19 @@ class StationNode:
         seed: int = 0,
         protocol: Protocol | None = None,
         clock: Callable[[], float] = time.perf_counter,
+        key: bytes | None = None,
     ) -> None:
+        """``key``: the robot's pairing key (SecOC, ``devices/secoc.py``); None reads the
+        user's pairing key file, as the console does, so both ends of a simulator share it."""
         if not (isinstance(rate_hz, int | float) and 10.0 <= rate_hz <= 5000.0):
             raise ValueError(f"rate_hz = {rate_hz!r}: out of range, allowed [10, 5000]")
         self._bus = bus
         self._plant = plant
+        self._key = bytes(key) if key is not None else secoc.load_or_create_key()
+        if len(self._key) != secoc.KEY_BYTES:
+            raise ValueError(f"key: {len(self._key)} bytes, expected {secoc.KEY_BYTES}")
+        self._freshness = secoc.new_freshness()  # SecOC challenge in every heartbeat
+        self._estop_t = -math.inf  # last EmergencyStop frame received
         self._cfg = config
         self._clock = clock
         self._stamp = ReceptionClock(clock)
@@ -439,7 +451,7 @@ class StationNode:
     def _send_heartbeat(self, now: float) -> None:
         with self._fw:
             self._last_hb_sent = now
-            values = heartbeat_values(self._state, self._fault_bits())
+            values = heartbeat_values(self._state, self._fault_bits(), self._freshness)
         fid = FrameId.STATION_HEARTBEAT
         with self._tx_lock:
             data = self._proto.encode(fid, self._counters.next(fid), values)
@@ -491,19 +503,20 @@ class StationNode:
                 self._reject(exc.reason.value, now)
             return
         with self._fw:
-            announce = self._dispatch(d.frame_id, d.values, now)
+            announce = self._dispatch(d.frame_id, d.values, now, data)
         if announce:
             self._send_heartbeat(now)
 
-    def _dispatch(self, fid: int, values: dict[str, float], now: float) -> bool:
+    def _dispatch(self, fid: int, values: dict[str, float], now: float, data: bytes = b"") -> bool:
         """Apply one valid command; True if the station state changed (announce it now)."""
         before = self._state
         if fid == FrameId.EMERGENCY_STOP:
+            self._estop_t = now
             self._latch(StationFault.EMERGENCY_STOP)
         elif fid == FrameId.CONSOLE_HEARTBEAT:
             self._console_hb = now
         elif fid == FrameId.CLEAR_FAULTS:
-            self._clear(now)
+            self._clear(now, values, data)
         elif fid == FrameId.DRIVE_COMMAND:
             self._drive_command(values, now)
         else:
@@ -559,6 +572,7 @@ class StationNode:
         self._latched |= fault
         if self._state != StationState.SAFE_HOLD:
             self._state = StationState.SAFE_HOLD
+            self._freshness = secoc.new_freshness()  # a clear from before the hold is void
             with self._plant_lock:
                 self._plant.hold()
         self._grip = ALL_CLOSED
@@ -576,12 +590,28 @@ class StationNode:
         self._vel[:] = 0.0
         self._vel_t = [-math.inf] * 3
 
-    def _clear(self, now: float) -> None:
+    def _clear(self, now: float, values: dict[str, float], data: bytes) -> None:
+        """Authenticated release (SecOC, docs/protocol.md); every refusal counted by reason.
+
+        The challenge is renewed after every clear received, so none verifies twice.
+        """
+        freshness = self._freshness
+        self._freshness = secoc.new_freshness()
+        low = freshness % (1 << secoc.FRESHNESS_TX_BITS)
+        if int(values.get("FreshnessLow", -1)) != low:
+            self._reject("clear_stale_freshness", now)
+            return
+        mac = int(values.get("Mac", -1))
+        if not secoc.verify_clear(
+            self._key, FrameId.CLEAR_FAULTS, clear_auth_payload(data), freshness, mac
+        ):
+            self._reject("clear_bad_mac", now)
+            return
         hb_ok = self._console_hb is not None and now - self._console_hb <= self._watchdog_s
-        if not hb_ok:
+        if not hb_ok:  # the watchdog's cause persists
             self._reject("clear_without_heartbeat", now)
             return
-        if self._plant_faults & HOLD_ON:
+        if self._plant_faults & HOLD_ON or now - self._estop_t < ESTOP_PERSIST_S:
             self._reject("clear_while_fault_present", now)
             return
         self._latched = StationFault.NONE
