@@ -29,6 +29,7 @@ class SafeStopCause(enum.Enum):
     DEADLINE = "missed deadlines"
     GRIPPER_FAULT = "gripper sequence fault"
     CALIBRATION = "calibration failed"
+    BUS_INTEGRITY = "bus integrity"  # a second sender on the bus (forged or replayed frames)
 
 
 @dataclass(frozen=True, slots=True)

@@ -519,6 +519,8 @@ class ControlWorker:
             return detail
 
         age = now - fb.t
+        if health.integrity:
+            return hit(SafeStopCause.BUS_INTEGRITY, health.integrity)
         if not health.connected or health.heartbeat_age_s > c.link_timeout_s:
             return hit(
                 SafeStopCause.LINK_LOST,

@@ -90,6 +90,9 @@ class LinkHealth:
     bus_off: bool = False
     bus_load_percent: float = 0.0  # measured over the last second, worst-case stuffing
     description: str = ""  # e.g. "virtual:ppcm (simulator)" or "socketcan:can0"
+    # Bus integrity: why the driver believes a second node sends as the station ("" if not);
+    # set while a violation is younger than the driver's hold time (docs/protocol.md).
+    integrity: str = ""
 
 
 @runtime_checkable
