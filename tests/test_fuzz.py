@@ -56,6 +56,11 @@ def _report_counts():
     print("\nfuzz cases per parser (accepted / refused with the documented error):")
     for name in sorted({k.rsplit(":", 1)[0] for k in COUNTS if ":" in k}):
         print(f"  {name}: {COUNTS[name + ':ok']} accepted, {COUNTS[name + ':refused']} refused")
+    clears = {k: n for k, n in COUNTS.items() if k.startswith("clear.")}
+    if clears:
+        print("  ClearFaults frames into the station node, by outcome:")
+        for key in sorted(clears):
+            print(f"    {key.split('.', 1)[1]}: {clears[key]}")
     drops = {k: n for k, n in COUNTS.items() if k.startswith("can_drop.")}
     print(f"  CAN frames into the driver: {COUNTS['can frames']}, dropped by reason:")
     for key in sorted(drops):
@@ -393,4 +398,131 @@ def test_fuzzing_exercised_every_drop_reason_but_incomplete(driver):
     seen = {k.split(".", 1)[1] for k in COUNTS if k.startswith("can_drop.")}
     if not seen:
         pytest.skip("run with the fuzz test above")
-    assert seen == {r.value for r in DropReason}
+    # implausible_sample needs six consistent frames: its own property test below reaches it
+    assert seen == {r.value for r in DropReason} - {DropReason.IMPLAUSIBLE_SAMPLE.value}
+
+
+# ---------------------------------------------------------------- ClearFaults into the station
+
+
+@pytest.fixture(scope="module")
+def held_node():
+    from ppcm_gui.devices.sim.lockstep import LockstepSimulator
+
+    sim = LockstepSimulator(load_config(use_user_file=False))
+    yield sim
+    sim.close()
+
+
+@st.composite
+def clear_frames(draw) -> tuple[str, int, int]:
+    """(kind, counter, seed): a ClearFaults variant to build against the current challenge."""
+    kind = draw(
+        st.sampled_from(["valid", "flip", "resigned", "old_freshness", "other_key", "replay"])
+    )
+    return kind, draw(st.integers(0, 15)), draw(st.integers(0, 2**32 - 1))
+
+
+@FUZZ
+@given(cases=st.lists(clear_frames(), min_size=1, max_size=8))
+def test_fuzz_clear_frames_release_only_when_authentic(held_node, cases):
+    """Forged, corrupted, re-signed and replayed clears never release a hold and never raise;
+    the one authentic clear of the current challenge does (when no cause persists)."""
+    from ppcm_gui.devices import secoc
+    from ppcm_gui.devices.protocol import encode_clear_faults
+
+    sim = held_node
+    node = sim.node
+    key = secoc.load_or_create_key()
+    fid = int(FrameId.CLEAR_FAULTS)
+    t = [sim.clock.t]
+
+    def handle(data: bytes) -> None:
+        msg = can.Message(arbitration_id=fid, data=data, is_extended_id=False)
+        node._handle(msg, t[0])
+
+    def beat() -> None:
+        hb = _PROTO.encode(FrameId.CONSOLE_HEARTBEAT, int(t[0] * 100) % 16, {})
+        node._handle(can.Message(arbitration_id=0x30, data=hb, is_extended_id=False), t[0])
+
+    node._handle(
+        can.Message(
+            arbitration_id=0x10,
+            data=_PROTO.encode(FrameId.EMERGENCY_STOP, int(t[0] * 100) % 16, {"Source": 0}),
+            is_extended_id=False,
+        ),
+        t[0],
+    )
+    t[0] += 0.05  # past the emergency stop's persistence
+    beat()
+    recorded = encode_clear_faults(_PROTO, 0, key, node._freshness)
+    node._freshness = secoc.new_freshness()  # the recorded one is now a replay
+    for kind, counter, seed in cases:
+        t[0] += 0.011  # past the counter resync: the counter never decides here
+        beat()
+        if node.sim_state()[0] != StationState.SAFE_HOLD:
+            node._latch(StationFault.EMERGENCY_STOP)
+            t[0] += 0.05
+            beat()
+        fresh = node._freshness
+        data = bytearray(encode_clear_faults(_PROTO, counter, key, fresh))
+        if kind == "flip":
+            i = 1 + seed % 7
+            data[i] ^= 1 << (seed >> 8) % 8
+            data[0] = e2e_crc(data, _PROTO.specs[fid].data_id)  # re-signed: reaches the MAC
+        elif kind == "resigned":
+            data[1:] = (seed * 2654435761 % 2**56).to_bytes(7, "little")
+            data[0] = e2e_crc(data, _PROTO.specs[fid].data_id)
+        elif kind == "old_freshness":
+            data = bytearray(encode_clear_faults(_PROTO, counter, key, fresh ^ (1 + seed % 65535)))
+        elif kind == "other_key":
+            data = bytearray(encode_clear_faults(_PROTO, counter, bytes(32), fresh))
+        elif kind == "replay":
+            data = bytearray(recorded)
+        before = dict(node.sim_rejects())
+        handle(bytes(data))
+        released = node.sim_state()[0] == StationState.READY
+        authentic = bytes(data) == encode_clear_faults(_PROTO, counter, key, fresh)
+        assert released == authentic, (kind, node.sim_rejects())
+        after = node.sim_rejects()
+        reason = next((r for r in after if after[r] != before.get(r, 0)), "released")
+        COUNTS[f"clear.{kind} -> {reason}"] += 1
+    sim.clock.t = t[0]
+
+
+@FUZZ
+@given(
+    jump=st.floats(0.0, 60.0),
+    tendon=st.integers(0, 8),
+    gap_samples=st.integers(1, 7),
+)
+def test_fuzz_position_jumps_are_refused_exactly_above_the_drive_bound(jump, tendon, gap_samples):
+    """A sample is adopted iff no position moved faster than the drives allow since the last."""
+    from ppcm_gui.devices import can_station as cs
+
+    cfg = load_config(use_user_file=False)
+    bus = can.Bus(interface="virtual", channel="fuzz-jumps", receive_own_messages=False)
+    clock = [100.0]
+    drv = CanDriveStation(bus, cfg, description="fuzz", clock=lambda: clock[0], notifier=False)
+    try:
+        for fid, data in encode_feedback(_PROTO, 0, _SAMPLE):
+            drv._on_frame(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+        clock[0] += 0.002 * gap_samples
+        x = _SAMPLE.tendon_position_mm.copy()
+        x[tendon] += jump
+        moved = FeedbackSample(x, _SAMPLE.tendon_tension_n, _SAMPLE.grippers, 50.0, 0.6)
+        for fid, data in encode_feedback(_PROTO, gap_samples, moved):
+            drv._on_frame(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+        dt = 0.002 * gap_samples
+        bound = cfg.drive.tendon_speed_max_mm_s * cs.INTEGRITY_SPEED_MARGIN * dt
+        bound += cs.INTEGRITY_JUMP_SLACK_MM
+        adopted = drv.latest().sample == gap_samples
+        if abs(jump - bound) > 0.011:  # encoding resolution 0.01 mm
+            assert adopted == (jump < bound), (jump, bound)
+        refused = not adopted
+        assert bool(drv.health().integrity) == refused
+        COUNTS[f"position_jump:{'refused' if refused else 'ok'}"] += 1
+        if refused:
+            COUNTS["can_drop.implausible_sample"] += 1
+    finally:
+        drv.close()

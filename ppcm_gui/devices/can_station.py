@@ -78,7 +78,7 @@ INTEGRITY_RATE_SLACK = 3
 INTEGRITY_SPEED_MARGIN = 2.0
 INTEGRITY_JUMP_SLACK_MM = 0.1
 INTEGRITY_HOLD_S = 1.0  # a violation is reported (health().integrity) for this long
-IMPLAUSIBLE_SAMPLE = "implausible_sample"  # key in LinkHealth.dropped
+IMPLAUSIBLE_SAMPLE = DropReason.IMPLAUSIBLE_SAMPLE.value  # key in LinkHealth.dropped
 BALLSCREW_LIMIT_MM_S = 50.0  # DBC range of BallscrewVelocity
 
 

@@ -100,6 +100,7 @@ class DropReason(enum.StrEnum):
     STALE_COUNTER = "stale_counter"  # counter went backwards
     OUT_OF_RANGE = "out_of_range"  # a raw value outside the DBC [min|max]
     INCOMPLETE_SAMPLE = "incomplete_sample"  # feedback sample superseded before complete
+    IMPLAUSIBLE_SAMPLE = "implausible_sample"  # positions jumped faster than the drives move
 
 
 class ProtocolError(Exception):
