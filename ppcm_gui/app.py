@@ -325,6 +325,9 @@ class Console:
         self.window.statusBar().showMessage(text, 8000)
 
     def _connect_requested(self, on: bool) -> None:
+        worker = self.session.worker
+        if on and worker is not None and not worker.is_alive():  # restart a lost process
+            self.session.disconnect()
         if on:
             try:
                 self.session.connect()

@@ -76,11 +76,17 @@ class WorkerBridge(QObject):
         if worker is None:
             self.dropped_commands += 1
             return False
+        if not worker.is_alive():  # reported once by poll() (workerDied), not per command
+            self.dropped_commands += 1
+            return False
         try:
             worker.send(command)
-        except Exception:  # the worker's queue never raises; a dead worker might
-            log.exception("worker refused %r", command)
+        except Exception as exc:  # the worker's queue never raises; a dying worker might
             self.dropped_commands += 1
+            if self.dropped_commands == 1 or self.dropped_commands % 1000 == 0:
+                log.warning(
+                    "worker refused %r: %s (%d dropped)", command, exc, self.dropped_commands
+                )
             return False
         self.commandSent.emit(command)
         return True
@@ -103,3 +109,10 @@ class WorkerBridge(QObject):
             self._dead_reported = True
             self.workerDied.emit()
         return snaps
+
+    def death_reason(self) -> str:
+        """Why the attached worker ended ("" while it runs)."""
+        worker = self._worker
+        if worker is None or worker.is_alive():
+            return ""
+        return str(getattr(worker, "exit_reason", "") or "control loop stopped")

@@ -352,9 +352,14 @@ class TestFakeWindow:
                 ),
                 timeout=WAIT_MS,
             )
+            # the loss is shown: disconnected, banner, live panels greyed (issue 13)
+            qtbot.waitUntil(w.control_loss_banner.isVisible, timeout=WAIT_MS)
+            assert w.act_connect.text() == "Disconnected"
+            assert w.control_loss_banner.isVisible() and not w.grippers.isEnabled()
         finally:
-            w.act_connect.trigger()  # disconnect the dead worker; the fixture reconnects
-        assert not fake_console.session.connected
+            w.act_connect.trigger()  # connect again: the dead worker is replaced
+        assert fake_console.session.connected and fake_console.workers[-1] is not worker
+        assert not w.control_loss_banner.isVisible() and w.grippers.isEnabled()
 
     def test_calibration_dialog_shows_progress_and_cancels(self, fake_console, qtbot):
         w = fake_console.window

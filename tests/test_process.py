@@ -164,7 +164,7 @@ def test_sigkill_of_the_child_is_detected_within_half_a_second(qtbot):
         os.kill(pid, signal.SIGKILL)
         qtbot.waitUntil(lambda: (bridge.poll() is not None) and bool(died), timeout=2000)
         assert died[0] - t_kill < 0.5 and not w.is_alive()
-        assert "died" in w.exit_reason
+        assert "killed by SIGKILL" in w.exit_reason
         with pytest.raises(WorkerProcessError, match="not running"):
             w.send(cmd.StopMotion())
         assert bridge.send(cmd.StopMotion()) is False  # the bridge counts it, nothing raised

@@ -305,13 +305,32 @@ class WorkerProcess:
                     break
         except (EOFError, OSError):
             if not self.exit_reason:
-                self.exit_reason = "control process died"
+                self.exit_reason = self._death()
         except Exception as exc:  # an unpicklable message: report, never hang the GUI
             self.exit_reason = f"bad message from the control process: {exc!r}"
         finally:
             self._gone.set()
             self._ready.set()
             self._outbox.put(None)  # wake the sender so it ends too
+
+    def _death(self) -> str:
+        """What ended the child that closed its pipe without saying why (a kill, a crash)."""
+        proc = self._process
+        code = None
+        if proc is not None:
+            with contextlib.suppress(Exception):
+                proc.join(0.5)
+                code = proc.exitcode
+        pid = f" (pid {proc.pid})" if proc is not None else ""
+        if code is not None and code < 0:
+            try:
+                name = signal.Signals(-code).name
+            except ValueError:
+                name = f"signal {-code}"
+            return f"control process{pid} killed by {name}"
+        if code is not None:
+            return f"control process{pid} exited with code {code}"
+        return f"control process{pid} died"
 
     def _take(self, snaps: list[Snapshot]) -> None:
         with self._lock:

@@ -58,6 +58,7 @@ from ppcm_gui.widgets import theme
 from ppcm_gui.widgets.arcs import ArcViews, ShapeFn
 from ppcm_gui.widgets.calibration import CalibrationProgress
 from ppcm_gui.widgets.captures import CaptureStrip
+from ppcm_gui.widgets.control_loss import ControlLoss, ControlLossBanner
 from ppcm_gui.widgets.endoscope import EndoscopeView
 from ppcm_gui.widgets.grippers import GrippersPanel
 from ppcm_gui.widgets.inspection import InspectionDock, annotate_capture
@@ -144,6 +145,10 @@ class MainWindow(QMainWindow):
         lay.setContentsMargins(0, 0, 0, 0)
         lay.setSpacing(2)
         lay.addWidget(self.banner)
+        self.control_loss_banner = (
+            ControlLossBanner()
+        )  # control process lost (widgets/control_loss)
+        lay.addWidget(self.control_loss_banner)
         lay.addWidget(self.video, 1)
         self.setCentralWidget(central)
 
@@ -207,6 +212,11 @@ class MainWindow(QMainWindow):
         self.bridge.safeStopChanged.connect(self._safe_stop_changed)
         self.bridge.messagesArrived.connect(self._messages)
         self.bridge.workerDied.connect(self._worker_died)
+        self.control_loss = ControlLoss(
+            self.control_loss_banner, [self.tensions, self.sections, self.grippers, self.arcs]
+        )
+        self.control_loss_banner.restartRequested.connect(self._restart_control)
+        self.bridge.attachedChanged.connect(lambda on: on and self.control_loss.restored())
 
         self._restore_settings()
         self.inspection.sessionChanged.connect(self._session_changed)
@@ -507,7 +517,7 @@ class MainWindow(QMainWindow):
                 self.status.show_snapshot(latest, self.config.control.rate_hz)
                 self.calibration.show_view(latest.calibration)
             age = time.perf_counter() - latest.t
-            if age > STALE_SNAPSHOT_S:
+            if age > STALE_SNAPSHOT_S and not self.control_loss.lost:
                 self.status.set_field(
                     self.status.link, f"NO DATA from control loop ({age:.1f} s)", theme.DANGER
                 )
@@ -797,7 +807,16 @@ class MainWindow(QMainWindow):
 
     def _worker_died(self) -> None:
         self.teleop.stop_all()
+        reason = self.bridge.death_reason()
+        self.set_connected(False, f"control process lost: {reason}")
         self.status.set_field(self.status.link, "CONTROL LOOP STOPPED", theme.DANGER)
+        self.control_loss.show_loss(reason)
+
+    def _restart_control(self) -> None:
+        self.control_loss.restarting()
+        self.connectRequested.emit(True)  # the app replaces the dead process
+        if not self.bridge.attached or not self._connected:
+            self.control_loss.restart_failed(self.status.link.text())
 
     def _app_state(self, state) -> None:
         if state != Qt.ApplicationState.ApplicationActive:

@@ -161,3 +161,7 @@ class StatusFields:
     def show_disconnected(self, reason: str) -> None:
         self.set_field(self.backend, "backend: disconnected", theme.WARNING)
         self.set_field(self.link, f"link: {reason}" if reason else "link: —")
+        # nothing below is live any more: never leave the last values looking current
+        self.set_field(self.loop, "loop: —")
+        self.set_field(self.bus, "bus: —")
+        self.set_field(self.faults, "faults: unknown (disconnected)", theme.WARNING)
