@@ -341,7 +341,7 @@ def test_regrip_inchworm_until_s_max():
     sec = CFG.sections.proximal
     rig = Rig(CFG, ballscrew_mm=30.0)
     hold(rig, 0, 10.0, 40.0)
-    assert rig.lengths[0] == pytest.approx(sec.s_max_mm, abs=0.1)
+    assert rig.lengths[0] == pytest.approx(sec.s_max_mm, abs=0.15)  # within the end zone
     assert rig.act.state is ActuatorState.IDLE
     n_grips = sum(
         1 for a, b in itertools.pairwise(rig.outputs) if a.gripper_cmd[3] and not b.gripper_cmd[3]

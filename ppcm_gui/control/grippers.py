@@ -10,6 +10,7 @@ so it is tested without threads or clocks.
 
 from __future__ import annotations
 
+import collections
 import enum
 import math
 from dataclasses import dataclass
@@ -35,6 +36,10 @@ RELEASE_PATTERN: tuple[tuple[bool, bool, bool], ...] = (
 ALL_CLOSED = table_i.ALL_CLOSED
 STILL_MM = 0.002  # ballscrew travel per step below which it counts as stopped
 STILL_TICKS = 2  # ... for this many consecutive steps before the jaws close
+# Feedback may lag the carriage by up to the worker's ride-through bound (FEEDBACK_STALE_S,
+# 25 ms) plus a period at the slowest rate: positioning d predicts where the carriage is from
+# what was commanded over that long, so a late reading does not make it overshoot and hunt.
+FEEDBACK_LAG_S = 0.025 + 1.0 / 250.0
 _VALID_IN_AREA = {
     area: {abc for abc, row in _TABLE_I.items() if area in row} for area in (0, 1, 2, 3)
 }
@@ -185,6 +190,12 @@ class BackboneActuator:
         self._strokes = tuple(stroke_range(a, drive) for a in (1, 2, 3))
         self._vmax = drive.ballscrew_speed_max_mm_s
         self._two_a = 2.0 * drive.ballscrew_accel_max_mm_s2
+        # Ends are approached with this margin, not to the last hundredth: the section lengths
+        # the sequencer sees are one tick old (the worker's commanded lengths before this tick's
+        # step) and the ramp stops within one tick of velocity change, so braking exactly onto
+        # s_min/s_max or the stroke end ran into the station's BALLSCREW_LIMIT (issue 13).
+        # Two ticks of travel at full speed at the slowest loop rate (250 Hz) + end_tol.
+        self._end_zone = self._end_tol + 2.0 * self._vmax / 250.0
 
         self._req_section: int | None = None
         self._req_speed = 0.0
@@ -203,6 +214,7 @@ class BackboneActuator:
         self._pending_fault: str | None = None
         self._dv = 0.0
         self._stop_text = "closing all"
+        self._in_flight: collections.deque[tuple[float, float]] = collections.deque()
         self._pending_notice: str | None = None
         self._manual: tuple[bool, bool, bool, bool] | None = None  # operator's held state
         self._last_notice_key: tuple | None = None
@@ -290,6 +302,10 @@ class BackboneActuator:
         dt = 0.0 if self._last_now is None else min(max(now - self._last_now, 0.0), 0.1)
         self._last_now = now
         self._dv = 0.5 * self._two_a * dt  # velocity change allowed this tick
+        flight = self._in_flight  # travel commanded recently: maybe not in the feedback yet
+        flight.append((now, self._v_cmd * dt))
+        while flight and now - flight[0][0] > FEEDBACK_LAG_S:
+            flight.popleft()
         st = self._state
         if st is not ActuatorState.IDLE and st is not ActuatorState.FAULT:
             problem = self._check_inputs(grippers, pos, pressure_mpa)
@@ -472,7 +488,7 @@ class BackboneActuator:
                 f"below min_hold_pressure_mpa {self._drive.min_hold_pressure_mpa:g} MPa",
             )
             return
-        if self._room(k, v, lengths) <= self._end_tol:
+        if self._room(k, v, lengths) <= self._end_zone:
             limit = f"s_max {self._s_max[k]:g}" if v > 0 else f"s_min {self._s_min[k]:g}"
             self._notice(
                 (k, v > 0, "limit"),
@@ -492,7 +508,7 @@ class BackboneActuator:
             self._section = None
             self._enter(ActuatorState.IDLE, ALL_CLOSED, "", now)
             return
-        if self._room(k, v, lengths) <= self._end_tol:
+        if self._room(k, v, lengths) <= self._end_zone:
             self._section = None
             self._enter(ActuatorState.IDLE, ALL_CLOSED, "", now)
             limit = f"s_max {self._s_max[k]:g}" if v > 0 else f"s_min {self._s_min[k]:g}"
@@ -535,10 +551,20 @@ class BackboneActuator:
             return velocity
         if k != self._section:  # retarget: a, b, c are closed and d is open, so just go there
             self._begin_move(now, pos, k, self._req_speed)
-        err = self._target_mm - pos
-        if abs(err) <= self._pos_tol:  # arrived: ramp down so d closes on a still carriage
+        # Position predicted from the commanded travel the (possibly late) feedback may not
+        # show yet: with a lag the plain reading overshoots and hunts (issue 13). Without lag
+        # the prediction only brakes a little earlier; at rest it equals the reading.
+        in_flight = sum(dx for _, dx in self._in_flight)
+        err = self._target_mm - (pos + in_flight)
+        settled = in_flight == 0.0  # at rest for a whole lag: the reading is where d is
+        if abs(err) <= self._pos_tol and (
+            not settled or abs(self._target_mm - pos) <= self._pos_tol
+        ):
+            # arrived (predicted): ramp down so d closes on a still carriage, and close only
+            # once the reading, at rest for a whole lag, confirms the target; if it stopped
+            # short, the approach below goes on from the reading (never back: no hunting)
             velocity = self._ramp(0.0)
-            if velocity == 0.0:
+            if velocity == 0.0 and settled:
                 area = AREA_NAMES[k + 1]
                 self._enter(ActuatorState.CLOSING_D, ALL_CLOSED, f"closing d in area {area}", now)
             return velocity
@@ -568,12 +594,21 @@ class BackboneActuator:
         lo, hi = self._strokes[k]
         stroke = hi - pos if v > 0 else pos - lo
         room = self._room(k, v, lengths)
-        if room <= self._end_tol or stroke <= self._end_tol:
+        if room <= self._end_zone or stroke <= self._end_zone:
             # Stop and close all; the plan then re-grips if the request persists and room is left.
             return self._stop(now, "end of stroke: closing all")
         if (v > 0) is not self._drive_dir:  # format the text only when it changes
             self._drive_dir = v > 0
             self._text = f"{_step_text(v)} the {SECTION_NAMES[k]} section"
-        # Brake on the nearer end so the stop lands on it instead of overshooting.
-        speed = min(abs(v), self._vmax, math.sqrt(self._two_a * min(room, stroke)))
+        # Brake on the nearer end so the stop lands short of it (by the end zone) instead of
+        # overshooting; on a reversal the ramp first brakes the motion already under way, which
+        # this same curve kept slow enough for its own end.
+        reach = max(0.0, min(room, stroke) - self._end_zone)
+        speed = min(abs(v), self._vmax, math.sqrt(self._two_a * reach))
+        cur = self._v_cmd
+        if cur != 0.0 and (cur > 0) != (v > 0):
+            c_stroke = hi - pos if cur > 0 else pos - lo
+            c_reach = max(0.0, min(self._room(k, cur, lengths), c_stroke) - self._end_zone)
+            if abs(cur) > math.sqrt(self._two_a * c_reach) + self._dv:
+                return self._stop(now, "end of stroke: closing all")  # brake at once
         return self._ramp(speed if v > 0 else -speed)
