@@ -14,6 +14,13 @@ os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 # A workstation's own python-can configuration (~/.canrc, CAN_INTERFACE) must not send the
 # tests, or the consoles they start in subprocesses, to real hardware.
 os.environ.setdefault("PPCM_PYTHON_CAN_CONFIG", "0")
+# The SecOC pairing key (devices/secoc.py) of the tests' robot: never the user's own file.
+if "PPCM_STATION_KEY" not in os.environ:
+    import tempfile
+
+    os.environ["PPCM_STATION_KEY"] = os.path.join(
+        tempfile.mkdtemp(prefix="ppcm-test-key-"), "station.key"
+    )
 
 import math
 import threading

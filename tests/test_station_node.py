@@ -17,15 +17,17 @@ import numpy as np
 import pytest
 
 from ppcm_gui.config import load_config
-from ppcm_gui.control.grippers import InvalidGripperState, tube_status
+from ppcm_gui.control.grippers import BackboneActuator, InvalidGripperState, area_of, tube_status
 from ppcm_gui.devices.protocol import (
     AliveCounters,
     FrameId,
     default_protocol,
     drive_command_values,
+    encode_clear_faults,
     encode_tendon_velocities,
     frame_bits_worst_case,
 )
+from ppcm_gui.devices.secoc import load_or_create_key
 from ppcm_gui.devices.sim.station_node import VELOCITY_STALE_S, StationNode, table_i_allows
 from ppcm_gui.devices.station import GripperState, StationFault, StationState
 
@@ -104,6 +106,20 @@ class RawConsole:
     def drive(self, closed, ballscrew: float) -> None:
         self.frame(FrameId.DRIVE_COMMAND, drive_command_values(closed, ballscrew))
 
+    def freshness(self, received: list[can.Message] | None = None) -> int:
+        """The challenge of the newest station heartbeat received so far (or in ``received``)."""
+        for m in received if received is not None else iter(lambda: self.bus.recv(0), None):
+            if m.arbitration_id == FrameId.STATION_HEARTBEAT:
+                self._freshness = int(P.decode(m.arbitration_id, bytes(m.data)).values["Freshness"])
+        return getattr(self, "_freshness", 0)
+
+    def clear(self, *, key: bytes | None = None, freshness: int | None = None) -> None:
+        """An authenticated ClearFaults (the pairing key, the newest challenge by default)."""
+        fid = FrameId.CLEAR_FAULTS
+        f = self.freshness() if freshness is None else freshness
+        k = load_or_create_key() if key is None else key
+        self.send(fid, encode_clear_faults(P, self.counters.next(fid), k, f))
+
 
 def _wait(cond: Callable[[], bool], timeout: float = 5.0) -> None:
     """Wall-clock wait for the threaded tests (a condition, never a duration)."""
@@ -177,17 +193,41 @@ def _ready(node: StationNode, console: RawConsole, ls: Lockstep) -> None:
 
 @pytest.mark.parametrize("area", [0, 1, 2, 3])
 def test_table_i_interlock_matches_the_sequencer_table(area: int) -> None:
+    """One Table I: the firmware allows what the sequencer's manual command allows, plus the
+    power-up calibration's all-open. A tube is never clamped by nothing (issue 13)."""
+    act = BackboneActuator(CFG.drive, CFG.sections)
+    pos = {0: -5.0, 1: 30.0, 2: 150.0, 3: 250.0}[area]
+    assert area_of(pos, CFG.drive) == area if area else True
     for combo in itertools.product((False, True), repeat=4):
         a, b, c, d = combo
-        if not d:
-            expected = True  # an open d holds nothing, never refused
-        else:
+        try:
+            BackboneActuator(CFG.drive, CFG.sections).set_manual(combo, pos)
+            expected = True
+        except InvalidGripperState:
+            expected = combo == (False, False, False, False)  # calibration, station only
+        if d:
             try:
                 tube_status(a, b, c, area)
-                expected = True
+                assert expected
             except InvalidGripperState:
-                expected = False
+                assert not expected
         assert table_i_allows(combo, area) is expected, (combo, area)
+    del act
+
+
+def test_station_refuses_d_open_with_a_tube_held_by_nothing(rig) -> None:
+    """The issue's case: a closed, b, c, d open lets tube 2 slide; refused and counted."""
+    node, plant, console, ls = rig
+    _ready(node, console, ls)
+    console.drive((True, True, True, False), 0.0)  # d open for a re-grip: allowed
+    ls.run(0.02)
+    assert plant.last()[3] == (True, True, True, False)
+    for abc in [(True, False, False), (False, True, False), (True, True, False)]:
+        console.drive((*abc, False), 0.0)
+        ls.run(0.02)
+        assert plant.last()[3] == (True, True, True, False), abc  # previous command kept
+        assert StationFault.INVALID_GRIPPER_COMBINATION in node.sim_state()[1]
+    assert node.sim_rejects()["invalid_gripper_combination"] == 3
 
 
 def test_boot_until_the_first_heartbeat_and_no_motion_before(rig) -> None:
@@ -245,7 +285,7 @@ def test_over_limit_and_corrupt_commands_are_rejected_and_counted(rig) -> None:
     assert np.all(plant.last()[1] == 0.0)
     # 5 bad commands within 100 ms (foreign IDs do not count)
     assert StationFault.COMMAND_INVALID in node.sim_state()[1]
-    console.frame(FrameId.CLEAR_FAULTS)
+    console.clear()
     ls.until(lambda: node.sim_state()[1] == StationFault.NONE)
 
 
@@ -279,13 +319,13 @@ def test_watchdog_latches_hold_and_clear_needs_a_live_heartbeat(rig) -> None:
     assert node.sim_state()[1] == StationFault.WATCHDOG and plant.holds == 1
     assert plant.last()[3] == (True, True, True, True)
     ls.run(0.15)
-    console.frame(FrameId.CLEAR_FAULTS)  # heartbeat stale: refused
+    console.clear()  # heartbeat stale: refused
     ls.run(0.002)
     assert node.sim_rejects().get("clear_without_heartbeat") == 1
     assert node.sim_state()[0] == StationState.SAFE_HOLD
     ls.beat = True
     ls.run(0.02)
-    console.frame(FrameId.CLEAR_FAULTS)
+    console.clear()
     ls.until(lambda: node.sim_state() == (StationState.READY, StationFault.NONE))
     assert plant.released == 1
 
@@ -301,14 +341,19 @@ def test_emergency_stop_frame_latches_immediately(rig) -> None:
     assert plant.holds == 1
     announced = [m for m in iter(lambda: console.bus.recv(0), None)]
     hb = [P.decode(m.arbitration_id, bytes(m.data)) for m in announced]
+    console.freshness(announced)
     assert any(
         d.frame_id == FrameId.STATION_HEARTBEAT and d.values["State"] == StationState.SAFE_HOLD
         for d in hb
     )  # announced by its own heartbeat at once, not only in the next 20 ms one
     console.velocities(np.full(9, 5.0))
-    ls.run(0.02)
+    ls.run(0.01)
     assert np.all(plant.last()[1] == 0.0)
-    console.frame(FrameId.CLEAR_FAULTS)
+    console.clear()  # the emergency stop's frame is 10 ms old: its cause persists
+    ls.run(0.002)
+    assert node.sim_rejects().get("clear_while_fault_present") == 1
+    ls.run(0.02)
+    console.clear()
     ls.until(lambda: node.sim_state() == (StationState.READY, StationFault.NONE))
 
 
@@ -351,13 +396,13 @@ def test_a_fault_the_station_detects_holds_at_once_and_clears_only_when_gone(fau
         # the period that saw the fault holds; nothing moves in the periods after it
         assert node.sim_state() == (StationState.SAFE_HOLD, fault) and plant.holds == 1
         assert all(np.all(st[1] == 0.0) for st in plant.steps[n + 1 :])
-        console.frame(FrameId.CLEAR_FAULTS)  # cause still present: refused
+        console.clear()  # cause still present: refused
         ls.run(0.005)
         assert node.sim_rejects().get("clear_while_fault_present") == 1
         assert node.sim_state()[0] == StationState.SAFE_HOLD
         plant.fault = StationFault.NONE
-        ls.run(0.004)
-        console.frame(FrameId.CLEAR_FAULTS)
+        ls.run(0.025)  # the refused clear renewed the challenge: the next heartbeat has it
+        console.clear()
         ls.until(lambda: node.sim_state() == (StationState.READY, StationFault.NONE))
     finally:
         node_bus.shutdown()
@@ -370,7 +415,7 @@ def test_transmit_rate_and_bus_load_match_the_frame_mix(rig) -> None:
     fps = node.sim_frames_per_second()
     # 6 feedback frames per period + 50 Hz heartbeat
     assert fps == pytest.approx(3050, rel=0.01)
-    expected_bits_per_s = 500 * (5 * 135 + frame_bits_worst_case(6)) + 50 * 95
+    expected_bits_per_s = 500 * (5 * 135 + frame_bits_worst_case(6)) + 50 * 135
     assert node.sim_bus_load_percent() == pytest.approx(expected_bits_per_s / 1e4, rel=0.02)
 
 

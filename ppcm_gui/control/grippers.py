@@ -10,6 +10,7 @@ so it is tested without threads or clocks.
 
 from __future__ import annotations
 
+import collections
 import enum
 import math
 from dataclasses import dataclass
@@ -18,31 +19,31 @@ import numpy as np
 
 from ppcm_gui.config import SECTION_NAMES, DriveConfig, SectionsConfig
 from ppcm_gui.control.snapshot import TubeStatus
+from ppcm_gui.devices import table_i
 from ppcm_gui.devices.station import GRIPPERS, GripperState
+from ppcm_gui.devices.table_i import AREA_NAMES
 
 _C, _M, _F = TubeStatus.CONTROLLABLE, TubeStatus.MOVABLE, TubeStatus.FIXED
-AREA_NAMES = ("outside every area", "I", "II", "III")
 
-# Table I: (a, b, c closed?) -> (d area -> tube statuses). "Any" is spelled out as 1..3.
-_TABLE_I: dict[tuple[bool, bool, bool], dict[int, tuple[TubeStatus, TubeStatus, TubeStatus]]] = {
-    (False, False, False): {1: (_C, _M, _M)},
-    (True, False, False): {2: (_F, _C, _M)},
-    (True, True, False): {3: (_F, _F, _C)},
-    (True, True, True): {0: (_F, _F, _F), 1: (_F, _F, _F), 2: (_F, _F, _F), 3: (_F, _F, _F)},
-}
+# Table I: the one definition (devices/table_i.py), shared with the station and the plant.
+_TABLE_I = table_i.TABLE_I
 # The a, b, c pattern that makes tube k+1 controllable with d in area k+1 (k = section index).
 RELEASE_PATTERN: tuple[tuple[bool, bool, bool], ...] = (
     (False, False, False),
     (True, False, False),
     (True, True, False),
 )
-ALL_CLOSED = (True, True, True, True)
+ALL_CLOSED = table_i.ALL_CLOSED
 STILL_MM = 0.002  # ballscrew travel per step below which it counts as stopped
 STILL_TICKS = 2  # ... for this many consecutive steps before the jaws close
+# Feedback may lag the carriage by up to the worker's ride-through bound (FEEDBACK_STALE_S,
+# 25 ms) plus a period at the slowest rate: positioning d predicts where the carriage is from
+# what was commanded over that long, so a late reading does not make it overshoot and hunt.
+FEEDBACK_LAG_S = 0.025 + 1.0 / 250.0
 _VALID_IN_AREA = {
     area: {abc for abc, row in _TABLE_I.items() if area in row} for area in (0, 1, 2, 3)
 }
-_D_OPEN = (True, True, True, False)
+_D_OPEN = table_i.D_OPEN
 
 
 class InvalidGripperState(ValueError):
@@ -189,6 +190,12 @@ class BackboneActuator:
         self._strokes = tuple(stroke_range(a, drive) for a in (1, 2, 3))
         self._vmax = drive.ballscrew_speed_max_mm_s
         self._two_a = 2.0 * drive.ballscrew_accel_max_mm_s2
+        # Ends are approached with this margin, not to the last hundredth: the section lengths
+        # the sequencer sees are one tick old (the worker's commanded lengths before this tick's
+        # step) and the ramp stops within one tick of velocity change, so braking exactly onto
+        # s_min/s_max or the stroke end ran into the station's BALLSCREW_LIMIT (issue 13).
+        # Two ticks of travel at full speed at the slowest loop rate (250 Hz) + end_tol.
+        self._end_zone = self._end_tol + 2.0 * self._vmax / 250.0
 
         self._req_section: int | None = None
         self._req_speed = 0.0
@@ -207,6 +214,7 @@ class BackboneActuator:
         self._pending_fault: str | None = None
         self._dv = 0.0
         self._stop_text = "closing all"
+        self._in_flight: collections.deque[tuple[float, float]] = collections.deque()
         self._pending_notice: str | None = None
         self._manual: tuple[bool, bool, bool, bool] | None = None  # operator's held state
         self._last_notice_key: tuple | None = None
@@ -243,13 +251,11 @@ class BackboneActuator:
         if len(closed) != 4:
             raise InvalidGripperState(f"closed = {closed!r}: expected 4 states (a, b, c, d)")
         cmd = (bool(closed[0]), bool(closed[1]), bool(closed[2]), bool(closed[3]))
+        area = area_of(ballscrew_mm, self._drive)
         if cmd[3]:
-            tube_status(cmd[0], cmd[1], cmd[2], area_of(ballscrew_mm, self._drive))
-        elif cmd[:3] != (True, True, True):
-            raise InvalidGripperState(
-                f"{_describe(*cmd[:3], area_of(ballscrew_mm, self._drive))} with d open holds "
-                "a tube by nothing: d may only open while a, b, c are closed"
-            )
+            tube_status(cmd[0], cmd[1], cmd[2], area)
+        elif (why := table_i.refusal(cmd, area)) is not None:
+            raise InvalidGripperState(why)
         # Close before opening: first the union of what is closed now and in the target (valid
         # whenever both are, as an area has one non-all-closed row), then, confirmed, the target.
         self._cmd = tuple(now_c or new_c for now_c, new_c in zip(self._cmd, cmd, strict=True))
@@ -296,6 +302,10 @@ class BackboneActuator:
         dt = 0.0 if self._last_now is None else min(max(now - self._last_now, 0.0), 0.1)
         self._last_now = now
         self._dv = 0.5 * self._two_a * dt  # velocity change allowed this tick
+        flight = self._in_flight  # travel commanded recently: maybe not in the feedback yet
+        flight.append((now, self._v_cmd * dt))
+        while flight and now - flight[0][0] > FEEDBACK_LAG_S:
+            flight.popleft()
         st = self._state
         if st is not ActuatorState.IDLE and st is not ActuatorState.FAULT:
             problem = self._check_inputs(grippers, pos, pressure_mpa)
@@ -478,7 +488,7 @@ class BackboneActuator:
                 f"below min_hold_pressure_mpa {self._drive.min_hold_pressure_mpa:g} MPa",
             )
             return
-        if self._room(k, v, lengths) <= self._end_tol:
+        if self._room(k, v, lengths) <= self._end_zone:
             limit = f"s_max {self._s_max[k]:g}" if v > 0 else f"s_min {self._s_min[k]:g}"
             self._notice(
                 (k, v > 0, "limit"),
@@ -498,7 +508,7 @@ class BackboneActuator:
             self._section = None
             self._enter(ActuatorState.IDLE, ALL_CLOSED, "", now)
             return
-        if self._room(k, v, lengths) <= self._end_tol:
+        if self._room(k, v, lengths) <= self._end_zone:
             self._section = None
             self._enter(ActuatorState.IDLE, ALL_CLOSED, "", now)
             limit = f"s_max {self._s_max[k]:g}" if v > 0 else f"s_min {self._s_min[k]:g}"
@@ -541,10 +551,20 @@ class BackboneActuator:
             return velocity
         if k != self._section:  # retarget: a, b, c are closed and d is open, so just go there
             self._begin_move(now, pos, k, self._req_speed)
-        err = self._target_mm - pos
-        if abs(err) <= self._pos_tol:  # arrived: ramp down so d closes on a still carriage
+        # Position predicted from the commanded travel the (possibly late) feedback may not
+        # show yet: with a lag the plain reading overshoots and hunts (issue 13). Without lag
+        # the prediction only brakes a little earlier; at rest it equals the reading.
+        in_flight = sum(dx for _, dx in self._in_flight)
+        err = self._target_mm - (pos + in_flight)
+        settled = in_flight == 0.0  # at rest for a whole lag: the reading is where d is
+        if abs(err) <= self._pos_tol and (
+            not settled or abs(self._target_mm - pos) <= self._pos_tol
+        ):
+            # arrived (predicted): ramp down so d closes on a still carriage, and close only
+            # once the reading, at rest for a whole lag, confirms the target; if it stopped
+            # short, the approach below goes on from the reading (never back: no hunting)
             velocity = self._ramp(0.0)
-            if velocity == 0.0:
+            if velocity == 0.0 and settled:
                 area = AREA_NAMES[k + 1]
                 self._enter(ActuatorState.CLOSING_D, ALL_CLOSED, f"closing d in area {area}", now)
             return velocity
@@ -574,12 +594,21 @@ class BackboneActuator:
         lo, hi = self._strokes[k]
         stroke = hi - pos if v > 0 else pos - lo
         room = self._room(k, v, lengths)
-        if room <= self._end_tol or stroke <= self._end_tol:
+        if room <= self._end_zone or stroke <= self._end_zone:
             # Stop and close all; the plan then re-grips if the request persists and room is left.
             return self._stop(now, "end of stroke: closing all")
         if (v > 0) is not self._drive_dir:  # format the text only when it changes
             self._drive_dir = v > 0
             self._text = f"{_step_text(v)} the {SECTION_NAMES[k]} section"
-        # Brake on the nearer end so the stop lands on it instead of overshooting.
-        speed = min(abs(v), self._vmax, math.sqrt(self._two_a * min(room, stroke)))
+        # Brake on the nearer end so the stop lands short of it (by the end zone) instead of
+        # overshooting; on a reversal the ramp first brakes the motion already under way, which
+        # this same curve kept slow enough for its own end.
+        reach = max(0.0, min(room, stroke) - self._end_zone)
+        speed = min(abs(v), self._vmax, math.sqrt(self._two_a * reach))
+        cur = self._v_cmd
+        if cur != 0.0 and (cur > 0) != (v > 0):
+            c_stroke = hi - pos if cur > 0 else pos - lo
+            c_reach = max(0.0, min(self._room(k, cur, lengths), c_stroke) - self._end_zone)
+            if abs(cur) > math.sqrt(self._two_a * c_reach) + self._dv:
+                return self._stop(now, "end of stroke: closing all")  # brake at once
         return self._ramp(speed if v > 0 else -speed)
