@@ -181,7 +181,7 @@ def test_a_clear_while_the_emergency_stop_is_still_sent_is_refused(bench) -> Non
 def test_a_clear_without_console_heartbeats_is_refused_even_with_a_valid_mac(bench) -> None:
     """The watchdog's cause persists while the console is silent."""
     bench.run(0.05)
-    for _ in range(round(0.2 / PERIOD)):  # console silent: the watchdog latches
+    for _ in range(round((CFG.control.link_timeout_s + 0.05) / PERIOD)):  # silent: watchdog
         bench.sim.receive()
         bench.sim.respond()
         bench.sim.clock.advance(PERIOD)

@@ -65,6 +65,7 @@ class TelemetryRecorder:
         self.failure = ""  # why recording stopped early, "" while all is well
         self._write = write
         self._good = 0  # bytes of complete rows in the file
+        self._landed = 0  # bytes of the current batch written so far
         self._fd: int | None = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         try:
             self._append(_csv([columns()]))
@@ -103,26 +104,34 @@ class TelemetryRecorder:
             if self.failure:
                 self.dropped += len(rows)
                 continue
+            data = _csv(_row(*item) for item in rows)
             try:
-                self._append(_csv(_row(*item) for item in rows))
+                self._append(data)
                 self.written += len(rows)
             except OSError as exc:
+                # keep the batch's complete rows that reached the disk, cut the torn one
+                landed = data[: self._landed]
+                whole = landed.rfind(b"\n") + 1
+                kept = landed[:whole].count(b"\n")
+                self._good += whole
+                self.written += kept
+                self.dropped += len(rows) - kept
                 self.failure = (
                     f"telemetry {self.path}: write failed after {self.written} rows, recording "
                     f"stopped (complete rows kept): {exc}"
                 )
-                self.dropped += len(rows)
                 with contextlib.suppress(OSError):
-                    os.ftruncate(self._fd, self._good)  # cut the torn row; needs no space
+                    os.ftruncate(self._fd, self._good)  # needs no space
 
     def _append(self, data: bytes) -> None:
+        """Write all of ``data``; on failure ``_landed`` says how much of it reached the file."""
         view = memoryview(data)
-        done = 0
-        while done < len(data):
-            n = self._write(self._fd, view[done:])
+        self._landed = 0
+        while self._landed < len(data):
+            n = self._write(self._fd, view[self._landed :])
             if n <= 0:
                 raise OSError(f"short write to {self.path}")
-            done += n
+            self._landed += n
         self._good += len(data)
 
     def close(self, timeout: float = 10.0) -> None:
