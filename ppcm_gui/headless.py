@@ -21,6 +21,7 @@ from ppcm_gui.control import commands as cmd
 from ppcm_gui.control.script import ScriptError, ScriptRunner, load_script
 from ppcm_gui.devices.factory import BitrateError
 
+STARTUP_WAIT_S = 30.0
 POLL_S = 0.01
 
 
@@ -162,6 +163,13 @@ def run(config, steps, args) -> int:
             realtime=config.control.realtime,
         )
         worker.start()
+        # the script's clock starts with the loop: entering real time (locking memory, say)
+        # may take a while, and a step must not run out before the loop has seen it
+        t_wait = time.perf_counter() + STARTUP_WAIT_S
+        while worker.latest_snapshot() is None and worker.is_alive():
+            if time.perf_counter() > t_wait:
+                raise RuntimeError(f"the control loop published nothing within {STARTUP_WAIT_S} s")
+            time.sleep(POLL_S)
         if args.no_compensation:
             worker.send(cmd.SetCompensation(False))
         runner = ScriptRunner(steps)

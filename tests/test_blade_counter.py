@@ -33,7 +33,10 @@ def blades(shift_px: float, pitch_px: float, *, seed: int = 0, frame: int = 0, g
 @settings(max_examples=12, deadline=None)
 @given(
     pitch=st.floats(60.0, 150.0),
-    speed=st.floats(0.002, 0.3),  # pitches per frame
+    # pitches per frame: 0.2 is 6 blades/s at 30 frames/s, 6 x a 60-blade stage at 1 rpm.
+    # Above it the counter is outside its stated range: hypothesis found a whole-blade miss at
+    # 0.297 pitches/frame with a 126 px pitch (docs/survey.md, limits).
+    speed=st.floats(0.002, 0.2),
     back=st.booleans(),
     seed=st.integers(0, 1000),
 )

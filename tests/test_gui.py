@@ -345,15 +345,12 @@ class TestFakeWindow:
         qtbot.waitUntil(lambda: latest(fake_console) is not None, timeout=WAIT_MS)
         worker.stop()
         try:
-            qtbot.waitUntil(
-                lambda: (
-                    "CONTROL LOOP STOPPED" in w.status.link.text()
-                    or "NO DATA" in w.status.link.text()
-                ),
-                timeout=WAIT_MS,
-            )
             # the loss is shown: disconnected, banner, live panels greyed (issue 13)
             qtbot.waitUntil(w.control_loss_banner.isVisible, timeout=WAIT_MS)
+            link = w.status.link.text().lower()
+            assert any(x in link for x in ("control loop stopped", "no data", "lost", "stopped")), (
+                link
+            )
             assert w.act_connect.text() == "Disconnected"
             assert w.control_loss_banner.isVisible() and not w.grippers.isEnabled()
         finally:

@@ -31,13 +31,11 @@ from PySide6.QtWidgets import (
     QApplication,
     QDockWidget,
     QFileDialog,
-    QFrame,
     QInputDialog,
     QLabel,
     QMainWindow,
     QMessageBox,
     QPushButton,
-    QScrollArea,
     QSizePolicy,
     QToolBar,
     QVBoxLayout,
@@ -78,6 +76,7 @@ from ppcm_gui.widgets.grippers import GrippersPanel
 from ppcm_gui.widgets.inspection import InspectionDock, annotate_capture
 from ppcm_gui.widgets.mapping_dialog import MappingDialog
 from ppcm_gui.widgets.pad import MODE_LABELS, MODE_TIPS, TeleopPad
+from ppcm_gui.widgets.scrolling import scrolling
 from ppcm_gui.widgets.sections import SectionsPanel
 from ppcm_gui.widgets.status import SafeStopBanner, StatusFields
 from ppcm_gui.widgets.survey import install_survey
@@ -105,18 +104,6 @@ def qimage_to_rgb(image: QImage) -> np.ndarray:
     w, h, bpl = img.width(), img.height(), img.bytesPerLine()
     buf = np.frombuffer(img.constBits(), dtype=np.uint8, count=bpl * h).reshape(h, bpl)
     return buf[:, : 3 * w].reshape(h, w, 3).copy()
-
-
-def scrolling(widget: QWidget, key: str) -> QScrollArea:
-    """``widget`` in a scroll area: a dock whose content scrolls when the screen is too small
-    for its natural size, instead of pushing the status bar off the screen."""
-    scroll = QScrollArea()
-    scroll.setObjectName(f"scroll_{key}")
-    scroll.setWidgetResizable(True)
-    scroll.setFrameShape(QFrame.Shape.NoFrame)
-    scroll.setWidget(widget)
-    scroll.setMinimumSize(120, 80)
-    return scroll
 
 
 class MainWindow(QMainWindow):

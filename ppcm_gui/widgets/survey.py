@@ -33,6 +33,7 @@ from ppcm_gui.inspection import LOCATIONS, Session
 from ppcm_gui.survey.console import SurveyConsole, SurveyStatus
 from ppcm_gui.survey.counter import TrackingRegion
 from ppcm_gui.survey.survey import SurveyPlan
+from ppcm_gui.widgets.scrolling import scrolling
 
 
 class TrackingRegionItem(QGraphicsPolygonItem):
@@ -151,7 +152,7 @@ class SurveyDock(QDockWidget):
         sf.addRow(self.ring)
         lay.addWidget(sv)
         lay.addStretch(1)
-        self.setWidget(body)
+        self.setWidget(scrolling(body, "survey"))  # scrolls on a small screen
 
         self.connect_button.clicked.connect(self._connect)
         self.stop_button.clicked.connect(lambda: self._do(self.console.stop))
