@@ -68,7 +68,12 @@ def test_kill_9_of_the_control_process_shows_the_loss_logs_once_and_restarts(
         assert console.bridge.send(cmd.StopMotion()) is False
     w.emergency_stop()
     qtbot.wait(100)
-    records = [r for r in caplog.records if r.levelno >= logging.WARNING]
+    # (the worker's own last messages, e.g. a ride-through pause, may still arrive: not ours)
+    records = [
+        r
+        for r in caplog.records
+        if r.levelno >= logging.WARNING and not r.getMessage().startswith("refused/warning:")
+    ]
     assert [r for r in records if r.exc_info] == []
     lost = [r for r in records if "control process lost" in r.getMessage()]
     assert len(lost) == 1, [r.getMessage() for r in records]
