@@ -913,11 +913,14 @@ class Session:
         scene: Any = None,
         camera: dict[str, Any] | None = None,
         extra: dict[str, Any] | None = None,
+        naming: tuple[str, int | None, str] | None = None,
     ) -> CaptureRecord:
         """Save a frame with its sidecar under the session's naming; never overwrites.
 
         With ``scene`` (simulation) the stage and blade under the image centre are taken from
         the scene and the snapshot's tip pose; the plan point, if any, still sets the location.
+        ``naming`` (stage, blade, location) overrides both: a blade survey knows the blade
+        number from its count.
         """
         if self.closed:
             raise InspectionError(f"session {self.folder.name} is closed: reopen it to capture")
@@ -927,9 +930,9 @@ class Session:
                 f"most {MAX_CAPTURES}: start a new session"
             )
         auto = None
-        if scene is not None and snapshot is not None:
+        if naming is None and scene is not None and snapshot is not None:
             auto = locate_in_scene(scene, snapshot.tip_pose)
-        stage, blade, location = self.naming(auto)
+        stage, blade, location = naming if naming is not None else self.naming(auto)
         stem = capture_stem(self.info.esn, self.info.module, stage, blade, location)
         meta = {} if snapshot is None else sidecar_from_snapshot(snapshot)
         if snapshot is None:
