@@ -582,7 +582,8 @@ class MainWindow(QMainWindow):
                 if slow:
                     self.arcs.show_shape(latest.configuration, latest.commanded, latest.tip_pose)
                 self.grippers.show_grippers(latest.grippers)
-            if snaps and (slow or latest.safe_stop is not None):
+            # a snapshot drained after the loss must not show the dead link as ok again
+            if snaps and (slow or latest.safe_stop is not None) and not self.control_loss.lost:
                 self.status.show_snapshot(latest, self.config.control.rate_hz)
                 self.calibration.show_view(latest.calibration)
             age = time.perf_counter() - latest.t
