@@ -14,13 +14,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ppcm_gui.capture import (
-    CaptureError,
-    CaptureWriter,
-    TelemetryRecorder,
-    sidecar_from_snapshot,
-    to_jsonable,
-)
 from ppcm_gui.config import load_config
 from ppcm_gui.control.snapshot import (
     CalibrationState,
@@ -31,6 +24,13 @@ from ppcm_gui.control.snapshot import (
     TubeStatus,
 )
 from ppcm_gui.devices.station import GripperState, StationFault
+from ppcm_gui.inspection.capture import (
+    CaptureError,
+    CaptureWriter,
+    TelemetryRecorder,
+    sidecar_from_snapshot,
+    to_jsonable,
+)
 
 
 def image(h: int = 36, w: int = 48, seed: int = 0) -> np.ndarray:

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from PySide6.QtCore import Qt
 
 from ppcm_gui.inspection import Observation, SessionInfo, SessionStore
-from ppcm_gui.report import report_html
+from ppcm_gui.inspection.report import report_html
 from ppcm_gui.survey.capture import survey_capture
 from ppcm_gui.survey.coverage import (
     CAPTURED,

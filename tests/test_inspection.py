@@ -21,7 +21,6 @@ from fakes import kill_when_ready
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ppcm_gui.capture import write_atomic
 from ppcm_gui.config import load_config
 from ppcm_gui.control.commands import GoToConfiguration
 from ppcm_gui.control.snapshot import (
@@ -54,6 +53,7 @@ from ppcm_gui.inspection import (
     saved_configuration,
     write_observation,
 )
+from ppcm_gui.inspection.capture import write_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = load_config(use_user_file=False)
@@ -267,7 +267,7 @@ def test_write_atomic_sigkill_keeps_old_content(tmp_path):
         """
         import os, sys, time
         from pathlib import Path
-        from ppcm_gui.capture import write_atomic
+        from ppcm_gui.inspection.capture import write_atomic
         def fsync(fd):
             print("ready", flush=True)
             time.sleep(60)
@@ -686,10 +686,10 @@ def test_hostile_sidecar_reasons(tmp_path, raw, match):
 
 
 def test_oversized_files_are_refused_before_reading(tmp_path, monkeypatch):
-    import ppcm_gui.inspection as insp
+    from ppcm_gui.inspection import storage
 
     session = new_session(tmp_path)
-    monkeypatch.setattr(insp, "MAX_SESSION_BYTES", 100)
+    monkeypatch.setattr(storage, "MAX_SESSION_BYTES", 100)
     with pytest.raises(InspectionError, match=r"\d+ bytes, allowed at most 100 bytes"):
         Session.load(session.folder)
 
@@ -710,9 +710,9 @@ def _session_with_records(tmp_path: Path, n: int) -> Path:
 
 
 def test_capture_count_is_bounded_on_load_and_on_capture(tmp_path, monkeypatch):
-    import ppcm_gui.inspection as insp
+    from ppcm_gui.inspection import storage
 
-    monkeypatch.setattr(insp, "MAX_CAPTURES", 50)
+    monkeypatch.setattr(storage, "MAX_CAPTURES", 50)
     folder = _session_with_records(tmp_path, 51)
     with pytest.raises(InspectionError, match="captures: 51 entries, allowed at most 50"):
         Session.load(folder)

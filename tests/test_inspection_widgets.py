@@ -242,7 +242,7 @@ def test_report_is_written_off_the_gui_thread_with_progress_and_a_notice(
 ):
     import threading
 
-    import ppcm_gui.report as report
+    import ppcm_gui.inspection.report as report
 
     for _ in range(3):
         session.capture(IMAGE)
@@ -294,7 +294,7 @@ def test_pdf_report_from_the_dock(qtbot, session):
 
 
 def test_a_failed_report_says_why_and_offers_nothing_to_open(qtbot, session, monkeypatch):
-    import ppcm_gui.report as report
+    import ppcm_gui.inspection.report as report
 
     def fail(*_a, **_k):
         raise OSError(28, "No space left on device")

@@ -21,7 +21,7 @@ from ppcm_gui.inspection import (
     SessionInfo,
     SessionStore,
 )
-from ppcm_gui.report import (
+from ppcm_gui.inspection.report import (
     MARK_BGR,
     burn_marks,
     marks_svg,
@@ -295,8 +295,8 @@ def test_re_signing_an_unchanged_verdict_keeps_its_date():
 
 
 def test_report_job_reports_progress_and_any_failure(session, monkeypatch):
-    import ppcm_gui.report as report
-    from ppcm_gui.report_job import ReportJob
+    import ppcm_gui.inspection.report as report
+    from ppcm_gui.inspection.report_job import ReportJob
 
     s, caps = session
     seen, done = [], []

@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from ppcm_gui.inspection import PlanPoint, SessionInfo, SessionStore
-from ppcm_gui.video import VideoError, VideoRecorder, read_frame_count, session_recorder
+from ppcm_gui.inspection.video import VideoError, VideoRecorder, read_frame_count, session_recorder
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -109,7 +109,7 @@ def test_sigkill_while_recording_leaves_no_final_file(tmp_path):
         """
         import sys, time
         import numpy as np
-        from ppcm_gui.video import VideoRecorder
+        from ppcm_gui.inspection.video import VideoRecorder
         rec = VideoRecorder(sys.argv[1], "v", fps=30, size=(64, 48))
         for i in range(5):
             rec.write(np.zeros((48, 64, 3), np.uint8))
@@ -271,7 +271,7 @@ def test_recording_stops_cleanly_when_the_disk_fills(tmp_path, threaded):
 
 
 def test_a_file_that_stops_growing_stops_the_recording(tmp_path):
-    from ppcm_gui.video import STALL_FRAMES
+    from ppcm_gui.inspection.video import STALL_FRAMES
 
     rec = VideoRecorder(
         tmp_path, "g", fps=30, size=(16, 16), writer_factory=WriterThatWritesNothing

@@ -4,7 +4,7 @@ Views only: every change goes through :mod:`ppcm_gui.inspection` (which writes a
 the widgets hold no state that a crash could lose. The console wires them in with
 ``InspectionDock(store)`` (signals ``sessionChanged``, ``currentPointChanged``,
 ``reportWritten``) and ``annotate_capture(parent, path, session)``. Reports are written by a
-:class:`ppcm_gui.report_job.ReportJob` thread; the dock only shows its progress and result.
+:class:`ppcm_gui.inspection.report_job.ReportJob` thread; the dock only shows its progress and result.
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ from ppcm_gui.inspection import (
     read_sidecar,
     write_observation,
 )
-from ppcm_gui.report_job import ReportJob
+from ppcm_gui.inspection.report_job import ReportJob
 from ppcm_gui.widgets.theme import ACCENT, DANGER, OK, TEXT_DIM
 
 FREE = -1  # "no plan point": captures are named from the session defaults

@@ -44,7 +44,7 @@ from PySide6.QtWidgets import (
 
 from ppcm_gui import paths
 from ppcm_gui.bridge import WorkerBridge
-from ppcm_gui.capture import (
+from ppcm_gui.inspection.capture import (
     Capture,
     CaptureError,
     CaptureWriter,
@@ -64,7 +64,7 @@ from ppcm_gui.devices.camera import SPEC_HELP, CameraThread, list_cameras
 from ppcm_gui.devices.joystick import InputDevice
 from ppcm_gui.inputs import InputHub, console_camera, scene_of, sdl_joystick
 from ppcm_gui.inspection import InspectionError, SessionStore, goto_saved_view
-from ppcm_gui.report_job import ReportJob
+from ppcm_gui.inspection.report_job import ReportJob
 from ppcm_gui.resources import resources_dir
 from ppcm_gui.widgets import theme
 from ppcm_gui.widgets.arcs import ArcViews, ShapeFn

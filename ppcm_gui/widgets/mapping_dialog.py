@@ -25,7 +25,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from ppcm_gui.capture import write_atomic
+from ppcm_gui.inspection.capture import write_atomic
 from ppcm_gui.control.teleop import (
     AXIS_ROLES,
     BUTTON_ACTIONS,

@@ -24,11 +24,11 @@ from faults.campaign import (
     campaign_config,
     run_case,
 )
-from ppcm_gui.capture import CaptureError, CaptureWriter
 from ppcm_gui.control import commands as cmd
 from ppcm_gui.control.snapshot import CalibrationState, SafeStopCause
 from ppcm_gui.control.worker import SNAPSHOT_QUEUE, ControlWorker
 from ppcm_gui.devices.station import GripperState, StationFault, StationState
+from ppcm_gui.inspection.capture import CaptureError, CaptureWriter
 
 FULL = os.environ.get("PPCM_FULL_CAMPAIGN") == "1"
 
@@ -279,7 +279,7 @@ def _tree(folder) -> dict[str, bytes]:
 def test_disk_full_during_a_capture_keeps_every_previous_capture_and_leaves_no_torn_file(
     tmp_path, monkeypatch, fail_on
 ):
-    import ppcm_gui.capture as capture
+    import ppcm_gui.inspection.capture as capture
 
     writer = CaptureWriter(tmp_path)
     writer.save(_image(1), {"n": 1})
@@ -311,7 +311,7 @@ def test_disk_full_during_a_capture_keeps_every_previous_capture_and_leaves_no_t
 
 
 def test_disk_full_while_indexing_a_session_loses_no_capture(tmp_path, monkeypatch):
-    import ppcm_gui.capture as capture
+    import ppcm_gui.inspection.capture as capture
     from ppcm_gui.inspection import SessionInfo, SessionStore
 
     store = SessionStore(tmp_path)

@@ -33,8 +33,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ppcm_gui.capture import CaptureError, fsync_dir
-from ppcm_gui.inspection import AutoLocation, Session
+from ppcm_gui.inspection.capture import CaptureError, fsync_dir
+from ppcm_gui.inspection.naming import AutoLocation
+from ppcm_gui.inspection.session import Session
 
 FOURCC = "MJPG"
 EXTENSION = ".avi"

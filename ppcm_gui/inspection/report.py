@@ -18,17 +18,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ppcm_gui.capture import write_atomic
-from ppcm_gui.inspection import (
-    CaptureRecord,
-    InspectionError,
-    Mark,
-    Observation,
-    Session,
-    blade_label,
-    classification_label,
-    read_sidecar,
-)
+from ppcm_gui.inspection.capture import write_atomic
+from ppcm_gui.inspection.fields import InspectionError
+from ppcm_gui.inspection.model import CaptureRecord, Mark, Observation
+from ppcm_gui.inspection.naming import blade_label, classification_label
+from ppcm_gui.inspection.session import Session
+from ppcm_gui.inspection.storage import read_sidecar
 from ppcm_gui.survey.report_section import survey_sections
 
 Progress = Callable[[int, int], None]  # (captures done, captures in all)

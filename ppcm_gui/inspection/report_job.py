@@ -14,7 +14,8 @@ import threading
 from collections.abc import Callable
 from pathlib import Path
 
-from ppcm_gui.inspection import InspectionError, Session
+from ppcm_gui.inspection.fields import InspectionError
+from ppcm_gui.inspection.session import Session
 
 KINDS = ("html", "pdf")
 
@@ -65,7 +66,7 @@ class ReportJob:
                 self._on_progress(done, total)
 
     def _run(self) -> None:
-        from ppcm_gui.report import write_report, write_report_pdf
+        from ppcm_gui.inspection.report import write_report, write_report_pdf
 
         write = write_report if self.kind == "html" else write_report_pdf
         try:
