@@ -310,9 +310,8 @@ class Console:
         from PySide6.QtCore import QTimer
 
         from ppcm_gui.bridge import WorkerBridge
-        from ppcm_gui.devices.camera import CameraError, CameraThread
+        from ppcm_gui.console.camera_service import CameraService, default_spec
         from ppcm_gui.eventlog import EventLog
-        from ppcm_gui.inputs import console_camera
         from ppcm_gui.widgets.main_window import MainWindow
 
         self.config = config
@@ -327,25 +326,22 @@ class Console:
 
             model = ManipulatorModel(config)
             shape_fn = model.backbone_points
+        # The one camera owner: the window shows it, the survey and the captures read its scene;
+        # its thread takes the tip pose from the newest snapshot.
+        self.camera = CameraService(lambda: self.bridge.latest, seed=options.seed)
         on_simulator = (options.interface or config.can.interface) == "virtual"
-        default = "sim" if on_simulator else "test"  # the simulator comes with its endoscope
-        spec = options.camera or self.settings.value("camera/spec", None) or default
-        self.camera = None
+        spec = (
+            options.camera or self.settings.value("camera/spec", None) or default_spec(on_simulator)
+        )
         camera_error = ""
         try:
-            source = (
-                camera_source
-                if camera_source is not None
-                else console_camera(spec, seed=options.seed)
-            )
-            cam = CameraThread(source)
-            cam.start()
-            self.camera = cam
+            if camera_source is not None:
+                self.camera.use(camera_source, spec)
+            else:
+                self.camera.open(spec)
             self.settings.setValue("camera/spec", spec)
-        except CameraError as exc:
-            camera_error = str(exc)
         except Exception as exc:  # a camera driver failure must never stop the console
-            camera_error = f"{spec}: {type(exc).__name__}: {exc}"
+            camera_error = self.camera.error or f"{spec}: {type(exc).__name__}: {exc}"
         capture_dir = paths.data_root(
             options.capture_dir, self.settings.value(paths.DATA_ROOT_KEY, "")
         )
@@ -421,8 +417,7 @@ class Console:
             self.events.close()
             self.session.disconnect()
         finally:
-            if self.camera is not None:
-                self.camera.stop()
+            self.camera.stop()
 
 
 def _screenshot(console: Console, app, path: Path, after_s: float) -> int:
@@ -552,18 +547,9 @@ def main(argv: list[str] | None = None) -> int:
 
 def camera_problem(spec: str) -> str:
     """Why ``--camera spec`` cannot work ("" if it may), without opening a device."""
-    from ppcm_gui.devices.camera import CameraError, check_scene, open_camera
-    from ppcm_gui.inputs import scene_of
+    from ppcm_gui.console.camera_service import camera_problem as problem
 
-    name = scene_of(spec)
-    try:
-        if name is not None:
-            check_scene(name, spec)
-        else:
-            open_camera(spec)  # parses and validates only; nothing is opened before start()
-    except CameraError as exc:
-        return str(exc)
-    return ""
+    return problem(spec)
 
 
 def _join_stragglers(timeout: float = 1.0) -> None:

@@ -17,10 +17,11 @@ from PySide6.QtCore import QSettings, Qt
 
 from ppcm_gui.bridge import WorkerBridge
 from ppcm_gui.config import load_config
+from ppcm_gui.console.camera_service import CameraService, scene_of
+from ppcm_gui.console.input_hub import Arbiter
 from ppcm_gui.control import commands as cmd
 from ppcm_gui.control.kinematics import ManipulatorModel
 from ppcm_gui.devices.joystick import FakeInputDevice
-from ppcm_gui.inputs import Arbiter, scene_of
 from ppcm_gui.inspection import SessionInfo
 from ppcm_gui.widgets.geometry import tip_bend_deg
 from ppcm_gui.widgets.sections import SectionCard
@@ -202,13 +203,14 @@ def wired(qapp_theme, qtbot, tmp_path):
     worker.start()
     bridge = WorkerBridge(worker)
     settings_ = QSettings(str(tmp_path / "settings.ini"), QSettings.Format.IniFormat)
+    camera = CameraService(lambda: bridge.latest)  # the app's job: the window only shows it
     window = MainWindow(
         CONFIG,
         bridge,
         simple_shape,
         settings=settings_,
         capture_dir=tmp_path / "captures",
-        camera=None,
+        camera=camera,
         joystick=lambda: device,
     )
     window.show()
@@ -221,6 +223,7 @@ def wired(qapp_theme, qtbot, tmp_path):
     qtbot.waitUntil(lambda: bridge.latest is not None, timeout=WAIT_MS)
     yield window, worker, device
     window.close()
+    camera.stop()
     worker.stop()
     deadline = time.perf_counter() + 30.0  # threads end on a busy host too, just later
     while set(threading.enumerate()) - before and time.perf_counter() < deadline:
@@ -328,12 +331,13 @@ def test_sim_endoscope_camera_renders_the_tip_view(wired, qtbot):
     frame = window.video.current_frame()
     assert frame.image.shape == (720, 1280, 3)
     assert float(frame.image.std()) > 10.0, "a rendered scene, not a blank frame"
-    assert "turbine" in window.camera.source.description
+    assert "turbine" in window.camera.description
     assert window.camera_actions["sim:turbine"].isChecked()
     assert window.settings.value("camera/spec") == "sim:turbine"
-    assert window.scene() is not None
+    assert window.camera.scene is not None
+    assert window.captures.scene is window.camera.scene  # one scene: rendered, turned, named
     assert not window.set_camera("sim:nowhere")  # refused, old camera kept
-    assert "turbine" in window.camera.source.description
+    assert "turbine" in window.camera.description
 
 
 def test_inspection_capture_uses_the_session_naming(wired, qtbot, monkeypatch):
@@ -357,7 +361,7 @@ def test_inspection_capture_uses_the_session_naming(wired, qtbot, monkeypatch):
         seen.append((path, sess))
         return True
 
-    monkeypatch.setattr("ppcm_gui.widgets.main_window.annotate_capture", fake_annotate)
+    monkeypatch.setattr("ppcm_gui.widgets.window_operations.annotate_capture", fake_annotate)
     window.strip.annotateRequested.emit(str(cap.image_path))
     assert seen == [(cap.image_path, session)]
     job = window.write_report()  # in the background now

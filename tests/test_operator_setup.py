@@ -227,12 +227,14 @@ def test_camera_specs_url_pipeline_and_typos():
 
 
 def test_view_camera_offers_devices_and_remembers_a_url(fake_console, monkeypatch, qtbot):
+    from ppcm_gui.console import camera_service
     from ppcm_gui.devices.camera import CameraDevice
-    from ppcm_gui.widgets import main_window
 
     w = fake_console.window
     monkeypatch.setattr(
-        main_window, "list_cameras", lambda: [CameraDevice("0", "HD USB Endoscope (/dev/video0)")]
+        camera_service,
+        "list_cameras",
+        lambda: [CameraDevice("0", "HD USB Endoscope (/dev/video0)")],
     )
     w.refresh_camera_menu()
     labels = [a.text() for a in w.camera_menu.actions()]
@@ -292,14 +294,16 @@ def test_missing_xcb_libraries_are_named_with_their_packages(tmp_path):
 def test_help_and_file_menus_offer_the_log_folder_and_the_data_root(
     fake_console, tmp_path, monkeypatch
 ):
-    from ppcm_gui.widgets import main_window
+    from ppcm_gui.widgets import window_operations
 
     w = fake_console.window
     texts = [a.text() for m in w.menuBar().actions() for a in m.menu().actions()]
     assert "Open log folder" in texts and "Where files go…" in texts
     assert "Inspection data folder…" in texts
     opened = []
-    monkeypatch.setattr(main_window.QDesktopServices, "openUrl", lambda url: opened.append(url))
+    monkeypatch.setattr(
+        window_operations.QDesktopServices, "openUrl", lambda url: opened.append(url)
+    )
     w.log_dir = tmp_path / "logs"
     w.open_log_folder()
     assert [u.toLocalFile() for u in opened] == [str(tmp_path / "logs")]

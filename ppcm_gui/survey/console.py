@@ -12,13 +12,23 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from ppcm_gui.devices.turning_tool import Direction, ToolState, TurningTool, TurningToolError
+from ppcm_gui.devices.turning_tool import (
+    MAX_RPM,
+    MIN_RPM,
+    Direction,
+    ToolState,
+    TurningTool,
+    TurningToolError,
+)
 from ppcm_gui.inspection import CaptureRecord, Session
 from ppcm_gui.survey.capture import survey_capture
 from ppcm_gui.survey.counter import BladeCounter, TrackingRegion
 from ppcm_gui.survey.coverage import StageCoverage, stage_coverage
 from ppcm_gui.survey.service import CountingService, CountView
 from ppcm_gui.survey.survey import BladeSurvey, SurveyPlan
+
+# Re-exported for the survey dock: widgets reach the tool only through this console.
+__all__ = ["MAX_RPM", "MIN_RPM", "Direction", "SurveyConsole", "SurveyStatus", "open_turning_tool"]
 
 
 @dataclass(frozen=True, slots=True)

@@ -24,7 +24,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from ppcm_gui.devices.camera import Frame
+from ppcm_gui.console.camera_service import Frame
 from ppcm_gui.widgets import theme
 from ppcm_gui.widgets.geometry import displayed_angle, tip_bend_deg, up_in_image
 

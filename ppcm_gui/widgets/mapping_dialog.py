@@ -25,7 +25,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from ppcm_gui.inspection.capture import write_atomic
+from ppcm_gui.console.input_hub import InputState
 from ppcm_gui.control.teleop import (
     AXIS_ROLES,
     BUTTON_ACTIONS,
@@ -37,7 +37,7 @@ from ppcm_gui.control.teleop import (
     parse_mapping,
     user_mapping_dir,
 )
-from ppcm_gui.devices.joystick import InputState
+from ppcm_gui.inspection.capture import write_atomic
 
 CAPTURE_TIMEOUT_S = 6.0
 POLL_MS = 20

@@ -1,4 +1,4 @@
-"""Status bar fields and the safe-stop banner.
+"""Status bar fields and the safe-stop banner (they paint; the presenter decides the text).
 
 The banner stays until the operator acknowledges it (which sends ``AcknowledgeSafeStop``); it
 names the cause and the detail the worker reported, so the operator never has to guess why the
@@ -7,18 +7,12 @@ robot stopped.
 
 from __future__ import annotations
 
-import math
-
 from PySide6.QtCore import Signal
 from PySide6.QtWidgets import QFrame, QHBoxLayout, QLabel, QPushButton, QStatusBar, QWidget
 
-from ppcm_gui.control.snapshot import CalibrationState
-from ppcm_gui.devices.station import StationFault
+from ppcm_gui.console import presenter
+from ppcm_gui.console.presenter import Field, StatusView
 from ppcm_gui.widgets import theme
-
-
-def fault_names(faults: StationFault) -> list[str]:
-    return [f.name.lower().replace("_", " ") for f in StationFault if f.value and f in faults]
 
 
 class SafeStopBanner(QFrame):
@@ -53,8 +47,16 @@ class SafeStopBanner(QFrame):
         self.show()
 
 
+LEVEL_COLOURS = {
+    presenter.OK: None,
+    presenter.WARNING: theme.WARNING,
+    presenter.DANGER: theme.DANGER,
+    presenter.DIM: theme.TEXT_DIM,
+}
+
+
 class StatusFields:
-    """Labels in the window's status bar, updated from the newest snapshot."""
+    """Labels in the window's status bar; they paint the presenter's fields."""
 
     def __init__(self, bar: QStatusBar) -> None:
         self.backend = QLabel("backend: —")
@@ -87,81 +89,17 @@ class StatusFields:
             self._style[label] = style
             label.setStyleSheet(style)
 
-    def show_snapshot(self, snap, nominal_rate_hz: float) -> None:
-        self.set_field(self.backend, f"backend: {snap.backend}")
-        link = snap.link
-        if link.bus_off:
-            self.set_field(self.link, "link: BUS OFF", theme.DANGER)
-        elif not link.connected:
-            self.set_field(self.link, f"link: LOST ({link.heartbeat_age_s:.2f} s)", theme.DANGER)
-        else:
-            drops = sum(link.dropped.values()) if link.dropped else 0
-            extra = f", {drops} dropped" if drops else ""
-            extra += f", {link.bus_errors} errors" if link.bus_errors else ""
-            self.set_field(
-                self.link,
-                f"link: ok (hb {link.heartbeat_age_s * 1000:.0f} ms{extra})",
-                theme.WARNING if link.bus_errors else None,
-            )
-        lp = snap.loop
-        slow = lp.rate_hz < 0.95 * nominal_rate_hz or lp.jitter_p99_ms > 1.0
-        lowered = lp.note.startswith("host too slow")
-        self.set_field(
-            self.loop,
-            f"loop: {lp.rate_hz:.0f} Hz, jitter p99 {lp.jitter_p99_ms:.2f} ms"
-            + (", RT" if "SCHED_FIFO" in lp.note else ", no RT")
-            + (" (lowered rate)" if lowered else ""),
-            theme.WARNING if slow or lowered else None,
-        )
-        self.loop.setToolTip(lp.note or "control loop")
-        self.set_field(
-            self.bus,
-            f"bus load: {link.bus_load_percent:.0f} %",
-            theme.WARNING if link.bus_load_percent > 70 else None,
-        )
-        cal = snap.calibration
-        colour = None
-        if cal.state in (
-            CalibrationState.UNCALIBRATED,
-            CalibrationState.FAILED,
-            CalibrationState.CANCELLED,
-        ):
-            colour = theme.WARNING
-        text = f"calibration: {cal.state.value}"
-        if cal.state == CalibrationState.RUNNING:
-            text += f" {cal.progress * 100:.0f} %"
-        self.set_field(self.calibration, text, colour)
-        names = fault_names(snap.station_faults)
-        if snap.safe_stop is not None:
-            names.insert(0, f"SAFE STOP ({snap.safe_stop.cause.value})")
-        self.set_field(
-            self.faults,
-            "faults: " + (", ".join(names) if names else "none"),
-            theme.DANGER if names else None,
-        )
+    def paint(self, label: QLabel, field: Field | None) -> None:
+        """Show one presenter field (None: leave the label as it is)."""
+        if field is None:
+            return
+        self.set_field(label, field.text, LEVEL_COLOURS[field.level])
+        if field.tip is not None:
+            label.setToolTip(field.tip)
 
-    def show_camera(self, description: str, fps: float, age_s: float, error: str) -> None:
-        if error:
-            self.set_field(self.camera, f"camera: {error}", theme.WARNING)
-        elif not math.isfinite(age_s) or age_s > 0.5:
-            self.set_field(self.camera, f"camera: no frames ({description})", theme.WARNING)
-        else:
-            self.set_field(self.camera, f"camera: {fps:.0f} fps")
-
-    def show_joystick(self, name: str, connected: bool, error: str | None = None) -> None:
-        """Joystick presence (not a fault: the keyboard and pad always work)."""
-        if connected:
-            self.set_field(self.joystick, f"joystick: {name or 'connected'}")
-        elif error:
-            self.set_field(self.joystick, "joystick: unavailable", theme.TEXT_DIM)
-            self.joystick.setToolTip(error)
-        else:
-            self.set_field(self.joystick, "joystick: none", theme.TEXT_DIM)
+    def show_status(self, view: StatusView) -> None:
+        for name in ("backend", "link", "loop", "bus", "calibration", "faults"):
+            self.paint(getattr(self, name), getattr(view, name))
 
     def show_disconnected(self, reason: str) -> None:
-        self.set_field(self.backend, "backend: disconnected", theme.WARNING)
-        self.set_field(self.link, f"link: {reason}" if reason else "link: —")
-        # nothing below is live any more: never leave the last values looking current
-        self.set_field(self.loop, "loop: —")
-        self.set_field(self.bus, "bus: —")
-        self.set_field(self.faults, "faults: unknown (disconnected)", theme.WARNING)
+        self.show_status(presenter.disconnected_view(reason))

@@ -28,9 +28,8 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from ppcm_gui.devices.turning_tool import MAX_RPM, MIN_RPM, Direction
 from ppcm_gui.inspection import LOCATIONS, Session
-from ppcm_gui.survey.console import SurveyConsole, SurveyStatus
+from ppcm_gui.survey.console import MAX_RPM, MIN_RPM, Direction, SurveyConsole, SurveyStatus
 from ppcm_gui.survey.counter import TrackingRegion
 from ppcm_gui.survey.survey import SurveyPlan
 from ppcm_gui.widgets.scrolling import scrolling
@@ -271,9 +270,9 @@ class SurveyHook:
 
         self.window = window
         self.console = SurveyConsole(
-            lambda: window.camera.latest() if window.camera is not None else None,
+            window.camera.latest,
             lambda: window.bridge.latest,
-            scene=self._sim_scene,
+            scene=lambda: window.camera.scene,  # the one scene: rendered, turned, named
         )
         self.dock = SurveyDock(self.console, lambda: window.inspection.session, window)
         window.addDockWidget(Qt.DockWidgetArea.RightDockWidgetArea, self.dock)
@@ -300,12 +299,6 @@ class SurveyHook:
         self.timer.timeout.connect(self.refresh)
         self.timer.start()
 
-    def _sim_scene(self):
-        """The scene the simulated endoscope renders (the one a sim tool must turn)."""
-        cam = self.window.camera
-        renderer = getattr(getattr(cam, "source", None), "renderer", None)
-        return getattr(renderer, "scene", None)
-
     def safe_stop(self) -> None:
         self.console.safe_stop()
 
@@ -321,7 +314,7 @@ class SurveyHook:
         text = status.status_bar_text()
         self.label.setText(text)
         self.label.setStyleSheet("color: #d23c2c" if status.count.disagrees else "")
-        frame = self.window.camera.latest() if self.window.camera is not None else None
+        frame = self.window.camera.latest()
         if frame is not None:
             h, w = frame.image.shape[:2]
             c = status.count.count

@@ -6,9 +6,9 @@ on-screen pad and later a joystick are all input devices. :class:`TeleopDriver` 
 ``SetSectionVelocity`` while a demand is held (the worker's dead-man needs a refresh within
 0.25 s) and ``StopMotion`` the moment it ends.
 
-With an :class:`~ppcm_gui.inputs.InputHub` the demand goes through the hub's keyboard mapper
-instead, so the keys drive the current mode (section, camera, platform, retract) and share the
-section, the path recorder and the arbitration with the joystick.
+With an :class:`~ppcm_gui.console.input_hub.InputHub` the demand goes through the hub's keyboard
+mapper instead, so the keys drive the current mode (section, camera, platform, retract) and share
+the section, the path recorder and the arbitration with the joystick.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ from typing import Protocol, runtime_checkable
 
 from PySide6.QtCore import QObject, Qt, QTimer, Signal
 
+from ppcm_gui.console.input_hub import InputHub, keyboard_state
 from ppcm_gui.control.commands import Command, SetSectionVelocity, StopMotion
-from ppcm_gui.inputs import InputHub, keyboard_state
 
 REFRESH_HZ = 25.0
 ACTIONS = ("kappa+", "kappa-", "phi+", "phi-", "s+", "s-")

@@ -1,6 +1,4 @@
-"""Console inputs (no Qt): the input hub and the camera source the console opens.
-
-Input hub: keyboard/pad and joystick drive one robot through one arbiter.
+"""The console's input hub (no Qt): keyboard/pad and joystick drive one robot, one arbiter.
 
 Two :class:`~ppcm_gui.control.teleop.TeleopMapper` instances share the selected section, the
 mode and one :class:`~ppcm_gui.control.modes.PathRecorder`: the joystick's is fed by the
@@ -49,6 +47,9 @@ from ppcm_gui.control.teleop import (
     load_mappings,
 )
 from ppcm_gui.devices.joystick import InputDevice, InputPoller, InputState
+
+# Re-exported: widgets see input devices only through the hub (never ppcm_gui.devices).
+__all__ = ["Arbiter", "InputDevice", "InputHub", "InputState", "keyboard_state", "sdl_joystick"]
 
 SOURCES = ("keyboard", "joystick")
 KEYBOARD_DEVICE = "keyboard"
@@ -328,42 +329,6 @@ class InputHub:
         poller, self._poller = self._poller, None
         if poller is not None:
             poller.stop(timeout)
-
-
-def scene_of(spec: str | None) -> str | None:
-    """Scene name of a "sim[:scene]" camera spec, None for any other camera."""
-    text = (spec or "").strip()
-    if text != "sim" and not text.startswith("sim:"):
-        return None
-    return text[4:] or "compressor"
-
-
-#: Internal render scale of the simulated endoscope in the console. Measured on the 2-core
-#: development machine with the control loop in its child process (see docs/console.md): 0.5
-#: gave 21 frames/s, 0.35 the full 30.
-SIM_INTERNAL_SCALE = 0.35
-
-
-def console_camera(spec: str, *, seed: int = 0, internal_scale: float = SIM_INTERNAL_SCALE):
-    """``devices.camera.open_camera``, with the simulated endoscope at ``internal_scale``."""
-    from ppcm_gui.devices.camera import CameraError, RenderedSource, check_scene, open_camera
-
-    name = scene_of(spec)
-    if name is None:
-        return open_camera(spec, seed=seed)
-    check_scene(name, spec)  # a misspelt scene fails with the list of real ones
-    try:
-        from ppcm_gui.devices.sim.endoscope import EndoscopeRenderer
-        from ppcm_gui.devices.sim.scene import Scene
-
-        renderer = EndoscopeRenderer(Scene.load(name), seed=seed, internal_scale=internal_scale)
-    except Exception as exc:
-        raise CameraError(f"camera {spec!r}: simulated endoscope unavailable: {exc}") from exc
-    return RenderedSource(
-        lambda pose, t: renderer.render(pose, t),
-        fps=30.0,
-        description=f"simulated endoscope ({name})",
-    )
 
 
 def sdl_joystick() -> InputDevice:
