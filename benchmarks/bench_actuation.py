@@ -12,10 +12,10 @@ import time
 
 import numpy as np
 
-from ppcm_gui.config import load_config
 from ppcm_gui.control.calibration import Calibration
 from ppcm_gui.control.grippers import ActuatorState, BackboneActuator
-from ppcm_gui.devices.station import GripperState as G
+from ppcm_gui.core.config import load_config
+from ppcm_gui.core.station import GripperState as G
 
 N = 20000
 CFG = load_config(use_user_file=False)

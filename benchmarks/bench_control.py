@@ -24,10 +24,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 from fakes import FakeStation
 
-from ppcm_gui.config import load_config
-from ppcm_gui.control import commands as cmd
 from ppcm_gui.control.controller import Controller
 from ppcm_gui.control.worker import ControlWorker
+from ppcm_gui.core import commands as cmd
+from ppcm_gui.core.config import load_config
 
 
 def _times_us(fn, n: int) -> np.ndarray:

@@ -92,7 +92,7 @@ def baseline(app, config, camera_spec: str, seconds: float) -> dict:
     from PySide6.QtCore import QTimer
 
     from ppcm_gui.app import ConsoleOptions, Session
-    from ppcm_gui.bridge import WorkerBridge
+    from ppcm_gui.console.bridge import WorkerBridge
     from ppcm_gui.devices.camera import CameraThread, open_camera
 
     bridge = WorkerBridge()
@@ -301,7 +301,7 @@ def main() -> int:
         return 2
     from PySide6.QtWidgets import QApplication
 
-    from ppcm_gui.config import load_config
+    from ppcm_gui.core.config import load_config
     from ppcm_gui.widgets.theme import apply_theme
 
     app = QApplication.instance() or QApplication([])

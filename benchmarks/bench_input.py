@@ -24,10 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ppcm_gui.config import load_config
-from ppcm_gui.control import commands as cmd
+from ppcm_gui.console.teleop import TeleopMapper, load_mappings
 from ppcm_gui.control.kinematics import ManipulatorModel
-from ppcm_gui.control.teleop import TeleopMapper, load_mappings
+from ppcm_gui.core import commands as cmd
+from ppcm_gui.core.config import load_config
 from ppcm_gui.devices.joystick import FakeInputDevice, InputPoller, InputState
 
 EVENTS = 200

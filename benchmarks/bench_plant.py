@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from ppcm_gui.config import load_config
+from ppcm_gui.core.config import load_config
 from ppcm_gui.devices.sim.plant import Plant
 
 DT = 0.002

@@ -21,7 +21,8 @@ import time
 import numpy as np
 from cantools.autosar.end_to_end import compute_profile2_crc
 
-from ppcm_gui.config import load_config
+from ppcm_gui.core.config import load_config
+from ppcm_gui.core.station import GripperState
 from ppcm_gui.devices.factory import open_station
 from ppcm_gui.devices.protocol import (
     FEEDBACK_IDS,
@@ -33,7 +34,6 @@ from ppcm_gui.devices.protocol import (
     encode_feedback,
     encode_tendon_velocities,
 )
-from ppcm_gui.devices.station import GripperState
 
 
 def bench_link(config, seconds: float) -> None:

@@ -29,10 +29,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from ppcm_gui.config import load_config
-from ppcm_gui.control import commands as cmd
 from ppcm_gui.control.realtime import raise_process_threads
 from ppcm_gui.control.worker import FEEDBACK_STALE_S, ControlWorker
+from ppcm_gui.core import commands as cmd
+from ppcm_gui.core.config import load_config
 from ppcm_gui.devices.factory import open_station
 from ppcm_gui.devices.sim import station_node
 

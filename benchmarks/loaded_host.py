@@ -235,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--seconds = {args.seconds:g}: out of range, allowed [10, 86400]")
     from PySide6.QtWidgets import QApplication
 
-    from ppcm_gui.config import load_config
+    from ppcm_gui.core.config import load_config
     from ppcm_gui.widgets.theme import apply_theme
 
     app = QApplication.instance() or QApplication([])

@@ -91,7 +91,7 @@ class RandomOperator:
         self.episodes: dict[str, int] = dict.fromkeys(self.KINDS, 0)
 
     def next_command(self, now: float, snap) -> object | None:
-        from ppcm_gui.control import commands as cmd
+        from ppcm_gui.core import commands as cmd
 
         if now >= self.until:
             self._new_episode(now, snap)
@@ -100,7 +100,7 @@ class RandomOperator:
         return self.command
 
     def _new_episode(self, now: float, snap) -> None:
-        from ppcm_gui.control import commands as cmd
+        from ppcm_gui.core import commands as cmd
 
         r = self.rng
         self.kind = r.choices(self.KINDS, weights=(4, 3, 2, 2, 1))[0]
@@ -148,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
     from PySide6.QtWidgets import QApplication
 
     from ppcm_gui.app import Console, ConsoleOptions
-    from ppcm_gui.config import load_config
+    from ppcm_gui.core.config import load_config
     from ppcm_gui.devices.camera import TestPatternSource
 
     figures = Figures()

@@ -21,8 +21,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ppcm_gui import __version__, paths
-from ppcm_gui.config import ConfigError, load_config, user_config_path
+from ppcm_gui import __version__
+from ppcm_gui.core import paths
+from ppcm_gui.core.config import ConfigError, load_config, user_config_path
 
 log = logging.getLogger("ppcm_gui")
 
@@ -309,9 +310,9 @@ class Console:
     ) -> None:
         from PySide6.QtCore import QTimer
 
-        from ppcm_gui.bridge import WorkerBridge
+        from ppcm_gui.console.bridge import WorkerBridge
+        from ppcm_gui.core.eventlog import EventLog
         from ppcm_gui.devices.camera import CameraError, CameraThread
-        from ppcm_gui.eventlog import EventLog
         from ppcm_gui.inputs import console_camera
         from ppcm_gui.widgets.main_window import MainWindow
 
@@ -445,7 +446,7 @@ def _screenshot(console: Console, app, path: Path, after_s: float) -> int:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if "--headless" in argv:
-        from ppcm_gui.headless import main as headless_main
+        from ppcm_gui.console.headless import main as headless_main
 
         return headless_main(argv)
     parser = build_parser()
@@ -492,7 +493,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     if args.screenshot is not None:
         os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
-    from ppcm_gui.logs import close_logging, setup_logging
+    from ppcm_gui.core.logs import close_logging, setup_logging
     from ppcm_gui.qtcheck import explain_platform_failure
 
     log_file = setup_logging()
@@ -511,7 +512,7 @@ def main(argv: list[str] | None = None) -> int:
     app.setDesktopFileName("ppcm-gui")  # matches the installed .desktop entry
     from PySide6.QtGui import QIcon
 
-    from ppcm_gui.resources import resource_path
+    from ppcm_gui.core.resources import resource_path
 
     app.setWindowIcon(QIcon(str(resource_path("icons", "ppcm-gui.svg"))))
     apply_theme(app)

@@ -27,7 +27,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ppcm_gui.config import SECTION_NAMES
+from ppcm_gui.core.config import SECTION_NAMES
 
 SIDECAR_VERSION = 1
 

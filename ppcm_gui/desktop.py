@@ -16,7 +16,7 @@ from pathlib import Path
 
 import platformdirs
 
-from ppcm_gui.resources import resource_path
+from ppcm_gui.core.resources import resource_path
 
 APP_ID = "ppcm-gui"
 

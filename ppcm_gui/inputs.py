@@ -2,8 +2,8 @@
 
 Input hub: keyboard/pad and joystick drive one robot through one arbiter.
 
-Two :class:`~ppcm_gui.control.teleop.TeleopMapper` instances share the selected section, the
-mode and one :class:`~ppcm_gui.control.modes.PathRecorder`: the joystick's is fed by the
+Two :class:`~ppcm_gui.console.teleop.TeleopMapper` instances share the selected section, the
+mode and one :class:`~ppcm_gui.console.modes.PathRecorder`: the joystick's is fed by the
 :class:`~ppcm_gui.devices.joystick.InputPoller` thread at 100 Hz, the keyboard's by the GUI
 thread (on every press/release and at 25 Hz). One re-entrant lock serialises both mappers, so
 mode logic and the recorder only ever run in one thread at a time (an update costs 24-600 us).
@@ -30,17 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ppcm_gui.config import Config
-from ppcm_gui.control.commands import (
-    VELOCITY_TIMEOUT_S,
-    Command,
-    SetConfigurationVelocity,
-    SetSectionVelocity,
-    StopMotion,
-)
-from ppcm_gui.control.kinematics import ManipulatorModel
-from ppcm_gui.control.modes import PathRecorder, steering_configuration
-from ppcm_gui.control.teleop import (
+from ppcm_gui.console.modes import PathRecorder, steering_configuration
+from ppcm_gui.console.teleop import (
     MODES,
     AxisMapping,
     Mapping,
@@ -48,6 +39,15 @@ from ppcm_gui.control.teleop import (
     TeleopOutput,
     load_mappings,
 )
+from ppcm_gui.control.kinematics import ManipulatorModel
+from ppcm_gui.core.commands import (
+    VELOCITY_TIMEOUT_S,
+    Command,
+    SetConfigurationVelocity,
+    SetSectionVelocity,
+    StopMotion,
+)
+from ppcm_gui.core.config import Config
 from ppcm_gui.devices.joystick import InputDevice, InputPoller, InputState
 
 SOURCES = ("keyboard", "joystick")

@@ -32,8 +32,8 @@ from ppcm_gui.capture import (
     to_jsonable,
     write_atomic,
 )
-from ppcm_gui.config import SECTION_NAMES, Config
-from ppcm_gui.control.commands import GoToConfiguration
+from ppcm_gui.core.commands import GoToConfiguration
+from ppcm_gui.core.config import SECTION_NAMES, Config
 
 log = logging.getLogger(__name__)
 

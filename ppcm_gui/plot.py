@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ppcm_gui.config import SECTION_NAMES
+from ppcm_gui.core.config import SECTION_NAMES
 
 #: Proximal, middle, distal, as in the console's tension plots.
 COLOURS = ("#d0403a", "#2f9a45", "#2f6fc4")

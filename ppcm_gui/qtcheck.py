@@ -77,7 +77,7 @@ def explain_platform_failure(
     if plugin is None:
         return ""
     if cache is None:
-        from ppcm_gui.paths import cache_dir
+        from ppcm_gui.core.paths import cache_dir
 
         cache = cache_dir() / "qt-platform-ok"
     stamp = _stamp(plugin)

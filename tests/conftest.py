@@ -31,9 +31,9 @@ import numpy as np
 import pytest
 from hypothesis import settings
 
-from ppcm_gui.config import load_config
-from ppcm_gui.control import commands as cmd
-from ppcm_gui.control.snapshot import (
+from ppcm_gui.core import commands as cmd
+from ppcm_gui.core.config import load_config
+from ppcm_gui.core.snapshot import (
     CalibrationState,
     CalibrationView,
     GripperView,
@@ -44,7 +44,7 @@ from ppcm_gui.control.snapshot import (
     Snapshot,
     TubeStatus,
 )
-from ppcm_gui.devices.station import GripperState, LinkHealth, StationFault
+from ppcm_gui.core.station import GripperState, LinkHealth, StationFault
 
 # CI (CI=true) runs every property test on hypothesis' fixed, derandomised examples, so a green
 # run is reproducible; developers' runs keep exploring new examples (and their database).

@@ -15,9 +15,9 @@ import time
 
 import numpy as np
 
-from ppcm_gui.config import Config, load_config
 from ppcm_gui.control.kinematics import ManipulatorModel
-from ppcm_gui.devices.station import (
+from ppcm_gui.core.config import Config, load_config
+from ppcm_gui.core.station import (
     GRIPPERS,
     GripperState,
     LinkHealth,

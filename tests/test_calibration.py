@@ -11,7 +11,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ppcm_gui.config import load_config
 from ppcm_gui.control.calibration import (
     ALL_OPEN,
     Calibration,
@@ -21,7 +20,8 @@ from ppcm_gui.control.calibration import (
     load_result,
     save_result,
 )
-from ppcm_gui.control.snapshot import CalibrationState
+from ppcm_gui.core.config import load_config
+from ppcm_gui.core.snapshot import CalibrationState
 
 CFG = load_config(use_user_file=False)
 F_REF = CFG.control.tension_ref_n

@@ -20,7 +20,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ppcm_gui.config import Config, load_config
+from ppcm_gui.core.config import Config, load_config
+from ppcm_gui.core.station import (
+    DriveStation,
+    GripperState,
+    StationFault,
+    StationState,
+)
 from ppcm_gui.devices.can_station import SEND_FAILED, CanDriveStation
 from ppcm_gui.devices.factory import open_station
 from ppcm_gui.devices.protocol import (
@@ -36,12 +42,6 @@ from ppcm_gui.devices.protocol import (
 from ppcm_gui.devices.sim.lockstep import LockstepSimulator
 from ppcm_gui.devices.sim.plant import Plant
 from ppcm_gui.devices.sim.station_node import StationNode
-from ppcm_gui.devices.station import (
-    DriveStation,
-    GripperState,
-    StationFault,
-    StationState,
-)
 
 P = default_protocol()
 CFG: Config = load_config(use_user_file=False)

@@ -21,8 +21,8 @@ from ppcm_gui.capture import (
     sidecar_from_snapshot,
     to_jsonable,
 )
-from ppcm_gui.config import load_config
-from ppcm_gui.control.snapshot import (
+from ppcm_gui.core.config import load_config
+from ppcm_gui.core.snapshot import (
     CalibrationState,
     CalibrationView,
     GripperView,
@@ -30,7 +30,7 @@ from ppcm_gui.control.snapshot import (
     SafeStopCause,
     TubeStatus,
 )
-from ppcm_gui.devices.station import GripperState, StationFault
+from ppcm_gui.core.station import GripperState, StationFault
 
 
 def image(h: int = 36, w: int = 48, seed: int = 0) -> np.ndarray:

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ppcm_gui.config import (
+from ppcm_gui.core.config import (
     ConfigError,
     config_from_dict,
     default_config_path,

@@ -14,8 +14,8 @@ import signal
 import pytest
 from PySide6.QtCore import Qt
 
-from ppcm_gui.config import load_config
-from ppcm_gui.control import commands as cmd
+from ppcm_gui.core import commands as cmd
+from ppcm_gui.core.config import load_config
 
 CONFIG = load_config(use_user_file=False)
 WAIT_MS = 60_000

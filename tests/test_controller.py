@@ -10,8 +10,8 @@ from fakes import FakeStation, default_config, model_for, straight
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from ppcm_gui.config import ConfigError
 from ppcm_gui.control.controller import GROUP_OF_SECTION, Controller, wrap_angle
+from ppcm_gui.core.config import ConfigError
 
 DT = 0.002
 
@@ -19,7 +19,7 @@ DT = 0.002
 def make(drive: dict | None = None, **control):
     cfg = default_config(**control)
     if drive:
-        from ppcm_gui.config import load_config
+        from ppcm_gui.core.config import load_config
 
         cfg = load_config(use_user_file=False, overrides={"control": control, "drive": drive})
     station = FakeStation(cfg, auto=False)

@@ -22,9 +22,11 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from ppcm_gui.config import ConfigError, default_config_path, load_config
-from ppcm_gui.control.script import ScriptError, parse_script
-from ppcm_gui.control.teleop import MappingError, load_mappings, parse_mapping
+from ppcm_gui.console.script import ScriptError, parse_script
+from ppcm_gui.console.teleop import MappingError, load_mappings, parse_mapping
+from ppcm_gui.core.config import ConfigError, default_config_path, load_config
+from ppcm_gui.core.resources import resources_dir
+from ppcm_gui.core.station import GripperState, StationFault, StationState
 from ppcm_gui.devices.can_station import CanDriveStation
 from ppcm_gui.devices.protocol import (
     FEEDBACK_IDS,
@@ -36,8 +38,6 @@ from ppcm_gui.devices.protocol import (
     encode_feedback,
     heartbeat_values,
 )
-from ppcm_gui.devices.station import GripperState, StationFault, StationState
-from ppcm_gui.resources import resources_dir
 
 COUNTS: collections.Counter[str] = collections.Counter()
 FUZZ = settings(
@@ -239,7 +239,7 @@ def test_fuzz_script_text_parses_or_is_refused_with_script_error(text):
 
 
 def test_a_non_utf8_script_file_is_refused_with_script_error(tmp_path):
-    from ppcm_gui.control.script import load_script
+    from ppcm_gui.console.script import load_script
 
     path = tmp_path / "latin1.toml"
     path.write_bytes(SCRIPT_TEXT.replace("deg", "\xb0").encode("latin-1"))

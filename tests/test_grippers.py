@@ -14,7 +14,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, rule
 
-from ppcm_gui.config import Config, load_config
 from ppcm_gui.control.grippers import (
     ALL_CLOSED,
     ActuatorOutput,
@@ -26,8 +25,9 @@ from ppcm_gui.control.grippers import (
     stroke_range,
     tube_status,
 )
-from ppcm_gui.control.snapshot import TubeStatus
-from ppcm_gui.devices.station import GripperState
+from ppcm_gui.core.config import Config, load_config
+from ppcm_gui.core.snapshot import TubeStatus
+from ppcm_gui.core.station import GripperState
 
 C, M, F = TubeStatus.CONTROLLABLE, TubeStatus.MOVABLE, TubeStatus.FIXED
 ROMAN = {1: "I", 2: "II", 3: "III"}
@@ -652,9 +652,9 @@ TestRandomOperator.settings = settings(max_examples=25, stateful_step_count=20, 
 
 def test_jaws_close_only_after_the_ballscrew_has_really_stopped():
     """The motor lags the ramped command; closing on a still-moving tube violates Table I."""
-    from ppcm_gui.config import load_config
     from ppcm_gui.control.grippers import ALL_CLOSED, ActuatorState, BackboneActuator
-    from ppcm_gui.devices.station import GripperState as G
+    from ppcm_gui.core.config import load_config
+    from ppcm_gui.core.station import GripperState as G
 
     cfg = load_config(use_user_file=False)
     act = BackboneActuator(cfg.drive, cfg.sections)

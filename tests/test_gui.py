@@ -21,10 +21,10 @@ from hypothesis import strategies as st
 from PySide6.QtCore import QEvent, Qt
 from PySide6.QtGui import QFocusEvent
 
-from ppcm_gui.config import load_config
-from ppcm_gui.control import commands as cmd
-from ppcm_gui.control.snapshot import SafeStop, SafeStopCause
-from ppcm_gui.devices.station import StationFault
+from ppcm_gui.core import commands as cmd
+from ppcm_gui.core.config import load_config
+from ppcm_gui.core.snapshot import SafeStop, SafeStopCause
+from ppcm_gui.core.station import StationFault
 from ppcm_gui.widgets.endoscope import levels_for
 from ppcm_gui.widgets.geometry import displayed_angle, up_in_image
 from ppcm_gui.widgets.ring import RingBuffer
@@ -204,7 +204,7 @@ def test_driver_refreshes_while_held_and_stops_at_once(qtbot, config):
 
 
 def test_a_joystick_plugs_in_as_an_input_device(qtbot):
-    from ppcm_gui.control.teleop import parse_mapping
+    from ppcm_gui.console.teleop import parse_mapping
     from ppcm_gui.devices.joystick import FakeInputDevice
     from ppcm_gui.widgets.teleop import MappedJoystickInput
 
@@ -240,7 +240,7 @@ def test_a_joystick_plugs_in_as_an_input_device(qtbot):
 
 
 def test_bridge_emits_edges_once_and_refuses_without_a_worker(qtbot):
-    from ppcm_gui.bridge import WorkerBridge
+    from ppcm_gui.console.bridge import WorkerBridge
     from tests.conftest import FakeWorker
 
     bridge = WorkerBridge()

@@ -15,10 +15,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from PySide6.QtCore import QSettings, Qt
 
-from ppcm_gui.bridge import WorkerBridge
-from ppcm_gui.config import load_config
-from ppcm_gui.control import commands as cmd
+from ppcm_gui.console.bridge import WorkerBridge
 from ppcm_gui.control.kinematics import ManipulatorModel
+from ppcm_gui.core import commands as cmd
+from ppcm_gui.core.config import load_config
 from ppcm_gui.devices.joystick import FakeInputDevice
 from ppcm_gui.inputs import Arbiter, scene_of
 from ppcm_gui.inspection import SessionInfo

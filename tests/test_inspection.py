@@ -22,9 +22,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from ppcm_gui.capture import write_atomic
-from ppcm_gui.config import load_config
-from ppcm_gui.control.commands import GoToConfiguration
-from ppcm_gui.control.snapshot import (
+from ppcm_gui.core.commands import GoToConfiguration
+from ppcm_gui.core.config import load_config
+from ppcm_gui.core.snapshot import (
     CalibrationState,
     CalibrationView,
     GripperView,
@@ -33,9 +33,9 @@ from ppcm_gui.control.snapshot import (
     Snapshot,
     TubeStatus,
 )
+from ppcm_gui.core.station import GripperState, LinkHealth, StationFault
 from ppcm_gui.devices.sim.endoscope import look_at
 from ppcm_gui.devices.sim.scene import Scene
-from ppcm_gui.devices.station import GripperState, LinkHealth, StationFault
 from ppcm_gui.inspection import (
     SESSION_FILE,
     InspectionError,

@@ -10,7 +10,6 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from ppcm_gui.config import load_config
 from ppcm_gui.control import kinematics as kin
 from ppcm_gui.control.kinematics import (
     ANCHORED,
@@ -19,6 +18,7 @@ from ppcm_gui.control.kinematics import (
     ManipulatorModel,
     SectionGeometry,
 )
+from ppcm_gui.core.config import load_config
 
 MODEL = ManipulatorModel()
 CFG = load_config(use_user_file=False)

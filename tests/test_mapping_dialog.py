@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ppcm_gui.control.teleop import (
+from ppcm_gui.console.teleop import (
     AXIS_ROLES,
     BUTTON_ACTIONS,
     AxisMapping,

@@ -13,9 +13,9 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from ppcm_gui.config import load_config
-from ppcm_gui.control import modes
+from ppcm_gui.console import modes
 from ppcm_gui.control.kinematics import ManipulatorModel
+from ppcm_gui.core.config import load_config
 
 CFG = load_config(use_user_file=False)
 MODEL = ManipulatorModel(CFG)
@@ -123,7 +123,9 @@ def test_rates_from_udot_realise_a_scaled_udot_away_from_straight(C, udot):
         2 * h
     )
     factor = float(np.sum(realised * udot) / max(np.sum(udot * udot), 1e-300))
-    assert 0.0 < factor <= 1.0 + 1e-9
+    # the central difference rounds at ~1e-9 relative (found by hypothesis); the shape check
+    # below allows 1e-7 of the largest rate, so the factor gets the same slack
+    assert 0.0 < factor <= 1.0 + 1e-7
     np.testing.assert_allclose(realised, factor * udot, atol=1e-7 * np.abs(udot).max() + 1e-15)
 
 
@@ -419,8 +421,8 @@ def test_camera_mode_through_the_real_controller_and_worker():
     """
     from fakes import FakeStation
 
-    from ppcm_gui.control.commands import SetConfigurationVelocity
     from ppcm_gui.control.worker import ControlWorker
+    from ppcm_gui.core.commands import SetConfigurationVelocity
 
     clock = [100.0]
     station = FakeStation(CFG, auto=False, clock=lambda: clock[0])

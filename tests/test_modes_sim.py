@@ -17,10 +17,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from fakes import PlantStation
 
-from ppcm_gui.config import load_config
-from ppcm_gui.control.commands import SetConfigurationVelocity, SetSectionVelocity, StopMotion
-from ppcm_gui.control.modes import CameraSteering, PathRecorder, Retraction, steering_configuration
+from ppcm_gui.console.modes import CameraSteering, PathRecorder, Retraction, steering_configuration
 from ppcm_gui.control.worker import ControlWorker
+from ppcm_gui.core.commands import SetConfigurationVelocity, SetSectionVelocity, StopMotion
+from ppcm_gui.core.config import load_config
 from ppcm_gui.devices.sim.plant import Plant
 
 CFG = load_config(use_user_file=False)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from ppcm_gui.control.snapshot import SafeStopCause
-from ppcm_gui.devices.station import StationFault
+from ppcm_gui.core.snapshot import SafeStopCause
+from ppcm_gui.core.station import StationFault
 
 DOCS = Path(__file__).resolve().parent.parent / "docs"
 TEXT = (DOCS / "operator.md").read_text(encoding="utf-8")

@@ -11,7 +11,7 @@ from pathlib import Path
 import can
 import pytest
 
-from ppcm_gui import paths
+from ppcm_gui.core import paths
 from ppcm_gui.devices.can_config import python_can_source, resolve_can
 from ppcm_gui.devices.factory import StationOpenError
 
@@ -65,7 +65,7 @@ def test_the_command_line_wins_and_channel_overrides_any_source(config, no_host_
 
 
 def test_the_tool_own_user_setting_beats_python_can(no_host_can, monkeypatch):
-    from ppcm_gui.config import load_config
+    from ppcm_gui.core.config import load_config
 
     mine = load_config(use_user_file=False, overrides={"can": {"channel": "mine"}})
     monkeypatch.setenv("CAN_INTERFACE", "socketcan")
@@ -96,7 +96,7 @@ def test_places_follow_the_platform_conventions(monkeypatch, tmp_path):
     monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "s"))
     monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "d"))
     monkeypatch.delenv("PPCM_CONFIG", raising=False)
-    from ppcm_gui.config import user_config_path
+    from ppcm_gui.core.config import user_config_path
 
     assert user_config_path() == tmp_path / "c" / "ppcm-gui" / "ppcm.toml"
     assert paths.log_dir().is_relative_to(tmp_path / "s")
@@ -139,10 +139,10 @@ def _refuse(*_a, **_k):
 
 
 def test_the_log_file_rotates_and_records_the_operational_events(tmp_path):
-    from ppcm_gui.control.snapshot import SafeStop, SafeStopCause
-    from ppcm_gui.devices.station import StationFault
-    from ppcm_gui.eventlog import EventLog
-    from ppcm_gui.logs import close_logging, setup_logging
+    from ppcm_gui.core.eventlog import EventLog
+    from ppcm_gui.core.logs import close_logging, setup_logging
+    from ppcm_gui.core.snapshot import SafeStop, SafeStopCause
+    from ppcm_gui.core.station import StationFault
 
     path = setup_logging(tmp_path / "log", stderr_level=None)
     try:
@@ -318,7 +318,7 @@ def test_the_window_fits_the_available_screen(fake_console):
 
 
 def test_window_and_desktop_entry_icon_ship():
-    from ppcm_gui.resources import resource_path
+    from ppcm_gui.core.resources import resource_path
 
     svg = resource_path("icons", "ppcm-gui.svg").read_text()
     assert "<svg" in svg

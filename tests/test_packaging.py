@@ -67,7 +67,7 @@ def test_installed_wheel_finds_its_resources(wheel, tmp_path):
     )
     code = (
         "import sys; sys.path.insert(0, sys.argv[1]);"
-        "import ppcm_gui, ppcm_gui.resources as r, ppcm_gui.config as c;"
+        "import ppcm_gui, ppcm_gui.core.resources as r, ppcm_gui.core.config as c;"
         "assert ppcm_gui.__file__.startswith(sys.argv[1]), ppcm_gui.__file__;"
         "d = r.resources_dir(); assert str(d).startswith(sys.argv[1]), d;"
         "cfg = c.load_config(use_user_file=False); print(d, cfg.sections.distal.s_max_mm)"

@@ -17,7 +17,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from ppcm_gui.config import load_config
+from ppcm_gui.core.config import load_config
+from ppcm_gui.core.station import GripperState, StationFault
 from ppcm_gui.devices.sim.geometry import (
     PlantGeometry,
     disk_centres,
@@ -32,7 +33,6 @@ from ppcm_gui.devices.sim.plant import (
     PlantFault,
     is_valid_combination,
 )
-from ppcm_gui.devices.station import GripperState, StationFault
 
 CFG = load_config(use_user_file=False)
 GEOM = PlantGeometry.from_config(CFG)
@@ -399,7 +399,7 @@ def test_a_tube_held_by_nothing_does_not_slide():
 
 def test_the_plant_the_station_and_the_sequencer_share_one_table_i():
     from ppcm_gui.control import grippers
-    from ppcm_gui.devices import table_i
+    from ppcm_gui.core import table_i
     from ppcm_gui.devices.sim.station_node import table_i_allows
 
     assert grippers._TABLE_I is table_i.TABLE_I

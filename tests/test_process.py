@@ -20,12 +20,12 @@ import numpy as np
 import pytest
 from PySide6.QtCore import Qt
 
-from ppcm_gui.config import load_config
-from ppcm_gui.control import commands as cmd
 from ppcm_gui.control.process import SIMULATOR_CALLS, WorkerProcess, WorkerProcessError
-from ppcm_gui.control.snapshot import SafeStopCause
+from ppcm_gui.core import commands as cmd
+from ppcm_gui.core.config import load_config
+from ppcm_gui.core.snapshot import SafeStopCause
+from ppcm_gui.core.station import StationFault
 from ppcm_gui.devices.sim.plant import PlantFault
-from ppcm_gui.devices.station import StationFault
 
 CONFIG = load_config(use_user_file=False)
 WAIT_S = 20.0
@@ -150,7 +150,7 @@ def test_drain_never_blocks_and_the_deque_is_bounded(proc):
 
 
 def test_sigkill_of_the_child_is_detected_within_half_a_second(qtbot):
-    from ppcm_gui.bridge import WorkerBridge
+    from ppcm_gui.console.bridge import WorkerBridge
 
     w = WorkerProcess(CONFIG)
     w.start()
@@ -206,7 +206,7 @@ def _script(body: str) -> str:
     head = [
         "import sys, time",
         f"sys.path.insert(0, {str(ROOT)!r})",
-        "from ppcm_gui.config import load_config",
+        "from ppcm_gui.core.config import load_config",
         "from ppcm_gui.control.process import WorkerProcess",
         "",
         "def main():",

@@ -12,6 +12,7 @@ from cantools.autosar.end_to_end import compute_profile2_crc
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from ppcm_gui.core.station import GripperState
 from ppcm_gui.devices.protocol import (
     FEEDBACK_IDS,
     AliveCounters,
@@ -29,7 +30,6 @@ from ppcm_gui.devices.protocol import (
     encode_tendon_velocities,
     frame_bits_worst_case,
 )
-from ppcm_gui.devices.station import GripperState
 
 P = default_protocol()
 DB = P.database

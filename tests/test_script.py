@@ -7,15 +7,15 @@ import math
 import numpy as np
 import pytest
 
-from ppcm_gui.control import commands as cmd
-from ppcm_gui.control.script import (
+from ppcm_gui.console.script import (
     RESEND_S,
     ScriptError,
     ScriptRunner,
     load_script,
     parse_script,
 )
-from ppcm_gui.resources import resource_path
+from ppcm_gui.core import commands as cmd
+from ppcm_gui.core.resources import resource_path
 
 GOOD = """\
 # a comment
@@ -144,7 +144,7 @@ def test_runner_times_out_a_straighten_that_never_finishes():
 def test_telemetry_recorder_writes_every_tick(tmp_path):
     from ppcm_gui.control.telemetry import TelemetryRecorder, columns, read_telemetry
     from ppcm_gui.control.worker import TickRecord
-    from ppcm_gui.devices.station import GripperState
+    from ppcm_gui.core.station import GripperState
 
     truth = np.arange(9.0).reshape(3, 3)
     rec = TelemetryRecorder(tmp_path / "t.csv", truth=lambda: truth)
@@ -178,7 +178,7 @@ def test_telemetry_recorder_writes_every_tick(tmp_path):
 
 def _tick(i: int):
     from ppcm_gui.control.worker import TickRecord
-    from ppcm_gui.devices.station import GripperState
+    from ppcm_gui.core.station import GripperState
 
     return TickRecord(
         t=i * 0.002,
@@ -227,7 +227,7 @@ def test_telemetry_recorder_on_a_full_disk_keeps_every_complete_row(tmp_path):
 
 
 def test_headless_refuses_a_bad_script_before_opening_anything(tmp_path, capsys):
-    from ppcm_gui.headless import main
+    from ppcm_gui.console.headless import main
 
     bad = tmp_path / "bad.toml"
     bad.write_text("[[step]]\nwait_s = 1\n[[step]]\nsection = 'tip'\nduration_s = 1\n")
@@ -261,7 +261,7 @@ def test_non_finite_and_out_of_range_numbers_are_refused_at_parse_time(body, rea
 
 
 def test_with_a_config_lengths_and_params_are_checked_against_it():
-    from ppcm_gui.config import load_config
+    from ppcm_gui.core.config import load_config
 
     config = load_config(use_user_file=False)
     ok = "[[step]]\ncalibrate = true\nsection_lengths_mm = [38, 50, 80]\n"
@@ -293,7 +293,7 @@ def test_a_step_the_worker_refuses_fails_the_run():
 
 def test_headless_run_with_a_refused_step_exits_non_zero(tmp_path, capsys):
     """Motion on an uncalibrated robot is refused by the worker: the run fails (exit 1)."""
-    from ppcm_gui.headless import main
+    from ppcm_gui.console.headless import main
 
     script = tmp_path / "s.toml"
     script.write_text('[[step]]\nsection = "distal"\nkappa_dot = 0.002\nduration_s = 0.5\n')

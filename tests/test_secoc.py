@@ -13,11 +13,11 @@ import stat
 import can
 import pytest
 
-from ppcm_gui.config import load_config
+from ppcm_gui.core.config import load_config
+from ppcm_gui.core.station import StationFault, StationState
 from ppcm_gui.devices import secoc
 from ppcm_gui.devices.protocol import FrameId, default_protocol, encode_clear_faults
 from ppcm_gui.devices.sim.lockstep import LockstepSimulator
-from ppcm_gui.devices.station import StationFault, StationState
 
 P = default_protocol()
 CFG = load_config(use_user_file=False)

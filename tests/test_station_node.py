@@ -16,8 +16,9 @@ import can
 import numpy as np
 import pytest
 
-from ppcm_gui.config import load_config
 from ppcm_gui.control.grippers import BackboneActuator, InvalidGripperState, area_of, tube_status
+from ppcm_gui.core.config import load_config
+from ppcm_gui.core.station import GripperState, StationFault, StationState
 from ppcm_gui.devices.protocol import (
     AliveCounters,
     FrameId,
@@ -29,7 +30,6 @@ from ppcm_gui.devices.protocol import (
 )
 from ppcm_gui.devices.secoc import load_or_create_key
 from ppcm_gui.devices.sim.station_node import VELOCITY_STALE_S, StationNode, table_i_allows
-from ppcm_gui.devices.station import GripperState, StationFault, StationState
 
 P = default_protocol()
 CFG = load_config(use_user_file=False)

@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ppcm_gui.config import load_config
+from ppcm_gui.core.config import load_config
+from ppcm_gui.core.station import StationFault, StationState
 from ppcm_gui.devices.can_station import CanDriveStation
 from ppcm_gui.devices.protocol import DropReason
 from ppcm_gui.devices.sim.plant import PlantFault
@@ -27,7 +28,6 @@ from ppcm_gui.devices.sim.station_process import (
     open_station_process,
     start_station_process,
 )
-from ppcm_gui.devices.station import StationFault, StationState
 
 # A 0.5 s watchdog and link timeout: a host loaded by other test runs must not trip them here
 # (these tests are about the transport and the process, not supervision timing).

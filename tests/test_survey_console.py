@@ -9,7 +9,7 @@ from dataclasses import replace
 import pytest
 from PySide6.QtCore import Qt
 
-from ppcm_gui.control.snapshot import SafeStop, SafeStopCause
+from ppcm_gui.core.snapshot import SafeStop, SafeStopCause
 from ppcm_gui.devices.sim.scene import Scene
 from ppcm_gui.devices.turning_tool import Direction, TurningToolError
 from ppcm_gui.survey.console import SurveyConsole, open_turning_tool

@@ -11,9 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ppcm_gui.config import load_config
-from ppcm_gui.control.commands import EmergencyStop, SetSectionVelocity, StopMotion
-from ppcm_gui.control.teleop import (
+from ppcm_gui.console.teleop import (
     AxisMapping,
     MappingError,
     TeleopMapper,
@@ -21,6 +19,8 @@ from ppcm_gui.control.teleop import (
     mapping_for,
     parse_mapping,
 )
+from ppcm_gui.core.commands import EmergencyStop, SetSectionVelocity, StopMotion
+from ppcm_gui.core.config import load_config
 from ppcm_gui.devices.joystick import FakeInputDevice, InputPoller, InputState
 
 CONTROL = load_config(use_user_file=False).control
@@ -242,10 +242,10 @@ def test_sdl_device_polls_without_a_window():
 
 # --------------------------------------------------------------------------- modes
 
-from ppcm_gui.control import modes as _modes  # noqa: E402
-from ppcm_gui.control.commands import SetConfigurationVelocity  # noqa: E402
+from ppcm_gui.console import modes as _modes  # noqa: E402
+from ppcm_gui.console.teleop import MODES  # noqa: E402
 from ppcm_gui.control.kinematics import ManipulatorModel  # noqa: E402
-from ppcm_gui.control.teleop import MODES  # noqa: E402
+from ppcm_gui.core.commands import SetConfigurationVelocity  # noqa: E402
 
 CFG = load_config(use_user_file=False)
 MODEL = ManipulatorModel(CFG)

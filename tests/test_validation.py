@@ -20,10 +20,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from fakes import PlantStation
 
-from ppcm_gui.config import Config, load_config
-from ppcm_gui.control.script import Step, load_script, parse_script, run_lockstep
+from ppcm_gui.console.script import Step, load_script, parse_script, run_lockstep
 from ppcm_gui.control.worker import ControlWorker
-from ppcm_gui.resources import resource_path
+from ppcm_gui.core.config import Config, load_config
+from ppcm_gui.core.resources import resource_path
 
 # A faster ballscrew only shortens the gripper-d repositioning between areas (pure waiting);
 # the tendon, curvature and push-pull rates of the experiment are unchanged.
@@ -49,7 +49,7 @@ def config(compensation_mode: str = "group", **control) -> Config:
 
 
 def run(cfg: Config, steps: list[Step], *, compensation: bool = True, seed: int = 0) -> Run:
-    from ppcm_gui.control.commands import SetCompensation
+    from ppcm_gui.core.commands import SetCompensation
     from ppcm_gui.devices.sim.plant import Plant
 
     plant = Plant(cfg, seed=seed)
@@ -272,8 +272,8 @@ def test_compensation_modes_against_no_compensation(mode, short_off):
 
 def test_short_real_time_headless_run(tmp_path):
     """The real path: threads, CAN to the embedded simulator, CSV recorder, plot."""
+    from ppcm_gui.console.headless import main
     from ppcm_gui.control.telemetry import read_telemetry
-    from ppcm_gui.headless import main
 
     script = tmp_path / "short.toml"
     script.write_text(

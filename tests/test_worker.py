@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 from fakes import FakeStation, default_config, straight
 
-from ppcm_gui.config import load_config
-from ppcm_gui.control import commands as cmd
-from ppcm_gui.control.snapshot import CalibrationState, SafeStopCause
 from ppcm_gui.control.worker import ControlWorker
-from ppcm_gui.devices.station import GripperState, StationFault, StationState
+from ppcm_gui.core import commands as cmd
+from ppcm_gui.core.config import load_config
+from ppcm_gui.core.snapshot import CalibrationState, SafeStopCause
+from ppcm_gui.core.station import GripperState, StationFault, StationState
 
 
 class Rig:

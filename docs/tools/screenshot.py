@@ -23,8 +23,8 @@ def main(out: str, camera: str = "sim:turbine") -> None:
     from PySide6.QtWidgets import QApplication
 
     from ppcm_gui.app import Console, ConsoleOptions
-    from ppcm_gui.config import load_config
-    from ppcm_gui.control import commands as cmd
+    from ppcm_gui.core import commands as cmd
+    from ppcm_gui.core.config import load_config
     from ppcm_gui.widgets.theme import apply_theme
 
     app = QApplication([])

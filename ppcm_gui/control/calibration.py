@@ -23,9 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from ppcm_gui.config import SECTION_NAMES, ControlConfig, SectionsConfig
-from ppcm_gui.control.snapshot import CalibrationState
-from ppcm_gui.devices.station import N_TENDONS
+from ppcm_gui.core.config import SECTION_NAMES, ControlConfig, SectionsConfig
+from ppcm_gui.core.snapshot import CalibrationState
+from ppcm_gui.core.station import N_TENDONS
 
 FILE_FORMAT = "ppcm-calibration"
 FILE_VERSION = 1

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ppcm_gui.config import Config, ConfigError, config_from_dict
+from ppcm_gui.core.config import Config, ConfigError, config_from_dict
 
 if TYPE_CHECKING:
     from ppcm_gui.control.kinematics import ManipulatorModel

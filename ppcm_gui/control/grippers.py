@@ -17,11 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ppcm_gui.config import SECTION_NAMES, DriveConfig, SectionsConfig
-from ppcm_gui.control.snapshot import TubeStatus
-from ppcm_gui.devices import table_i
-from ppcm_gui.devices.station import GRIPPERS, GripperState
-from ppcm_gui.devices.table_i import AREA_NAMES
+from ppcm_gui.core import table_i
+from ppcm_gui.core.config import SECTION_NAMES, DriveConfig, SectionsConfig
+from ppcm_gui.core.snapshot import TubeStatus
+from ppcm_gui.core.station import GRIPPERS, GripperState
+from ppcm_gui.core.table_i import AREA_NAMES
 
 _C, _M, _F = TubeStatus.CONTROLLABLE, TubeStatus.MOVABLE, TubeStatus.FIXED
 

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ppcm_gui.config import SECTION_NAMES, Config, load_config
+from ppcm_gui.core.config import SECTION_NAMES, Config, load_config
 
 N_SECTIONS = 3
 N_TENDONS = 9

@@ -3,7 +3,7 @@
 PySide6 holds the GIL through its C++ calls, so in one interpreter every paint delays the 500 Hz
 loop (measured: jitter p99 4.5 ms with the console vs 1.1 ms without). Here the child process
 owns the station (CAN driver + embedded simulator, or the real bus) and the ``ControlWorker``;
-the GUI process keeps a proxy with the ``WorkerLike`` surface of :mod:`ppcm_gui.bridge`.
+the GUI process keeps a proxy with the ``WorkerLike`` surface of :mod:`ppcm_gui.console.bridge`.
 
 Channels (``multiprocessing`` "spawn" context: a process that has Qt loaded is never forked):
 
@@ -39,10 +39,10 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from typing import Any
 
-from ppcm_gui.config import Config
-from ppcm_gui.control.commands import Command
-from ppcm_gui.control.snapshot import Snapshot
-from ppcm_gui.devices.station import SIMULATOR_CALLS
+from ppcm_gui.core.commands import Command
+from ppcm_gui.core.config import Config
+from ppcm_gui.core.snapshot import Snapshot
+from ppcm_gui.core.station import SIMULATOR_CALLS
 
 log = logging.getLogger(__name__)
 

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ppcm_gui.config import SECTION_NAMES
 from ppcm_gui.control.worker import TickRecord
+from ppcm_gui.core.config import SECTION_NAMES
 
 _QUEUE_ROWS = 20000  # 40 s at 500 Hz of disk stall before rows are dropped
 _BATCH_ROWS = 500  # rows per write

@@ -22,8 +22,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ppcm_gui.config import Config, ConfigError
-from ppcm_gui.control import commands as cmd
 from ppcm_gui.control.calibration import Calibration
 from ppcm_gui.control.controller import Controller, ControlOutput
 from ppcm_gui.control.grippers import (
@@ -40,7 +38,9 @@ from ppcm_gui.control.realtime import (
     enter_realtime,
     leave_realtime,
 )
-from ppcm_gui.control.snapshot import (
+from ppcm_gui.core import commands as cmd
+from ppcm_gui.core.config import Config, ConfigError
+from ppcm_gui.core.snapshot import (
     CalibrationState,
     CalibrationView,
     GripperView,
@@ -51,7 +51,7 @@ from ppcm_gui.control.snapshot import (
     Snapshot,
     TubeStatus,
 )
-from ppcm_gui.devices.station import (
+from ppcm_gui.core.station import (
     STATION_SAMPLE_HZ,
     DriveStation,
     GripperState,

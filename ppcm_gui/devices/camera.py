@@ -318,7 +318,7 @@ SPEC_HELP = (
 
 def scene_names() -> tuple[str, ...]:
     """The simulated endoscope's scenes (``resources/scenes/*.toml``)."""
-    from ppcm_gui.resources import resources_dir
+    from ppcm_gui.core.resources import resources_dir
 
     return tuple(sorted(p.stem for p in (resources_dir() / "scenes").glob("*.toml")))
 

@@ -86,7 +86,7 @@ def resolve_can(
     tell a user-file ``[can]`` table from the defaults.
     """
     if defaults is None:
-        from ppcm_gui.config import load_config
+        from ppcm_gui.core.config import load_config
 
         defaults = load_config(use_user_file=False).can
     own = config.can

@@ -19,7 +19,14 @@ from collections.abc import Callable
 import can
 import numpy as np
 
-from ppcm_gui.config import Config
+from ppcm_gui.core.config import Config
+from ppcm_gui.core.station import (
+    N_TENDONS,
+    LinkHealth,
+    StationFault,
+    StationFeedback,
+    StationState,
+)
 from ppcm_gui.devices import secoc
 from ppcm_gui.devices.protocol import (
     COUNTER_MODULO,
@@ -38,13 +45,6 @@ from ppcm_gui.devices.protocol import (
     drive_command_values,
     encode_clear_faults,
     encode_tendon_velocities,
-)
-from ppcm_gui.devices.station import (
-    N_TENDONS,
-    LinkHealth,
-    StationFault,
-    StationFeedback,
-    StationState,
 )
 
 log = logging.getLogger(__name__)
@@ -102,7 +102,7 @@ class _Receiver(can.Listener):
 
 
 class CanDriveStation:
-    """:class:`~ppcm_gui.devices.station.DriveStation` over python-can and ``ppcm.dbc``."""
+    """:class:`~ppcm_gui.core.station.DriveStation` over python-can and ``ppcm.dbc``."""
 
     def __init__(
         self,

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import can
 
-from ppcm_gui.config import Config
+from ppcm_gui.core.config import Config
 from ppcm_gui.devices import secoc
 from ppcm_gui.devices.can_station import CanDriveStation
 

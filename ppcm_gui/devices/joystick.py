@@ -1,7 +1,7 @@
 """Input devices: SDL2 game controllers and joysticks (pygame-ce), and a scriptable fake.
 
 A device only reports raw state (axes in [-1, 1], buttons, connection); turning that into robot
-motion is :mod:`ppcm_gui.control.teleop`'s job, so every mapping works with every device (the
+motion is :mod:`ppcm_gui.console.teleop`'s job, so every mapping works with every device (the
 keyboard and the on-screen pad produce the same :class:`InputState`).
 
 SDL runs with ``SDL_VIDEODRIVER=dummy`` (no window) and is polled from the

@@ -28,9 +28,9 @@ import cantools
 import numpy as np
 from crccheck.crc import Crc8Autosar, Crc8Base
 
+from ppcm_gui.core.resources import resource_path
+from ppcm_gui.core.station import N_TENDONS, GripperState, StationFault, StationState
 from ppcm_gui.devices import secoc
-from ppcm_gui.devices.station import N_TENDONS, GripperState, StationFault, StationState
-from ppcm_gui.resources import resource_path
 
 COUNTER_MODULO = 16
 MAX_DELTA_COUNTER = 7  # forward jumps up to this many are "some frames lost", accepted

@@ -24,7 +24,7 @@ import secrets
 import stat
 from pathlib import Path
 
-from ppcm_gui.config import user_config_path
+from ppcm_gui.core.config import user_config_path
 
 KEY_BYTES = 32
 MAC_BITS = 32

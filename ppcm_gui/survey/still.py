@@ -11,11 +11,11 @@ from typing import Any
 
 import numpy as np
 
-from ppcm_gui.control.snapshot import CalibrationState
+from ppcm_gui.core.snapshot import CalibrationState
 
 
 def probe_still(snapshot: Any) -> tuple[bool, str]:
-    """(still, why not) from a control :class:`~ppcm_gui.control.snapshot.Snapshot`."""
+    """(still, why not) from a control :class:`~ppcm_gui.core.snapshot.Snapshot`."""
     if snapshot is None:
         return False, "no robot state"
     if np.any(np.asarray(snapshot.velocity_cmd) != 0.0):

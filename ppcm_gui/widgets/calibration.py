@@ -12,7 +12,7 @@ from collections.abc import Callable
 from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QProgressDialog, QWidget
 
-from ppcm_gui.control.snapshot import CalibrationState, CalibrationView
+from ppcm_gui.core.snapshot import CalibrationState, CalibrationView
 
 START_GRACE_S = 2.0  # a worker that never reports RUNNING within this has refused the start
 

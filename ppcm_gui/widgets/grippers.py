@@ -5,7 +5,7 @@ from __future__ import annotations
 from PySide6.QtGui import QColor
 from PySide6.QtWidgets import QGridLayout, QLabel, QVBoxLayout, QWidget
 
-from ppcm_gui.devices.station import GripperState
+from ppcm_gui.core.station import GripperState
 from ppcm_gui.widgets import theme
 from ppcm_gui.widgets.sections import RangeBar
 

@@ -42,8 +42,6 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from ppcm_gui import paths
-from ppcm_gui.bridge import WorkerBridge
 from ppcm_gui.capture import (
     Capture,
     CaptureError,
@@ -51,21 +49,23 @@ from ppcm_gui.capture import (
     TelemetryRecorder,
     sidecar_from_snapshot,
 )
-from ppcm_gui.control.commands import (
+from ppcm_gui.console.bridge import WorkerBridge
+from ppcm_gui.console.teleop import MODES, load_mappings, mapping_for
+from ppcm_gui.control.kinematics import ManipulatorModel
+from ppcm_gui.core import paths
+from ppcm_gui.core.commands import (
     AcknowledgeSafeStop,
     CancelCalibration,
     EmergencyStop,
     StartCalibration,
     Straighten,
 )
-from ppcm_gui.control.kinematics import ManipulatorModel
-from ppcm_gui.control.teleop import MODES, load_mappings, mapping_for
+from ppcm_gui.core.resources import resources_dir
 from ppcm_gui.devices.camera import SPEC_HELP, CameraThread, list_cameras
 from ppcm_gui.devices.joystick import InputDevice
 from ppcm_gui.inputs import InputHub, console_camera, scene_of, sdl_joystick
 from ppcm_gui.inspection import InspectionError, SessionStore, goto_saved_view
 from ppcm_gui.report_job import ReportJob
-from ppcm_gui.resources import resources_dir
 from ppcm_gui.widgets import theme
 from ppcm_gui.widgets.arcs import ArcViews, ShapeFn
 from ppcm_gui.widgets.calibration import CalibrationProgress
@@ -1010,7 +1010,7 @@ class MainWindow(QMainWindow):
         return folder
 
     def _show_paths(self) -> None:
-        from ppcm_gui.config import user_config_path
+        from ppcm_gui.core.config import user_config_path
 
         QMessageBox.information(
             self,

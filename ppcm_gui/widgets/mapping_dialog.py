@@ -26,7 +26,7 @@ from PySide6.QtWidgets import (
 )
 
 from ppcm_gui.capture import write_atomic
-from ppcm_gui.control.teleop import (
+from ppcm_gui.console.teleop import (
     AXIS_ROLES,
     BUTTON_ACTIONS,
     AxisMapping,

@@ -12,8 +12,8 @@ import math
 from PySide6.QtCore import Signal
 from PySide6.QtWidgets import QFrame, QHBoxLayout, QLabel, QPushButton, QStatusBar, QWidget
 
-from ppcm_gui.control.snapshot import CalibrationState
-from ppcm_gui.devices.station import StationFault
+from ppcm_gui.core.snapshot import CalibrationState
+from ppcm_gui.core.station import StationFault
 from ppcm_gui.widgets import theme
 
 

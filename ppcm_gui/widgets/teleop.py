@@ -20,7 +20,7 @@ from typing import Protocol, runtime_checkable
 
 from PySide6.QtCore import QObject, Qt, QTimer, Signal
 
-from ppcm_gui.control.commands import Command, SetSectionVelocity, StopMotion
+from ppcm_gui.core.commands import Command, SetSectionVelocity, StopMotion
 from ppcm_gui.inputs import InputHub, keyboard_state
 
 REFRESH_HZ = 25.0
@@ -124,7 +124,7 @@ class MappedJoystickInput:
         self._latched = False
 
     def _raw(self) -> Demand:
-        from ppcm_gui.control.teleop import AXIS_ROLES
+        from ppcm_gui.console.teleop import AXIS_ROLES
 
         state = self._latest()
         if state is None or not state.connected:

@@ -21,14 +21,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ppcm_gui.config import Config, load_config
-from ppcm_gui.control import commands as cmd
 from ppcm_gui.control.grippers import ActuatorState
-from ppcm_gui.control.snapshot import CalibrationState, SafeStopCause
 from ppcm_gui.control.worker import STARTUP_GRACE_S, ControlWorker
+from ppcm_gui.core import commands as cmd
+from ppcm_gui.core.config import Config, load_config
+from ppcm_gui.core.snapshot import CalibrationState, SafeStopCause
+from ppcm_gui.core.station import GripperState
 from ppcm_gui.devices.sim.lockstep import LockstepSimulator
 from ppcm_gui.devices.sim.plant import STUCK_SAMPLES, PlantFault
-from ppcm_gui.devices.station import GripperState
 
 FAULT_TENDON = 4  # tendon 5 (group B): taut in every mode, as in test_worker
 REFRESH_S = 0.05  # operator's dead-man refresh interval

@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from faults.campaign import Rig, campaign_config
-from ppcm_gui.control import commands as cmd
-from ppcm_gui.control.snapshot import SafeStopCause
+from ppcm_gui.core import commands as cmd
+from ppcm_gui.core.snapshot import SafeStopCause
+from ppcm_gui.core.station import GripperState, StationState
 from ppcm_gui.devices import can_station
 from ppcm_gui.devices.can_station import CanDriveStation
 from ppcm_gui.devices.protocol import (
@@ -27,7 +28,6 @@ from ppcm_gui.devices.protocol import (
     encode_feedback,
     heartbeat_values,
 )
-from ppcm_gui.devices.station import GripperState, StationState
 
 P = default_protocol()
 CFG = campaign_config()

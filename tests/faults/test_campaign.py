@@ -25,10 +25,10 @@ from faults.campaign import (
     run_case,
 )
 from ppcm_gui.capture import CaptureError, CaptureWriter
-from ppcm_gui.control import commands as cmd
-from ppcm_gui.control.snapshot import CalibrationState, SafeStopCause
 from ppcm_gui.control.worker import SNAPSHOT_QUEUE, ControlWorker
-from ppcm_gui.devices.station import GripperState, StationFault, StationState
+from ppcm_gui.core import commands as cmd
+from ppcm_gui.core.snapshot import CalibrationState, SafeStopCause
+from ppcm_gui.core.station import GripperState, StationFault, StationState
 
 FULL = os.environ.get("PPCM_FULL_CAMPAIGN") == "1"
 

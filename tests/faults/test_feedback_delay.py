@@ -16,9 +16,9 @@ import itertools
 import pytest
 
 from faults.campaign import Rig, campaign_config
-from ppcm_gui.control import commands as cmd
 from ppcm_gui.control.grippers import ActuatorState
 from ppcm_gui.control.worker import FEEDBACK_STALE_S
+from ppcm_gui.core import commands as cmd
 
 CFG = campaign_config()
 

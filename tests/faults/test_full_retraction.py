@@ -18,8 +18,8 @@ import os
 import pytest
 
 from faults.campaign import Rig, campaign_config
-from ppcm_gui.control import commands as cmd
-from ppcm_gui.devices.station import StationFault, StationState
+from ppcm_gui.core import commands as cmd
+from ppcm_gui.core.station import StationFault, StationState
 
 CFG = campaign_config()
 SPEED = CFG.drive.ballscrew_speed_max_mm_s

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import can
 
 from ppcm_gui import __version__
-from ppcm_gui.config import ConfigError, load_config
+from ppcm_gui.core.config import ConfigError, load_config
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ppcm_gui.config import Config
+from ppcm_gui.core.config import Config
 
 N_SECTIONS = 3
 N_TENDONS = 9

@@ -14,7 +14,7 @@ import uuid
 
 import can
 
-from ppcm_gui.config import Config
+from ppcm_gui.core.config import Config
 from ppcm_gui.devices.can_station import CanDriveStation
 from ppcm_gui.devices.sim.plant import Plant
 from ppcm_gui.devices.sim.station_node import StationNode

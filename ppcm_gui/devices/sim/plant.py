@@ -19,8 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ppcm_gui.config import Config, ConfigError
-from ppcm_gui.devices import table_i
+from ppcm_gui.core import table_i
+from ppcm_gui.core.config import Config, ConfigError
+from ppcm_gui.core.station import GripperState, StationFault
 from ppcm_gui.devices.sim.geometry import (
     N_SECTIONS,
     N_TENDONS,
@@ -28,7 +29,6 @@ from ppcm_gui.devices.sim.geometry import (
     section_disk_sums,
     sinc_q,
 )
-from ppcm_gui.devices.station import GripperState, StationFault
 
 MAX_SUBSTEP_S = 0.002  # longer steps are split so slip and motor integration stay accurate
 MAX_STEP_S = 1.0
@@ -353,7 +353,9 @@ class Plant:
 
     def __init__(self, config: Config, *, seed: int = 0, calibrated: bool = True) -> None:
         if not isinstance(config, Config):
-            raise TypeError(f"config must be a ppcm_gui.config.Config, got {type(config).__name__}")
+            raise TypeError(
+                f"config must be a ppcm_gui.core.config.Config, got {type(config).__name__}"
+            )
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise ValueError(f"seed = {seed!r}: expected an integer")
         slack_lo, slack_hi = config.sim.powerup_slack_mm

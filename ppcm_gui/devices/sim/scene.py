@@ -28,7 +28,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ppcm_gui.resources import resource_path
+from ppcm_gui.core.resources import resource_path
 
 DEFECT_KINDS = ("nick", "crack", "burn", "coating_loss")
 STAGE_KINDS = ("rotor", "stator")

@@ -36,8 +36,10 @@ from typing import Protocol as TypingProtocol
 import can
 import numpy as np
 
-from ppcm_gui.config import Config
-from ppcm_gui.devices import secoc, table_i
+from ppcm_gui.core import table_i
+from ppcm_gui.core.config import Config
+from ppcm_gui.core.station import N_TENDONS, GripperState, StationFault, StationState
+from ppcm_gui.devices import secoc
 from ppcm_gui.devices.protocol import (
     CONSOLE_TO_STATION,
     GRIPPER_CMD_SIGNALS,
@@ -57,7 +59,6 @@ from ppcm_gui.devices.protocol import (
     encode_feedback,
     heartbeat_values,
 )
-from ppcm_gui.devices.station import N_TENDONS, GripperState, StationFault, StationState
 
 log = logging.getLogger(__name__)
 

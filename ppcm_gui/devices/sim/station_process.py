@@ -37,8 +37,8 @@ from typing import Any
 
 import numpy as np
 
-from ppcm_gui.config import Config
-from ppcm_gui.devices.station import SIMULATOR_CALLS, StationFault, StationState
+from ppcm_gui.core.config import Config
+from ppcm_gui.core.station import SIMULATOR_CALLS, StationFault, StationState
 
 log = logging.getLogger(__name__)
 

@@ -13,7 +13,7 @@ import logging.handlers
 import sys
 from pathlib import Path
 
-from ppcm_gui import paths
+from ppcm_gui.core import paths
 
 LOG_NAME = "ppcm-gui.log"
 MAX_BYTES = 2_000_000

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ppcm_gui.config import ControlConfig
 from ppcm_gui.control.kinematics import ManipulatorModel
+from ppcm_gui.core.config import ControlConfig
 
 #: Default poll period of the input thread (s): limits look one period ahead.
 POLL_DT_S = 0.01

@@ -17,7 +17,7 @@ def resources_dir() -> Path:
     packaged = Path(str(_ir.files("ppcm_gui") / _PACKAGED))
     if (packaged / "ppcm.toml").is_file():
         return packaged
-    checkout = Path(__file__).resolve().parent.parent / "resources"
+    checkout = Path(__file__).resolve().parents[2] / "resources"
     if (checkout / "ppcm.toml").is_file():
         return checkout
     raise FileNotFoundError(

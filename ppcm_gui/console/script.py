@@ -33,15 +33,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ppcm_gui.config import (
+from ppcm_gui.core import commands as cmd
+from ppcm_gui.core.config import (
     COMPENSATION_MODES,
     SECTION_NAMES,
     Config,
     ConfigError,
     check_control_value,
 )
-from ppcm_gui.control import commands as cmd
-from ppcm_gui.control.snapshot import CalibrationState, Snapshot
+from ppcm_gui.core.snapshot import CalibrationState, Snapshot
 
 if TYPE_CHECKING:
     from ppcm_gui.control.worker import ControlWorker

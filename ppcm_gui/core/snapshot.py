@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ppcm_gui.devices.station import GripperState, LinkHealth, StationFault
-from ppcm_gui.devices.table_i import TubeStatus
+from ppcm_gui.core.station import GripperState, LinkHealth, StationFault
+from ppcm_gui.core.table_i import TubeStatus
 
 __all__ = ["TubeStatus"]  # re-exported: Table I lives in devices/table_i.py
 

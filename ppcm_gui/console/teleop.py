@@ -22,24 +22,24 @@ from pathlib import Path
 
 import numpy as np
 
-from ppcm_gui.config import ControlConfig
-from ppcm_gui.control.commands import (
-    Command,
-    EmergencyStop,
-    SetConfigurationVelocity,
-    SetSectionVelocity,
-    StopMotion,
-)
-from ppcm_gui.control.kinematics import ManipulatorModel
-from ppcm_gui.control.modes import (
+from ppcm_gui.console.modes import (
     POLL_DT_S,
     CameraSteering,
     PathRecorder,
     PlatformMode,
     Retraction,
 )
+from ppcm_gui.control.kinematics import ManipulatorModel
+from ppcm_gui.core.commands import (
+    Command,
+    EmergencyStop,
+    SetConfigurationVelocity,
+    SetSectionVelocity,
+    StopMotion,
+)
+from ppcm_gui.core.config import ControlConfig
+from ppcm_gui.core.resources import resources_dir
 from ppcm_gui.devices.joystick import InputState
-from ppcm_gui.resources import resources_dir
 
 AXIS_ROLES = ("bend", "rotate", "push_pull")
 BUTTON_ACTIONS = (
@@ -221,7 +221,7 @@ def load_mapping(path: Path) -> Mapping:
 
 
 def user_mapping_dir() -> Path:
-    from ppcm_gui.paths import config_dir
+    from ppcm_gui.core.paths import config_dir
 
     return config_dir() / "input"
 

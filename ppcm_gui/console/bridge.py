@@ -14,8 +14,8 @@ from typing import Protocol
 
 from PySide6.QtCore import QObject, Signal
 
-from ppcm_gui.control.commands import Command
-from ppcm_gui.control.snapshot import Snapshot
+from ppcm_gui.core.commands import Command
+from ppcm_gui.core.snapshot import Snapshot
 
 log = logging.getLogger(__name__)
 

@@ -16,9 +16,9 @@ import sys
 import time
 from pathlib import Path
 
-from ppcm_gui.config import ConfigError, load_config
-from ppcm_gui.control import commands as cmd
-from ppcm_gui.control.script import ScriptError, ScriptRunner, load_script
+from ppcm_gui.console.script import ScriptError, ScriptRunner, load_script
+from ppcm_gui.core import commands as cmd
+from ppcm_gui.core.config import ConfigError, load_config
 from ppcm_gui.devices.factory import BitrateError
 
 STARTUP_WAIT_S = 30.0
@@ -57,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from ppcm_gui.logs import close_logging, setup_logging
+    from ppcm_gui.core.logs import close_logging, setup_logging
 
     setup_logging(stderr_level=logging.ERROR)  # python-can's warnings go to the file, not here
     try:
@@ -109,7 +109,7 @@ def _main(args) -> int:
 
 def _fail(message: str, code: int) -> int:
     """One line on stderr and in the log; the exit code."""
-    logging.getLogger("ppcm_gui.headless").info("headless run refused: %s", message)
+    logging.getLogger("ppcm_gui.console.headless").info("headless run refused: %s", message)
     print(f"error: {message}", file=sys.stderr)
     return code
 
@@ -132,8 +132,8 @@ def output_problem(path: Path | None) -> str:
 def run(config, steps, args) -> int:
     from ppcm_gui.control.telemetry import TelemetryRecorder, read_telemetry
     from ppcm_gui.control.worker import ControlWorker
+    from ppcm_gui.core.eventlog import EventLog
     from ppcm_gui.devices.factory import open_station
-    from ppcm_gui.eventlog import EventLog
 
     handle = open_station(
         config,

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_type_hints
 
-from ppcm_gui.resources import resource_path
+from ppcm_gui.core.resources import resource_path
 
 SECTION_NAMES = ("proximal", "middle", "distal")
 USER_CONFIG_ENV = "PPCM_CONFIG"
@@ -247,7 +247,7 @@ def user_config_path() -> Path:
     env = os.environ.get(USER_CONFIG_ENV)
     if env:
         return Path(env)
-    from ppcm_gui.paths import config_dir
+    from ppcm_gui.core.paths import config_dir
 
     return config_dir() / "ppcm.toml"
 
