@@ -18,6 +18,7 @@ from PySide6.QtCore import QSettings, Qt
 from ppcm_gui.console.bridge import WorkerBridge
 from ppcm_gui.control.kinematics import ManipulatorModel
 from ppcm_gui.core import commands as cmd
+from ppcm_gui.core import limits
 from ppcm_gui.core.config import load_config
 from ppcm_gui.devices.joystick import FakeInputDevice
 from ppcm_gui.inputs import Arbiter, scene_of
@@ -119,8 +120,8 @@ def test_section_card_bend_angle_and_curvature_limit(qapp_theme, k, frac_kappa, 
     C = np.array([[0.0, 0.0, CONFIG.sections[i].s_min_mm] for i in range(3)])
     C[k] = (lim, 0.3, s)
     theta = MODEL.bend_angles(C)[k]
-    assert lim <= sec.kappa_max_per_mm + 1e-15 and theta <= sec.bend_capability_rad + 1e-12
-    assert math.isclose(lim, sec.kappa_max_per_mm) or math.isclose(theta, sec.bend_capability_rad)
+    assert lim <= sec.kappa_max_per_mm + 1e-15 and theta <= limits.bend_max(sec) + 1e-12
+    assert math.isclose(lim, sec.kappa_max_per_mm) or math.isclose(theta, limits.bend_max(sec))
     # the card's theta is the model's bend angle kappa (s - n h), signed
     kappa = frac_kappa * sec.kappa_max_per_mm
     C[k] = (kappa, 0.3, s)
@@ -147,7 +148,7 @@ def test_overlay_tip_angle_is_the_planar_sum_of_bends(kfrac, sfrac, phi):
     for i, sec in enumerate(CONFIG.sections):
         s = sec.s_min_mm + sfrac[i] * (sec.s_max_mm - sec.s_min_mm)
         nh = sec.n_segments * CONFIG.geometry.disk_height_mm
-        kappa = kfrac[i] * min(sec.kappa_max_per_mm, sec.bend_capability_rad / (s - nh))
+        kappa = kfrac[i] * min(sec.kappa_max_per_mm, limits.bend_max(sec) / (s - nh))
         rows.append((abs(kappa), phi if kappa >= 0 else phi + math.pi, s))
     C = np.array(rows)
     signed = sum(math.copysign(MODEL.bend_angles(C)[i], kfrac[i]) for i in range(3) if C[i, 0] > 0)

@@ -23,6 +23,7 @@ import numpy as np
 
 from ppcm_gui.control.kinematics import ManipulatorModel
 from ppcm_gui.core.config import ControlConfig
+from ppcm_gui.core.limits import bend_angle
 
 #: Default poll period of the input thread (s): limits look one period ahead.
 POLL_DT_S = 0.01
@@ -306,7 +307,8 @@ def section_bounds(
     u = curvature_vectors(C)
     for k in sorted({p[0] for p in params}):
         kappa, s = float(C[k, 0]), float(C[k, 2])
-        ell = s - model.sections[k].disk_length
+        disk = model.sections[k].disk_length
+        ell = s - disk
         e = u[k] / kappa if kappa > 0.0 else np.zeros(2)
 
         def gradient(du: np.ndarray, ds: float, k: int = k) -> np.ndarray:
@@ -319,7 +321,7 @@ def section_bounds(
         rows.append(gradient(e, 0.0))
         slacks.append(float(model.kappa_max[k]) - kappa)
         rows.append(gradient(ell * e, kappa))
-        slacks.append(float(model.bend_max[k]) - kappa * ell)
+        slacks.append(float(model.bend_max[k]) - bend_angle(kappa, s, disk))
         if (k, 2) in index:
             rows.append(gradient(np.zeros(2), 1.0))
             slacks.append(float(model.s_max[k]) - s)

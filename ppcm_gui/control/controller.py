@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ppcm_gui.core import limits
 from ppcm_gui.core.config import Config, ConfigError, config_from_dict
 
 if TYPE_CHECKING:
@@ -403,8 +404,9 @@ class Controller:
         """Clamp to [0, kappa_max], bend angle <= capability, s in [s_min, s_max]; phi wrapped."""
         out = c.copy()
         out[:, 2] = np.clip(out[:, 2], self.model.s_min, self.model.s_max)
-        arc = np.maximum(out[:, 2] - self._n_h, 1e-9)
-        kmax = np.minimum(self.model.kappa_max, self.model.bend_max / arc)
+        kmax = limits.curvature_limit(
+            out[:, 2], self.model.kappa_max, self.model.bend_max, self._n_h
+        )
         out[:, 0] = np.clip(out[:, 0], 0.0, kmax)
         out[:, 1] = wrap_angle(out[:, 1])
         return out
@@ -468,7 +470,7 @@ class Controller:
 
     def _limit_fault(self, meas: np.ndarray) -> str | None:
         margin = 1.0 + self._config.control.limit_fault_margin
-        bend = meas[:, 0] * (meas[:, 2] - self._n_h)
+        bend = limits.bend_angle(meas[:, 0], meas[:, 2], self._n_h)
         names = ("proximal", "middle", "distal")
         for k in range(3):
             if meas[k, 0] > self.model.kappa_max[k] * margin:

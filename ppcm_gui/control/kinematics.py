@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ppcm_gui.core import limits
 from ppcm_gui.core.config import SECTION_NAMES, Config, load_config
 
 N_SECTIONS = 3
@@ -159,7 +160,7 @@ class ManipulatorModel:
         self.s_min = _readonly(np.array([sec.s_min_mm for sec in cfg.sections]))
         self.s_max = _readonly(np.array([sec.s_max_mm for sec in cfg.sections]))
         self.kappa_max = _readonly(np.array([sec.kappa_max_per_mm for sec in cfg.sections]))
-        self.bend_max = _readonly(np.array([sec.bend_capability_rad for sec in cfg.sections]))
+        self.bend_max = _readonly(np.array([limits.bend_max(sec) for sec in cfg.sections]))
         _check_holes(self.hole_angles)
         self._cos_t = tuple(math.cos(t) for t in self.hole_angles)
         self._sin_t = tuple(math.sin(t) for t in self.hole_angles)

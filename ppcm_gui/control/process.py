@@ -41,6 +41,7 @@ from typing import Any
 
 from ppcm_gui.core.commands import Command
 from ppcm_gui.core.config import Config
+from ppcm_gui.core.pipes import picklable, send_quiet
 from ppcm_gui.core.snapshot import Snapshot
 from ppcm_gui.core.station import SIMULATOR_CALLS
 
@@ -420,7 +421,7 @@ def _child_main(
             worker.start()
         except BaseException as exc:
             reason = f"start-up failed: {type(exc).__name__}: {exc}"
-            _send_quiet(evt_w, ("bye", reason, _picklable(exc)))
+            send_quiet(evt_w, ("bye", reason, picklable(exc, WorkerProcessError)))
             return
         evt_w.send(("ready", _Ready(handle.description, on_sim, os.getpid())))
         reason, stop_timeout = _pump(worker, handle.simulator, parent_pid, cmd_r, evt_w)
@@ -441,7 +442,7 @@ def _child_main(
             if worker is not None and reason != _STOPPED:  # nobody may be left to tell
                 print(f"ppcm control process: {reason}; loop stopped, robot held", file=sys.stderr)
             if worker is not None:
-                _send_quiet(evt_w, ("bye", reason, None))
+                send_quiet(evt_w, ("bye", reason, None))
             evt_w.close()
             cmd_r.close()
 
@@ -500,23 +501,7 @@ def _call(simulator, name: str, args: tuple, kwargs: dict) -> tuple[Any, BaseExc
             raise WorkerProcessError("no simulator: the station is hardware")
         return getattr(simulator, name)(*args, **kwargs), None
     except Exception as exc:
-        return None, _picklable(exc)
-
-
-def _picklable(exc: BaseException) -> BaseException:
-    """The exception itself if it survives pickling, else a RuntimeError with its text."""
-    import pickle
-
-    try:
-        pickle.loads(pickle.dumps(exc))
-        return exc
-    except Exception:
-        return WorkerProcessError(f"{type(exc).__name__}: {exc}")
-
-
-def _send_quiet(conn: Connection, msg: tuple) -> None:
-    with contextlib.suppress(OSError, ValueError):
-        conn.send(msg)
+        return None, picklable(exc, WorkerProcessError)
 
 
 def _raise_exit(_signum: int, _frame: object) -> None:

@@ -95,10 +95,6 @@ class SectionConfig:
     section_mass_g: float = _rng(0.0, 1e4)
     name: str = ""
 
-    @property
-    def bend_capability_rad(self) -> float:
-        return math.radians(self.bend_capability_deg)
-
 
 @dataclass(frozen=True)
 class SectionsConfig:

@@ -21,6 +21,7 @@ from PySide6.QtCore import QRectF, Qt, Signal
 from PySide6.QtGui import QColor, QPainter, QPen
 from PySide6.QtWidgets import QFrame, QGridLayout, QHBoxLayout, QLabel, QVBoxLayout, QWidget
 
+from ppcm_gui.core import limits
 from ppcm_gui.widgets import theme
 from ppcm_gui.widgets.ring import RingBuffer, peak_decimate
 
@@ -111,7 +112,7 @@ class SectionCard(QFrame):
         self.index = index
         self.disk_length_mm = float(disk_length_mm)  # n h: the part of s that does not bend
         self.kappa_max = section_cfg.kappa_max_per_mm
-        self.bend_max = section_cfg.bend_capability_rad
+        self.bend_max = limits.bend_max(section_cfg)
         colour = theme.SECTION_COLOURS[index]
         self.colour = colour
         kmax = section_cfg.kappa_max_per_mm
@@ -159,8 +160,7 @@ class SectionCard(QFrame):
 
     def kappa_limit(self, s: float) -> float:
         """Largest |kappa| at length ``s``: the curvature limit or the bending-angle limit."""
-        ell = s - self.disk_length_mm
-        return self.kappa_max if ell <= 0 else min(self.kappa_max, self.bend_max / ell)
+        return float(limits.curvature_limit(s, self.kappa_max, self.bend_max, self.disk_length_mm))
 
     def set_selected(self, selected: bool) -> None:
         self.selected = selected

@@ -23,7 +23,6 @@ import contextlib
 import logging
 import multiprocessing
 import os
-import pickle
 import shutil
 import signal
 import tempfile
@@ -38,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from ppcm_gui.core.config import Config
+from ppcm_gui.core.pipes import picklable, send_quiet
 from ppcm_gui.core.station import SIMULATOR_CALLS, StationFault, StationState
 
 log = logging.getLogger(__name__)
@@ -419,7 +419,7 @@ def _child_main(
             node = StationNode(bus, plant, config, rate_hz=rate_hz, seed=seed)
             node.start()
         except BaseException as exc:
-            _send_quiet(conn, Failed(_picklable(exc), traceback.format_exc()))
+            send_quiet(conn, Failed(picklable(exc, StationProcessError), traceback.format_exc()))
             return
         conn.send(Ready(os.getpid(), channel, node.rate_hz))
         _serve(node, parent_pid, conn)
@@ -431,7 +431,7 @@ def _child_main(
             bus.shutdown()  # closes the wire (the hub) and removes its socket
         if directory is not None:  # also when orphaned: nobody else will
             shutil.rmtree(directory, ignore_errors=True)
-        _send_quiet(conn, Stopped(stats))
+        send_quiet(conn, Stopped(stats))
         conn.close()
 
 
@@ -454,7 +454,7 @@ def _serve(node: Any, parent_pid: int, conn: Connection) -> None:
                     raise ValueError(f"station call {msg.name!r}: not allowed")
                 reply = Reply(msg.seq, getattr(node, msg.name)(*msg.args, **msg.kwargs))
             except Exception as exc:
-                reply = Reply(msg.seq, error=_picklable(exc))
+                reply = Reply(msg.seq, error=picklable(exc, StationProcessError))
         else:
             reply = Reply(-1, error=StationProcessError(f"unknown request {msg!r}"))
         try:
@@ -481,16 +481,3 @@ def _children_allowed():
     finally:
         if daemonic:
             config["daemon"] = daemonic
-
-
-def _picklable(exc: BaseException) -> BaseException:
-    try:
-        pickle.loads(pickle.dumps(exc))
-        return exc
-    except Exception:
-        return StationProcessError(f"{type(exc).__name__}: {exc}")
-
-
-def _send_quiet(conn: Connection, msg: object) -> None:
-    with contextlib.suppress(OSError, ValueError):
-        conn.send(msg)
