@@ -42,13 +42,6 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from ppcm_gui.capture import (
-    Capture,
-    CaptureError,
-    CaptureWriter,
-    TelemetryRecorder,
-    sidecar_from_snapshot,
-)
 from ppcm_gui.console.bridge import WorkerBridge
 from ppcm_gui.console.teleop import MODES, load_mappings, mapping_for
 from ppcm_gui.control.kinematics import ManipulatorModel
@@ -65,7 +58,14 @@ from ppcm_gui.devices.camera import SPEC_HELP, CameraThread, list_cameras
 from ppcm_gui.devices.joystick import InputDevice
 from ppcm_gui.inputs import InputHub, console_camera, scene_of, sdl_joystick
 from ppcm_gui.inspection import InspectionError, SessionStore, goto_saved_view
-from ppcm_gui.report_job import ReportJob
+from ppcm_gui.inspection.capture import (
+    Capture,
+    CaptureError,
+    CaptureWriter,
+    TelemetryRecorder,
+    sidecar_from_snapshot,
+)
+from ppcm_gui.inspection.report_job import ReportJob
 from ppcm_gui.widgets import theme
 from ppcm_gui.widgets.arcs import ArcViews, ShapeFn
 from ppcm_gui.widgets.calibration import CalibrationProgress

@@ -25,7 +25,6 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from ppcm_gui.capture import write_atomic
 from ppcm_gui.console.teleop import (
     AXIS_ROLES,
     BUTTON_ACTIONS,
@@ -38,6 +37,7 @@ from ppcm_gui.console.teleop import (
     user_mapping_dir,
 )
 from ppcm_gui.devices.joystick import InputState
+from ppcm_gui.inspection.capture import write_atomic
 
 CAPTURE_TIMEOUT_S = 6.0
 POLL_MS = 20
