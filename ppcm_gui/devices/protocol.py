@@ -2,13 +2,12 @@
 
 ``resources/ppcm.dbc`` is the single source of truth (the firmware side is generated from it
 with ``cantools generate_c_source``); this module adds what a DBC cannot say: the CRC and alive
-counter rules, the range check on receive and the worst-case bus-load arithmetic. Both ends use
-it, the console driver (``can_station.py``) and the simulator's station node (``sim/``), so
-they cannot drift apart. See ``docs/protocol.md``.
+counter rules (``e2e.py``), the range check on receive and the worst-case bus-load arithmetic
+(``bus_load.py``). Both ends use it, the console driver (``can_station.py``) and the
+simulator's station node (``sim/``), so they cannot drift apart. See ``docs/protocol.md``.
 
-Every frame starts with the E2E profile 2 header: byte 0 is CRC-8 (polynomial 0x2F, init and
-xor-out 0xFF) over bytes 1..DLC-1 followed by the message's ``E2EDataID`` attribute; the low
-nibble of byte 1 is a 4-bit alive counter.
+Frames are packed by a codec compiled from cantools' signal definitions (``codec.py``), which
+``tests/test_codec.py`` holds equal to cantools' own encoder and decoder.
 """
 
 from __future__ import annotations
@@ -16,26 +15,50 @@ from __future__ import annotations
 import enum
 import functools
 import math
-import threading
-import time
-from collections import deque
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
-import can
 import cantools
 import numpy as np
-from crccheck.crc import Crc8Autosar, Crc8Base
 
 from ppcm_gui.devices import secoc
+from ppcm_gui.devices.bus_load import BusLoadMeter, frame_bits_worst_case
+from ppcm_gui.devices.codec import compile_message
+from ppcm_gui.devices.e2e import (
+    COUNTER_MODULO,
+    CRC8H2F,
+    CYCLE_RESYNC_PERIODS,
+    EVENT_RESYNC_S,
+    MAX_DELTA_COUNTER,
+    AliveCounters,
+    CounterSupervisor,
+    DropReason,
+    ProtocolError,
+    crc8_h2f,
+    e2e_crc,
+)
+from ppcm_gui.devices.reception_clock import ReceptionClock
 from ppcm_gui.devices.station import N_TENDONS, GripperState, StationFault, StationState
 from ppcm_gui.resources import resource_path
 
-COUNTER_MODULO = 16
-MAX_DELTA_COUNTER = 7  # forward jumps up to this many are "some frames lost", accepted
-EVENT_RESYNC_S = 0.01  # event messages: any counter accepted after this gap
-CYCLE_RESYNC_PERIODS = 7  # cyclic messages: any counter accepted after this many cycles
+__all__ = [  # the names moved out stay importable from here
+    "COUNTER_MODULO",
+    "CRC8H2F",
+    "CYCLE_RESYNC_PERIODS",
+    "EVENT_RESYNC_S",
+    "MAX_DELTA_COUNTER",
+    "AliveCounters",
+    "BusLoadMeter",
+    "CounterSupervisor",
+    "DropReason",
+    "ProtocolError",
+    "ReceptionClock",
+    "crc8_h2f",
+    "e2e_crc",
+    "frame_bits_worst_case",
+]
 
 
 class FrameId(enum.IntEnum):
@@ -91,79 +114,6 @@ GRIPPER_STATE_SIGNALS = ("GripperAState", "GripperBState", "GripperCState", "Gri
 _E2E_SIGNALS = ("Crc", "Counter")
 
 
-class DropReason(enum.StrEnum):
-    """Why a received frame was dropped (keys of ``LinkHealth.dropped``)."""
-
-    UNKNOWN_ID = "unknown_id"  # not a frame this end receives (or extended / remote)
-    WRONG_DLC = "wrong_dlc"
-    BAD_CRC = "bad_crc"
-    REPEATED_COUNTER = "repeated_counter"
-    STALE_COUNTER = "stale_counter"  # counter went backwards
-    OUT_OF_RANGE = "out_of_range"  # a raw value outside the DBC [min|max]
-    INCOMPLETE_SAMPLE = "incomplete_sample"  # feedback sample superseded before complete
-    IMPLAUSIBLE_SAMPLE = "implausible_sample"  # positions jumped faster than the drives move
-
-
-class ProtocolError(Exception):
-    """A received frame failed validation; ``reason`` says which check."""
-
-    def __init__(self, reason: DropReason, detail: str) -> None:
-        super().__init__(f"{reason.value}: {detail}")
-        self.reason = reason
-
-
-#: The CRC itself is crccheck's definition: ``Crc8Autosar`` is AUTOSAR's CRC8H2F (width 8,
-#: poly 0x2F, init 0xFF, xor-out 0xFF, not reflected; check value 0xDF).
-CRC8H2F = Crc8Autosar
-
-
-def crc8_h2f(data: bytes | bytearray | memoryview, crc: int = CRC8H2F._initvalue) -> int:
-    """AUTOSAR CRC8H2F of ``data``, identical to ``crccheck.crc.Crc8Autosar.calc``.
-
-    A lookup table built by crccheck's own algorithm: crccheck computes bit by bit, which
-    measured 16-22 us per 8-byte frame against 0.9 us here, at several thousand frames a second
-    in both the console and the station.
-    """
-    table = _CRC8_TABLE
-    for byte in data:
-        crc = table[crc ^ byte]
-    return crc ^ CRC8H2F._xor_output
-
-
-def _crc8_table() -> tuple[int, ...]:
-    """Register after one byte from zero, for each byte value, by crccheck's algorithm."""
-
-    class _Register(Crc8Base):
-        _poly = CRC8H2F._poly
-        _initvalue = 0
-        _xor_output = 0
-        _reflect_input = False
-        _reflect_output = False
-
-    if CRC8H2F._reflect_input or CRC8H2F._reflect_output:  # pragma: no cover - the table's premise
-        raise RuntimeError("CRC8H2F is not reflected; crccheck's definition changed")
-    return tuple(_Register.calc(bytes((i,))) for i in range(256))
-
-
-_CRC8_TABLE = _crc8_table()
-
-
-def e2e_crc(payload: bytes | bytearray, data_id: int) -> int:
-    """Profile 2 CRC of a frame: bytes 1.. then the data ID (byte 0 is the CRC itself)."""
-    return crc8_h2f(bytes(payload[1:]) + bytes((data_id & 0xFF,)))
-
-
-def frame_bits_worst_case(dlc: int) -> int:
-    """Bits on the wire of a classical 11-bit data frame with worst-case stuffing.
-
-    44 + 8n frame bits, of which 34 + 8n (SOF to CRC) are stuffable, at worst one stuff bit
-    after every 4 (the first stuff bit needs 5 equal bits), plus 3 bits of interframe space.
-    """
-    if not 0 <= dlc <= 8:
-        raise ValueError(f"dlc = {dlc}: out of range, allowed 0..8 (classical CAN)")
-    return 44 + 8 * dlc + (34 + 8 * dlc - 1) // 4 + 3
-
-
 @dataclass(frozen=True, slots=True)
 class _SignalSpec:
     name: str
@@ -187,8 +137,7 @@ class MessageSpec:
     signals: tuple[_SignalSpec, ...]
 
 
-@dataclass(frozen=True, slots=True)
-class Decoded:
+class Decoded(NamedTuple):
     """A validated frame: physical values (units from the DBC)."""
 
     frame_id: int
@@ -196,8 +145,18 @@ class Decoded:
     values: dict[str, float]
 
 
+# One signal as the hot path needs it: name, start bit, mask, sign bit (0 if unsigned), scale,
+# offset, raw min, raw max.
+_Field = tuple[str, int, int, int, float, float, int, int]
+
+
 class Protocol:
-    """DBC-backed encoder/decoder for both directions; immutable, safe to share."""
+    """DBC-backed encoder/decoder for both directions; immutable, safe to share.
+
+    :meth:`encode` / :meth:`decode` use the compiled codec; :meth:`encode_reference` /
+    :meth:`decode_reference` are the same checks on cantools' own codec (the reference the
+    tests and the benchmarks compare against).
+    """
 
     def __init__(self, dbc_path: Path | str | None = None) -> None:
         path = Path(dbc_path) if dbc_path is not None else resource_path("ppcm.dbc")
@@ -209,6 +168,32 @@ class Protocol:
         missing = {int(f) for f in FrameId} - set(self.specs)
         if missing:
             raise ValueError(f"{path}: messages {sorted(missing)} missing from the DBC")
+        self._fields: dict[int, tuple[_Field, ...]] = {}
+        self._payload: dict[int, tuple[_Field, ...]] = {}  # without Crc and Counter
+        self._counter_field: dict[int, tuple[int, int]] = {}  # start bit, mask
+        for fid, message in self._messages.items():
+            compiled = compile_message(message)
+            names = {sig.name: sig for sig in message.signals}
+            crc, ctr = names.get("Crc"), names.get("Counter")
+            if compiled is None or crc is None or crc.start != 0 or crc.length != 8 or not ctr:
+                continue  # left to cantools (and then to encode_reference / decode_reference)
+            sigs = {sig.name: sig for sig in self.specs[fid].signals}
+            fields = tuple(
+                (
+                    n,
+                    start,
+                    mask,
+                    sign,
+                    sigs[n].scale,
+                    sigs[n].offset,
+                    sigs[n].raw_min,
+                    sigs[n].raw_max,
+                )
+                for n, start, mask, sign in compiled.fields
+            )
+            self._fields[fid] = fields
+            self._payload[fid] = tuple(f for f in fields if f[0] not in _E2E_SIGNALS)
+            self._counter_field[fid] = (ctr.start, (1 << ctr.length) - 1)
 
     @staticmethod
     def _spec(message: cantools.database.Message) -> MessageSpec:
@@ -237,6 +222,26 @@ class Protocol:
         Raises ``ValueError`` naming the signal if a value is outside its DBC range, so a
         sender can never put an invalid frame on the bus.
         """
+        payload = self._payload.get(frame_id)
+        if payload is None:
+            return self.encode_reference(frame_id, counter, values)
+        start, mask = self._counter_field[frame_id]
+        word = ((counter % COUNTER_MODULO) & mask) << start
+        for name, start, mask, _, scale, offset, lo, hi in payload:
+            try:
+                value = float(values[name])
+            except KeyError:
+                raise ValueError(f"{self.specs[frame_id].name}: signal {name} missing") from None
+            r = round((value - offset) / scale) if math.isfinite(value) else None
+            if r is None or not lo <= r <= hi:
+                raise self._range_error(frame_id, name, value)
+            word |= (r & mask) << start
+        spec = self.specs[frame_id]
+        data = word.to_bytes(spec.dlc, "little")
+        return bytes((e2e_crc(data, spec.data_id),)) + data[1:]
+
+    def encode_reference(self, frame_id: int, counter: int, values: Mapping[str, float]) -> bytes:
+        """:meth:`encode` through cantools' encoder (the reference for tests and benchmarks)."""
         spec = self.specs[frame_id]
         raw: dict[str, int] = {"Crc": 0, "Counter": counter % COUNTER_MODULO}
         for s in spec.signals:
@@ -248,10 +253,7 @@ class Protocol:
                 raise ValueError(f"{spec.name}: signal {s.name} missing") from None
             r = round((value - s.offset) / s.scale) if math.isfinite(value) else None
             if r is None or not s.raw_min <= r <= s.raw_max:
-                lo, hi = s.raw_min * s.scale + s.offset, s.raw_max * s.scale + s.offset
-                raise ValueError(
-                    f"{spec.name}.{s.name} = {value!r}: out of range, allowed [{lo:g}, {hi:g}]"
-                )
+                raise self._range_error(frame_id, s.name, value)
             raw[s.name] = r
         data = bytearray(
             self._messages[frame_id].encode(raw, scaling=False, padding=False, strict=False)
@@ -259,21 +261,21 @@ class Protocol:
         data[0] = e2e_crc(data, spec.data_id)
         return bytes(data)
 
-    def decode(
+    def _range_error(self, frame_id: int, name: str, value: float) -> ValueError:
+        spec = self.specs[frame_id]
+        s = next(sig for sig in spec.signals if sig.name == name)
+        lo, hi = s.raw_min * s.scale + s.offset, s.raw_max * s.scale + s.offset
+        return ValueError(f"{spec.name}.{name} = {value!r}: out of range, allowed [{lo:g}, {hi:g}]")
+
+    def _check_frame(
         self,
         frame_id: int,
         data: bytes | bytearray,
-        *,
-        accept: frozenset[int] | None = None,
-        is_extended: bool = False,
-        is_remote: bool = False,
-    ) -> Decoded:
-        """Validate and decode a received frame; raises :class:`ProtocolError` with a reason.
-
-        ``accept`` restricts the IDs this end receives (the other direction is "unknown").
-        Checks in order: ID, DLC, CRC, raw range. The alive counter is checked separately by
-        :class:`CounterSupervisor` because it needs per-sender state.
-        """
+        accept: frozenset[int] | None,
+        is_extended: bool,
+        is_remote: bool,
+    ) -> MessageSpec:
+        """ID, DLC and CRC checks, in that order."""
         spec = self.specs.get(frame_id)
         if (
             is_extended
@@ -292,7 +294,56 @@ class Protocol:
             raise ProtocolError(
                 DropReason.BAD_CRC, f"{spec.name}: crc 0x{data[0]:02x}, expected 0x{crc:02x}"
             )
-        raw = self._messages[frame_id].decode(
+        return spec
+
+    def decode(
+        self,
+        frame_id: int,
+        data: bytes | bytearray,
+        *,
+        accept: frozenset[int] | None = None,
+        is_extended: bool = False,
+        is_remote: bool = False,
+    ) -> Decoded:
+        """Validate and decode a received frame; raises :class:`ProtocolError` with a reason.
+
+        ``accept`` restricts the IDs this end receives (the other direction is "unknown").
+        Checks in order: ID, DLC, CRC, raw range. The alive counter is checked separately by
+        :class:`CounterSupervisor` because it needs per-sender state.
+        """
+        spec = self._check_frame(frame_id, data, accept, is_extended, is_remote)
+        fields = self._fields.get(frame_id)
+        if fields is None:
+            return self._decode_cantools(spec, data)
+        word = int.from_bytes(data, "little")
+        values: dict[str, float] = {}
+        for name, start, mask, sign, scale, offset, lo, hi in fields:
+            r = (word >> start) & mask
+            if r & sign:
+                r -= mask + 1
+            if not lo <= r <= hi:
+                raise ProtocolError(
+                    DropReason.OUT_OF_RANGE, f"{spec.name}.{name} raw {r}, allowed [{lo}, {hi}]"
+                )
+            values[name] = r * scale + offset
+        start, mask = self._counter_field[frame_id]
+        return Decoded(frame_id, (word >> start) & mask, values)
+
+    def decode_reference(
+        self,
+        frame_id: int,
+        data: bytes | bytearray,
+        *,
+        accept: frozenset[int] | None = None,
+        is_extended: bool = False,
+        is_remote: bool = False,
+    ) -> Decoded:
+        """:meth:`decode` through cantools' decoder (the reference for tests and benchmarks)."""
+        spec = self._check_frame(frame_id, data, accept, is_extended, is_remote)
+        return self._decode_cantools(spec, data)
+
+    def _decode_cantools(self, spec: MessageSpec, data: bytes | bytearray) -> Decoded:
+        raw = self._messages[spec.frame_id].decode(
             bytes(data), decode_choices=False, scaling=False, allow_truncated=False
         )
         values: dict[str, float] = {}
@@ -304,7 +355,7 @@ class Protocol:
                     f"{spec.name}.{s.name} raw {r}, allowed [{s.raw_min}, {s.raw_max}]",
                 )
             values[s.name] = r * s.scale + s.offset
-        return Decoded(frame_id, int(raw["Counter"]), values)
+        return Decoded(spec.frame_id, int(raw["Counter"]), values)
 
     def bus_load_budget(self, bitrate: int) -> list[tuple[str, int, int, float, int, float]]:
         """Worst-case budget rows: (name, id, dlc, max rate Hz, bits/frame, load %)."""
@@ -324,83 +375,6 @@ def default_protocol() -> Protocol:
     return Protocol()
 
 
-class AliveCounters:
-    """Sender side: the next alive counter per message (mod 16)."""
-
-    def __init__(self) -> None:
-        self._next: dict[int, int] = {}
-
-    def next(self, frame_id: int) -> int:
-        c = self._next.get(frame_id, 0)
-        self._next[frame_id] = (c + 1) % COUNTER_MODULO
-        return c
-
-
-class CounterSupervisor:
-    """Receiver side: rejects repeated and backwards alive counters per message.
-
-    A forward jump of 1..``MAX_DELTA_COUNTER`` is accepted (frames lost in between). After a
-    gap longer than the message's resync time any counter is accepted, because a 4-bit
-    counter carries no information across a gap that long (or the sender restarted).
-    """
-
-    def __init__(self, specs: Mapping[int, MessageSpec]) -> None:
-        self._specs = specs
-        self._last: dict[int, tuple[int, float]] = {}
-
-    def check(self, frame_id: int, counter: int, now: float) -> None:
-        last = self._last.get(frame_id)
-        if last is not None and now - last[1] <= self._specs[frame_id].resync_s:
-            delta = (counter - last[0]) % COUNTER_MODULO
-            if delta == 0:
-                raise ProtocolError(
-                    DropReason.REPEATED_COUNTER, f"0x{frame_id:x} counter {counter}"
-                )
-            if delta > MAX_DELTA_COUNTER:
-                raise ProtocolError(
-                    DropReason.STALE_COUNTER, f"0x{frame_id:x} counter {counter} after {last[0]}"
-                )
-        self._last[frame_id] = (counter, now)
-
-
-class BusLoadMeter:
-    """Frames and worst-case bits seen over the last second; thread-safe."""
-
-    def __init__(self, bitrate: int, window_s: float = 1.0) -> None:
-        if bitrate <= 0:
-            raise ValueError(f"bitrate = {bitrate}: out of range, allowed > 0")
-        self.bitrate = bitrate
-        self.window_s = window_s
-        self._events: deque[tuple[float, int]] = deque()
-        self._bits = 0
-        self._lock = threading.Lock()
-        self._bits_by_dlc = tuple(frame_bits_worst_case(n) for n in range(9))
-
-    def add(self, dlc: int, now: float | None = None) -> None:
-        now = time.perf_counter() if now is None else now
-        bits = self._bits_by_dlc[min(max(dlc, 0), 8)]
-        with self._lock:
-            self._events.append((now, bits))
-            self._bits += bits
-            self._expire(now)
-
-    def _expire(self, now: float) -> None:
-        edge = now - self.window_s
-        ev = self._events
-        while ev and ev[0][0] < edge:
-            self._bits -= ev.popleft()[1]
-
-    def frames_per_second(self, now: float | None = None) -> float:
-        with self._lock:
-            self._expire(time.perf_counter() if now is None else now)
-            return len(self._events) / self.window_s
-
-    def load_percent(self, now: float | None = None) -> float:
-        with self._lock:
-            self._expire(time.perf_counter() if now is None else now)
-            return 100.0 * self._bits / (self.bitrate * self.window_s)
-
-
 # --- typed helpers shared by the console driver and the station node -----------------------
 
 
@@ -408,7 +382,8 @@ def encode_tendon_velocities(
     protocol: Protocol, counters: AliveCounters, velocity_mm_s: Iterable[float]
 ) -> list[tuple[int, bytes]]:
     """The three velocity frames of one control tick."""
-    v = [float(x) for x in velocity_mm_s]
+    v = velocity_mm_s.tolist() if isinstance(velocity_mm_s, np.ndarray) else list(velocity_mm_s)
+    v = [float(x) for x in v]
     frames = []
     for g, fid in enumerate(VELOCITY_IDS):
         values = {VELOCITY_SIGNALS[3 * g + k]: v[3 * g + k] for k in range(3)}
@@ -509,34 +484,3 @@ def clear_auth_payload(data: bytes | bytearray) -> bytes:
 def _clip(x: float, lo: float, hi: float) -> float:
     x = float(x)
     return lo if math.isnan(x) else min(max(x, lo), hi)
-
-
-class ReceptionClock:
-    """Reception stamps on the host's ``perf_counter`` clock, from the frame's own timestamp.
-
-    python-can interfaces stamp each frame when it arrives (the kernel for socketcan, ``send``
-    for ``virtual``), in ``time.time()`` seconds. Judging staleness by that stamp rather than by
-    when a Python thread got round to the frame keeps a starved receive thread from making old
-    commands look fresh. With any other clock (a lock-step virtual clock) the stamp is "now".
-    """
-
-    RESYNC_S = 1.0  # the wall clock may be slewed (NTP): re-measure its offset this often
-    IMPLAUSIBLE_S = 60.0  # older than this: not a reception stamp (a replayed log), use now
-
-    def __init__(self, clock: Callable[[], float] = time.perf_counter) -> None:
-        self._clock = clock
-        self._native = clock is time.perf_counter
-        self._offset = 0.0
-        self._next_sync = -math.inf
-
-    def __call__(self, msg: can.Message) -> float:
-        now = self._clock()
-        if not self._native or not msg.timestamp:
-            return now
-        if now >= self._next_sync:
-            self._offset = time.time() - time.perf_counter()
-            self._next_sync = now + self.RESYNC_S
-        t = msg.timestamp - self._offset
-        if t < now - self.IMPLAUSIBLE_S:
-            return now
-        return min(now, t)
