@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ppcm_gui.devices.sim.scene import DEFECT_KINDS, Scene, SceneError
+from ppcm_gui.engine.clearance import blade_pairs, surface_distances
 
 COMPRESSOR = Scene.load("compressor")
 TURBINE = Scene.load("turbine")
@@ -205,8 +206,8 @@ def test_bounding_tests_do_not_change_the_answer(seed, which):
     ang = rng.uniform(-math.pi, math.pi, n)
     pe = np.stack([x, rho * np.cos(ang), rho * np.sin(ang)], axis=1)
     pts = scene.to_base(pe)
-    d_cas, d_hub, rh = scene._surface_distances(pe)
-    _, _, d_all, _ = scene._blade_pairs(pe, rh, math.inf)
+    d_cas, d_hub, rh = surface_distances(scene, pe)
+    _, _, d_all, _ = blade_pairs(scene, pe, rh, math.inf)
     brute = min(d_cas.min(), d_hub.min(), d_all.min())
     assert scene.clearance(pts, 4.0) == pytest.approx(brute - 4.0, abs=1e-12)
 

@@ -1,0 +1,305 @@
+"""Exact distance, clearance and contact queries between spheres and the engine model.
+
+The manipulator is represented by points on its backbone with the tube radius around each
+(spheres); every query is exact for that representation: casing (with the port bore), hub drum
+and flat-plate blades. Blades are pruned per row by an axial slab / radial band widened by the
+cut-off, which never changes the answer (tests compare with every blade). Points are in the
+base (port) frame, as everything public in ``ppcm_gui.engine``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ppcm_gui.engine.model import EngineModel
+
+KINDS = ("blade", "casing", "hub")
+_NORMAL_FD_MM = 1e-6  # central difference for the casing normal at the port rim and wall
+
+
+@dataclass(frozen=True, slots=True)
+class Contact:
+    """One point closer than ``radius`` to one object. ``gap_mm`` < 0 means interpenetration."""
+
+    point_index: int
+    kind: str  # "blade", "casing" or "hub"
+    stage: int | None
+    blade: int | None
+    gap_mm: float  # surface distance minus the backbone radius
+    surface_point: np.ndarray  # (3,) nearest point of the object (blade: its mid-plane), base frame
+    normal: np.ndarray | None = None  # (3,) unit, base frame: the direction the gap grows
+
+
+@dataclass(frozen=True, slots=True)
+class Nearest:
+    """The minimum clearance of a set of spheres, and where it is."""
+
+    gap_mm: float  # < 0: interpenetration depth
+    point_index: int
+    point: np.ndarray  # (3,) the sphere centre, base frame
+    surface_point: np.ndarray  # (3,) nearest point of the object, base frame
+    kind: str
+    stage: int | None
+    blade: int | None
+
+    def describe(self, model: EngineModel) -> str:
+        """Short name of the object: "R1 blade 3", "casing", "hub"."""
+        if self.kind == "blade" and self.stage is not None:
+            return f"{model.stages[self.stage].name} blade {self.blade}"
+        return self.kind
+
+
+def check_points(points: np.ndarray, radius_mm: float) -> np.ndarray:
+    p = np.asarray(points, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] == 0:
+        raise ValueError(f"points: expected an (N, 3) array with N >= 1, got shape {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError("points: contains non-finite values")
+    if not (math.isfinite(radius_mm) and 0 <= radius_mm <= 100):
+        raise ValueError(f"radius_mm = {radius_mm!r}: out of range, allowed [0, 100]")
+    return p
+
+
+def surface_distances(
+    model: EngineModel, pe: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Signed distance of engine-frame points to the casing (with its port bore) and hub.
+
+    Returns (casing distance, hub distance, radius rho). The port is a bore of the port
+    diameter along the port axis: inside it the casing distance is the distance to the
+    bore wall, just below it the distance to the hole's rim.
+    """
+    rho = np.hypot(pe[:, 1], pe[:, 2])
+    rc = model.casing_radius_mm
+    half_d = 0.5 * model.port.diameter_mm
+    R, t = model._R, model._t
+    z = R[:, 2]
+    rel = pe - t
+    along = rel @ z
+    r_axis = np.linalg.norm(rel - along[:, None] * z, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q = pe.copy()
+        scale = np.where(rho > 1e-9, rc / rho, 1.0)
+        q[:, 1:] *= scale[:, None]
+    below = (rho <= rc) & model.in_port_hole(q)
+    d_cas = rc - rho
+    if below.any():
+        rel_q = q[below] - t
+        r_axis_q = np.linalg.norm(rel_q - (rel_q @ z)[:, None] * z, axis=1)
+        d_cas[below] = np.hypot(rc - rho[below], half_d - r_axis_q)
+    outside = rho > rc
+    if outside.any():
+        bore = outside & (r_axis < half_d)
+        d_cas = np.where(bore, half_d - r_axis, d_cas)
+        wall = outside & ~bore
+        d_cas = np.where(wall, -np.minimum(rho - rc, r_axis - half_d), d_cas)
+    h0, h1 = model.hub_extent_mm
+    rh = model.hub_radius_mm
+    if rh <= 0:
+        return d_cas, np.full_like(rho, np.inf), rho
+    x = pe[:, 0]
+    radial = rho - rh
+    axial = np.maximum(h0 - x, x - h1)  # > 0 beyond the hub's ends
+    d_hub = np.where(
+        axial <= 0,
+        radial,
+        np.where(radial <= 0, axial, np.hypot(np.maximum(radial, 0.0), axial)),
+    )
+    return d_cas, d_hub, rho
+
+
+def blade_pairs(model: EngineModel, pe: np.ndarray, rho: np.ndarray, cutoff: float):
+    """Candidate (point, blade) pairs whose bounding test passes, with exact distances.
+
+    A stage is tested only for points in its axial slab / radial band widened by ``cutoff``
+    (distances above it cannot matter to the caller). Returns point indices, flat blade
+    indices, surface distances and the nearest mid-plane points (engine frame).
+    """
+    b = model.blades
+    out_p, out_k, out_d, out_q = [], [], [], []
+    bounds = model.stage_bounds
+    x = pe[:, 0]
+    for si, st in enumerate(model.stages):
+        ax, half, r_lo, r_hi = bounds[si]
+        m = cutoff + st.thickness_mm
+        sel = (np.abs(x - ax) <= half + m) & (rho >= r_lo - m) & (rho <= r_hi + m)
+        idx = np.flatnonzero(sel)
+        if idx.size == 0:
+            continue
+        sl = model.stage_slice(si)
+        rel = pe[idx, None, :] - b.center[None, sl, :]  # (M, n, 3)
+        a = np.clip(np.einsum("mnj,nj->mn", rel, b.span_dir[sl]), -b.half_span[sl], b.half_span[sl])
+        c = np.clip(
+            np.einsum("mnj,nj->mn", rel, b.chord_dir[sl]), -b.half_chord[sl], b.half_chord[sl]
+        )
+        off = rel - a[..., None] * b.span_dir[None, sl] - c[..., None] * b.chord_dir[None, sl]
+        dist = np.sqrt(np.einsum("mnj,mnj->mn", off, off)) - b.half_thickness[sl]
+        out_p.append(np.repeat(idx, dist.shape[1]))
+        out_k.append(np.tile(np.arange(sl.start, sl.stop), idx.size))
+        out_d.append(dist.ravel())
+        out_q.append((pe[idx, None, :] - off).reshape(-1, 3))
+    if not out_p:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, np.zeros(0), np.zeros((0, 3))
+    return (
+        np.concatenate(out_p),
+        np.concatenate(out_k),
+        np.concatenate(out_d),
+        np.concatenate(out_q),
+    )
+
+
+def clearance(model: EngineModel, points: np.ndarray, radius_mm: float) -> float:
+    """Minimum gap (mm) between spheres of ``radius_mm`` at ``points`` (base frame) and the
+    blades, casing and hub; negative = contact (interpenetration depth)."""
+    pe = model.to_engine(check_points(points, radius_mm))
+    d_cas, d_hub, rho = surface_distances(model, pe)
+    best = float(min(d_cas.min(), d_hub.min()))
+    _, _, d, _ = blade_pairs(model, pe, rho, max(best, 0.0))
+    if d.size:
+        best = min(best, float(d.min()))
+    return best - radius_mm
+
+
+def nearest(model: EngineModel, points: np.ndarray, radius_mm: float) -> Nearest:
+    """The minimum clearance with the sphere and the object where it occurs."""
+    p = check_points(points, radius_mm)
+    pe = model.to_engine(p)
+    d_cas, d_hub, rho = surface_distances(model, pe)
+    i_c, i_h = int(np.argmin(d_cas)), int(np.argmin(d_hub))
+    if d_cas[i_c] <= d_hub[i_h]:
+        best, i, kind = float(d_cas[i_c]), i_c, "casing"
+    else:
+        best, i, kind = float(d_hub[i_h]), i_h, "hub"
+    ip, ik, d, q = blade_pairs(model, pe, rho, max(best, 0.0))
+    if d.size and float(d.min()) < best:
+        j = int(np.argmin(d))
+        k = int(ik[j])
+        b = model.blades
+        return Nearest(
+            float(d[j]) - radius_mm,
+            int(ip[j]),
+            p[int(ip[j])].copy(),
+            model.to_base(q[j]),
+            "blade",
+            int(b.stage[k]),
+            int(b.index[k]),
+        )
+    q_e = _casing_point(model, pe[i], rho[i]) if kind == "casing" else _hub_point(model, pe[i])
+    return Nearest(best - radius_mm, i, p[i].copy(), model.to_base(q_e), kind, None, None)
+
+
+def _casing_point(model: EngineModel, pe: np.ndarray, rho: float) -> np.ndarray:
+    q = pe.copy()
+    if rho > 1e-9:
+        q[1:] *= model.casing_radius_mm / rho
+    return q
+
+
+def _hub_point(model: EngineModel, pe: np.ndarray) -> np.ndarray:
+    q = pe.copy()
+    q[0] = np.clip(q[0], *model.hub_extent_mm)
+    rho = math.hypot(q[1], q[2])
+    if rho > 1e-9:
+        q[1:] *= model.hub_radius_mm / rho
+    return q
+
+
+def _casing_normals(model: EngineModel, pe: np.ndarray, rho: np.ndarray) -> np.ndarray:
+    """Gradient of the casing distance (engine frame): -e_rho in the annulus, numerical
+    (central differences) at the port rim, bore and outer wall where the distance is a
+    piecewise blend."""
+    n = np.zeros_like(pe)
+    safe = np.where(rho > 1e-9, rho, 1.0)
+    n[:, 1] = -pe[:, 1] / safe
+    n[:, 2] = -pe[:, 2] / safe
+    d0, _, _ = surface_distances(model, pe)
+    plain = np.isclose(d0, model.casing_radius_mm - rho, rtol=0.0, atol=1e-12) & (
+        rho <= model.casing_radius_mm
+    )
+    odd = np.flatnonzero(~plain)
+    if odd.size:
+        h = _NORMAL_FD_MM
+        for j in range(3):
+            dp = pe[odd].copy()
+            dm = pe[odd].copy()
+            dp[:, j] += h
+            dm[:, j] -= h
+            n[odd, j] = (surface_distances(model, dp)[0] - surface_distances(model, dm)[0]) / (
+                2 * h
+            )
+        norm = np.linalg.norm(n[odd], axis=1, keepdims=True)
+        n[odd] /= np.where(norm > 0, norm, 1.0)
+    return n
+
+
+def _hub_normals(model: EngineModel, pe: np.ndarray, rho: np.ndarray) -> np.ndarray:
+    h0, h1 = model.hub_extent_mm
+    safe = np.where(rho > 1e-9, rho, 1.0)
+    e_rho = np.stack([np.zeros_like(rho), pe[:, 1] / safe, pe[:, 2] / safe], axis=1)
+    x = pe[:, 0]
+    radial = np.maximum(rho - model.hub_radius_mm, 0.0)
+    axial = np.maximum(h0 - x, x - h1)
+    sx = np.where(x > h1, 1.0, -1.0)
+    n = e_rho.copy()
+    beyond = axial > 0
+    comb = radial[beyond, None] * e_rho[beyond] + (axial[beyond] * sx[beyond])[:, None] * np.array(
+        [1.0, 0.0, 0.0]
+    )
+    norm = np.linalg.norm(comb, axis=1, keepdims=True)
+    n[beyond] = comb / np.where(norm > 0, norm, 1.0)
+    return n
+
+
+def contacts(
+    model: EngineModel, points: np.ndarray, radius_mm: float, *, with_normals: bool = False
+) -> list[Contact]:
+    """Every (point, object) pair closer than ``radius_mm``, most penetrating first.
+
+    ``with_normals`` adds the unit gradient of each distance (base frame): the direction in
+    which the gap grows, used by the simulator's contact penalty.
+    """
+    pe = model.to_engine(check_points(points, radius_mm))
+    d_cas, d_hub, rho = surface_distances(model, pe)
+    out: list[Contact] = []
+    cas = np.flatnonzero(d_cas < radius_mm)
+    hub = np.flatnonzero(d_hub < radius_mm)
+    n_cas = _casing_normals(model, pe[cas], rho[cas]) if with_normals and cas.size else None
+    n_hub = _hub_normals(model, pe[hub], rho[hub]) if with_normals and hub.size else None
+    for j, i in enumerate(cas):
+        q = _casing_point(model, pe[i], rho[i])
+        nb = model.direction_to_base(n_cas[j]) if n_cas is not None else None
+        out.append(
+            Contact(int(i), "casing", None, None, float(d_cas[i] - radius_mm), model.to_base(q), nb)
+        )
+    for j, i in enumerate(hub):
+        q = _hub_point(model, pe[i])
+        nb = model.direction_to_base(n_hub[j]) if n_hub is not None else None
+        out.append(
+            Contact(int(i), "hub", None, None, float(d_hub[i] - radius_mm), model.to_base(q), nb)
+        )
+    ip, ik, d, q = blade_pairs(model, pe, rho, radius_mm)
+    b = model.blades
+    for j in np.flatnonzero(d < radius_mm):
+        k = int(ik[j])
+        nb = None
+        if with_normals:
+            off = pe[ip[j]] - q[j]
+            norm = float(np.linalg.norm(off))
+            nb = model.direction_to_base(off / norm if norm > 1e-12 else b.normal[k])
+        out.append(
+            Contact(
+                int(ip[j]),
+                "blade",
+                int(b.stage[k]),
+                int(b.index[k]),
+                float(d[j] - radius_mm),
+                model.to_base(q[j]),
+                nb,
+            )
+        )
+    out.sort(key=lambda c: c.gap_mm)
+    return out
