@@ -51,6 +51,7 @@ def test_spool_turns_rotors_by_minus_position_and_leaves_stators(position):
 def test_forward_brings_the_next_blade_number_into_view(k, span):
     """Forward by k pitches: the ray that hit blade 0 now hits blade k (scene's ray query)."""
     scene = Scene.load("compressor")
+    k %= scene.stages[1].blade_count  # R1's blade count (20 since the rows were made passable)
     spool = SpoolRotation(scene)
     target = scene.blade_point(1, 0, span, 0.5)
     k0 = scene.blade_id(1, 0)
@@ -59,7 +60,7 @@ def test_forward_brings_the_next_blade_number_into_view(k, span):
     origin = target + 2.0 * normal  # in the passage, 2 mm off the face
     direction = target - origin
     assert scene.blade_at_ray(origin, direction).blade == 0
-    spool.set_position(k * 360.0 / 26)
+    spool.set_position(k * 360.0 / scene.stages[1].blade_count)
     hit = scene.blade_at_ray(origin, direction)
     assert hit is not None and (hit.stage, hit.blade) == (1, k)
     assert spool.blade_at_angle(1, 0.0) == pytest.approx(k, abs=1e-9)  # blade 0 sat at 0 deg
