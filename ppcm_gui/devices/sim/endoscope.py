@@ -21,22 +21,34 @@ image "up" is camera -y. Poses are the camera frame in the base (port) frame.
 from __future__ import annotations
 
 import math
-import threading
-import time
-from collections.abc import Callable
 
 import cv2
 import numpy as np
 
-from ppcm_gui.devices.sim.scene import Defect, Scene, Stage
+from ppcm_gui.devices.sim.endoscope_camera import SimulatedCamera, look_at
+from ppcm_gui.devices.sim.endoscope_raster import check_pose, cylinders, rasterise
+from ppcm_gui.devices.sim.endoscope_textures import (
+    MIP_LEVELS,
+    TILE_CHORD,
+    TILE_SPAN,
+    blade_texture,
+    build_atlas,
+    cylinder_noise,
+    defect_pixel,
+)
+from ppcm_gui.devices.sim.scene import Scene
 
-TILE_SPAN = 224  # texture rows per blade (tip at row 0)
-TILE_CHORD = 128  # texture columns per blade (leading edge at column 0)
-_PAD = 2
-_MIP_LEVELS = 4
-_FINE = (4, 2)  # sub-quads per blade (span, chord) when it is near enough to curve visibly
+__all__ = [
+    "TILE_CHORD",
+    "TILE_SPAN",
+    "EndoscopeRenderer",
+    "SimulatedCamera",
+    "blade_texture",
+    "defect_pixel",
+    "look_at",
+]
+
 _CAMBER = 0.35  # rad: shading-normal turn from mid-chord to either edge
-_FAR = np.float32(1e4)  # mm: "no surface" depth
 _TINT = {
     "titanium": np.array([0.95, 1.0, 1.05], dtype=np.float32),
     "nickel": np.array([0.75, 0.92, 1.12], dtype=np.float32),
@@ -98,11 +110,11 @@ class EndoscopeRenderer:
             for st in scene.stages
             if st.kind == "rotor"
         ]
-        self._atlas, self._tile_geom = _build_atlas(scene, self.seed)
+        self._atlas, self._tile_geom = build_atlas(scene, self.seed)
         b = scene.blades
         # Texel size (mm) of each blade's level-0 tile: picks the mip level per frame.
         self._texel_mm = np.maximum(2 * b.half_span / TILE_SPAN, 2 * b.half_chord / TILE_CHORD)
-        self._cyl_noise = _cylinder_noise(self.seed)
+        self._cyl_noise = cylinder_noise(self.seed)
         self._noise = self._make_noise()
 
     # ----------------------------------------------------------------- setup
@@ -132,7 +144,7 @@ class EndoscopeRenderer:
         """
         b = self.scene.blades
         footprint = dist / self.focal_px / self._texel_mm
-        level = np.clip(np.rint(np.log2(np.maximum(footprint, 1e-6))), 0, _MIP_LEVELS - 1)
+        level = np.clip(np.rint(np.log2(np.maximum(footprint, 1e-6))), 0, MIP_LEVELS - 1)
         g = self._tile_geom[level.astype(np.int64), np.arange(len(b))]  # (B, 4)
         sx, sy = 0.5 * (g[:, 2] - 1), 0.5 * (g[:, 3] - 1)
         return np.stack([b.half_chord, g[:, 0] + sx, sx, g[:, 1] + sy, sy], axis=0).astype(
@@ -177,7 +189,9 @@ class EndoscopeRenderer:
         if index is None:
             index = round(30.0 * t)
         r_ce, t_ce = self._engine_to_camera(tip_pose)
-        ids = self._rasterise(r_ce, t_ce)
+        ids = rasterise(
+            self.scene, r_ce, t_ce, self._project_internal, (self._w, self._h), self.fov_deg
+        )
         depth, albedo, shade = self._shade(ids, r_ce, t_ce)
         img = self._expose(albedo, shade)
         img = self._depth_of_field(img, depth)
@@ -190,7 +204,14 @@ class EndoscopeRenderer:
         (:meth:`Scene.blade_id`) each pixel shows, -1 for hub, casing or nothing."""
         r_ce, t_ce = self._engine_to_camera(tip_pose)
         out = np.full(self._h * self._w, -1, dtype=np.int32)
-        sel, k = self._shade(self._rasterise(r_ce, t_ce), r_ce, t_ce, labels=True)
+        sel, k = self._shade(
+            rasterise(
+                self.scene, r_ce, t_ce, self._project_internal, (self._w, self._h), self.fov_deg
+            ),
+            r_ce,
+            t_ce,
+            labels=True,
+        )
         out[sel] = k
         return out.reshape(self._h, self._w)
 
@@ -208,70 +229,15 @@ class EndoscopeRenderer:
         return self._w, self._h
 
     def _engine_to_camera(self, tip_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        pose = _check_pose(tip_pose)
+        pose = check_pose(tip_pose)
         r_cb = pose[:3, :3].T
         m = np.eye(4)
         m[:3, :3], m[:3, 3] = r_cb, -r_cb @ pose[:3, 3]
         m = m @ self.scene.T_base_engine
         return m[:3, :3], m[:3, 3]
 
-    def _rasterise(self, r_ce: np.ndarray, t_ce: np.ndarray) -> np.ndarray:
-        """Blade-id buffer (h, w) int32, 0 = no blade; sub-quads painted far to near."""
-        b = self.scene.blades
-        c = b.center @ r_ce.T + t_ce
-        u = b.span_dir @ r_ce.T * b.half_span[:, None]
-        v = b.chord_dir @ r_ce.T * b.half_chord[:, None]
-        dist = np.linalg.norm(c, axis=1)
-        size = np.linalg.norm(u, axis=1) + np.linalg.norm(v, axis=1)
-        # Cull blades entirely behind the camera or far outside the field (bounding sphere).
-        cos_half = math.cos(min(math.pi, math.radians(0.5 * self.fov_deg) + 0.2))
-        ang_ok = c[:, 2] + size >= cos_half * np.maximum(dist - size, 0.0)
-        keep = (c[:, 2] + size > 0.05) & ang_ok
-        fine = keep & (size > 0.25 * dist)  # subtends > ~28 deg: fisheye-curved edges matter
-        polys, kids = [], []
-        for mask, (ns, nc) in ((keep & ~fine, (1, 1)), (fine, _FINE)):
-            idx = np.flatnonzero(mask)
-            if idx.size == 0:
-                continue
-            ga = np.linspace(-1.0, 1.0, ns + 1)
-            gb = np.linspace(-1.0, 1.0, nc + 1)
-            g = (
-                c[idx, None, None, :]
-                + ga[None, :, None, None] * u[idx, None, None, :]
-                + gb[None, None, :, None] * v[idx, None, None, :]
-            )  # (n, ns+1, nc+1, 3)
-            q = np.stack([g[:, :-1, :-1], g[:, 1:, :-1], g[:, 1:, 1:], g[:, :-1, 1:]], axis=3)
-            polys.append(q.reshape(-1, 4, 3))
-            kids.append(np.repeat(idx + 1, ns * nc))
-        ids = np.zeros((self._h, self._w), dtype=np.int32)
-        if not polys:
-            return ids
-        quad = np.concatenate(polys)
-        kid = np.concatenate(kids)
-        eps = 0.05
-        front = quad[:, :, 2].min(axis=1) > eps
-        depth = np.linalg.norm(quad.mean(axis=1), axis=1)
-        uv = self._project_internal(quad[front])  # (Q, 4, 2)
-        lo, hi = uv.min(axis=1), uv.max(axis=1)
-        vis = (hi[:, 0] >= 0) & (hi[:, 1] >= 0) & (lo[:, 0] < self._w) & (lo[:, 1] < self._h)
-        fidx = np.flatnonzero(front)[vis]
-        pts = np.rint(uv[vis] * 4.0).astype(np.int32)
-        items = list(zip((-depth[fidx]).tolist(), kid[fidx].tolist(), pts, strict=True))
-        lim = 16.0 * max(self._w, self._h)
-        for qi in np.flatnonzero(~front & (quad[:, :, 2].max(axis=1) > eps)):
-            clipped = _clip_near(quad[qi], eps)
-            if clipped is None:
-                continue
-            puv = np.clip(self._project_internal(clipped), -lim, lim)
-            items.append((-float(depth[qi]), int(kid[qi]), np.rint(puv * 4.0).astype(np.int32)))
-        items.sort(key=lambda it: it[0])
-        fill = cv2.fillConvexPoly
-        for _, k, p in items:
-            fill(ids, p, k, cv2.LINE_8, 2)
-        return ids
-
     def _shade(self, ids: np.ndarray, r_ce: np.ndarray, t_ce: np.ndarray, labels: bool = False):
-        """Per-pixel depth (optical axis, mm; _FAR = nothing), surface (display-encoded
+        """Per-pixel depth (optical axis, mm; FAR = nothing), surface (display-encoded
         uint8 BGR albedo + gloss) and linear irradiance (LED falloff, lighting, vignetting).
         With ``labels``: only (pixel indices, blade indices) of the blade pixels.
 
@@ -285,7 +251,9 @@ class EndoscopeRenderer:
         d_e = r_ce.T.astype(np.float32) @ self._rays_low_t  # (3, n) camera -> engine
         lw, lh = self._low_size
         cyl = cv2.resize(
-            self._cylinders(o_e, d_e).reshape(lh, lw, 3), (w, h), interpolation=cv2.INTER_LINEAR
+            cylinders(sc, self._cyl_noise, self._rub_bands, o_e, d_e).reshape(lh, lw, 3),
+            (w, h),
+            interpolation=cv2.INTER_LINEAR,
         )
         depth_t = np.ascontiguousarray(cyl[..., 0]).reshape(-1)
         cos_i = np.ascontiguousarray(cyl[..., 1]).reshape(-1)
@@ -365,71 +333,6 @@ class EndoscopeRenderer:
         depth_z = depth_t * self._rays_t[2]
         return depth_z.reshape(h, w), surf, shade.reshape(h, w)
 
-    def _cylinders(self, o: np.ndarray, d: np.ndarray) -> np.ndarray:
-        """Nearest hub/casing hit per (planar) ray, as (n, 3) float32 rows of distance
-        (_FAR = none), incidence cosine and display-encoded grey albedo (0..1)."""
-        sc = self.scene
-        n = d.shape[1]
-        dx, dy, dz = d
-        a = np.maximum(dy * dy + dz * dz, np.float32(1e-12))
-        bq = o[1] * dy + o[2] * dz
-        c0 = float(o[1] ** 2 + o[2] ** 2)
-        out = np.zeros((n, 3), dtype=np.float32)
-        t_best = np.full(n, _FAR, dtype=np.float32)
-        rc = sc.casing_radius_mm
-        disc = bq * bq - a * np.float32(c0 - rc * rc)
-        sq = np.sqrt(np.maximum(disc, 0.0))
-        pz_axis = sc.T_engine_base[:3, 2].astype(np.float32)
-        p0 = sc.T_engine_base[:3, 3].astype(np.float32)
-        r2_port = np.float32(0.25 * sc.port.diameter_mm**2)
-        for tc in ((-bq - sq) / a, (-bq + sq) / a):
-            cand = (disc >= 0) & (tc > 1e-4) & (t_best >= _FAR)
-            # Inside the port hole: the ray leaves the engine there (planar test).
-            rx = (o[0] - p0[0]) + tc * dx
-            ry = (o[1] - p0[1]) + tc * dy
-            rz = (o[2] - p0[2]) + tc * dz
-            along = rx * pz_axis[0] + ry * pz_axis[1] + rz * pz_axis[2]
-            hole = (rx * rx + ry * ry + rz * rz - along * along < r2_port) & (
-                np.abs(along) < sc.port.diameter_mm
-            )
-            cand &= ~hole
-            t_best[cand] = tc[cand]
-        is_hub = np.zeros(n, dtype=bool)
-        rh = sc.hub_radius_mm
-        if rh > 0 and c0 > rh * rh:
-            disc = bq * bq - a * np.float32(c0 - rh * rh)
-            th = (-bq - np.sqrt(np.maximum(disc, 0.0))) / a
-            x = o[0] + th * dx
-            h0, h1 = sc.hub_extent_mm
-            is_hub = (disc >= 0) & (th > 1e-4) & (x >= h0) & (x <= h1) & (th < t_best)
-            t_best[is_hub] = th[is_hub]
-        hit = t_best < _FAR
-        tt = np.where(hit, t_best, 0.0)
-        px = o[0] + tt * dx
-        py = o[1] + tt * dy
-        pz = o[2] + tt * dz
-        rho = np.maximum(np.hypot(py, pz), 1e-6)
-        # Procedural metal: circumferential turning marks, darker rub bands over the rotors.
-        noise = self._cyl_noise
-        nv, nu = noise.shape
-        fu = px * np.float32(4.0)  # 0.25 mm per texel along the axis, linear in between
-        iu0 = np.floor(fu)
-        frac = fu - iu0
-        iu = iu0.astype(np.int32) % nu
-        iv = (np.arctan2(pz, py) * (nv / (2 * math.pi))).astype(np.int32) % nv
-        row = iv * nu
-        flat_noise = noise.ravel()
-        base = np.take(flat_noise, row + iu) * (1.0 - frac)
-        base += np.take(flat_noise, row + (iu + 1) % nu) * frac
-        base *= np.where(is_hub, np.float32(0.45), np.float32(0.42))
-        for lo, hi in self._rub_bands:
-            base[(px > lo) & (px < hi) & ~is_hub] *= np.float32(0.8)
-        base[~hit] = 0.0
-        out[:, 0] = t_best
-        out[:, 1] = np.abs(dy * py + dz * pz) / rho
-        out[:, 2] = base
-        return out
-
     def _expose(self, surf: np.ndarray, shade: np.ndarray) -> np.ndarray:
         """Stateless auto-gain on the bright end, display gamma, uint8.
 
@@ -481,325 +384,3 @@ class EndoscopeRenderer:
         hh, ww = self.height, self.width
         out = cv2.add(img, pos[oy1 : oy1 + hh, ox1 : ox1 + ww])
         return cv2.subtract(out, neg[oy2 : oy2 + hh, ox2 : ox2 + ww])
-
-
-def _check_pose(tip_pose: np.ndarray) -> np.ndarray:
-    pose = np.asarray(tip_pose, dtype=np.float64)
-    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
-        raise ValueError(f"tip_pose: expected a finite 4x4 matrix, got shape {pose.shape}")
-    r = pose[:3, :3]
-    err = float(np.abs(r.T @ r - np.eye(3)).max())
-    if err > 1e-3 or np.linalg.det(r) < 0:
-        raise ValueError(
-            f"tip_pose: rotation part is not a proper rotation (|RᵀR - I| = {err:.2g})"
-        )
-    return pose
-
-
-def _clip_near(poly: np.ndarray, eps: float) -> np.ndarray | None:
-    """Sutherland-Hodgman clip of a 3D polygon to z >= eps."""
-    out = []
-    n = len(poly)
-    for i in range(n):
-        a, b = poly[i], poly[(i + 1) % n]
-        ina, inb = a[2] >= eps, b[2] >= eps
-        if ina:
-            out.append(a)
-        if ina != inb:
-            s = (eps - a[2]) / (b[2] - a[2])
-            out.append(a + s * (b - a))
-    return np.array(out) if len(out) >= 3 else None
-
-
-def _periodic_blur(img: np.ndarray, sigma_x: float, sigma_y: float) -> np.ndarray:
-    """Gaussian blur with wrap-around borders (the FFT is periodic; cv2 has no wrap mode)."""
-    fy = np.fft.fftfreq(img.shape[0])[:, None]
-    fx = np.fft.rfftfreq(img.shape[1])[None, :]
-    g = np.exp(-2 * math.pi**2 * ((sigma_x * fx) ** 2 + (sigma_y * fy) ** 2))
-    return np.fft.irfft2(np.fft.rfft2(img) * g, s=img.shape).astype(np.float32)
-
-
-def _cylinder_noise(seed: int) -> np.ndarray:
-    """Periodic (angle x axial) brightness map of casing and hub: fine turning marks that run
-    round the circumference (vary along the axis, rows = angle), and slow blotches."""
-    rng = np.random.default_rng([seed, 0xC71])
-    n = rng.normal(0.0, 1.0, size=(512, 1024)).astype(np.float32)
-    streak = _periodic_blur(n, 1.0, 12.0)
-    blob = _periodic_blur(n, 40.0, 40.0)
-    out = 1.0 + 0.10 * streak / (streak.std() + 1e-6) + 0.18 * blob / (blob.std() + 1e-6)
-    return np.clip(out, 0.4, 1.6).astype(np.float32)
-
-
-def _build_atlas(scene: Scene, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """All blade textures and their mip levels in one image.
-
-    Returns the 4-channel atlas (display-encoded BGR albedo, gloss) and per (level, blade)
-    the tile geometry ``(x0, y0, columns, rows)``. Level k is the tile shrunk 2^k times; each
-    tile is padded on its own, so sampling never bleeds into a neighbour.
-    """
-    b = scene.blades
-    n = len(b)
-    by_blade: dict[int, list[Defect]] = {}
-    for dfx in scene.defects:
-        by_blade.setdefault(scene.blade_id(dfx.stage, dfx.blade), []).append(dfx)
-    tiles = []
-    for k in range(n):
-        st = scene.stages[int(b.stage[k])]
-        rng = np.random.default_rng([scene.seed, seed, k])
-        tiles.append(blade_texture(rng, st, scene.finish, by_blade.get(k, [])))
-    geom = np.zeros((_MIP_LEVELS, n, 4), dtype=np.float64)
-    blocks, y_off, width = [], 0, 0
-    for lev in range(_MIP_LEVELS):
-        tc, ts = TILE_CHORD >> lev, TILE_SPAN >> lev
-        th, tw = ts + 2 * _PAD, tc + 2 * _PAD
-        cols = max(1, min(n, 4096 // tw))
-        rows = (n + cols - 1) // cols
-        block = np.zeros((rows * th, cols * tw, 4), dtype=np.uint8)
-        for k, tile in enumerate(tiles):
-            small = tile if lev == 0 else cv2.resize(tile, (tc, ts), interpolation=cv2.INTER_AREA)
-            r, c = divmod(k, cols)
-            block[r * th : (r + 1) * th, c * tw : (c + 1) * tw] = cv2.copyMakeBorder(
-                small, _PAD, _PAD, _PAD, _PAD, cv2.BORDER_REPLICATE
-            )
-            geom[lev, k] = (c * tw + _PAD, y_off + r * th + _PAD, tc, ts)
-        blocks.append(block)
-        y_off += block.shape[0]
-        width = max(width, block.shape[1])
-    atlas = np.zeros((y_off, width, 4), dtype=np.uint8)
-    y = 0
-    for block in blocks:
-        atlas[y : y + block.shape[0], : block.shape[1]] = block
-        y += block.shape[0]
-    return atlas, geom
-
-
-def blade_texture(
-    rng: np.random.Generator, stage: Stage, finish: str, defects: list[Defect]
-) -> np.ndarray:
-    """One blade's (TILE_SPAN, TILE_CHORD, 4) uint8 texture: BGR albedo and gloss.
-
-    Rows run tip (0) to hub, columns leading (0) to trailing edge. Machining marks are fine
-    chordwise streaks, discolouration is low-frequency noise, defects are painted at their
-    ground-truth (span, chord) with their size in mm.
-    """
-    hh, ww = TILE_SPAN, TILE_CHORD
-    streak = cv2.GaussianBlur(
-        rng.normal(0.0, 1.0, size=(hh, ww)).astype(np.float32), (0, 0), sigmaX=7.0, sigmaY=0.6
-    )
-    streak /= streak.std() + 1e-6
-    grain = cv2.GaussianBlur(
-        rng.normal(0.0, 1.0, size=(hh, ww)).astype(np.float32), (0, 0), sigmaX=0.6
-    )
-    grain = (grain / (grain.std() + 1e-6))[..., None]
-    low = cv2.resize(
-        rng.normal(0.0, 1.0, size=(8, 5)).astype(np.float32),
-        (ww, hh),
-        interpolation=cv2.INTER_CUBIC,
-    )
-    low2 = cv2.resize(
-        rng.normal(0.0, 1.0, size=(20, 12)).astype(np.float32),
-        (ww, hh),
-        interpolation=cv2.INTER_CUBIC,
-    )
-    if finish == "nickel":
-        base = np.array([0.40, 0.50, 0.62], dtype=np.float32)  # warm, oxidised
-        temper_blue = np.array([0.62, 0.38, 0.30], dtype=np.float32)
-        temper_bronze = np.array([0.22, 0.42, 0.62], dtype=np.float32)
-        heat = np.clip(low, 0.0, None)[..., None] * 0.2
-        cold = np.clip(-low, 0.0, None)[..., None] * 0.2
-        col = base * (1 - heat - cold) + temper_blue * heat + temper_bronze * cold
-        col = col * (1.0 + 0.08 * low2[..., None]) * (1.0 + 0.05 * streak[..., None])
-        col *= 1.0 + 0.06 * grain
-        gloss = 0.35 + 0.12 * streak + 0.1 * low2
-    else:
-        base = np.array([0.62, 0.61, 0.58], dtype=np.float32)  # titanium grey
-        col = np.broadcast_to(base, (hh, ww, 3)).copy()
-        col *= (1.0 + 0.07 * low[..., None] + 0.05 * low2[..., None]) * (
-            1.0 + 0.09 * streak[..., None] + 0.05 * grain
-        )
-        col[..., 1:] *= (1.0 + 0.03 * low[..., None]).astype(np.float32)  # faint straw tint
-        gloss = 0.75 + 0.2 * streak + 0.08 * low
-    col *= np.float32(rng.uniform(0.94, 1.06))
-    # Leading edge polished by erosion, tip darkened by rub.
-    edge = np.exp(-np.arange(ww, dtype=np.float32) / 3.0)[None, :, None]
-    col = col * (1.0 + 0.15 * edge)
-    tip = np.exp(-np.arange(hh, dtype=np.float32) / 4.0)[:, None, None]
-    col = col * (1.0 - 0.35 * tip)
-    gloss = np.broadcast_to(gloss, (hh, ww)).astype(np.float32).copy()
-    col = np.ascontiguousarray(col, dtype=np.float32)
-    for dfx in defects:
-        _paint_defect(col, gloss, dfx, stage, finish, rng)
-    out = np.empty((hh, ww, 4), dtype=np.uint8)
-    out[..., :3] = np.clip(np.clip(col, 0.0, 1.0) ** (1 / 2.2) * 255.0, 0, 255).astype(np.uint8)
-    out[..., 3] = np.clip(gloss * 255.0, 0, 255).astype(np.uint8)
-    return out
-
-
-def defect_pixel(dfx: Defect) -> tuple[float, float]:
-    """(column, row) of a defect's centre in its blade tile."""
-    return dfx.chord * (TILE_CHORD - 1), (1.0 - dfx.span) * (TILE_SPAN - 1)
-
-
-def _paint_defect(
-    col: np.ndarray,
-    gloss: np.ndarray,
-    dfx: Defect,
-    st: Stage,
-    finish: str,
-    rng: np.random.Generator,
-) -> None:
-    sx = TILE_CHORD / st.chord_mm  # px per mm along the chord
-    sy = TILE_SPAN / st.span_mm  # px per mm along the span
-    cx, cy = defect_pixel(dfx)
-    ax, ay = max(1.0, dfx.size_mm * sx), max(1.0, dfx.size_mm * sy)
-    yy, xx = np.mgrid[0 : col.shape[0], 0 : col.shape[1]].astype(np.float32)
-    r2 = ((xx - cx) / ax) ** 2 + ((yy - cy) / ay) ** 2
-    if dfx.kind == "nick":
-        # Missing material: a notch that looks straight through to the dark engine behind.
-        inside = r2 <= 1.0
-        rim = (r2 > 1.0) & (r2 <= 1.6)
-        col[inside] = 0.02
-        gloss[inside] = 0.0
-        col[rim] *= 1.35
-        gloss[rim] = 1.0
-    elif dfx.kind == "crack":
-        mask = np.zeros(col.shape[:2], dtype=np.uint8)
-        direction = 1.0 if dfx.chord < 0.5 else -1.0
-        length_px = dfx.size_mm * sx
-        pts = [(cx, cy)]
-        ang = rng.uniform(-0.5, 0.5)
-        steps = max(4, int(length_px / 3))
-        for _ in range(steps):
-            ang += rng.normal(0.0, 0.35)
-            x, y = pts[-1]
-            pts.append((x + direction * 3 * math.cos(ang), y + 3 * math.sin(ang)))
-        poly = np.rint(np.array(pts) * 4).astype(np.int32).reshape(-1, 1, 2)
-        cv2.polylines(mask, [poly], False, 255, thickness=1, lineType=cv2.LINE_AA, shift=2)
-        m = mask.astype(np.float32)[..., None] / 255.0
-        col *= 1.0 - 0.9 * m
-        gloss *= 1.0 - m[..., 0]
-    elif dfx.kind == "burn":
-        w = np.exp(-r2 * 1.5)[..., None]
-        core = np.array([0.05, 0.07, 0.09], dtype=np.float32)
-        halo = np.array([0.12, 0.25, 0.45], dtype=np.float32)
-        hw = np.exp(-r2 * 0.35)[..., None]
-        col[:] = col * (1 - hw) + halo * hw
-        col[:] = col * (1 - w) + core * w
-        gloss *= 1.0 - 0.9 * hw[..., 0]
-    else:  # coating loss: irregular patch of exposed substrate with a dark outline
-        rough = cv2.resize(
-            rng.normal(0.0, 1.0, size=(6, 6)).astype(np.float32),
-            (col.shape[1], col.shape[0]),
-            interpolation=cv2.INTER_CUBIC,
-        )
-        inside = r2 <= 1.0 + 0.35 * rough
-        ring = (r2 <= 1.25 + 0.35 * rough) & ~inside
-        exposed = (
-            np.array([0.34, 0.37, 0.40], dtype=np.float32)
-            if finish == "nickel"
-            else np.array([0.85, 0.84, 0.80], dtype=np.float32)
-        )
-        col[inside] = exposed
-        gloss[inside] = 0.9 if finish != "nickel" else 0.6
-        col[ring] *= 0.5
-
-
-# --------------------------------------------------------------------------- frame source
-
-
-class SimulatedCamera:
-    """A 30 frames/s frame source in its own thread: renders the pose the provider returns.
-
-    ``latest()`` returns the newest ``(frame, t, index)`` (frame read-only, ``t`` the
-    ``time.perf_counter()`` when the pose was sampled, ``index`` the frame counter) or None
-    before the first frame. A provider returning None (no pose yet) skips that frame. The last
-    exception raised by the provider or renderer is kept in :attr:`error`; the thread goes on.
-    """
-
-    def __init__(
-        self,
-        renderer: EndoscopeRenderer,
-        pose_provider: Callable[[], np.ndarray | None],
-        *,
-        fps: float = 30.0,
-    ) -> None:
-        if not 0.1 <= fps <= 240.0:
-            raise ValueError(f"fps = {fps!r}: out of range, allowed [0.1, 240]")
-        self.renderer = renderer
-        self.pose_provider = pose_provider
-        self.fps = float(fps)
-        self.error: BaseException | None = None
-        self.frames_rendered = 0
-        self._lock = threading.Lock()
-        self._latest: tuple[np.ndarray, float, int] | None = None
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-
-    def start(self) -> None:
-        """Start the thread; a no-op if it already runs."""
-        if self._thread is not None and self._thread.is_alive():
-            return
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="SimulatedCamera", daemon=True)
-        self._thread.start()
-
-    def stop(self, timeout: float = 2.0) -> None:
-        """Stop and join the thread; idempotent."""
-        self._stop.set()
-        th = self._thread
-        if th is not None:
-            th.join(timeout)
-            if th.is_alive():
-                raise RuntimeError(f"SimulatedCamera thread did not stop within {timeout} s")
-        self._thread = None
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
-
-    def latest(self) -> tuple[np.ndarray, float, int] | None:
-        with self._lock:
-            return self._latest
-
-    def _run(self) -> None:
-        period = 1.0 / self.fps
-        next_t = time.perf_counter()
-        index = 0
-        while not self._stop.is_set():
-            try:
-                pose = self.pose_provider()
-                t = time.perf_counter()
-                if pose is not None:
-                    frame = self.renderer.render(pose, t, index=index)
-                    frame.setflags(write=False)
-                    with self._lock:
-                        self._latest = (frame, t, index)
-                    self.frames_rendered += 1
-                index += 1
-            except Exception as exc:  # keep running: a bad pose must not kill the video
-                self.error = exc
-            next_t += period
-            delay = next_t - time.perf_counter()
-            if delay < -period:  # fell behind (slow machine): do not try to catch up
-                next_t = time.perf_counter()
-                delay = 0.0
-            self._stop.wait(max(0.0, delay))
-
-
-def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray | None = None) -> np.ndarray:
-    """Camera pose (4x4, base frame) at ``eye`` looking at ``target``; image up toward ``up``."""
-    eye = np.asarray(eye, dtype=float)
-    z = np.asarray(target, dtype=float) - eye
-    nz = np.linalg.norm(z)
-    if nz == 0:
-        raise ValueError("look_at: eye and target coincide")
-    z /= nz
-    up_v = np.array([0.0, 0.0, -1.0]) if up is None else np.asarray(up, dtype=float)
-    x = np.cross(-up_v, z)  # image down (+y) is -up
-    if np.linalg.norm(x) < 1e-9:
-        x = np.cross([1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0], z)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    pose = np.eye(4)
-    pose[:3, 0], pose[:3, 1], pose[:3, 2], pose[:3, 3] = x, y, z, eye
-    return pose
