@@ -121,18 +121,50 @@ def test_led_lighting_makes_near_blades_bright_and_the_background_dark():
     assert centre > 60 and corner < 10
 
 
-def test_lens_is_equidistant_with_the_diagonal_fov():
+def test_lens_is_the_opencv_fisheye_model_with_the_diagonal_fov():
+    """The renderer's projection is cv2.fisheye's (an independent implementation) with the
+    truth it reports; a ray 60 deg off axis toward a corner lands one half-diagonal out."""
     r = _renderer("compressor")
+    truth = r.intrinsics()
+    assert truth.size == (1280, 720) and np.any(truth.D != 0)  # a real distortion to recover
+    rng = np.random.default_rng(1)
+    pts = rng.uniform([-1, -0.6, 0.3], [1, 0.6, 2.0], size=(200, 3))
+    want, _ = cv2.fisheye.projectPoints(
+        pts[:, None, :], np.zeros(3), np.zeros(3), truth.K, truth.D.reshape(4, 1)
+    )
+    np.testing.assert_allclose(r.project(pts), want[:, 0], atol=1e-6)
     phi = math.atan2(720, 1280)
     th = math.radians(60.0)
-    corner = r.project(
-        np.array([[math.sin(th) * math.cos(phi), math.sin(th) * math.sin(phi), math.cos(th)]])
+    ray = np.array([[math.sin(th) * math.cos(phi), math.sin(th) * math.sin(phi), math.cos(th)]])
+    half = 0.5 * math.hypot(1280, 720)
+    pp = truth.K[:2, 2]
+    np.testing.assert_allclose(
+        r.project(ray)[0], pp + half * np.array([math.cos(phi), math.sin(phi)])
     )
-    np.testing.assert_allclose(corner, [[1280.0, 720.0]], atol=1e-6)
-    # r = f theta: half the angle, half the radius; +y (camera down) is down in the image.
-    half = r.project(np.array([[0.0, math.sin(th / 2), math.cos(th / 2)]]))
-    np.testing.assert_allclose(half, [[640.0, 360.0 + 0.5 * math.hypot(640, 360)]], atol=1e-6)
-    np.testing.assert_allclose(r.project(np.array([[0.0, 0.0, 5.0]])), [[640.0, 360.0]])
+    # +y (camera down) is down in the image; the optical axis is the principal point.
+    assert r.project(np.array([[0.0, 0.3, 1.0]]))[0, 1] > pp[1]
+    np.testing.assert_allclose(r.project(np.array([[0.0, 0.0, 5.0]]))[0], pp)
+    # The internal rays are the same lens on the internal grid: pixel centres project back.
+    w, h = r.internal_size
+    for ix, iy in ((0, 0), (w - 1, h // 3), (w // 2, h - 1)):
+        u, v = r.project(r.internal_ray(ix, iy)[None])[0]
+        np.testing.assert_allclose(
+            [u, v], [(ix + 0.5) * 1280 / w - 0.5, (iy + 0.5) * 720 / h - 0.5], atol=1e-3
+        )  # the rays are stored as float32
+
+
+def test_camera_mount_moves_the_view_by_the_tip_to_camera_transform():
+    """With a mount, rendering tip pose P equals rendering camera pose P @ mount without one."""
+    mount = np.eye(4)
+    c, s = math.cos(0.05), math.sin(0.05)
+    mount[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+    mount[:3, 3] = [0.6, -0.3, 1.5]
+    a = EndoscopeRenderer(LONE_BLADE, width=320, height=180, camera_mount=mount)
+    b = EndoscopeRenderer(LONE_BLADE, width=320, height=180)
+    np.testing.assert_array_equal(a.intrinsics().T_tip_camera, mount)
+    pose = _view_of_lone_blade(30.0)
+    np.testing.assert_array_equal(a.render(pose, index=1), b.render(pose @ mount, index=1))
+    assert np.abs(a.render(pose, index=1).astype(int) - b.render(pose, index=1)).mean() > 1
 
 
 @settings(max_examples=25, deadline=None)

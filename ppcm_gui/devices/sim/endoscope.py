@@ -13,9 +13,12 @@ Rendering is a small deferred renderer built on OpenCV + numpy, sized for ~30 fr
 4. Depth of field: sharp inside [10, 120] mm, Gaussian blur growing outside it, made by blending
    two pre-blurred layers by a per-pixel blur map. Then upscale and seeded sensor noise.
 
-Lens: equidistant fisheye (``r = f θ``), ``fov_deg`` is the **diagonal** field of view. Camera
-frame: looks along +z, image x = camera +x (right), image down = camera +y (OpenCV convention), so
-image "up" is camera -y. Poses are the camera frame in the base (port) frame.
+Lens: OpenCV's fisheye model (``ppcm_gui.measurement.camera_model``: equidistant base with the
+Kannala-Brandt k1..k4 distortion), ``fov_deg`` is the **diagonal** field of view; a calibration
+can recover it (``intrinsics()`` is the truth). Camera frame: looks along +z, image x = camera +x
+(right), image down = camera +y (OpenCV convention), so image "up" is camera -y. Poses are the tip
+frame in the base (port) frame; the camera frame is ``pose @ camera_mount`` (identity unless a
+mount is given, so by default a pose is the camera frame).
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ from ppcm_gui.devices.sim.endoscope_textures import (
     defect_pixel,
 )
 from ppcm_gui.devices.sim.scene import Scene
+from ppcm_gui.measurement.camera_model import FisheyeCamera, MountedCamera
 
 __all__ = [
     "TILE_CHORD",
@@ -70,6 +74,8 @@ class EndoscopeRenderer:
         focus_range_mm: tuple[float, float] = (10.0, 120.0),
         noise_sigma: float = 2.0,
         led_power: float = 1.0,
+        camera: FisheyeCamera | None = None,
+        camera_mount: np.ndarray | None = None,
     ) -> None:
         if not (isinstance(width, int) and 16 <= width <= 8192):
             raise ValueError(f"width = {width!r}: out of range, allowed integer [16, 8192]")
@@ -96,14 +102,22 @@ class EndoscopeRenderer:
         self._w = max(16, round(width * internal_scale))
         self._h = max(16, round(height * internal_scale))
         self._scale = self._w / width  # internal px per output px
-        half_diag = 0.5 * math.hypot(self._w, self._h)
-        self.focal_px = half_diag / math.radians(0.5 * fov_deg)  # internal resolution
-        self._cx, self._cy = 0.5 * self._w, 0.5 * self._h
-        self._rays, self._vignette = self._make_rays(self._w, self._h, self.focal_px)
+        if camera is None:
+            camera = FisheyeCamera.borescope(width, height, fov_deg)
+        elif camera.size != (width, height):
+            raise ValueError(f"camera size {camera.size}: must be the output size {width, height}")
+        else:
+            self.fov_deg = 2.0 * math.degrees(camera.field_angle_max())
+        self.camera = camera
+        mount = np.eye(4) if camera_mount is None else check_pose(camera_mount)
+        self.mount = MountedCamera(camera, mount)
+        self._cam = camera.scaled(self._w, self._h)  # the lens on the internal pixel grid
+        self.focal_px = self._cam.focal_px  # internal resolution
+        self._rays, self._vignette = self._make_rays(self._cam)
         self._vignette_flat = self._vignette.reshape(-1)
         self._rays_t = np.ascontiguousarray(self._rays.T)  # (3, h*w) planar
         self._low_size = ((self._w + 1) // 2, (self._h + 1) // 2)  # what cv2.pyrDown makes
-        rays_low, _ = self._make_rays(*self._low_size, self.focal_px * 0.5)
+        rays_low, _ = self._make_rays(self._cam.scaled(*self._low_size))
         self._rays_low_t = np.ascontiguousarray(rays_low.T)
         self._rub_bands = [
             (st.axial_mm - st.axial_half_extent_mm, st.axial_mm + st.axial_half_extent_mm)
@@ -120,17 +134,13 @@ class EndoscopeRenderer:
     # ----------------------------------------------------------------- setup
 
     @staticmethod
-    def _make_rays(w: int, h: int, focal_px: float) -> tuple[np.ndarray, np.ndarray]:
-        """Unit ray per pixel (h*w, 3) of the equidistant lens, and the vignetting map."""
+    def _make_rays(cam: FisheyeCamera) -> tuple[np.ndarray, np.ndarray]:
+        """Unit ray per pixel centre (h*w, 3) of the lens, and the vignetting map."""
         u, v = np.meshgrid(
-            np.arange(w, dtype=np.float64) + 0.5 - 0.5 * w,
-            np.arange(h, dtype=np.float64) + 0.5 - 0.5 * h,
+            np.arange(cam.width, dtype=np.float64), np.arange(cam.height, dtype=np.float64)
         )
-        r = np.hypot(u, v)
-        theta = r / focal_px
-        with np.errstate(invalid="ignore", divide="ignore"):
-            s = np.where(r > 0, np.sin(theta) / r, 1.0 / focal_px)
-        rays = np.stack([u * s, v * s, np.cos(theta)], axis=-1).reshape(-1, 3)
+        rays = cam.unproject(np.stack([u, v], axis=-1)).reshape(-1, 3)
+        theta = np.arccos(np.clip(rays[:, 2], -1.0, 1.0)).reshape(cam.height, cam.width)
         # Natural cos^4 falloff is too strong for a fisheye design; endoscope lenses keep ~40 %
         # at the corner of the field.
         vig = 0.35 + 0.65 * np.cos(np.clip(theta, 0, math.pi / 2)) ** 1.5
@@ -163,18 +173,16 @@ class EndoscopeRenderer:
     # ----------------------------------------------------------------- projection
 
     def project(self, points_cam: np.ndarray) -> np.ndarray:
-        """Output-pixel coordinates (N, 2) of camera-frame points under the fisheye model."""
-        uv = self._project_internal(np.asarray(points_cam, dtype=np.float64))
-        return uv / self._scale
+        """Output-pixel coordinates (N, 2) of camera-frame points (the lens model, OpenCV
+        pixel convention: pixel (0, 0) is centred on (0, 0))."""
+        return self.camera.project(np.asarray(points_cam, dtype=np.float64))
+
+    def intrinsics(self) -> MountedCamera:
+        """Ground truth of the lens (K, D, output size) and of the camera-to-tip transform."""
+        return self.mount
 
     def _project_internal(self, p: np.ndarray) -> np.ndarray:
-        rr = np.hypot(p[..., 0], p[..., 1])
-        th = np.arctan2(rr, p[..., 2])
-        with np.errstate(invalid="ignore", divide="ignore"):
-            s = np.where(
-                rr > 1e-12, self.focal_px * th / rr, self.focal_px / np.maximum(p[..., 2], 1e-12)
-            )
-        return np.stack([self._cx + p[..., 0] * s, self._cy + p[..., 1] * s], axis=-1)
+        return self._cam.project(p)
 
     # ----------------------------------------------------------------- render
 
@@ -229,7 +237,7 @@ class EndoscopeRenderer:
         return self._w, self._h
 
     def _engine_to_camera(self, tip_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        pose = check_pose(tip_pose)
+        pose = check_pose(tip_pose) @ self.mount.T_tip_camera
         r_cb = pose[:3, :3].T
         m = np.eye(4)
         m[:3, :3], m[:3, 3] = r_cb, -r_cb @ pose[:3, 3]
