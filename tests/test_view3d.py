@@ -1,0 +1,142 @@
+"""The 3-D view's Qt-free geometry and the engine model's per-point clearance; the offscreen
+fallback. (Real GL rendering: tests/test_view3d_gl.py.)"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ppcm_gui.control.kinematics import ManipulatorModel
+from ppcm_gui.planning.engine_model import CUTOFF_MM, EngineModel, row_gap_mm
+from ppcm_gui.widgets.view3d_meshes import (
+    DANGER_RGBA,
+    SAFE_RGBA,
+    WARN_RGBA,
+    DiskTemplate,
+    clearance_colours,
+    frame_lines,
+    frustum_lines,
+)
+
+MODEL = ManipulatorModel()
+TURBINE = EngineModel.load("turbine")
+COMPRESSOR = EngineModel.load("compressor")
+
+configs = st.tuples(
+    *(
+        st.tuples(
+            st.floats(0.0, float(MODEL.kappa_max[k]) * 0.9),
+            st.floats(-math.pi, math.pi),
+            st.floats(float(MODEL.s_min[k]), float(MODEL.s_max[k])),
+        )
+        for k in range(3)
+    )
+)
+
+
+@settings(max_examples=40, deadline=None)
+@given(configs, st.sampled_from([TURBINE, COMPRESSOR]))
+def test_point_clearance_agrees_with_the_scenes_exact_query_point_by_point(c, engine):
+    pts = MODEL.backbone_points(np.array(c), 8).reshape(-1, 3)
+    per = engine.point_clearance(pts, 4.0)
+    assert per.shape == (len(pts),)
+    for p, g in zip(pts, per, strict=True):
+        exact = engine.clearance(p[None], 4.0)
+        if exact < CUTOFF_MM - 4.0:
+            assert g == pytest.approx(exact, abs=1e-9)
+        else:
+            assert g <= exact + 1e-9  # a lower bound beyond the cutoff
+    assert per.min() == pytest.approx(min(engine.clearance(pts, 4.0), CUTOFF_MM - 4.0), abs=1e-9)
+
+
+def test_row_gap_formula_matches_the_issue_figures_for_r2():
+    r2 = TURBINE.stages[3]
+    assert row_gap_mm(r2, 63.5) == pytest.approx(5.8, abs=0.05)
+    assert row_gap_mm(r2, 77.0) == pytest.approx(7.3, abs=0.05)
+    gaps = {g.name: g for g in TURBINE.row_gaps(8.0, 1.0)}
+    assert not gaps["R2"].passable and "impassable" in gaps["R2"].reason()
+    assert "5.83 mm at mid-span" in gaps["R2"].reason()
+
+
+def test_engine_meshes_are_closed_triangle_sets_in_the_base_frame():
+    for mesh in TURBINE.meshes():
+        assert mesh.faces.min() >= 0 and mesh.faces.max() < len(mesh.vertices)
+        assert np.all(np.isfinite(mesh.vertices))
+    blades = [m for m in TURBINE.meshes() if m.kind == "blades"]
+    assert sum(len(m.faces) for m in blades) == 12 * sum(s.blade_count for s in TURBINE.stages)
+    # Casing vertices lie on the casing radius (engine frame).
+    casing = next(m for m in TURBINE.meshes() if m.kind == "casing")
+    pe = TURBINE.to_engine(casing.vertices)
+    assert np.allclose(np.hypot(pe[:, 1], pe[:, 2]), TURBINE.scene.casing_radius_mm)
+
+
+@given(st.lists(st.floats(-20, 40), min_size=1, max_size=30), st.floats(0.2, 5.0))
+def test_clearance_colours_run_red_to_orange_to_cyan(gaps, margin):
+    g = np.array(gaps)
+    rgba = clearance_colours(g, margin, len(g))
+    assert rgba.shape == (len(g), 4) and np.all((rgba >= 0) & (rgba <= 1))
+    for gap, c in zip(g, rgba, strict=True):
+        if gap <= 0:
+            assert np.allclose(c, DANGER_RGBA)
+        elif gap >= 3 * margin:
+            assert np.allclose(c, SAFE_RGBA)
+        elif abs(gap - margin) < 1e-12:
+            assert np.allclose(c, WARN_RGBA)
+    order = np.argsort(g)
+    red_minus_blue = (rgba[:, 0] - rgba[:, 2])[order]
+    assert np.all(np.diff(red_minus_blue) <= 1e-12)  # nearer metal is never "cooler"
+
+
+def test_clearance_colours_checks_its_count():
+    with pytest.raises(ValueError, match="expected 3 values, got 2"):
+        clearance_colours(np.zeros(2), 1.0, 3)
+
+
+def test_disks_sit_at_the_kinematics_disk_frames():
+    C = np.array([[0.01, 0.3, 80.0], [0.02, -1.0, 60.0], [0.015, 2.0, 100.0]])
+    frames = np.concatenate(MODEL.disk_frames(C))
+    disk = DiskTemplate(4.0, 3.0)
+    v = disk.place(frames).reshape(len(frames), disk.n_vertices, 3)
+    assert np.allclose(v.mean(axis=1), frames[:, :3, 3], atol=1e-9)
+    # Every rim vertex is 4 mm from its disk axis.
+    rel = v[:, :-2] - frames[:, None, :3, 3]
+    axial = np.einsum("kvj,kj->kv", rel, frames[:, :3, 2])
+    radial = np.linalg.norm(rel - axial[..., None] * frames[:, None, :3, 2], axis=2)
+    assert np.allclose(radial, 4.0) and np.allclose(np.abs(axial), 1.5)
+    colours = disk.shade(frames, np.tile([0.3, 0.85, 0.95, 1.0], (len(frames), 1)), np.ones(3))
+    ratio = colours[:, :3] / np.array([0.3, 0.85, 0.95])
+    assert np.allclose(ratio, ratio[:, :1]) and np.all((ratio >= 0.6) & (ratio <= 1.0))
+
+
+def test_frustum_and_frame_hang_on_the_tip():
+    pose = MODEL.tip_pose(np.array([[0.01, 0.3, 80.0], [0.0, 0.0, 60.0], [0.015, 2.0, 100.0]]))
+    seg = frustum_lines(pose, 120.0, 20.0)
+    assert seg.shape == (16, 3)
+    depth = (seg - pose[:3, 3]) @ pose[:3, 2]
+    assert np.allclose(depth[0::4], 0.0) and np.allclose(depth[1::4], 20.0)
+    far = seg[1::4] - pose[:3, 3]
+    angle = np.degrees(np.arccos(far @ pose[:3, 2] / np.linalg.norm(far, axis=1)))
+    assert np.allclose(angle, 60.0)
+    pts, colours = frame_lines(pose, 12.0)
+    assert np.allclose(pts[1] - pts[0], 12.0 * pose[:3, 0]) and colours.shape == (6, 4)
+
+
+def test_offscreen_falls_back_to_a_note(qtbot):
+    from ppcm_gui.widgets.view3d import View3D
+
+    view = View3D(MODEL)
+    qtbot.addWidget(view)
+    assert not view.available
+    assert "offscreen" in view.note.text()
+    view.set_engine(TURBINE)
+    C = np.array([[0.0, 0.0, 60.0], [0.012, math.pi, 60.0], [0.004, math.pi, 90.0]])
+    view.show_state(C, C, MODEL.tip_pose(C))
+    assert view.updates == 1 and view.last_gaps is not None
+    assert view.last_gaps.min() == pytest.approx(TURBINE.clearance(view.backbone(C), 4.0), abs=1e-9)
+    view.show_state(C, C, MODEL.tip_pose(C))
+    assert view.updates == 1  # unchanged shapes are not recomputed
+    view.show_plan(np.zeros((3, 3)))  # no GL: a no-op, never an error
