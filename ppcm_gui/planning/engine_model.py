@@ -161,7 +161,7 @@ class EngineModel:
         near = [i for i, st in enumerate(s.stages) if abs(st.axial_mm - port_x) <= near_mm]
         out = [self._stage_mesh(i) for i in near]
         xs = [s.stages[i].axial_mm for i in near] or [port_x]
-        lo, hi = min(xs + [port_x]) - 25.0, max(xs + [port_x]) + 25.0
+        lo, hi = min(*xs, port_x) - 25.0, max(*xs, port_x) + 25.0
         out.append(_cylinder("casing", "casing", s.casing_radius_mm, lo, hi, segments, s))
         h0, h1 = s.hub_extent_mm
         h0, h1 = max(h0, lo), min(h1, hi)
