@@ -10,8 +10,8 @@ from test_inspection import make_snapshot
 
 from ppcm_gui.console import presenter as p
 from ppcm_gui.console.camera_service import CameraView
-from ppcm_gui.control.snapshot import CalibrationState, CalibrationView, LoopStats
-from ppcm_gui.devices.station import LinkHealth, StationFault
+from ppcm_gui.core.snapshot import CalibrationState, CalibrationView, LoopStats
+from ppcm_gui.core.station import LinkHealth, StationFault
 
 NO_CAMERA = CameraView(None, "no camera", 0.0, math.inf, "")
 LIVE = CameraView(None, "test pattern", 30.0, 0.01, "")
@@ -64,7 +64,7 @@ def test_a_safe_stop_updates_the_status_at_once_not_at_the_slow_cadence():
 
 
 def _safe_stop():
-    from ppcm_gui.control.snapshot import SafeStop, SafeStopCause
+    from ppcm_gui.core.snapshot import SafeStop, SafeStopCause
 
     return SafeStop(next(iter(SafeStopCause)), "test detail", 1.0)
 

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from ppcm_gui.console.camera_service import CameraView
-from ppcm_gui.control.snapshot import CalibrationState
-from ppcm_gui.devices.station import StationFault
+from ppcm_gui.core.snapshot import CalibrationState
+from ppcm_gui.core.station import StationFault
 
 SLOW_EVERY = 3  # numbers and arc shapes every 3rd tick (~11 Hz at 30 ms): readable, cheaper
 STALE_SNAPSHOT_S = 0.3  # no snapshot for this long: the link field says NO DATA

@@ -10,8 +10,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from ppcm_gui.config import SECTION_NAMES, Config
-from ppcm_gui.control.commands import GoToConfiguration
+from ppcm_gui.core.commands import GoToConfiguration
+from ppcm_gui.core.config import SECTION_NAMES, Config
 from ppcm_gui.inspection.fields import InspectionError
 from ppcm_gui.inspection.storage import MAX_SIDECAR_BYTES, read_json
 

@@ -29,13 +29,13 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from ppcm_gui.bridge import WorkerBridge
+from ppcm_gui.console.bridge import WorkerBridge
 from ppcm_gui.console.camera_service import CameraService
 from ppcm_gui.console.capture_service import CaptureService
 from ppcm_gui.console.input_hub import InputDevice, InputHub, sdl_joystick
 from ppcm_gui.console.presenter import JoystickView, TickView, WindowPresenter
-from ppcm_gui.control.commands import AcknowledgeSafeStop, CancelCalibration, EmergencyStop
 from ppcm_gui.control.kinematics import ManipulatorModel
+from ppcm_gui.core.commands import AcknowledgeSafeStop, CancelCalibration, EmergencyStop
 from ppcm_gui.inspection import InspectionError, SessionStore
 from ppcm_gui.inspection.capture import TelemetryRecorder
 from ppcm_gui.widgets import theme

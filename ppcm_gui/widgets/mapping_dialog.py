@@ -26,7 +26,7 @@ from PySide6.QtWidgets import (
 )
 
 from ppcm_gui.console.input_hub import InputState
-from ppcm_gui.control.teleop import (
+from ppcm_gui.console.teleop import (
     AXIS_ROLES,
     BUTTON_ACTIONS,
     AxisMapping,

@@ -12,8 +12,8 @@ from PySide6.QtCore import QSize, Qt
 from PySide6.QtGui import QAction, QActionGroup, QIcon, QKeySequence, QShortcut
 from PySide6.QtWidgets import QLabel, QPushButton, QSizePolicy, QToolBar, QWidget
 
-from ppcm_gui.control.teleop import MODES
-from ppcm_gui.resources import resources_dir
+from ppcm_gui.console.teleop import MODES
+from ppcm_gui.core.resources import resources_dir
 from ppcm_gui.widgets.pad import MODE_LABELS, MODE_TIPS
 from ppcm_gui.widgets.tensions import WINDOWS_S
 

@@ -15,9 +15,9 @@ from PySide6.QtCore import Qt, QUrl
 from PySide6.QtGui import QDesktopServices, QImage
 from PySide6.QtWidgets import QFileDialog, QMessageBox
 
-from ppcm_gui import paths
 from ppcm_gui.console.capture_service import CaptureContext
-from ppcm_gui.control.commands import StartCalibration, Straighten
+from ppcm_gui.core import paths
+from ppcm_gui.core.commands import StartCalibration, Straighten
 from ppcm_gui.inspection import InspectionError, goto_saved_view
 from ppcm_gui.inspection.capture import CaptureError, TelemetryRecorder
 from ppcm_gui.inspection.report_job import ReportJob
@@ -167,7 +167,7 @@ class WindowOperations:
         return folder
 
     def _show_paths(self) -> None:
-        from ppcm_gui.config import user_config_path
+        from ppcm_gui.core.config import user_config_path
 
         QMessageBox.information(
             self,

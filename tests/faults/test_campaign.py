@@ -24,10 +24,10 @@ from faults.campaign import (
     campaign_config,
     run_case,
 )
-from ppcm_gui.control import commands as cmd
-from ppcm_gui.control.snapshot import CalibrationState, SafeStopCause
 from ppcm_gui.control.worker import SNAPSHOT_QUEUE, ControlWorker
-from ppcm_gui.devices.station import GripperState, StationFault, StationState
+from ppcm_gui.core import commands as cmd
+from ppcm_gui.core.snapshot import CalibrationState, SafeStopCause
+from ppcm_gui.core.station import GripperState, StationFault, StationState
 from ppcm_gui.inspection.capture import CaptureError, CaptureWriter
 
 FULL = os.environ.get("PPCM_FULL_CAMPAIGN") == "1"

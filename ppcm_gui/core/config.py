@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_type_hints
 
-from ppcm_gui.resources import resource_path
+from ppcm_gui.core.resources import resource_path
 
 SECTION_NAMES = ("proximal", "middle", "distal")
 USER_CONFIG_ENV = "PPCM_CONFIG"
@@ -94,10 +94,6 @@ class SectionConfig:
     disk_mass_g: float = _rng(0.0, 1e3)
     section_mass_g: float = _rng(0.0, 1e4)
     name: str = ""
-
-    @property
-    def bend_capability_rad(self) -> float:
-        return math.radians(self.bend_capability_deg)
 
 
 @dataclass(frozen=True)
@@ -247,7 +243,7 @@ def user_config_path() -> Path:
     env = os.environ.get(USER_CONFIG_ENV)
     if env:
         return Path(env)
-    from ppcm_gui.paths import config_dir
+    from ppcm_gui.core.paths import config_dir
 
     return config_dir() / "ppcm.toml"
 
