@@ -21,7 +21,7 @@ from collections.abc import Callable, Iterator
 import can
 import pytest
 
-from ppcm_gui.devices import ipc_bus
+from ppcm_gui.devices import ipc_bus, ipc_wire
 from ppcm_gui.devices.ipc_bus import IpcBus, IpcHub
 
 
@@ -231,7 +231,7 @@ def path(short_dir) -> str:
 @pytest.fixture
 def small_buffers(monkeypatch) -> None:
     """Small kernel buffers and backlog, so a full wire takes few frames to reach."""
-    monkeypatch.setattr(ipc_bus, "SOCKET_BUFFER", 32 << 10)
+    monkeypatch.setattr(ipc_wire, "SOCKET_BUFFER", 32 << 10)  # the registry tunes the links
     monkeypatch.setattr(ipc_bus, "BACKLOG", 300)
 
 

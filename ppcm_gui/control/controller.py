@@ -39,6 +39,7 @@ _KAPPA_FLOOR = 1e-7  # 1/mm; Jacobian evaluation point, so phi_dot = u_dot.e_t /
 _FB_RATE_FACTOR = 4.0  # the kappa/phi loop may exceed the operator rate limits by this factor
 
 _PHI_RATE_CEILING = 4 * math.pi  # rad/s: plane turn rate allowed for a straight section
+_TWO_PI = 2 * math.pi
 
 
 def config_to_dict(config: Config) -> dict:
@@ -114,6 +115,10 @@ class Controller:
         self._goal: np.ndarray | None = None
         self._compensation = True
         self._failed_forward = 0
+        m = model
+        self._limits = tuple(
+            [float(x) for x in a] for a in (m.s_min, m.s_max, m.kappa_max, m.bend_max, self._n_h)
+        )
         self._apply_config(config)
         self.reset_pid()
 
@@ -258,7 +263,7 @@ class Controller:
         """Geometric tendon lengths inside the manipulator from odometry, stretch removed."""
         if self._offset is None:
             raise RuntimeError("controller not calibrated: no odometry offset")
-        stretch = 1.0 + np.clip(tensions_n, 0.0, None) / self._ea
+        stretch = 1.0 + np.maximum(tensions_n, 0.0) / self._ea
         return (positions_mm + self._offset) * stretch - self._drive
 
     def measure(self, positions_mm: np.ndarray, tensions_n: np.ndarray) -> np.ndarray:
@@ -305,7 +310,7 @@ class Controller:
         new = self._clamp(old + cdot_op * dt)
         cdot, meas = self._curvature_rates(dt, old, new, raw, straight_k)
         jac = self.model.jacobian(meas)
-        stretch = 1.0 + np.clip(tensions, 0.0, None) / self._ea
+        stretch = 1.0 + np.maximum(tensions, 0.0) / self._ea
         v_ik = (jac @ cdot.ravel()) / stretch + self._stretch_rate(dt, positions, tensions, stretch)
         meas[:, 0] = raw[:, 0]  # evaluation point had kappa >= a tiny floor; report the estimate
 
@@ -321,7 +326,7 @@ class Controller:
             np.maximum(tensions - cc.slack_threshold_n, 0.0) * free / (self._ea * _SLACK_HORIZON_S)
         )
         v = np.minimum(v, allowed)
-        peak = float(np.max(np.abs(v)))
+        peak = float(np.abs(v).max())
         scale = 1.0 if peak <= self._vmax else self._vmax / peak
         step = new - old
         step[:, 1] = wrap_angle(step[:, 1])
@@ -361,12 +366,13 @@ class Controller:
         """
         kc = self._config.control.config_loop_gain_per_s
         cap = _FB_RATE_FACTOR * self._rate_max[0]
-        cdot = np.empty((3, 3))
-        point = raw.copy()
+        cdot = [[0.0] * 3 for _ in range(3)]
+        point = raw.tolist()
+        old_rows, new_rows = old.tolist(), new.tolist()
         for k in range(3):  # scalar math: 3 sections, cheaper than small numpy ops
-            ko, po, so = old[k]
-            kn, pn, sn = new[k]
-            km, pm = raw[k, 0], raw[k, 1]
+            ko, po, so = old_rows[k]
+            kn, pn, sn = new_rows[k]
+            km, pm = point[k][0], point[k][1]
             cn, sn_ = math.cos(pn), math.sin(pn)
             ux_new, uy_new = kn * cn, kn * sn_
             udx = (ux_new - ko * math.cos(po)) / dt
@@ -381,12 +387,13 @@ class Controller:
                 udy += fy
             phi = pn if km < straight_k else pm  # the operator's plane where none is measured
             kappa = max(km, _KAPPA_FLOOR)
-            point[k, 0], point[k, 1] = kappa, phi
+            point[k][0], point[k][1] = kappa, phi
             cp, sp = math.cos(phi), math.sin(phi)
-            cdot[k, 0] = udx * cp + udy * sp
-            cdot[k, 1] = (udy * cp - udx * sp) / kappa
-            cdot[k, 2] = (sn - so) / dt
-        return cdot, point
+            row = cdot[k]
+            row[0] = udx * cp + udy * sp
+            row[1] = (udy * cp - udx * sp) / kappa
+            row[2] = (sn - so) / dt
+        return np.array(cdot), np.array(point)
 
     def _goal_velocity(self, dt: float) -> np.ndarray:
         assert self._goal is not None
@@ -401,13 +408,16 @@ class Controller:
 
     def _clamp(self, c: np.ndarray) -> np.ndarray:
         """Clamp to [0, kappa_max], bend angle <= capability, s in [s_min, s_max]; phi wrapped."""
-        out = c.copy()
-        out[:, 2] = np.clip(out[:, 2], self.model.s_min, self.model.s_max)
-        arc = np.maximum(out[:, 2] - self._n_h, 1e-9)
-        kmax = np.minimum(self.model.kappa_max, self.model.bend_max / arc)
-        out[:, 0] = np.clip(out[:, 0], 0.0, kmax)
-        out[:, 1] = wrap_angle(out[:, 1])
-        return out
+        rows = c.tolist()  # plain floats: 3 rows, cheaper than small numpy ops
+        s_min, s_max, k_max, b_max, n_h = self._limits
+        for k, row in enumerate(rows):
+            kappa, phi, s = row
+            s = min(max(s, s_min[k]), s_max[k])
+            kmax = min(k_max[k], b_max[k] / max(s - n_h[k], 1e-9))
+            row[0] = min(max(kappa, 0.0), kmax)
+            row[1] = math.pi - (math.pi - phi) % _TWO_PI  # wrap_angle
+            row[2] = s
+        return np.array(rows)
 
     def _stretch_rate(
         self, dt: float, positions: np.ndarray, tensions: np.ndarray, stretch: np.ndarray
@@ -436,7 +446,9 @@ class Controller:
         """PID on tension error -> tendon velocity (positive pays out: tension too high)."""
         cc = self._config.control
         if self._group_mode:
-            err = np.repeat(tensions[_GROUPS].min(axis=1), 3) - cc.tension_ref_n
+            t = tensions.tolist()
+            lows = (min(t[0:3]), min(t[3:6]), min(t[6:9]))  # the groups of _GROUPS
+            err = np.array([lows[j // 3] for j in range(9)]) - cc.tension_ref_n
         else:
             err = tensions - cc.tension_ref_n
         if self._prev_err is None:
@@ -464,13 +476,22 @@ class Controller:
         )
         if cc.ki_mm_s_per_n_s > 0:
             lim = cc.integral_limit_mm_s / cc.ki_mm_s_per_n_s
-            np.clip(self._integral, -lim, lim, out=self._integral)
+            np.minimum(
+                np.maximum(self._integral, -lim, out=self._integral), lim, out=self._integral
+            )
 
     def _limit_fault(self, meas: np.ndarray) -> str | None:
         margin = 1.0 + self._config.control.limit_fault_margin
-        bend = meas[:, 0] * (meas[:, 2] - self._n_h)
+        rows = meas.tolist()
+        s_min, s_max, k_max, b_max, n_h = self._limits
         names = ("proximal", "middle", "distal")
         for k in range(3):
+            kappa, _, s = rows[k]
+            if kappa <= k_max[k] * margin and kappa * (s - n_h[k]) <= b_max[k] * margin:
+                span = (s_max[k] - s_min[k]) * (margin - 1)
+                if s_min[k] - span <= s <= s_max[k] + span:
+                    continue  # the usual case: nothing beyond a limit
+            bend = meas[:, 0] * (meas[:, 2] - self._n_h)
             if meas[k, 0] > self.model.kappa_max[k] * margin:
                 return (
                     f"{names[k]} curvature {meas[k, 0]:.4g} 1/mm beyond kappa_max "

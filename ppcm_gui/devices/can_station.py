@@ -13,7 +13,7 @@ import logging
 import math
 import threading
 import time
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import Callable
 
 import can
@@ -21,10 +21,19 @@ import numpy as np
 
 from ppcm_gui.config import Config
 from ppcm_gui.devices import secoc
+from ppcm_gui.devices.bus_integrity import (  # noqa: F401 - the limits stay importable here
+    INTEGRITY_HOLD_S,
+    INTEGRITY_JUMP_SLACK_MM,
+    INTEGRITY_SPEED_MARGIN,
+    BusIntegrity,
+)
 from ppcm_gui.devices.protocol import (
     COUNTER_MODULO,
     FEEDBACK_IDS,
+    GRIPPER_STATE_SIGNALS,
+    POSITION_SIGNALS,
     STATION_TO_CONSOLE,
+    TENSION_SIGNALS,
     AliveCounters,
     BusLoadMeter,
     CounterSupervisor,
@@ -33,7 +42,6 @@ from ppcm_gui.devices.protocol import (
     Protocol,
     ProtocolError,
     ReceptionClock,
-    decode_feedback,
     default_protocol,
     drive_command_values,
     encode_clear_faults,
@@ -41,6 +49,7 @@ from ppcm_gui.devices.protocol import (
 )
 from ppcm_gui.devices.station import (
     N_TENDONS,
+    GripperState,
     LinkHealth,
     StationFault,
     StationFeedback,
@@ -61,23 +70,6 @@ BUS_STATE_POLL_S = 0.1
 SEND_FAILED = "send_failed"  # key in LinkHealth.dropped for frames we could not transmit
 RX_ERROR = "rx_error"  # key for exceptions raised by the interface while receiving
 VELOCITY_LIMIT_MM_S = 100.0  # DBC range of Velocity1..9
-# Bus integrity (a second node sending as the station; docs/protocol.md "Threat model"). The
-# station sends each counter once, so repeated or backward counters on its frames are a second
-# sender, beyond the odd duplicate a CAN controller may deliver after an error at the end of a
-# frame: more than this many within INTEGRITY_WINDOW_S is a violation.
-INTEGRITY_COUNTER_EVENTS = 3
-INTEGRITY_WINDOW_S = 1.0
-# More frames of one station ID than its DBC maximum rate allows (x margin, + slack for the
-# station's immediate state announcements) within this window is a second sender too.
-INTEGRITY_RATE_WINDOW_S = 0.2
-INTEGRITY_RATE_MARGIN = 1.25
-INTEGRITY_RATE_SLACK = 3
-# A sample whose positions moved faster than the drives can (x margin, + slack) since the
-# previous one is forged or replayed (a replay across the counter resync gap carries old
-# positions): dropped as "implausible_sample", and a violation.
-INTEGRITY_SPEED_MARGIN = 2.0
-INTEGRITY_JUMP_SLACK_MM = 0.1
-INTEGRITY_HOLD_S = 1.0  # a violation is reported (health().integrity) for this long
 IMPLAUSIBLE_SAMPLE = DropReason.IMPLAUSIBLE_SAMPLE.value  # key in LinkHealth.dropped
 BALLSCREW_LIMIT_MM_S = 50.0  # DBC range of BallscrewVelocity
 
@@ -156,13 +148,14 @@ class CanDriveStation:
         self._sample_raw: int | None = None
         self._sample_ext = -1
         self._latest: StationFeedback | None = None
-        # bus integrity (guarded by _lock)
-        self._counter_events: deque[float] = deque()
-        self._rate_seen: dict[int, deque[float]] = {}
-        self._integrity = ""
-        self._integrity_t = -math.inf
-        self._integrity_events = 0
-        self._last_sample: tuple[float, int, np.ndarray, float] | None = None  # t, raw, x, bs
+        specs = self._proto.specs
+        self._integrity = BusIntegrity(  # guarded by _lock
+            {fid: (specs[fid].name, specs[fid].max_rate_hz) for fid in STATION_TO_CONSOLE},
+            sample_cycle_s=specs[FrameId.FEEDBACK_DRIVE].cycle_s or 0.002,
+            tendon_max_mm_s=self._tendon_max,
+            ballscrew_max_mm_s=self._ballscrew_max,
+        )
+        self._n_feedback = len(FEEDBACK_IDS)
         # send-side state (worker thread)
         self._last_sent: dict[int, float] = {}
         self._drive: tuple[tuple[bool, bool, bool, bool], float] = ((True,) * 4, 0.0)
@@ -174,16 +167,16 @@ class CanDriveStation:
     # --- DriveStation: commands ----------------------------------------------------------
 
     def send_tendon_velocities(self, velocity_mm_s: np.ndarray) -> None:
-        v = np.asarray(velocity_mm_s, dtype=float)
-        if v.shape != (N_TENDONS,):
-            raise ValueError(f"velocity_mm_s shape {v.shape}: expected ({N_TENDONS},)")
-        bad = ~np.isfinite(v) | (np.abs(v) > VELOCITY_LIMIT_MM_S)
-        if bad.any():
-            i = int(np.argmax(bad))
-            raise ValueError(
-                f"velocity_mm_s[{i}] = {float(v[i])!r}: out of range, allowed "
-                f"[-{VELOCITY_LIMIT_MM_S}, {VELOCITY_LIMIT_MM_S}] mm/s"
-            )
+        arr = np.asarray(velocity_mm_s, dtype=float)
+        if arr.shape != (N_TENDONS,):
+            raise ValueError(f"velocity_mm_s shape {arr.shape}: expected ({N_TENDONS},)")
+        v = arr.tolist()  # plain floats: cheaper than numpy checks on 9 values
+        for i, x in enumerate(v):
+            if not abs(x) <= VELOCITY_LIMIT_MM_S:  # also NaN
+                raise ValueError(
+                    f"velocity_mm_s[{i}] = {x!r}: out of range, allowed "
+                    f"[-{VELOCITY_LIMIT_MM_S}, {VELOCITY_LIMIT_MM_S}] mm/s"
+                )
         if self._closed:
             return
         with self._tx_lock:
@@ -272,13 +265,13 @@ class CanDriveStation:
                 bus_off=bus_off,
                 bus_load_percent=self._meter.load_percent(now),
                 description=self._description,
-                integrity=self._integrity if now - self._integrity_t <= INTEGRITY_HOLD_S else "",
+                integrity=self._integrity.current(now),
             )
 
     def integrity_violations(self) -> int:
         """Bus-integrity violations detected since the driver opened (statistics)."""
         with self._lock:
-            return self._integrity_events
+            return self._integrity.events
 
     def station_state(self) -> tuple[StationState, StationFault]:
         """State and fault bits of the newest station heartbeat."""
@@ -363,7 +356,7 @@ class CanDriveStation:
             with self._lock:
                 self._bus_errors += 1
             return
-        data = bytes(msg.data)
+        data = msg.data
         self._meter.add(len(data), now)
         try:
             decoded = self._proto.decode(
@@ -379,18 +372,19 @@ class CanDriveStation:
                 self._rx_frames += 1
                 self._dropped[exc.reason.value] += 1
                 if exc.reason in (DropReason.REPEATED_COUNTER, DropReason.STALE_COUNTER):
-                    self._counter_event(msg.arbitration_id, exc.reason, now)
+                    self._integrity.counter_event(msg.arbitration_id, exc.reason, now)
             return
+        fid, counter, values = decoded
         with self._lock:
             self._rx_frames += 1
-            self._rate_check(decoded.frame_id, now)
-            if decoded.frame_id == FrameId.STATION_HEARTBEAT:
+            self._integrity.frame(fid, now)
+            if fid == FrameId.STATION_HEARTBEAT:
                 self._last_heartbeat = now
-                self._state = StationState(int(decoded.values["State"]))
-                self._faults = StationFault(int(decoded.values["Faults"]))
-                self._freshness = int(decoded.values["Freshness"])
+                self._state = StationState(int(values["State"]))
+                self._faults = StationFault(int(values["Faults"]))
+                self._freshness = int(values["Freshness"])
             else:
-                self._assemble(decoded.frame_id, decoded.counter, decoded.values, now)
+                self._assemble(fid, counter, values, now)
 
     def _assemble(self, fid: int, counter: int, values: dict[str, float], now: float) -> None:
         """Merge feedback frames by sample counter; publish when all six arrived."""
@@ -402,98 +396,32 @@ class CanDriveStation:
             self._partial_ids = set()
         self._partial.update(values)
         self._partial_ids.add(fid)
-        if len(self._partial_ids) < len(FEEDBACK_IDS):
+        if len(self._partial_ids) < self._n_feedback:
             return
-        sample = decode_feedback(self._partial)
-        if not self._plausible(counter, sample, now):
-            self._partial_ids = set()
-            self._partial_counter = None
+        v = self._partial
+        self._partial_ids = set()
+        self._partial_counter = None
+        positions = [v[n] for n in POSITION_SIGNALS]
+        ballscrew = v["BallscrewPosition"]
+        if not self._integrity.plausible(counter, positions, ballscrew, now):
+            self._dropped[IMPLAUSIBLE_SAMPLE] += 1
             return
         if self._sample_raw is None:
             self._sample_ext = counter
         else:
             self._sample_ext += (counter - self._sample_raw) % COUNTER_MODULO or COUNTER_MODULO
         self._sample_raw = counter
-        self._partial_ids = set()
-        self._partial_counter = None
         self._latest = StationFeedback(
             t=now,
             sample=self._sample_ext,
-            tendon_position_mm=sample.tendon_position_mm,
-            tendon_tension_n=sample.tendon_tension_n,
-            grippers=sample.grippers,
-            ballscrew_position_mm=sample.ballscrew_position_mm,
-            pressure_mpa=sample.pressure_mpa,
+            tendon_position_mm=np.array(positions),
+            tendon_tension_n=np.array([v[n] for n in TENSION_SIGNALS]),
+            grippers=tuple(GripperState(int(v[n])) for n in GRIPPER_STATE_SIGNALS),  # type: ignore[arg-type]
+            ballscrew_position_mm=ballscrew,
+            pressure_mpa=v["Pressure"],
             state=self._state,
             faults=self._faults,
         )
-
-    # --- bus integrity (notifier thread, under _lock) --------------------------------------
-
-    def _violation(self, detail: str, now: float) -> None:
-        if now - self._integrity_t > INTEGRITY_HOLD_S:
-            log.warning("bus integrity: %s", detail)  # once per episode, not per frame
-        self._integrity, self._integrity_t = detail, now
-        self._integrity_events += 1
-
-    def _counter_event(self, fid: int, reason: DropReason, now: float) -> None:
-        ev = self._counter_events
-        ev.append(now)
-        while ev and now - ev[0] > INTEGRITY_WINDOW_S:
-            ev.popleft()
-        if len(ev) > INTEGRITY_COUNTER_EVENTS:
-            what = "repeated" if reason is DropReason.REPEATED_COUNTER else "backward"
-            self._violation(
-                f"{len(ev)} repeated or backward alive counters from the station within "
-                f"{INTEGRITY_WINDOW_S:g} s (last: {what} on 0x{fid:03x}): a second node sends "
-                "as the station",
-                now,
-            )
-
-    def _rate_check(self, fid: int, now: float) -> None:
-        spec = self._proto.specs[fid]
-        seen = self._rate_seen.setdefault(fid, deque())
-        seen.append(now)
-        while seen and now - seen[0] > INTEGRITY_RATE_WINDOW_S:
-            seen.popleft()
-        limit = spec.max_rate_hz * INTEGRITY_RATE_WINDOW_S * INTEGRITY_RATE_MARGIN
-        if len(seen) > limit + INTEGRITY_RATE_SLACK:
-            self._violation(
-                f"{len(seen)} frames 0x{fid:03x} ({spec.name}) within "
-                f"{INTEGRITY_RATE_WINDOW_S:g} s, the station sends at most "
-                f"{spec.max_rate_hz:g}/s: a second node sends as the station",
-                now,
-            )
-
-    def _plausible(self, counter: int, sample, now: float) -> bool:
-        """Positions moved no faster than the drives can since the previous sample."""
-        x = np.asarray(sample.tendon_position_mm, dtype=float)
-        bs = float(sample.ballscrew_position_mm)
-        last = self._last_sample
-        self._last_sample = (now, counter, x, bs)
-        if last is None:
-            return True
-        t0, c0, x0, bs0 = last
-        cycle = self._proto.specs[FrameId.FEEDBACK_DRIVE].cycle_s or 0.002
-        steps = (counter - c0) % COUNTER_MODULO or COUNTER_MODULO
-        dt = max(steps * cycle, now - t0, cycle)
-        worst = int(np.argmax(np.abs(x - x0)))
-        jump = float(abs(x[worst] - x0[worst]))
-        allowed = self._tendon_max * INTEGRITY_SPEED_MARGIN * dt + INTEGRITY_JUMP_SLACK_MM
-        bs_allowed = self._ballscrew_max * INTEGRITY_SPEED_MARGIN * dt + INTEGRITY_JUMP_SLACK_MM
-        if jump <= allowed and abs(bs - bs0) <= bs_allowed:
-            return True
-        if jump > allowed:
-            what = f"tendon {worst + 1} moved {jump:.2f} mm"
-        else:
-            what, allowed = f"the ballscrew moved {abs(bs - bs0):.2f} mm", bs_allowed
-        self._dropped[IMPLAUSIBLE_SAMPLE] += 1
-        self._violation(
-            f"feedback sample {counter}: {what} in {dt * 1e3:.0f} ms, at most {allowed:.2f} mm "
-            "possible: forged or replayed feedback",
-            now,
-        )
-        return False
 
     def _poll_bus_off(self, now: float) -> bool:
         """Bus-off from the interface (where it reports one) or from failing sends."""

@@ -34,17 +34,12 @@ simply gone, as on a real wire: the others carry on and stop hearing it.
 
 from __future__ import annotations
 
-import array
 import collections
 import contextlib
-import errno
-import fcntl
 import logging
 import os
 import select
-import selectors
 import socket
-import struct
 import sys
 import threading
 import time
@@ -53,252 +48,47 @@ from typing import Any
 import can
 from can import CanInitializationError, CanOperationError
 
+from ppcm_gui.devices.ipc_hub import IpcHub, join, main
+from ppcm_gui.devices.ipc_wire import (
+    CONNECT_TIMEOUT_S,
+    F_BRS,
+    F_ERROR,
+    F_ESI,
+    F_EXTENDED,
+    F_FD,
+    F_REMOTE,
+    FRAME,
+    MAX_DATA,
+    MAX_PACKET,
+    PEER,
+    SOCKET_BUFFER,
+    _recv_fds,
+    _tune,
+    decode,
+    encode,
+)
+
+__all__ = [  # the wire format and the registry stay importable from here
+    "FRAME",
+    "F_BRS",
+    "F_ERROR",
+    "F_ESI",
+    "F_EXTENDED",
+    "F_FD",
+    "F_REMOTE",
+    "MAX_DATA",
+    "SOCKET_BUFFER",
+    "IpcBus",
+    "IpcHub",
+    "decode",
+    "encode",
+    "main",
+]
+
 log = logging.getLogger(__name__)
 
-FRAME = struct.Struct("<dIBB")  # timestamp, arbitration id, flags, dlc; data follows
-MAX_DATA = 64
-MAX_PACKET = FRAME.size + MAX_DATA
-F_EXTENDED = 0x01
-F_REMOTE = 0x02
-F_ERROR = 0x04
-F_FD = 0x08
-F_BRS = 0x10
-F_ESI = 0x20
-HELLO = b"ppcm-ipc/2"  # node -> hub: HELLO; hub -> node: PEER (one per link), then HELLO + OK
-OK = b" ok"
-PEER = b"peer"  # hub -> node, carries one link descriptor (SCM_RIGHTS)
 BACKLOG = 8192  # frames a sender queues for one lagging receiver (~1.8 s at 4,500 frames/s)
-SOCKET_BUFFER = 4 << 20  # asked of the kernel per link (clamped to wmem_max unprivileged)
-CONNECT_TIMEOUT_S = 5.0
-_SO_SNDBUFFORCE = getattr(socket, "SO_SNDBUFFORCE", 32 if sys.platform == "linux" else None)
-_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33 if sys.platform == "linux" else None)
 _SEND_FLAGS = socket.MSG_DONTWAIT | getattr(socket, "MSG_NOSIGNAL", 0)
-_CMSG_FDS = socket.CMSG_SPACE(struct.calcsize("i"))
-
-
-def _address(channel: str) -> str:
-    return "\0" + channel[1:] if channel.startswith("@") else channel
-
-
-def _tune(sock: socket.socket) -> None:
-    """Large kernel buffers (root may force them past wmem_max; else the kernel clamps)."""
-    for force, plain in ((_SO_SNDBUFFORCE, socket.SO_SNDBUF), (_SO_RCVBUFFORCE, socket.SO_RCVBUF)):
-        try:
-            if force is None:
-                raise OSError
-            sock.setsockopt(socket.SOL_SOCKET, force, SOCKET_BUFFER)
-        except OSError:
-            with contextlib.suppress(OSError):
-                sock.setsockopt(socket.SOL_SOCKET, plain, SOCKET_BUFFER)
-
-
-def encode(msg: can.Message, timestamp: float) -> bytes:
-    flags = (
-        (F_EXTENDED if msg.is_extended_id else 0)
-        | (F_REMOTE if msg.is_remote_frame else 0)
-        | (F_ERROR if msg.is_error_frame else 0)
-        | (F_FD if msg.is_fd else 0)
-        | (F_BRS if msg.bitrate_switch else 0)
-        | (F_ESI if msg.error_state_indicator else 0)
-    )
-    data = bytes(msg.data or b"")
-    if len(data) > MAX_DATA:
-        raise ValueError(f"{len(data)} data bytes: more than a CAN FD frame holds ({MAX_DATA})")
-    return FRAME.pack(timestamp, msg.arbitration_id, flags, msg.dlc) + data
-
-
-def decode(packet: bytes, channel: Any = None, *, is_rx: bool = True) -> can.Message:
-    ts, arb_id, flags, dlc = FRAME.unpack_from(packet)
-    return can.Message(
-        timestamp=ts,
-        arbitration_id=arb_id,
-        is_extended_id=bool(flags & F_EXTENDED),
-        is_remote_frame=bool(flags & F_REMOTE),
-        is_error_frame=bool(flags & F_ERROR),
-        is_fd=bool(flags & F_FD),
-        bitrate_switch=bool(flags & F_BRS),
-        error_state_indicator=bool(flags & F_ESI),
-        is_rx=is_rx,
-        dlc=dlc,
-        data=packet[FRAME.size :],
-        channel=channel,
-        check=False,
-    )
-
-
-def _send_fd(sock: socket.socket, tag: bytes, fd: int) -> None:
-    sock.sendmsg([tag], [(socket.SOL_SOCKET, socket.SCM_RIGHTS, array.array("i", [fd]))])
-
-
-def _recv_fds(sock: socket.socket, flags: int = 0) -> tuple[bytes, list[int]]:
-    data, ancdata, _, _ = sock.recvmsg(64, _CMSG_FDS * 4, flags)
-    fds: list[int] = []
-    for level, kind, payload in ancdata:
-        if level == socket.SOL_SOCKET and kind == socket.SCM_RIGHTS:
-            arr = array.array("i")
-            arr.frombytes(payload[: len(payload) - len(payload) % arr.itemsize])
-            fds.extend(arr)
-    return data, fds
-
-
-# --- the registry ------------------------------------------------------------------------
-
-
-class IpcHub:
-    """Introduces the nodes of a channel to each other; no frame passes through it."""
-
-    def __init__(self, path: str | os.PathLike[str]) -> None:
-        self.path = os.fspath(path)
-        self._listener = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-        try:
-            self._listener.bind(_address(self.path))
-            self._listener.listen(64)
-            self._listener.setblocking(False)
-        except BaseException:
-            self._listener.close()
-            raise
-        self._inode = None if self.path.startswith("@") else os.stat(self.path).st_ino
-        self._wake_r, self._wake_w = os.pipe()
-        os.set_blocking(self._wake_r, False)
-        self._sel = selectors.DefaultSelector()
-        self._members: list[socket.socket] = []  # control connections, in joining order
-        self._pending: set[socket.socket] = set()  # accepted, hello not yet read
-        self._stop = False
-        self._closed = False
-        self.joined = 0  # nodes introduced so far (statistics)
-        self._thread = threading.Thread(target=self._run, name="ppcm-ipc-hub", daemon=True)
-        self._thread.start()
-
-    @property
-    def nodes(self) -> int:
-        return len(self._members)
-
-    def close(self) -> None:
-        """Stop introducing nodes and remove the socket file; idempotent. Links stay up."""
-        if self._closed:
-            return
-        self._closed = True
-        self._stop = True
-        with contextlib.suppress(OSError):
-            os.write(self._wake_w, b"x")
-        if self._thread is not threading.current_thread():
-            self._thread.join(timeout=5.0)
-        if self._inode is not None:  # only our own file, not one a later hub bound
-            with contextlib.suppress(OSError):
-                if os.stat(self.path).st_ino == self._inode:
-                    os.unlink(self.path)
-        os.close(self._wake_r)
-        os.close(self._wake_w)
-
-    def __enter__(self) -> IpcHub:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def _run(self) -> None:
-        sel = self._sel
-        sel.register(self._listener, selectors.EVENT_READ, "listen")
-        sel.register(self._wake_r, selectors.EVENT_READ, "wake")
-        try:
-            while not self._stop:
-                for key, _ in sel.select():
-                    if key.data == "listen":
-                        self._accept()
-                    elif key.data == "wake":
-                        with contextlib.suppress(OSError):
-                            os.read(self._wake_r, 64)
-                    elif key.data == "hello":
-                        self._greet(key.fileobj)  # type: ignore[arg-type]
-                    else:
-                        self._member_readable(key.fileobj)  # type: ignore[arg-type]
-        except Exception:  # pragma: no cover - a bug here must still release the sockets
-            log.exception("ppcm-ipc hub failed")
-        finally:
-            for sock in [*self._members, *self._pending]:
-                sock.close()
-            self._members.clear()
-            sel.close()
-            self._listener.close()
-
-    def _accept(self) -> None:
-        while True:
-            try:
-                sock, _ = self._listener.accept()
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError as exc:  # e.g. EMFILE: leave it in the backlog
-                log.warning("ppcm-ipc hub: accept failed: %s", exc)
-                return
-            sock.setblocking(False)
-            self._pending.add(sock)
-            self._sel.register(sock, selectors.EVENT_READ, "hello")
-
-    def _greet(self, sock: socket.socket) -> None:
-        """Link the new node to every member, then tell it it is on the wire."""
-        try:
-            hello = sock.recv(64)
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError:
-            hello = b""
-        self._sel.unregister(sock)
-        self._pending.discard(sock)
-        if hello != HELLO:
-            if hello:
-                log.warning("ppcm-ipc hub: refused a node (hello %r)", hello[:16])
-            sock.close()
-            return
-        links: list[socket.socket] = []
-        try:
-            for member in list(self._members):
-                a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-                try:
-                    _tune(a)
-                    _tune(b)
-                    try:
-                        _send_fd(member, PEER, b.fileno())
-                    except OSError as exc:  # not reading its control link: take it off
-                        log.warning("ppcm-ipc hub: dropped an unresponsive node: %s", exc)
-                        self._remove(member)
-                        a.close()
-                        continue
-                finally:
-                    b.close()
-                links.append(a)
-            sock.setblocking(True)
-            sock.settimeout(CONNECT_TIMEOUT_S)
-            for a in links:
-                _send_fd(sock, PEER, a.fileno())
-            sock.send(HELLO + OK)
-            sock.setblocking(False)
-        except OSError as exc:
-            log.warning("ppcm-ipc hub: a node left while joining: %s", exc)
-            sock.close()
-            return
-        finally:
-            for a in links:
-                a.close()
-        self._members.append(sock)
-        self._sel.register(sock, selectors.EVENT_READ, "member")
-        self.joined += 1
-
-    def _member_readable(self, sock: socket.socket) -> None:
-        try:
-            data = sock.recv(64)
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError:
-            data = b""
-        if not data:  # the node left
-            self._remove(sock)
-
-    def _remove(self, sock: socket.socket) -> None:
-        if sock in self._members:
-            self._members.remove(sock)
-            with contextlib.suppress(KeyError, ValueError):
-                self._sel.unregister(sock)
-        sock.close()
 
 
 # --- a node ------------------------------------------------------------------------------
@@ -349,11 +139,13 @@ class IpcBus(can.BusABC):
         self._rr = 0
         self._flusher: threading.Thread | None = None  # runs only while a backlog waits
         self._ep = select.epoll()
+        self._ctrl_poll = select.poll()  # readable: the registry has news (checked per send)
+        self._targets: tuple[_Link, ...] = ()  # the links a sent frame goes to
         self._hub: IpcHub | None = None
         wake_r, self._wake_w = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         self._add(wake_r, _WAKE)
         try:
-            ctrl, peers, self._hub = _open(path, bool(create_hub), float(connect_timeout))
+            ctrl, peers, self._hub = join(path, bool(create_hub), float(connect_timeout))
         except OSError as exc:
             self._teardown()
             raise CanInitializationError(f"ppcm-ipc: cannot join {path!r}: {exc}") from exc
@@ -412,9 +204,11 @@ class IpcBus(can.BusABC):
                 raise CanOperationError(f"ppcm-ipc: receive failed: {exc}") from exc
             if not events:
                 return None, False
-            self._rr += 1
-            k = self._rr % len(events)
-            for fd, ev in events[k:] + events[:k]:  # fair among the links ready
+            if len(events) > 1:  # fair among the links ready
+                self._rr += 1
+                k = self._rr % len(events)
+                events = events[k:] + events[:k]
+            for fd, ev in events:
                 link = self._links.get(fd)
                 if link is None:
                     continue
@@ -450,12 +244,15 @@ class IpcBus(can.BusABC):
             with self._lock:
                 if self._closed:
                     raise CanOperationError("ppcm-ipc: the bus is shut down")
-                self._service_control()  # a node that has joined must get this frame
-                targets = [lk for lk in self._links.values() if lk.kind in (_PEER, _OWN_TX)]
+                if self._ctrl_poll.poll(0):  # a node that has joined must get this frame
+                    self._service_control()
+                targets = self._targets
+                full = []
                 for link in targets:
                     if link.backlog:
                         self._flush(link)
-                full = [lk for lk in targets if len(lk.backlog) >= BACKLOG]
+                        if len(link.backlog) >= BACKLOG:
+                            full.append(link)
             while full:  # all or nothing: wait (without the table lock) until all have room
                 left = None if deadline is None else deadline - time.monotonic()
                 if left is not None and left <= 0:
@@ -533,6 +330,12 @@ class IpcBus(can.BusABC):
         self._links[link.fd] = link
         if kind != _OWN_TX:
             self._ep.register(link.fd, select.EPOLLIN)
+        if kind == _CTRL:
+            self._ctrl_poll.register(link.fd, select.POLLIN)
+        self._retarget()
+
+    def _retarget(self) -> None:
+        self._targets = tuple(lk for lk in self._links.values() if lk.kind in (_PEER, _OWN_TX))
 
     def _live(self, link: _Link) -> bool:
         """Still in the table (by identity: a closed link's fd number may be reused)."""
@@ -544,6 +347,10 @@ class IpcBus(can.BusABC):
         del self._links[link.fd]
         with contextlib.suppress(OSError, ValueError):
             self._ep.unregister(link.fd)
+        if link.kind == _CTRL:
+            with contextlib.suppress(OSError, ValueError, KeyError):
+                self._ctrl_poll.unregister(link.fd)
+        self._retarget()
         link.backlog.clear()
         link.sock.close()
 
@@ -593,88 +400,6 @@ class IpcBus(can.BusABC):
         self._ep.close()
         if self._hub is not None:
             self._hub.close()
-
-
-def _open(
-    path: str, create_hub: bool, timeout: float
-) -> tuple[socket.socket, list[socket.socket], IpcHub | None]:
-    """Join the registry on ``path``; start one when none listens (and ``create_hub``)."""
-    try:
-        return (*_connect(path, timeout), None)
-    except (FileNotFoundError, ConnectionRefusedError):
-        if not create_hub:
-            raise
-    with _dir_lock(path):  # one process at a time decides who starts the registry
-        try:
-            return (*_connect(path, timeout), None)
-        except (FileNotFoundError, ConnectionRefusedError):
-            pass
-        if not path.startswith("@"):
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(path)  # a stale file: its registry is gone (connect was refused)
-        hub = IpcHub(path)
-    try:
-        return (*_connect(path, timeout), hub)
-    except BaseException:
-        hub.close()
-        raise
-
-
-@contextlib.contextmanager
-def _dir_lock(path: str):
-    if path.startswith("@"):
-        yield
-        return
-    fd = os.open(os.path.dirname(os.path.abspath(path)), os.O_RDONLY)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
-        yield
-    finally:
-        os.close(fd)  # releases the lock
-
-
-def _connect(path: str, timeout: float) -> tuple[socket.socket, list[socket.socket]]:
-    """The control connection and one link per node already on the wire."""
-    ctrl = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-    peers: list[socket.socket] = []
-    try:
-        ctrl.settimeout(timeout)
-        ctrl.connect(_address(path))
-        ctrl.sendall(HELLO)
-        while True:
-            data, fds = _recv_fds(ctrl)
-            socks = [socket.socket(fileno=fd) for fd in fds]
-            if data == PEER:
-                peers.extend(socks)
-                continue
-            for s in socks:
-                s.close()
-            if data == HELLO + OK:
-                return ctrl, peers
-            raise OSError(errno.EPROTO, f"unexpected answer {data[:16]!r} from the registry")
-    except BaseException:
-        for s in peers:
-            s.close()
-        ctrl.close()
-        raise
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m ppcm_gui.devices.ipc_bus PATH``: run a registry until interrupted."""
-    args = sys.argv[1:] if argv is None else argv
-    if len(args) != 1:
-        print("usage: python -m ppcm_gui.devices.ipc_bus SOCKET_PATH|@NAME", file=sys.stderr)
-        return 2
-    hub = IpcHub(args[0])
-    print(f"ppcm-ipc hub on {hub.path}", flush=True)
-    try:
-        while True:
-            time.sleep(3600)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        hub.close()
-    return 0
 
 
 if __name__ == "__main__":
