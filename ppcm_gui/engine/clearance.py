@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -254,52 +255,81 @@ def _hub_normals(model: EngineModel, pe: np.ndarray, rho: np.ndarray) -> np.ndar
     return n
 
 
-def contacts(
+class ContactArrays(NamedTuple):
+    """Every (point, object) pair closer than the radius, as arrays (the simulator's hot path)."""
+
+    point_index: np.ndarray  # (K,) int
+    kind: np.ndarray  # (K,) int, index into KINDS
+    stage: np.ndarray  # (K,) int, -1 for casing and hub
+    blade: np.ndarray  # (K,) int, -1 for casing and hub
+    gap_mm: np.ndarray  # (K,) surface distance minus the radius (< 0: penetration)
+    surface_point: np.ndarray  # (K, 3) nearest object point, base frame
+    normal: np.ndarray | None  # (K, 3) unit gradient of the distance, base frame
+
+
+def contact_arrays(
     model: EngineModel, points: np.ndarray, radius_mm: float, *, with_normals: bool = False
-) -> list[Contact]:
-    """Every (point, object) pair closer than ``radius_mm``, most penetrating first.
+) -> ContactArrays:
+    """Every (point, object) pair closer than ``radius_mm`` (unsorted), as arrays.
 
     ``with_normals`` adds the unit gradient of each distance (base frame): the direction in
     which the gap grows, used by the simulator's contact penalty.
     """
     pe = model.to_engine(check_points(points, radius_mm))
     d_cas, d_hub, rho = surface_distances(model, pe)
-    out: list[Contact] = []
     cas = np.flatnonzero(d_cas < radius_mm)
     hub = np.flatnonzero(d_hub < radius_mm)
-    n_cas = _casing_normals(model, pe[cas], rho[cas]) if with_normals and cas.size else None
-    n_hub = _hub_normals(model, pe[hub], rho[hub]) if with_normals and hub.size else None
-    for j, i in enumerate(cas):
-        q = _casing_point(model, pe[i], rho[i])
-        nb = model.direction_to_base(n_cas[j]) if n_cas is not None else None
-        out.append(
-            Contact(int(i), "casing", None, None, float(d_cas[i] - radius_mm), model.to_base(q), nb)
-        )
-    for j, i in enumerate(hub):
-        q = _hub_point(model, pe[i])
-        nb = model.direction_to_base(n_hub[j]) if n_hub is not None else None
-        out.append(
-            Contact(int(i), "hub", None, None, float(d_hub[i] - radius_mm), model.to_base(q), nb)
-        )
     ip, ik, d, q = blade_pairs(model, pe, rho, radius_mm)
-    b = model.blades
-    for j in np.flatnonzero(d < radius_mm):
-        k = int(ik[j])
-        nb = None
-        if with_normals:
-            off = pe[ip[j]] - q[j]
-            norm = float(np.linalg.norm(off))
-            nb = model.direction_to_base(off / norm if norm > 1e-12 else b.normal[k])
-        out.append(
-            Contact(
-                int(ip[j]),
-                "blade",
-                int(b.stage[k]),
-                int(b.index[k]),
-                float(d[j] - radius_mm),
-                model.to_base(q[j]),
-                nb,
-            )
+    hit = np.flatnonzero(d < radius_mm)
+    ip, ik, d, q = ip[hit], ik[hit], d[hit], q[hit]
+    q_cas = np.array([_casing_point(model, pe[i], rho[i]) for i in cas]).reshape(-1, 3)
+    q_hub = np.array([_hub_point(model, pe[i]) for i in hub]).reshape(-1, 3)
+    normal = None
+    if with_normals:
+        off = pe[ip] - q
+        norm = np.linalg.norm(off, axis=1, keepdims=True)
+        n_bl = np.where(
+            norm > 1e-12, off / np.where(norm > 1e-12, norm, 1.0), model.blades.normal[ik]
         )
+        n_e = np.concatenate(
+            [
+                _casing_normals(model, pe[cas], rho[cas]),
+                _hub_normals(model, pe[hub], rho[hub]),
+                n_bl,
+            ]
+        )
+        normal = model.direction_to_base(n_e)
+    b = model.blades
+    minus = np.full(cas.size + hub.size, -1, dtype=np.int64)
+    return ContactArrays(
+        point_index=np.concatenate([cas, hub, ip]).astype(np.int64),
+        kind=np.concatenate(
+            [np.full(cas.size, 1), np.full(hub.size, 2), np.zeros(ip.size, dtype=np.int64)]
+        ).astype(np.int64),
+        stage=np.concatenate([minus, b.stage[ik]]),
+        blade=np.concatenate([minus, b.index[ik]]),
+        gap_mm=np.concatenate([d_cas[cas], d_hub[hub], d]) - radius_mm,
+        surface_point=model.to_base(np.concatenate([q_cas, q_hub, q])),
+        normal=normal,
+    )
+
+
+def contacts(
+    model: EngineModel, points: np.ndarray, radius_mm: float, *, with_normals: bool = False
+) -> list[Contact]:
+    """Every (point, object) pair closer than ``radius_mm``, most penetrating first."""
+    ca = contact_arrays(model, points, radius_mm, with_normals=with_normals)
+    out = [
+        Contact(
+            int(ca.point_index[j]),
+            KINDS[int(ca.kind[j])],
+            None if ca.stage[j] < 0 else int(ca.stage[j]),
+            None if ca.blade[j] < 0 else int(ca.blade[j]),
+            float(ca.gap_mm[j]),
+            ca.surface_point[j],
+            None if ca.normal is None else ca.normal[j],
+        )
+        for j in range(len(ca.gap_mm))
+    ]
     out.sort(key=lambda c: c.gap_mm)
     return out

@@ -15,17 +15,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ppcm_gui.config import Config
-from ppcm_gui.devices.sim.geometry import (
-    N_SECTIONS,
-    N_TENDONS,
-    PlantGeometry,
-    section_disk_sums,
-    sinc_q,
-)
+from ppcm_gui.devices.sim.contact import ExternalLoads
+from ppcm_gui.devices.sim.geometry import N_SECTIONS, N_TENDONS, PlantGeometry, sinc_q
 
 _DU_MAX = 0.01  # trust region: largest curvature change per Newton iteration [1/mm]
 _DECREMENT_TOL = 1e-10  # Newton decrement [N mm] for convergence: ~30x the energy roundoff
-_GRAVITY_FD_STEP = 1e-7
 _FULL_STEP_DONE = 1e-4  # after a full Newton step from a decrement below this, the next is ~0
 _DIAG6 = np.diag_indices(2 * N_SECTIONS)
 
@@ -66,6 +60,10 @@ class ElasticModel:
         self.gravity_m_s2 = config.sim.gravity_m_s2
         self.disk_mass_kg = np.array(
             [sec.section_mass_g / 1000.0 / sec.n_segments for sec in config.sections]
+        )
+        # without a scene gravity acts along the port frame's -y (docs/simulator.md)
+        self.external = ExternalLoads(
+            geom, self.disk_mass_kg, np.array([0.0, -self.gravity_m_s2, 0.0])
         )
         self._mask = geom.crosses.astype(float)
         self._straight = geom.drive_path_mm + geom.disk_height_mm * (
@@ -114,32 +112,16 @@ class ElasticModel:
         return self._ka * np.maximum(ext, 0.0)
 
     def gravity_energy(self, u: np.ndarray) -> float:
-        """Potential of the disk-lumped section masses, gravity along the port frame's -y."""
-        if self.gravity_m_s2 == 0.0:
-            return 0.0
-        u3 = u.reshape(N_SECTIONS, 2)
-        rot = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))  # section base, port frame
-        pos = (0.0, 0.0, 0.0)
-        total = 0.0
-        for k in range(N_SECTIONS):
-            n = int(self.geom.n_segments[k])
-            summed, last, end = section_disk_sums(
-                u3[k], float(self.a[k]), self.geom.disk_height_mm, n
-            )
-            total += self.disk_mass_kg[k] * (n * pos[1] + _dot(rot[1], summed))
-            pos = tuple(pos[i] + _dot(rot[i], last) for i in range(3))
-            rot = tuple(
-                tuple(sum(rot[i][m] * end[m][j] for m in range(3)) for j in range(3))
-                for i in range(3)
-            )
-        return self.gravity_m_s2 * total
+        """Potential of the disk-lumped section masses [N mm] (``contact.ExternalLoads``)."""
+        return self.external.gravity_energy(u, self.s)
 
     def energy(self, u: np.ndarray) -> float:
-        """Bending + tendon stretch (+ gravity) energy [N mm]."""
+        """Bending + tendon stretch (+ gravity + contact) energy [N mm]."""
         ext = self.paths(u) - self.free
         self._cache = (u, ext)
         ext = np.maximum(ext, 0.0)
-        return 0.5 * float(self._bend @ (u * u) + self._ka @ (ext * ext)) + self.gravity_energy(u)
+        elastic = 0.5 * float(self._bend @ (u * u) + self._ka @ (ext * ext))
+        return elastic + self.external.energy(u, self.s)
 
     def evaluate(self, u: np.ndarray) -> _Evaluation:
         """Energy, analytic gradient, exact and Gauss-Newton Hessians at u."""
@@ -180,21 +162,13 @@ class ElasticModel:
             off = ah * ux * uy - dg * (ux * by + bx * uy)
             hess[i, i + 1] += off
             hess[i + 1, i] += off
-        if self.gravity_m_s2 != 0.0:
-            energy += self.gravity_energy(u)
-            grad = grad + self._gravity_gradient(u)
+        if self.external.active:  # gravity and contact: exact gradient, Gauss-Newton Hessian
+            e_ext, g_ext, h_ext = self.external.evaluate(u, self.s)
+            energy += e_ext
+            grad = grad + g_ext
+            hess_gn += h_ext
+            hess += h_ext
         return _Evaluation(energy, grad, hess, hess_gn)
-
-    def _gravity_gradient(self, u: np.ndarray) -> np.ndarray:
-        # central differences: gravity is optional and small, its cost only paid when enabled
-        out = np.empty(6)
-        for j in range(6):
-            du = np.zeros(6)
-            du[j] = _GRAVITY_FD_STEP
-            out[j] = (self.gravity_energy(u + du) - self.gravity_energy(u - du)) / (
-                2.0 * _GRAVITY_FD_STEP
-            )
-        return out
 
     def axial_forces(self, u: np.ndarray) -> np.ndarray:
         """dE/ds_k at fixed u [N]: the force with which tendons and bending shorten section k."""
@@ -203,7 +177,10 @@ class ElasticModel:
         m = 1.0 - self.geom.pitch_radius_mm * (self.geom.hole_dirs @ u3.T)
         t = self.tensions(u)
         dpath_ds = self._mask * m * (s0 + 2.0 * q * s1)[None, :]
-        return 0.5 * self.ei * np.einsum("ij,ij->i", u3, u3) + t @ dpath_ds
+        forces = 0.5 * self.ei * np.einsum("ij,ij->i", u3, u3) + t @ dpath_ds
+        if self.external.scene is not None:  # the metal pushes back along the sections
+            forces = forces + self.external.contact_axial_forces(u, self.s)
+        return forces
 
     # -- equilibrium ------------------------------------------------------------------------
     def solve(
@@ -249,7 +226,3 @@ class ElasticModel:
             return np.linalg.solve(ev.hess, -ev.grad), True
         except np.linalg.LinAlgError:
             return np.linalg.solve(ev.hess_gn, -ev.grad), False
-
-
-def _dot(a: tuple[float, ...], b: tuple[float, ...]) -> float:
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]

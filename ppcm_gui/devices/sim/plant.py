@@ -14,15 +14,18 @@ values, which carry sensor noise, offsets and injected faults.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
 from ppcm_gui.config import Config, ConfigError
+from ppcm_gui.devices.sim.contact import ExternalLoads, SimContact
 from ppcm_gui.devices.sim.elastic import ElasticModel
 from ppcm_gui.devices.sim.geometry import N_SECTIONS, N_TENDONS, PlantGeometry
 from ppcm_gui.devices.sim.plant_faults import STUCK_SAMPLES, FaultInjection, PlantFault, _finite
 from ppcm_gui.devices.sim.pneumatics import VALID_COMBINATIONS, Grippers, is_valid_combination
 from ppcm_gui.devices.station import GripperState, StationFault
+from ppcm_gui.engine.clearance import Nearest
 
 __all__ = [
     "STUCK_SAMPLES",
@@ -35,6 +38,9 @@ __all__ = [
 
 MAX_SUBSTEP_S = 0.002  # longer steps are split so slip and motor integration stay accurate
 MAX_STEP_S = 1.0
+# [assumption] axial push of the ballscrew's stepper before it stalls; with the contact
+# stiffness (200 N/mm) a head-on push stops ~0.1 mm into the metal and latches MOTOR_STALL.
+BALLSCREW_PUSH_LIMIT_N = 20.0
 _MOVE_EPS_MM_S = 1e-6  # a velocity command above this counts as "commanded to move"
 # station fault bits as plain ints inside the step (IntFlag arithmetic is slow)
 _INVALID = int(StationFault.INVALID_GRIPPER_COMBINATION)
@@ -46,7 +52,12 @@ _BALLSCREW_LIMIT = int(StationFault.BALLSCREW_LIMIT)
 class Plant(FaultInjection):
     """The emulated robot and drive station, advanced by the station node at its tick rate."""
 
-    def __init__(self, config: Config, *, seed: int = 0, calibrated: bool = True) -> None:
+    def __init__(
+        self, config: Config, *, seed: int = 0, calibrated: bool = True, scene: Any = None
+    ) -> None:
+        """``scene``: a ``sim.scene.Scene`` to touch (contact penalty, tube radius from the
+        guide-disk diameter) and whose gravity (``[sim]`` table, along the engine's down) to
+        feel; None: free space, gravity from ``config.sim.gravity_m_s2`` along the port -y."""
         if not isinstance(config, Config):
             raise TypeError(f"config must be a ppcm_gui.config.Config, got {type(config).__name__}")
         if isinstance(seed, bool) or not isinstance(seed, int):
@@ -60,6 +71,16 @@ class Plant(FaultInjection):
         self.config = config
         self.geom = PlantGeometry.from_config(config)
         self.model = ElasticModel(self.geom, config)
+        self.scene = scene
+        if scene is not None:
+            self.model.external = ExternalLoads(
+                self.geom,
+                self.model.disk_mass_kg,
+                -scene.gravity_m_s2 * scene.up,
+                scene,
+                radius_mm=0.5 * config.geometry.disk_outer_diameter_mm,
+                stiffness_n_per_mm=scene.contact_stiffness_n_per_mm,
+            )
         self._rng = np.random.default_rng(seed)
         drive, sim = config.drive, config.sim
         self._area_bounds = np.asarray(drive.area_bounds_mm)
@@ -226,8 +247,20 @@ class Plant(FaultInjection):
         return self._offset + self._motor_pos
 
     def sim_energy(self) -> float:
-        """Elastic (+ gravity) energy of the current state [N mm]."""
+        """Elastic (+ gravity + contact) energy of the current state [N mm]."""
         return self.model.energy(self._u)
+
+    def sim_backbone_points(self) -> np.ndarray:
+        """(N, 3) the true backbone samples (base frame) the contact model uses."""
+        return self.model.external.backbone.points(self._u, self._s)
+
+    def sim_contacts(self) -> list[SimContact]:
+        """Every contact of the true shape with the scene: where, object, depth, force."""
+        return self.model.external.contacts(self._u, self._s)
+
+    def sim_clearance(self) -> Nearest | None:
+        """True minimum clearance of the tube to the scene, closest point and object."""
+        return self.model.external.clearance(self._u, self._s)
 
     # -- internals --------------------------------------------------------------------------
     def _pressure_ok(self) -> bool:
@@ -343,6 +376,9 @@ class Plant(FaultInjection):
                         self.geom.s_max_mm[j] - self._s[j],
                     )
                 )
+                if ds > 0.0 and self._pushing_metal(j):  # the stepper stalls against metal
+                    ds = 0.0
+                    faults |= _MOTOR_STALL
                 new = self._ballscrew + ds
                 self._s[j] += ds
         if new != self._ballscrew + dx:  # stopped by an end of travel or a mechanical stop
@@ -351,6 +387,13 @@ class Plant(FaultInjection):
                 faults |= _BALLSCREW_LIMIT
         self._ballscrew = new
         return faults
+
+    def _pushing_metal(self, j: int) -> bool:
+        """The metal pushes back on section j's extension harder than the drive can push."""
+        ext = self.model.external
+        if ext.scene is None:
+            return False
+        return bool(ext.contact_axial_forces(self._u, self._s)[j] > BALLSCREW_PUSH_LIMIT_N)
 
     def _slip(self, h: float, holding: np.ndarray) -> None:
         """Tubes no gripper holds or drives slide relative to their outer tube (or the port).
