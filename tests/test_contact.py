@@ -8,14 +8,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ppcm_gui.config import load_config
+from ppcm_gui.core.config import load_config
+from ppcm_gui.core.station import StationFault
 from ppcm_gui.devices.sim.backbone import Backbone
 from ppcm_gui.devices.sim.contact import ExternalLoads
 from ppcm_gui.devices.sim.elastic import ElasticModel
 from ppcm_gui.devices.sim.geometry import PlantGeometry, disk_centres, segment_frames
 from ppcm_gui.devices.sim.plant import Plant
 from ppcm_gui.devices.sim.scene import Scene
-from ppcm_gui.devices.station import StationFault
 
 CFG = load_config(use_user_file=False, overrides={"sim": {"tension_noise_std_n": 0.0}})
 GEOM = PlantGeometry.from_config(CFG)

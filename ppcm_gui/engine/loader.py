@@ -14,9 +14,9 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from ppcm_gui.core.resources import resource_path
 from ppcm_gui.engine.model import STAGE_KINDS, EngineError, EngineModel, Port, Stage
 from ppcm_gui.engine.passage import REFERENCE_DIAMETER_MM, passage_gap
-from ppcm_gui.resources import resource_path
 
 SIMULATOR_TABLES = frozenset({"surface", "defect", "sim"})
 _TOP_KEYS = {"name", "description", "engine", "port", "stage"}

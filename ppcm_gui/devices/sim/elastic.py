@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ppcm_gui.config import Config
+from ppcm_gui.core.config import Config
 from ppcm_gui.devices.sim.contact import ExternalLoads
 from ppcm_gui.devices.sim.geometry import N_SECTIONS, N_TENDONS, PlantGeometry, sinc_q
 

@@ -18,13 +18,13 @@ from typing import Any
 
 import numpy as np
 
-from ppcm_gui.config import Config, ConfigError
+from ppcm_gui.core.config import Config, ConfigError
+from ppcm_gui.core.station import GripperState, StationFault
 from ppcm_gui.devices.sim.contact import ExternalLoads, SimContact
 from ppcm_gui.devices.sim.elastic import ElasticModel
 from ppcm_gui.devices.sim.geometry import N_SECTIONS, N_TENDONS, PlantGeometry
 from ppcm_gui.devices.sim.plant_faults import STUCK_SAMPLES, FaultInjection, PlantFault, _finite
 from ppcm_gui.devices.sim.pneumatics import VALID_COMBINATIONS, Grippers, is_valid_combination
-from ppcm_gui.devices.station import GripperState, StationFault
 from ppcm_gui.engine.clearance import Nearest
 
 __all__ = [
@@ -59,7 +59,9 @@ class Plant(FaultInjection):
         guide-disk diameter) and whose gravity (``[sim]`` table, along the engine's down) to
         feel; None: free space, gravity from ``config.sim.gravity_m_s2`` along the port -y."""
         if not isinstance(config, Config):
-            raise TypeError(f"config must be a ppcm_gui.config.Config, got {type(config).__name__}")
+            raise TypeError(
+                f"config must be a ppcm_gui.core.config.Config, got {type(config).__name__}"
+            )
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise ValueError(f"seed = {seed!r}: expected an integer")
         slack_lo, slack_hi = config.sim.powerup_slack_mm

@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from ppcm_gui.core.station import StationFault
 from ppcm_gui.devices.sim.geometry import N_TENDONS
-from ppcm_gui.devices.station import StationFault
 
 STUCK_SAMPLES = 20  # identical noisy readings in a row (40 ms) that reveal a frozen load cell
 _TENSION_SENSOR = int(StationFault.TENSION_SENSOR)

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ppcm_gui.config import Config
-from ppcm_gui.devices import table_i
-from ppcm_gui.devices.station import GripperState
+from ppcm_gui.core import table_i
+from ppcm_gui.core.config import Config
+from ppcm_gui.core.station import GripperState
 
 # Table I: gripper a, b, c closed? -> areas of gripper d allowed while d is closed. Derived from
 # the one definition in devices/table_i.py (shared with the station and the console).

@@ -17,8 +17,10 @@ from typing import Protocol as TypingProtocol
 import can
 import numpy as np
 
-from ppcm_gui.config import Config
-from ppcm_gui.devices import secoc, table_i
+from ppcm_gui.core import table_i
+from ppcm_gui.core.config import Config
+from ppcm_gui.core.station import GripperState, StationFault, StationState
+from ppcm_gui.devices import secoc
 from ppcm_gui.devices.protocol import (
     CONSOLE_TO_STATION,
     GRIPPER_CMD_SIGNALS,
@@ -31,7 +33,6 @@ from ppcm_gui.devices.protocol import (
     ProtocolError,
     clear_auth_payload,
 )
-from ppcm_gui.devices.station import GripperState, StationFault, StationState
 
 # An emergency stop's cause persists while its frames keep coming (a held button resends at
 # 50 Hz or more): a clear within this long after the last EmergencyStop frame is refused.

@@ -35,7 +35,8 @@ from typing import Any
 import can
 import numpy as np
 
-from ppcm_gui.config import Config
+from ppcm_gui.core.config import Config
+from ppcm_gui.core.station import N_TENDONS, GripperState, StationFault, StationState
 from ppcm_gui.devices import secoc
 from ppcm_gui.devices.protocol import (
     AliveCounters,
@@ -60,7 +61,6 @@ from ppcm_gui.devices.sim.station_firmware import (
     _LockedPlant,
     table_i_allows,
 )
-from ppcm_gui.devices.station import N_TENDONS, GripperState, StationFault, StationState
 
 log = logging.getLogger(__name__)
 
