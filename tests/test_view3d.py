@@ -54,12 +54,16 @@ def test_point_clearance_agrees_with_the_scenes_exact_query_point_by_point(c, en
 
 
 def test_row_gap_formula_matches_the_issue_figures_for_r2():
-    r2 = TURBINE.stages[3]
+    # metal14: the turbine's rows were made passable (issue 14 part 4); the issue's figures are
+    # for the old R2 (46 blades, stagger 38 deg, 1 mm), rebuilt here; NGV2 is the tight row now.
+    import dataclasses
+
+    r2 = dataclasses.replace(TURBINE.stages[3], blade_count=46, stagger_deg=38.0)
     assert row_gap_mm(r2, 63.5) == pytest.approx(5.8, abs=0.05)
     assert row_gap_mm(r2, 77.0) == pytest.approx(7.3, abs=0.05)
     gaps = {g.name: g for g in TURBINE.row_gaps(8.0, 1.0)}
-    assert not gaps["R2"].passable and "impassable" in gaps["R2"].reason()
-    assert "5.83 mm at mid-span" in gaps["R2"].reason()
+    assert gaps["R2"].passable
+    assert not gaps["NGV2"].passable and "impassable" in gaps["NGV2"].reason()
 
 
 def test_engine_meshes_are_closed_triangle_sets_in_the_base_frame():

@@ -17,7 +17,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ppcm_gui.engine.clearance import Contact
+from ppcm_gui.engine.clearance import Contact, blade_pairs, check_points, surface_distances
 from ppcm_gui.engine.clearance import clearance as engine_clearance
 from ppcm_gui.engine.clearance import contacts as engine_contacts
 from ppcm_gui.engine.loader import (
@@ -268,6 +268,17 @@ class Scene(EngineModel):
         """Minimum gap (mm) between spheres of ``radius_mm`` at ``points`` (base frame) and the
         blades, casing and hub; negative = contact (``ppcm_gui.engine.clearance``)."""
         return engine_clearance(self, points, radius_mm)
+
+    # Private names kept for ``planning/engine_model.py`` (view14), which called them before
+    # the queries moved to ``ppcm_gui.engine.clearance``; new code uses that module directly.
+    def _points(self, points: np.ndarray, radius_mm: float) -> np.ndarray:
+        return self.to_engine(check_points(points, radius_mm))
+
+    def _surface_distances(self, pe: np.ndarray):
+        return surface_distances(self, pe)
+
+    def _blade_pairs(self, pe: np.ndarray, rho: np.ndarray, cutoff: float):
+        return blade_pairs(self, pe, rho, cutoff)
 
     def contacts(self, points: np.ndarray, radius_mm: float) -> list[Contact]:
         """Every (point, object) pair closer than ``radius_mm``, most penetrating first."""
