@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ppcm_gui.control.calibration import Calibration
+from ppcm_gui.control.clearance_guard import ClearanceGuard
 from ppcm_gui.control.controller import Controller, ControlOutput
 from ppcm_gui.control.grippers import (
     ALL_CLOSED,
@@ -180,6 +181,7 @@ class ControlWorker:
         self.controller = Controller(config, model)
         self.model = self.controller.model
         self.actuator = BackboneActuator(config.drive, config.sections)
+        self.guard = ClearanceGuard(config, self.model)  # metal14: inactive without an engine
         self._calibration = self._make_calibration(config)
         self._calibrating = False
         self._want_nominal_calibration = calibrated
@@ -433,6 +435,13 @@ class ControlWorker:
             )
         if self._goal_lengths is not None:
             self._request_goal_length()
+        if self.guard.active:  # metal14 clearance guard: slow/stop motion toward metal
+            note = self.guard.tick(
+                self.controller.measured, self.controller.commanded, self.controller,
+                self.actuator, operating=self._velocity_t is not None,
+            )  # fmt: skip
+            if note:
+                self._message(note)
         act = self.actuator.step(
             now,
             fb.grippers,
@@ -804,6 +813,9 @@ class ControlWorker:
             self._message(f"control parameters updated: {dict(c.changes)}")
         elif isinstance(c, cmd.SetCompensation):
             self.controller.set_compensation(c.enabled)
+        elif isinstance(c, cmd.ClearanceOverride):  # metal14: deliberate touch, always logged
+            self.guard.set_override(c.enabled)
+            self._message(f"clearance guard override {'ON' if c.enabled else 'off'}: {c.reason}")
         elif isinstance(c, cmd.Shutdown):
             self.controller.stop()
             self.actuator.request(None, 0.0)
@@ -823,6 +835,7 @@ class ControlWorker:
             s_dot = math.copysign(limit, s_dot)
         self.actuator.request(section if s_dot else None, s_dot)
         self._velocity_t = now if (np.any(cdot[:, :2]) or s_dot) else None
+        self.guard.operator(cdot, section if s_dot else None, s_dot)  # metal14 clearance guard
 
     def _request_goal_length(self) -> None:
         """Push-pull toward GoToConfiguration's lengths: the tube furthest off first, slowing
@@ -941,6 +954,7 @@ class ControlWorker:
             compensation=self.controller.compensation,
             backend=self._backend,
             messages=tuple(self._messages),
+            clearance=self.guard.view(),  # metal14
         )
         self._messages = []
         with self._snap_lock:

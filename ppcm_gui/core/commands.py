@@ -99,6 +99,16 @@ class SetCompensation:
 
 
 @dataclass(frozen=True, slots=True)
+class ClearanceOverride:
+    """Suspend (or restore) the clearance guard for a deliberate touch; always logged.
+
+    While on, motion toward metal is neither slowed nor stopped by the guard (metal14)."""
+
+    enabled: bool
+    reason: str = ""
+
+
+@dataclass(frozen=True, slots=True)
 class Shutdown:
     """End the loop: stop motion, hold grippers, close the station."""
 
@@ -116,5 +126,6 @@ Command = (
     | SetGrippers
     | UpdateControlParams
     | SetCompensation
+    | ClearanceOverride
     | Shutdown
 )

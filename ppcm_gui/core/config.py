@@ -174,6 +174,18 @@ class SimConfig:
     capstan_wrap_angle_deg: float = _rng(0.0, 3600.0)
     gravity_m_s2: float = _rng(0.0, 20.0)
     newton_iterations_per_step: int = _rng(1, 100)
+    scene: str = field(metadata={})  # "none" or a scene the plant touches (metal14)
+
+
+@dataclass(frozen=True)
+class GuardConfig:
+    """Clearance guard of the control process (control/clearance_guard.py, metal14)."""
+
+    engine_model: str = field(metadata={})  # "none", a built-in engine model or a file path
+    margin_mm: float = _rng(0.1, 100.0)
+    stop_gap_mm: float = _rng(0.0, 50.0)
+    approach_speed_max_mm_s: float = _rng(0.1, 1000.0)
+    evaluate_every_ticks: int = _rng(1, 100)
 
 
 @dataclass(frozen=True)
@@ -186,6 +198,7 @@ class Config:
     control: ControlConfig
     can: CanConfig
     sim: SimConfig
+    guard: GuardConfig
 
 
 def default_config_path() -> Path:
@@ -400,6 +413,11 @@ def _number(key: str, value: Any, lo: float, hi: float) -> float:
 
 def _check_relations(cfg: Config) -> None:
     """Cross-field rules: what no single range can say."""
+    if cfg.guard.stop_gap_mm >= cfg.guard.margin_mm:
+        raise ConfigError(
+            f"guard.stop_gap_mm = {cfg.guard.stop_gap_mm}: must be below guard.margin_mm = "
+            f"{cfg.guard.margin_mm}"
+        )
     g = cfg.geometry
     if g.tendon_pitch_radius_mm + g.tendon_hole_diameter_mm / 2 >= g.disk_outer_diameter_mm / 2:
         raise ConfigError(

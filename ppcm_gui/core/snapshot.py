@@ -86,6 +86,22 @@ class Samples:
 
 
 @dataclass(frozen=True, slots=True)
+class ClearanceView:
+    """The clearance guard's view (control/clearance_guard.py): nearest metal to the measured
+    shape, and what the guard does about it. Points in the base (port) frame, mm."""
+
+    gap_mm: float  # minimum gap tube surface -> metal (< 0: contact)
+    point: tuple[float, float, float]  # closest backbone point
+    surface_point: tuple[float, float, float]  # closest metal point
+    object: str  # "R1 blade 3", "casing", "hub"
+    section_gap_mm: tuple[float, float, float]  # minimum gap per section (arc colouring)
+    scale: float  # speed factor on motion toward metal (1 free, 0 stopped)
+    margin_mm: float
+    stop_gap_mm: float
+    override: bool  # the guard is suspended for a deliberate touch
+
+
+@dataclass(frozen=True, slots=True)
 class Snapshot:
     seq: int
     t: float
@@ -106,3 +122,4 @@ class Snapshot:
     compensation: bool  # PID tension compensation on
     backend: str  # "simulator (virtual:ppcm)" or "socketcan:can0"
     messages: tuple[str, ...] = ()  # refusals and warnings since the last snapshot
+    clearance: ClearanceView | None = None  # None: no engine model loaded (guard off)

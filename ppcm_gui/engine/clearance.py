@@ -333,3 +333,95 @@ def contacts(
     ]
     out.sort(key=lambda c: c.gap_mm)
     return out
+
+
+class PointGaps(NamedTuple):
+    """Per-point clearance (the guard's and the 3-D view's view of the engine)."""
+
+    gap_mm: np.ndarray  # (N,) gap of each sphere to its nearest object, capped at the cut-off
+    normal: np.ndarray  # (N, 3) unit direction in which that gap grows, base frame
+    nearest: Nearest  # the overall minimum, with its object
+
+
+def point_gaps(
+    model: EngineModel, points: np.ndarray, radius_mm: float, cutoff_mm: float = 50.0
+) -> PointGaps:
+    """Gap and gap direction of every sphere (exact up to ``cutoff_mm``; farther points report
+    the cut-off and a zero normal), plus the overall nearest object."""
+    p = check_points(points, radius_mm)
+    pe = model.to_engine(p)
+    d_cas, d_hub, rho = surface_distances(model, pe)
+    n = len(p)
+    gap = np.full(n, cutoff_mm + radius_mm)
+    normal_e = np.zeros((n, 3))
+    kind = np.full(n, -1)
+    cas = d_cas < gap
+    gap[cas] = d_cas[cas]
+    kind[cas] = 1
+    if cas.any():
+        normal_e[cas] = _casing_normals(model, pe[cas], rho[cas])
+    hub = d_hub < gap
+    if hub.any():
+        gap[hub] = d_hub[hub]
+        kind[hub] = 2
+        normal_e[hub] = _hub_normals(model, pe[hub], rho[hub])
+    ip, ik, d, q = blade_pairs(model, pe, rho, cutoff_mm + radius_mm)
+    best_q = np.full((n, 3), np.nan)
+    best_k = np.full(n, -1)
+    if d.size:
+        order = np.lexsort((d, ip))  # per point, nearest blade first
+        ip_s, d_s = ip[order], d[order]
+        first = np.ones(len(ip_s), dtype=bool)
+        first[1:] = ip_s[1:] != ip_s[:-1]
+        sel = order[first]
+        pts = ip[sel]
+        closer = d[sel] < gap[pts]
+        pts, sel = pts[closer], sel[closer]
+        gap[pts] = d[sel]
+        kind[pts] = 0
+        best_q[pts] = q[sel]
+        best_k[pts] = ik[sel]
+        off = pe[pts] - q[sel]
+        norm = np.linalg.norm(off, axis=1, keepdims=True)
+        normal_e[pts] = np.where(
+            norm > 1e-12, off / np.where(norm > 1e-12, norm, 1.0), model.blades.normal[ik[sel]]
+        )
+        del d_s
+    i = int(np.argmin(gap))
+    b = model.blades
+    if kind[i] == 0:
+        k = int(best_k[i])
+        near = Nearest(
+            float(gap[i]) - radius_mm,
+            i,
+            p[i].copy(),
+            model.to_base(best_q[i]),
+            "blade",
+            int(b.stage[k]),
+            int(b.index[k]),
+        )
+    elif kind[i] == 1:
+        near = Nearest(
+            float(gap[i]) - radius_mm,
+            i,
+            p[i].copy(),
+            model.to_base(_casing_point(model, pe[i], rho[i])),
+            "casing",
+            None,
+            None,
+        )
+    elif kind[i] == 2:
+        near = Nearest(
+            float(gap[i]) - radius_mm,
+            i,
+            p[i].copy(),
+            model.to_base(_hub_point(model, pe[i])),
+            "hub",
+            None,
+            None,
+        )
+    else:
+        near = Nearest(cutoff_mm, i, p[i].copy(), p[i].copy(), "none", None, None)
+    return PointGaps(
+        np.minimum(gap - radius_mm, cutoff_mm), model.direction_to_base(normal_e), near
+    )

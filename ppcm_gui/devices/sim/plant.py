@@ -57,7 +57,8 @@ class Plant(FaultInjection):
     ) -> None:
         """``scene``: a ``sim.scene.Scene`` to touch (contact penalty, tube radius from the
         guide-disk diameter) and whose gravity (``[sim]`` table, along the engine's down) to
-        feel; None: free space, gravity from ``config.sim.gravity_m_s2`` along the port -y."""
+        feel; None: ``config.sim.scene`` ("none": free space, gravity from
+        ``config.sim.gravity_m_s2`` along the port -y)."""
         if not isinstance(config, Config):
             raise TypeError(
                 f"config must be a ppcm_gui.core.config.Config, got {type(config).__name__}"
@@ -73,6 +74,10 @@ class Plant(FaultInjection):
         self.config = config
         self.geom = PlantGeometry.from_config(config)
         self.model = ElasticModel(self.geom, config)
+        if scene is None and config.sim.scene != "none":  # the configured scene ([sim] scene)
+            from ppcm_gui.devices.sim.scene import Scene
+
+            scene = Scene.load(config.sim.scene)
         self.scene = scene
         if scene is not None:
             self.model.external = ExternalLoads(

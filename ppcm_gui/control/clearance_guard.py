@@ -1,0 +1,230 @@
+"""Clearance guard: motion toward metal slows inside a margin and stops before contact.
+
+The guard sees the engine model (``ppcm_gui.engine``: the simulator's scene files double as the
+shipped examples; on hardware a user-loaded file) and the measured shape from the console's
+kinematics (backbone points, tube radius = half the guide-disk diameter). Every
+``evaluate_every_ticks`` ticks it computes every point's gap and gap direction, and for the
+points within reach of the margin their Jacobian in the configuration (finite differences of
+the kinematics). Each tick it then linearises: the gap of point ``i`` now is
+``g_i + n_i . J_i (C - C_eval)`` and its approach rate under the operator's velocity ``Cdot``
+is ``-n_i . J_i Cdot``. Inside ``margin_mm`` the fastest allowed approach falls linearly from
+``approach_speed_max_mm_s`` to 0 at ``stop_gap_mm``; the operator's velocity is scaled so no
+point approaches faster than that. Motion that does not approach any near point (moving away)
+is never scaled. A commanded shape still ahead of the measured one (the loop's lag) that would
+close the gap below the stop gap makes the controller hold. ``ClearanceOverride`` suspends all
+of this for a deliberate touch; the worker logs it.
+
+Qt-free and simulator-free (no ``devices.sim`` import): it runs in the control process.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ppcm_gui.control.kinematics import ManipulatorModel
+from ppcm_gui.core.config import Config
+from ppcm_gui.core.snapshot import ClearanceView
+from ppcm_gui.engine.clearance import point_gaps
+from ppcm_gui.engine.loader import load_engine
+from ppcm_gui.engine.model import EngineModel
+
+SPACING_MM = 2.5  # backbone sample spacing (the plant's contact samples use the same)
+REACH_MM = 10.0  # points this far beyond the margin are tracked too: 1 m/s for 10 ms
+_FD_STEP = np.array([1e-6, 1e-5, 1e-3])  # kappa [1/mm], phi [rad], s [mm]
+
+
+@dataclass
+class _Evaluation:
+    configuration: np.ndarray  # (3, 3) where the gaps were computed
+    gap: np.ndarray  # (K,) gaps of the tracked points
+    normal: np.ndarray  # (K, 3)
+    jac: np.ndarray  # (K, 3, 9) d point / d C
+    section: np.ndarray  # (K,) section of each tracked point
+    view_gap: float
+    view: tuple  # (point, surface point, object name)
+    section_gap: tuple[float, float, float]
+
+
+class ClearanceGuard:
+    """Slows and stops motion toward metal (module docstring); one per control worker."""
+
+    def __init__(
+        self, config: Config, model: ManipulatorModel, engine: EngineModel | None = None
+    ) -> None:
+        g = config.guard
+        if engine is None and g.engine_model != "none":
+            engine = load_engine(g.engine_model)
+        self.engine = engine
+        self.model = model
+        self.radius = 0.5 * config.geometry.disk_outer_diameter_mm
+        self.margin = g.margin_mm
+        self.stop_gap = g.stop_gap_mm
+        self.v_max = g.approach_speed_max_mm_s
+        self.every = g.evaluate_every_ticks
+        s_max = max(sec.s_max_mm for sec in config.sections)
+        self.per_section = max(2, math.ceil(s_max / SPACING_MM) + 1)
+        self.override = False
+        self.scale = 1.0
+        self._ticks = 0
+        self._eval: _Evaluation | None = None
+        self._raw = np.zeros((3, 3))  # operator velocity (kappa_dot, phi_dot, s_dot)
+        self._section: int | None = None
+        self._applied: float = 1.0
+        self._state = "clear"  # "clear", "slowing", "stopped": for the log
+
+    @property
+    def active(self) -> bool:
+        return self.engine is not None
+
+    # -- inputs -------------------------------------------------------------------------------
+    def operator(self, cdot: np.ndarray, section: int | None, s_dot: float) -> None:
+        """The operator's raw velocity (before the guard), as the worker applied it."""
+        raw = np.array(cdot, dtype=float)
+        raw[:, 2] = 0.0
+        if section is not None:
+            raw[section, 2] = s_dot
+        self._raw = raw
+        self._section = section
+        self._applied = 1.0
+
+    def set_override(self, enabled: bool) -> None:
+        self.override = bool(enabled)
+
+    # -- queries ------------------------------------------------------------------------------
+    def points(self, C: np.ndarray) -> np.ndarray:
+        return self.model.backbone_points(C, self.per_section).reshape(-1, 3)
+
+    def evaluate(self, C: np.ndarray) -> _Evaluation:
+        """Gaps, directions and Jacobians of the points near metal at configuration C."""
+        assert self.engine is not None
+        C = np.array(C, dtype=float)
+        p = self.points(C)
+        pg = point_gaps(self.engine, p, self.radius, cutoff_mm=self.margin + REACH_MM + 1.0)
+        section = np.repeat(np.arange(3), self.per_section)
+        near = np.flatnonzero(pg.gap_mm < self.margin + REACH_MM)
+        jac = np.zeros((near.size, 3, 9))
+        if near.size:
+            for j in range(9):
+                dC = C.copy()
+                h = _FD_STEP[j % 3]
+                dC[j // 3, j % 3] += h
+                jac[:, :, j] = (self.points(dC)[near] - p[near]) / h
+        sec_gap = tuple(float(pg.gap_mm[section == k].min()) for k in range(3))
+        n = pg.nearest
+        self._eval = _Evaluation(
+            C,
+            pg.gap_mm[near],
+            pg.normal[near],
+            jac,
+            section[near],
+            n.gap_mm,
+            (
+                tuple(map(float, n.point)),
+                tuple(map(float, n.surface_point)),
+                n.describe(self.engine),
+            ),
+            sec_gap,  # type: ignore[arg-type]
+        )
+        return self._eval
+
+    def gaps_now(self, C: np.ndarray) -> np.ndarray:
+        """Linearised gaps of the tracked points at configuration C (since the evaluation)."""
+        ev = self._eval
+        assert ev is not None
+        d = np.asarray(C, dtype=float) - ev.configuration
+        d[:, 1] = (d[:, 1] + math.pi) % (2 * math.pi) - math.pi
+        moved = ev.jac @ d.ravel()  # (K, 3)
+        return ev.gap + np.einsum("kj,kj->k", ev.normal, moved)
+
+    def approach_rates(self, cdot: np.ndarray) -> np.ndarray:
+        """(K,) approach speed of each tracked point under Cdot [mm/s]; > 0 = toward metal."""
+        ev = self._eval
+        assert ev is not None
+        vel = ev.jac @ np.asarray(cdot, dtype=float).ravel()
+        return -np.einsum("kj,kj->k", ev.normal, vel)
+
+    def allowed_rate(self, gap: np.ndarray) -> np.ndarray:
+        frac = np.clip((gap - self.stop_gap) / (self.margin - self.stop_gap), 0.0, None)
+        return np.where(frac >= 1.0, np.inf, self.v_max * frac)
+
+    def scale_for(self, C: np.ndarray, cdot: np.ndarray) -> float:
+        """Largest factor in [0, 1] on cdot keeping every near point within its allowed rate."""
+        if self.override or self._eval is None or self._eval.gap.size == 0:
+            return 1.0
+        rate = self.approach_rates(cdot)
+        toward = rate > 1e-9
+        if not toward.any():
+            return 1.0  # moving away (or sideways) is always allowed
+        allowed = self.allowed_rate(self.gaps_now(C))[toward]
+        return float(min(1.0, np.min(allowed / rate[toward])))
+
+    # -- the tick -----------------------------------------------------------------------------
+    def tick(
+        self,
+        measured: np.ndarray,
+        commanded: np.ndarray,
+        controller,
+        actuator,
+        *,
+        operating: bool = True,
+    ) -> str:
+        """Once per control tick before the controller steps; returns a log line or "".
+
+        ``operating``: the operator's velocity is in force (not stopped or timed out)."""
+        if self.engine is None:
+            return ""
+        if not operating:
+            self._raw = np.zeros((3, 3))
+            self._section = None
+        if self._ticks % self.every == 0 or self._eval is None:
+            self.evaluate(measured)
+        self._ticks += 1
+        if self.override:
+            self.scale = 1.0
+            return ""
+        scale = self.scale_for(measured, self._raw)
+        notice = ""
+        lag = np.asarray(commanded, dtype=float) - np.asarray(measured, dtype=float)
+        lag[:, 1] = (lag[:, 1] + math.pi) % (2 * math.pi) - math.pi
+        if self._eval is not None and self._eval.gap.size:
+            closing = self.approach_rates(lag)  # mm the lag still closes
+            room = self.gaps_now(measured) - self.stop_gap
+            if np.any((closing > 1e-9) & (closing >= np.maximum(room, 0.0))):
+                controller.hold()  # the loop would carry the robot past the stop gap
+                scale = 0.0
+        if abs(scale - self._applied) > 1e-3 or (scale == 0.0) != (self._applied == 0.0):
+            raw = self._raw * scale
+            if np.any(raw[:, :2]):
+                controller.set_velocity(np.column_stack([raw[:, :2], np.zeros(3)]))
+            else:
+                controller.stop()
+            s_dot = float(raw[self._section, 2]) if self._section is not None else 0.0
+            actuator.request(self._section if s_dot else None, s_dot)
+            self._applied = scale
+        state = "stopped" if scale == 0.0 else "slowing" if scale < 1.0 else "clear"
+        if state != self._state and self._eval is not None:
+            _, _, name = self._eval.view
+            notice = f"clearance {self._eval.view_gap:.2f} mm to {name}: {state}"
+        self._state = state
+        self.scale = scale
+        return notice
+
+    def view(self) -> ClearanceView | None:
+        ev = self._eval
+        if ev is None:
+            return None
+        point, surface, name = ev.view
+        return ClearanceView(
+            gap_mm=ev.view_gap,
+            point=point,
+            surface_point=surface,
+            object=name,
+            section_gap_mm=ev.section_gap,
+            scale=self.scale,
+            margin_mm=self.margin,
+            stop_gap_mm=self.stop_gap,
+            override=self.override,
+        )
