@@ -90,6 +90,11 @@ class EngineModel:
         return self.scene.stages
 
     @property
+    def bore_depth_mm(self) -> float:
+        """Length of the insertion tube / port bore along the port axis from the robot base."""
+        return float(self.scene.port.standoff_mm)
+
+    @property
     def engine_axis(self) -> np.ndarray:
         return self.scene.engine_axis
 
@@ -122,18 +127,21 @@ class EngineModel:
 
     # ------------------------------------------------------------------ clearance
 
-    def point_clearance(self, points: np.ndarray, radius_mm: float) -> np.ndarray:
+    def point_clearance(
+        self, points: np.ndarray, radius_mm: float, cutoff_mm: float = CUTOFF_MM
+    ) -> np.ndarray:
         """(N,) gap of each sphere of ``radius_mm`` at ``points`` (N, 3) to the nearest metal.
 
-        Negative = interpenetration. Exact up to ``CUTOFF_MM``; a point farther than that from
-        all metal reports the cutoff (a lower bound: enough for colours and margins).
+        Negative = interpenetration. Exact up to ``cutoff_mm`` (surface distance); a point
+        farther than that from all metal reports the cutoff minus the radius, a lower bound
+        (enough for colours and margins; a small cutoff makes large batches cheap).
         """
         s = self.scene
         pe = s._points(points, radius_mm)
         d_cas, d_hub, rho = s._surface_distances(pe)
         best = np.minimum(d_cas, d_hub)
-        ip, _, d, _ = s._blade_pairs(pe, rho, CUTOFF_MM)
-        per = np.minimum(best, CUTOFF_MM)
+        ip, _, d, _ = s._blade_pairs(pe, rho, cutoff_mm)
+        per = np.minimum(best, cutoff_mm)
         if d.size:
             np.minimum.at(per, ip, d)
         return per - radius_mm

@@ -1,0 +1,139 @@
+"""Views the operator can ask for, and the geometry the planner needs to reach them.
+
+A view is a blade of a stage seen from one side of its row: ``"fore"`` (upstream, the leading
+edges) or ``"aft"`` (downstream, the trailing edges). Rows between the port and that side must
+be crossed through the gap between two neighbouring blades; a row whose gap normal to the blades
+(pitch x cos(stagger) - thickness) is narrower than the guide disks plus twice the margin is
+refused with that reason. Engine-frame geometry: ``X_E`` the engine axis (aft), radius and
+angle about it (see devices/sim/scene.py for the frames).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+SIDES = ("fore", "aft")
+
+
+class PlanRefused(ValueError):
+    """The planner will not plan this view; the message says why (a row, a reach, a margin)."""
+
+
+@dataclass(frozen=True, slots=True)
+class ViewTarget:
+    stage: int
+    blade: int
+    side: str  # "fore" | "aft"
+    span: float = 0.6  # 0 hub .. 1 tip: where on the blade edge the camera looks
+    distance_mm: float = 10.0  # camera to the viewed point (preferred)
+
+    def check(self, engine) -> None:
+        n = len(engine.stages)
+        if not 0 <= self.stage < n:
+            raise PlanRefused(f"stage = {self.stage}: out of range, allowed [0, {n - 1}]")
+        count = engine.stages[self.stage].blade_count
+        if not 0 <= self.blade < count:
+            raise PlanRefused(
+                f"blade = {self.blade}: out of range for stage {engine.stages[self.stage].name}, "
+                f"allowed [0, {count - 1}]"
+            )
+        if self.side not in SIDES:
+            raise PlanRefused(f"side = {self.side!r}: expected one of {', '.join(SIDES)}")
+        if not 0.0 <= self.span <= 1.0:
+            raise PlanRefused(f"span = {self.span!r}: out of range, allowed [0, 1]")
+        if not 3.0 <= self.distance_mm <= 60.0:
+            raise PlanRefused(f"distance_mm = {self.distance_mm!r}: out of range, allowed [3, 60]")
+
+
+@dataclass(frozen=True, slots=True)
+class Crossing:
+    """Where the distal section passes a row: the gap centre and the channel direction (base)."""
+
+    stage: int
+    name: str
+    point: np.ndarray  # (3,) gap centre, base frame
+    direction: np.ndarray  # (3,) unit, along the channel toward the view's side
+    gap_mm: float  # normal gap at that radius
+
+
+@dataclass(frozen=True, slots=True)
+class ViewGeometry:
+    point: np.ndarray  # (3,) the viewed point on the blade edge, base frame
+    approach: np.ndarray  # (3,) unit, from the camera toward the point (preferred)
+    crossings: tuple[Crossing, ...]
+    label: str
+
+
+def _blade_angle(stage, blade: int) -> float:
+    return math.radians(stage.clocking_deg) + 2.0 * math.pi * blade / stage.blade_count
+
+
+def view_geometry(engine, target: ViewTarget, disk_mm: float, margin_mm: float) -> ViewGeometry:
+    """Viewed point, preferred approach and the rows to cross; PlanRefused if one is too tight."""
+    target.check(engine)
+    st = engine.stages[target.stage]
+    point = engine.blade_point(
+        target.stage, target.blade, target.span, 0.0 if target.side == "fore" else 1.0
+    )
+    pe = engine.to_engine(point)
+    port_x = engine.scene.port.axial_mm
+    edge_x = float(pe[0])
+    # Camera side of the row: upstream (smaller X_E) for "fore".
+    cam_x = edge_x - target.distance_mm if target.side == "fore" else edge_x + target.distance_mm
+    axis = engine.engine_axis
+    approach = axis if target.side == "fore" else -axis
+    lo, hi = sorted((port_x, cam_x))
+    crossings = []
+    for i, row in enumerate(engine.stages):
+        if i == target.stage or not lo < row.axial_mm < hi:
+            continue
+        crossings.append(_crossing(engine, i, row, target, st, cam_x > port_x, disk_mm, margin_mm))
+    crossings.sort(key=lambda c: abs(float(engine.to_engine(c.point)[0]) - port_x))
+    label = f"{st.name} blade {target.blade}, {target.side} side"
+    return ViewGeometry(point, approach, tuple(crossings), label)
+
+
+def _crossing(engine, i, row, target, st, aftward, disk_mm, margin_mm) -> Crossing:
+    from ppcm_gui.planning.engine_model import row_gap_mm
+
+    need = disk_mm + 2.0 * margin_mm
+    radii = np.linspace(row.hub_radius_mm + 0.5 * need, row.tip_radius_mm - 0.5 * need, 9)
+    gaps = [row_gap_mm(row, float(r)) for r in radii]
+    mid = 0.5 * (row.hub_radius_mm + row.tip_radius_mm)
+    if max(gaps, default=-1.0) < need:
+        raise PlanRefused(
+            f"{target_label(st, target)}: row {row.name} must be crossed but is impassable: "
+            f"gap normal to the blades {row_gap_mm(row, mid):.2f} mm at mid-span, "
+            f"{row_gap_mm(row, row.tip_radius_mm):.2f} mm at the tip "
+            f"({row.blade_count} blades, stagger {row.stagger_deg:g} deg, "
+            f"thickness {row.thickness_mm:g} mm); needed {need:.2f} mm = {disk_mm:g} mm disks "
+            f"+ 2 x {margin_mm:g} mm margin"
+        )
+    # The lowest radius that passes (nearer the middle of the annulus), at least mid-span.
+    ok = [r for r, g in zip(radii, gaps, strict=True) if g >= need]
+    radius = float(max(min(ok), min(mid, max(ok))))
+    # Gap centre angle: between the two blades bracketing the target blade's angle.
+    theta_t = _blade_angle(st, target.blade)
+    pitch = 2.0 * math.pi / row.blade_count
+    k = math.floor((theta_t - math.radians(row.clocking_deg)) / pitch)
+    theta = math.radians(row.clocking_deg) + (k + 0.5) * pitch
+    g = math.radians(row.stagger_deg)
+    er = np.array([0.0, math.cos(theta), math.sin(theta)])
+    et = np.array([0.0, -math.sin(theta), math.cos(theta)])
+    ex = np.array([1.0, 0.0, 0.0])
+    chord = math.cos(g) * ex + (1.0 if row.kind == "rotor" else -1.0) * math.sin(g) * et
+    if not aftward:
+        chord = -chord
+    centre_e = row.axial_mm * ex + radius * er
+    point = engine.to_base(centre_e)
+    direction = engine.to_base(centre_e + chord) - point
+    return Crossing(
+        i, row.name, point, direction / np.linalg.norm(direction), row_gap_mm(row, radius)
+    )
+
+
+def target_label(st, target: ViewTarget) -> str:
+    return f"{st.name} blade {target.blade}, {target.side} side"
