@@ -3,7 +3,7 @@
 PySide6 holds the GIL through its C++ calls, so in one interpreter every paint delays the 500 Hz
 loop (measured: jitter p99 4.5 ms with the console vs 1.1 ms without). Here the child process
 owns the station (CAN driver + embedded simulator, or the real bus) and the ``ControlWorker``;
-the GUI process keeps a proxy with the ``WorkerLike`` surface of :mod:`ppcm_gui.bridge`.
+the GUI process keeps a proxy with the ``WorkerLike`` surface of :mod:`ppcm_gui.console.bridge`.
 
 Channels (``multiprocessing`` "spawn" context: a process that has Qt loaded is never forked):
 
@@ -39,10 +39,11 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from typing import Any
 
-from ppcm_gui.config import Config
-from ppcm_gui.control.commands import Command
-from ppcm_gui.control.snapshot import Snapshot
-from ppcm_gui.devices.station import SIMULATOR_CALLS
+from ppcm_gui.core.commands import Command
+from ppcm_gui.core.config import Config
+from ppcm_gui.core.pipes import picklable, send_quiet
+from ppcm_gui.core.snapshot import Snapshot
+from ppcm_gui.core.station import SIMULATOR_CALLS
 
 log = logging.getLogger(__name__)
 
@@ -420,7 +421,7 @@ def _child_main(
             worker.start()
         except BaseException as exc:
             reason = f"start-up failed: {type(exc).__name__}: {exc}"
-            _send_quiet(evt_w, ("bye", reason, _picklable(exc)))
+            send_quiet(evt_w, ("bye", reason, picklable(exc, WorkerProcessError)))
             return
         evt_w.send(("ready", _Ready(handle.description, on_sim, os.getpid())))
         reason, stop_timeout = _pump(worker, handle.simulator, parent_pid, cmd_r, evt_w)
@@ -441,7 +442,7 @@ def _child_main(
             if worker is not None and reason != _STOPPED:  # nobody may be left to tell
                 print(f"ppcm control process: {reason}; loop stopped, robot held", file=sys.stderr)
             if worker is not None:
-                _send_quiet(evt_w, ("bye", reason, None))
+                send_quiet(evt_w, ("bye", reason, None))
             evt_w.close()
             cmd_r.close()
 
@@ -500,23 +501,7 @@ def _call(simulator, name: str, args: tuple, kwargs: dict) -> tuple[Any, BaseExc
             raise WorkerProcessError("no simulator: the station is hardware")
         return getattr(simulator, name)(*args, **kwargs), None
     except Exception as exc:
-        return None, _picklable(exc)
-
-
-def _picklable(exc: BaseException) -> BaseException:
-    """The exception itself if it survives pickling, else a RuntimeError with its text."""
-    import pickle
-
-    try:
-        pickle.loads(pickle.dumps(exc))
-        return exc
-    except Exception:
-        return WorkerProcessError(f"{type(exc).__name__}: {exc}")
-
-
-def _send_quiet(conn: Connection, msg: tuple) -> None:
-    with contextlib.suppress(OSError, ValueError):
-        conn.send(msg)
+        return None, picklable(exc, WorkerProcessError)
 
 
 def _raise_exit(_signum: int, _frame: object) -> None:
