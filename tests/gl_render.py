@@ -22,7 +22,7 @@ def main() -> int:
     from PySide6.QtWidgets import QApplication
 
     from ppcm_gui.control.kinematics import ManipulatorModel
-    from ppcm_gui.planning.engine_model import EngineModel
+    from ppcm_gui.planning.engine_model import ConsoleEngine
     from ppcm_gui.widgets import theme
     from ppcm_gui.widgets.view3d import View3D
 
@@ -35,7 +35,7 @@ def main() -> int:
         return 3
     view.resize(640, 480)
     view.show()
-    engine = EngineModel.load(scene) if scene != "none" else None
+    engine = ConsoleEngine.load(scene) if scene != "none" else None
     view.set_engine(engine)
     C = np.array([[0.0, 0.0, 60.0], [0.012, np.pi, 60.0], [0.004, np.pi, 90.0]])
     view.show_state(C, C * [1.1, 1.0, 1.0], model.tip_pose(C))

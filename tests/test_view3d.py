@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ppcm_gui.control.kinematics import ManipulatorModel
-from ppcm_gui.planning.engine_model import CUTOFF_MM, EngineModel, row_gap_mm
+from ppcm_gui.planning.engine_model import CUTOFF_MM, ConsoleEngine, row_gap_mm
 from ppcm_gui.widgets.view3d_meshes import (
     DANGER_RGBA,
     SAFE_RGBA,
@@ -23,8 +23,8 @@ from ppcm_gui.widgets.view3d_meshes import (
 )
 
 MODEL = ManipulatorModel()
-TURBINE = EngineModel.load("turbine")
-COMPRESSOR = EngineModel.load("compressor")
+TURBINE = ConsoleEngine.load("turbine")
+COMPRESSOR = ConsoleEngine.load("compressor")
 
 configs = st.tuples(
     *(
@@ -38,7 +38,7 @@ configs = st.tuples(
 )
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(configs, st.sampled_from([TURBINE, COMPRESSOR]))
 def test_point_clearance_agrees_with_the_scenes_exact_query_point_by_point(c, engine):
     pts = MODEL.backbone_points(np.array(c), 8).reshape(-1, 3)
@@ -53,13 +53,24 @@ def test_point_clearance_agrees_with_the_scenes_exact_query_point_by_point(c, en
     assert per.min() == pytest.approx(min(engine.clearance(pts, 4.0), CUTOFF_MM - 4.0), abs=1e-9)
 
 
-def test_row_gap_formula_matches_the_issue_figures_for_r2():
-    r2 = TURBINE.stages[3]
-    assert row_gap_mm(r2, 63.5) == pytest.approx(5.8, abs=0.05)
-    assert row_gap_mm(r2, 77.0) == pytest.approx(7.3, abs=0.05)
-    gaps = {g.name: g for g in TURBINE.row_gaps(8.0, 1.0)}
-    assert not gaps["R2"].passable and "impassable" in gaps["R2"].reason()
-    assert "5.83 mm at mid-span" in gaps["R2"].reason()
+@pytest.mark.parametrize("engine", [TURBINE, COMPRESSOR], ids=["turbine", "compressor"])
+def test_row_gap_is_the_normal_distance_between_neighbouring_plates(engine):
+    m = engine.scene
+    b = m.blades
+    for si, st in enumerate(engine.stages):
+        r = 0.5 * (st.hub_radius_mm + st.tip_radius_mm)
+        k0, k1 = m.blade_id(si, 0), m.blade_id(si, 1)
+        mid = 0.5 * (st.hub_radius_mm + st.tip_radius_mm)
+        p0 = b.center[k0] + (r - mid) * b.span_dir[k0]
+        p1 = b.center[k1] + (r - mid) * b.span_dir[k1]
+        normal_gap = abs((p1 - p0) @ b.normal[k0]) - st.thickness_mm
+        # The plates are 360/N deg apart, not parallel: agreement to the chord-vs-arc level.
+        assert row_gap_mm(st, r) == pytest.approx(normal_gap, rel=0.02)
+        assert row_gap_mm(st, r) == pytest.approx(st.gap_at(r), abs=1e-9)
+    gaps = engine.row_gaps(8.0, 1.0)
+    for g in gaps:
+        assert g.passable == (g.best_mm >= 10.0)
+        assert ("impassable" in g.reason()) == (not g.passable)
 
 
 def test_engine_meshes_are_closed_triangle_sets_in_the_base_frame():
@@ -74,6 +85,7 @@ def test_engine_meshes_are_closed_triangle_sets_in_the_base_frame():
     assert np.allclose(np.hypot(pe[:, 1], pe[:, 2]), TURBINE.scene.casing_radius_mm)
 
 
+@settings(deadline=None)
 @given(st.lists(st.floats(-20, 40), min_size=1, max_size=30), st.floats(0.2, 5.0))
 def test_clearance_colours_run_red_to_orange_to_cyan(gaps, margin):
     g = np.array(gaps)

@@ -1,14 +1,14 @@
-"""The engine model on the console side: clearance per point, row gaps and display meshes.
+"""The engine model on the console side: clearance per point, rays, row gaps, display meshes.
 
-The widgets and the planner never import ``devices``; they get this object. Today it wraps the
-simulator's :class:`~ppcm_gui.devices.sim.scene.Scene` (the same parametric description of
-stages, blade counts, stagger, chord, radii and port an engine file gives); every query is in
-the robot's base (port) frame.
+The widgets and the planner get this object, never ``devices``: it wraps a
+:class:`ppcm_gui.engine.EngineModel` (the parametric stages, blade counts, stagger, chord, radii
+and port of an engine-model file; on the simulator the same file as the scene). Every query is
+in the robot's base (port) frame.
 
-Why per point: ``Scene.clearance`` returns the minimum over all points, but the 3-D view
-colours the backbone by proximity and the planner needs the worst point per configuration of a
-whole batch, so :meth:`EngineModel.point_clearance` keeps the per-point minimum of the same
-exact distances (casing with its port bore, hub, flat blade plates).
+Why per point: ``engine.clearance`` returns the minimum over all points, but the 3-D view colours
+the backbone by proximity and the planner needs the worst point per configuration of a whole
+batch, so :meth:`ConsoleEngine.point_clearance` keeps the per-point minimum of the same exact
+distances (``engine.clearance.surface_distances`` / ``blade_pairs``).
 """
 
 from __future__ import annotations
@@ -16,13 +16,23 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
-from ppcm_gui.devices.sim.scene import Scene
+from ppcm_gui.engine import EngineModel, engine_from_dict, load_engine
+from ppcm_gui.engine.clearance import blade_pairs, check_points, nearest, surface_distances
+from ppcm_gui.engine.clearance import clearance as engine_clearance
 
 #: Per-point clearance is exact below this distance (mm) and reported as this value above it.
 CUTOFF_MM = 50.0
+
+
+class RayHit(NamedTuple):
+    stage: int
+    blade: int
+    point: np.ndarray  # (3,) base frame
+    distance: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,20 +78,20 @@ def row_gap_mm(stage, radius_mm: float) -> float:
     return pitch * math.cos(math.radians(stage.stagger_deg)) - stage.thickness_mm
 
 
-class EngineModel:
-    """Console-side facade of an engine scene (clearance, gaps, meshes), base frame."""
+class ConsoleEngine:
+    """Console-side facade of an engine model (clearance, rays, gaps, meshes), base frame."""
 
-    def __init__(self, scene: Scene) -> None:
-        self.scene = scene
-        self.name = scene.name
-
-    @classmethod
-    def load(cls, name_or_path: str | Path) -> EngineModel:
-        return cls(Scene.load(name_or_path))
+    def __init__(self, model: EngineModel) -> None:
+        self.scene = model  # the engine model (on the simulator: the scene's geometry)
+        self.name = model.name
 
     @classmethod
-    def from_dict(cls, data: dict) -> EngineModel:
-        return cls(Scene.from_dict(data))
+    def load(cls, name_or_path: str | Path) -> ConsoleEngine:
+        return cls(load_engine(name_or_path))
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ConsoleEngine:
+        return cls(engine_from_dict(data))
 
     # ------------------------------------------------------------------ geometry facts
 
@@ -107,8 +117,34 @@ class EngineModel:
     def blade_point(self, stage: int, blade: int, span: float, chord: float) -> np.ndarray:
         return self.scene.blade_point(stage, blade, span, chord)
 
-    def blade_at_ray(self, origin: np.ndarray, direction: np.ndarray):
-        return self.scene.blade_at_ray(origin, direction)
+    def blade_at_ray(self, origin: np.ndarray, direction: np.ndarray) -> RayHit | None:
+        """The first blade a ray meets (None when the hub, the casing or nothing is first)."""
+        m = self.scene
+        o = m.to_engine(np.asarray(origin, dtype=float).reshape(3))
+        d = m._R @ np.asarray(direction, dtype=float).reshape(3)
+        d = d / np.linalg.norm(d)
+        b = m.blades
+        den = b.normal @ d
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.einsum("ij,ij->i", b.normal, b.center - o) / den
+            p = o + t[:, None] * d - b.center
+        inside = (
+            (np.abs(np.einsum("ij,ij->i", p, b.span_dir)) <= b.half_span)
+            & (np.abs(np.einsum("ij,ij->i", p, b.chord_dir)) <= b.half_chord)
+            & (t > 0)
+            & np.isfinite(t)
+        )
+        if not inside.any():
+            return None
+        t = np.where(inside, t, np.inf)
+        k = int(np.argmin(t))
+        # Nearer metal along the ray (hub, casing): sample it with the exact distances.
+        steps = np.linspace(0.0, t[k], max(2, math.ceil(t[k] / 0.5)))
+        pe = o + steps[:, None] * d
+        d_cas, d_hub, _ = surface_distances(m, pe)
+        if np.any(np.minimum(d_cas, d_hub)[1:] < 0.0):
+            return None
+        return RayHit(int(b.stage[k]), int(b.index[k]), m.to_base(o + t[k] * d), float(t[k]))
 
     def row_gaps(self, disk_diameter_mm: float, margin_mm: float) -> list[RowGap]:
         out = []
@@ -136,29 +172,26 @@ class EngineModel:
         farther than that from all metal reports the cutoff minus the radius, a lower bound
         (enough for colours and margins; a small cutoff makes large batches cheap).
         """
-        s = self.scene
-        pe = s._points(points, radius_mm)
-        d_cas, d_hub, rho = s._surface_distances(pe)
+        m = self.scene
+        pe = m.to_engine(check_points(points, radius_mm))
+        d_cas, d_hub, rho = surface_distances(m, pe)
         best = np.minimum(d_cas, d_hub)
-        ip, _, d, _ = s._blade_pairs(pe, rho, cutoff_mm)
+        ip, _, d, _ = blade_pairs(m, pe, rho, cutoff_mm)
         per = np.minimum(best, cutoff_mm)
         if d.size:
             np.minimum.at(per, ip, d)
         return per - radius_mm
 
     def clearance(self, points: np.ndarray, radius_mm: float) -> float:
-        """Minimum gap of all points (the scene's own exact query)."""
-        return self.scene.clearance(points, radius_mm)
+        """Minimum gap of all points (the engine model's own exact query)."""
+        return engine_clearance(self.scene, points, radius_mm)
 
     def nearest_object(self, points: np.ndarray, radius_mm: float) -> str:
-        """Name of the object nearest to any point within ``radius_mm`` + 50 mm, or ''."""
-        contacts = self.scene.contacts(points, radius_mm + 50.0)
-        if not contacts:
-            return ""
-        c = contacts[0]
-        if c.kind == "blade":
-            return f"{self.scene.stages[c.stage].name} blade {c.blade}"
-        return c.kind
+        """Name of the object nearest to the points ("R2 blade 3", "hub", "casing")."""
+        n = nearest(self.scene, points, radius_mm)
+        if n.kind == "blade":
+            return f"{self.scene.stages[n.stage].name} blade {n.blade}"
+        return n.kind
 
     # ------------------------------------------------------------------ meshes
 
@@ -181,7 +214,7 @@ class EngineModel:
     def _stage_mesh(self, si: int) -> Mesh:
         s = self.scene
         b = s.blades
-        sl = s._stage_slices[si]
+        sl = s.stage_slice(si)
         c = b.center[sl]
         u = b.span_dir[sl] * b.half_span[sl, None]
         v = b.chord_dir[sl] * b.half_chord[sl, None]

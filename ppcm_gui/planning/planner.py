@@ -21,6 +21,7 @@ Everything is Qt-free; the engine model is the console-side object (planning/eng
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import dataclass, field
@@ -352,7 +353,7 @@ def _densify(model, waypoints: list[np.ndarray], step_mm: float):
     """Configurations between waypoints such that no backbone point moves more than ``step_mm``
     (checked on 16 points per section), and the dense index of every waypoint."""
     out, at = [waypoints[0]], [0]
-    for a, b in zip(waypoints[:-1], waypoints[1:], strict=True):
+    for a, b in itertools.pairwise(waypoints):
         pa = np.asarray(model.backbone_points(a, 16))
         pb = np.asarray(model.backbone_points(b, 16))
         n = max(1, math.ceil(float(np.max(np.linalg.norm(pa - pb, axis=2))) / step_mm))

@@ -97,21 +97,21 @@ def view_geometry(engine, target: ViewTarget, disk_mm: float, margin_mm: float) 
 
 
 def _crossing(engine, i, row, target, st, aftward, disk_mm, margin_mm) -> Crossing:
+    from ppcm_gui.engine.passage import row_passage
     from ppcm_gui.planning.engine_model import row_gap_mm
 
+    # The engine model's verdict (gap at r = tip - D, the tube tucked under the blade tips);
+    # its margin is the total slack gap - D, ours is per side, hence 2 x margin.
     need = disk_mm + 2.0 * margin_mm
+    verdict = row_passage(engine.scene, i, disk_mm, 2.0 * margin_mm)
+    if not verdict.passable:
+        raise PlanRefused(
+            f"{target_label(st, target)}: row {row.name} must be crossed but is impassable: "
+            f"{verdict.reason} (the planner keeps {margin_mm:g} mm on each side)"
+        )
     radii = np.linspace(row.hub_radius_mm + 0.5 * need, row.tip_radius_mm - 0.5 * need, 9)
     gaps = [row_gap_mm(row, float(r)) for r in radii]
     mid = 0.5 * (row.hub_radius_mm + row.tip_radius_mm)
-    if max(gaps, default=-1.0) < need:
-        raise PlanRefused(
-            f"{target_label(st, target)}: row {row.name} must be crossed but is impassable: "
-            f"gap normal to the blades {row_gap_mm(row, mid):.2f} mm at mid-span, "
-            f"{row_gap_mm(row, row.tip_radius_mm):.2f} mm at the tip "
-            f"({row.blade_count} blades, stagger {row.stagger_deg:g} deg, "
-            f"thickness {row.thickness_mm:g} mm); needed {need:.2f} mm = {disk_mm:g} mm disks "
-            f"+ 2 x {margin_mm:g} mm margin"
-        )
     # The lowest radius that passes (nearer the middle of the annulus), at least mid-span.
     ok = [r for r, g in zip(radii, gaps, strict=True) if g >= need]
     radius = float(max(min(ok), min(mid, max(ok))))

@@ -13,7 +13,7 @@ the middle button (GLViewWidget's own controls).
 
 It never imports devices: shapes come from an injected ``shapes`` object (``backbone_points``,
 ``disk_frames``, ``tip_pose`` of the kinematics model) and the engine from a console-side
-:class:`~ppcm_gui.planning.engine_model.EngineModel`-like object.
+:class:`~ppcm_gui.planning.engine_model.ConsoleEngine`-like object.
 """
 
 from __future__ import annotations
