@@ -21,7 +21,7 @@ from ppcm_gui.measurement.camera_model import FisheyeCamera
 
 GRID = (4, 3)  # coverage cells across x image width, y height
 MIN_VIEWS = 8
-TILT_RATIO = 1.12  # opposite outline edges differing by more than this: the board is tilted
+TILT_RATIO = 1.08  # opposite outline edges differing by more than this: the board is tilted
 TILTS = ("frontal", "left", "right", "up", "down")
 
 
@@ -57,11 +57,31 @@ def find_corners(gray: np.ndarray, board: Board) -> np.ndarray | None:
     """Sub-pixel inner corners (N, 2) of the board in an 8-bit image, or None if not found."""
     if gray.ndim == 3:
         gray = cv2.cvtColor(gray, cv2.COLOR_BGR2GRAY)
-    flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+    flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_ACCURACY
     ok, corners = cv2.findChessboardCornersSB(gray, board.pattern, flags)
     if not ok:
         return None
-    return corners.reshape(-1, 2).astype(np.float64)
+    return orient_corners(gray, corners.reshape(-1, 2).astype(np.float64), board)
+
+
+def orient_corners(gray: np.ndarray, corners: np.ndarray, board: Board) -> np.ndarray:
+    """Corners in a fixed order: corner 0 is the one whose outward diagonal square is dark.
+
+    With an odd x even corner count the two diagonal end squares differ in colour, so the
+    order (and the board pose from it) is unambiguous; detectors may return either order,
+    which would flip the board 180 deg between views and break the hand-eye solution.
+    """
+    g = corners.reshape(board.rows, board.cols, 2)
+
+    def outward(a: np.ndarray, inner: np.ndarray) -> float:
+        x, y = a + 0.5 * (a - inner)
+        h, w = gray.shape[:2]
+        xi, yi = int(np.clip(round(x), 0, w - 1)), int(np.clip(round(y), 0, h - 1))
+        return float(gray[max(0, yi - 1) : yi + 2, max(0, xi - 1) : xi + 2].mean())
+
+    first = outward(g[0, 0], g[1, 1])
+    last = outward(g[-1, -1], g[-2, -2])
+    return corners[::-1].copy() if first > last else corners
 
 
 def _tilt(corners: np.ndarray, board: Board) -> str:

@@ -111,7 +111,10 @@ class FisheyeCamera:
         """θ from θd by Newton's method (the polynomial is monotonic over the field)."""
         theta = np.array(theta_d, dtype=np.float64, copy=True)
         for _ in range(iterations):
-            theta -= (self.distort(theta) - theta_d) / self.distort_derivative(theta)
+            step = (self.distort(theta) - theta_d) / self.distort_derivative(theta)
+            theta -= step
+            if step.size == 0 or float(np.abs(step).max()) < 1e-13:
+                break
         return theta
 
     def project(self, points_cam: np.ndarray) -> np.ndarray:
