@@ -166,48 +166,40 @@ class Session:
         if not self.in_process:
             self._connect_process()
             return
-        open_station = self._open_station
-        if open_station is None:
-            from ppcm_gui.devices.factory import open_station
+        from ppcm_gui.control.startup import start_station
+
+        running = start_station(self.config, self._spec(), **self._injected)
+        handle, worker = running.handle, running.worker
+        self.handle, self.worker = handle, worker
+        self.bridge.attach(worker)
+
+    def _spec(self):
+        """The station the options ask for (the one start-up path builds it)."""
+        from ppcm_gui.control.startup import StationSpec
+
         o = self.options
-        handle = open_station(
-            self.config,
+        return StationSpec(
             interface=o.interface,
             channel=o.channel,
             bitrate=o.bitrate,
             seed=o.seed,
             sim_calibrated=o.sim_calibrated,
         )
-        try:
-            make_worker = self._make_worker
-            if make_worker is None:
-                from ppcm_gui.control.worker import ControlWorker as make_worker
-            backend = handle.description
-            # Hardware starts uncalibrated (the operator calibrates); the simulator as asked.
-            calibrated = o.sim_calibrated if handle.simulator is not None else False
-            worker = make_worker(
-                self.config, handle.station, backend=backend, calibrated=calibrated
-            )
-            worker.start()
-        except BaseException:
-            handle.close()
-            raise
-        self.handle, self.worker = handle, worker
-        self.bridge.attach(worker)
+
+    @property
+    def _injected(self) -> dict:
+        """The tests' station opener / worker factory, when given."""
+        out: dict = {}
+        if self._open_station is not None:
+            out["opener"] = self._open_station
+        if self._make_worker is not None:
+            out["make_worker"] = self._make_worker
+        return out
 
     def _connect_process(self) -> None:
         from ppcm_gui.control.process import WorkerProcess
 
-        o = self.options
-        worker = WorkerProcess(
-            self.config,
-            interface=o.interface,
-            channel=o.channel,
-            bitrate=o.bitrate,
-            seed=o.seed,
-            sim_calibrated=o.sim_calibrated,
-            nice=o.child_nice,
-        )
+        worker = WorkerProcess(self.config, self._spec(), nice=self.options.child_nice)
         worker.start()  # blocks until the child's loop runs (about a second), as opening does
         self.worker = worker
         self.bridge.attach(worker)

@@ -21,6 +21,7 @@ import pytest
 from PySide6.QtCore import Qt
 
 from ppcm_gui.control.process import SIMULATOR_CALLS, WorkerProcess, WorkerProcessError
+from ppcm_gui.control.startup import StationSpec
 from ppcm_gui.core import commands as cmd
 from ppcm_gui.core.config import load_config
 from ppcm_gui.core.snapshot import SafeStopCause
@@ -68,7 +69,7 @@ def clear_safe_stop(worker: WorkerProcess) -> None:
 
 @pytest.fixture(scope="module")
 def proc():
-    w = WorkerProcess(CONFIG, seed=3)
+    w = WorkerProcess(CONFIG, StationSpec(seed=3))
     w.start()
     yield w
     w.stop()
@@ -194,7 +195,7 @@ def test_stop_is_clean_and_idempotent():
 
 
 def test_start_up_failure_raises_the_childs_error_and_leaves_nothing():
-    w = WorkerProcess(CONFIG, bitrate=5)
+    w = WorkerProcess(CONFIG, StationSpec(bitrate=5))
     with pytest.raises(ValueError, match=r"bitrate = 5.*allowed"):
         w.start()
     assert not w.is_alive() and "start-up failed" in w.exit_reason

@@ -15,11 +15,15 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ppcm_gui.console.script import ScriptError, ScriptRunner, load_script
 from ppcm_gui.core import commands as cmd
 from ppcm_gui.core.config import ConfigError, load_config
 from ppcm_gui.devices.factory import BitrateError
+
+if TYPE_CHECKING:
+    from ppcm_gui.control.startup import StationSpec
 
 STARTUP_WAIT_S = 30.0
 POLL_S = 0.01
@@ -49,6 +53,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--uncalibrated",
         action="store_true",
         help="simulator powers up uncalibrated; the script must calibrate",
+    )
+    p.add_argument(
+        "--no-simulator",
+        action="store_true",
+        help="treat the bus as hardware even on the virtual interface (a station that another "
+        "program serves on the same bus): no embedded simulator, the run starts uncalibrated",
     )
     p.add_argument("--seed", type=int, default=0, help="simulator seed")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -129,40 +139,43 @@ def output_problem(path: Path | None) -> str:
     return ""
 
 
-def run(config, steps, args) -> int:
-    from ppcm_gui.control.telemetry import TelemetryRecorder, read_telemetry
-    from ppcm_gui.control.worker import ControlWorker
-    from ppcm_gui.core.eventlog import EventLog
-    from ppcm_gui.devices.factory import open_station
+def station_spec(args: argparse.Namespace) -> StationSpec:
+    """The station of a headless run: the embedded simulator, or hardware by the CAN choice."""
+    from ppcm_gui.control.startup import StationSpec
 
-    handle = open_station(
-        config,
+    return StationSpec(
         interface=args.interface,
         channel=args.channel,
         bitrate=args.bitrate,
+        embedded_simulator=False if getattr(args, "no_simulator", False) else None,
         seed=args.seed,
         sim_calibrated=not args.uncalibrated,
     )
+
+
+def run(config, steps, args) -> int:
+    from ppcm_gui.control.startup import start_station
+    from ppcm_gui.control.telemetry import TelemetryRecorder, read_telemetry
+    from ppcm_gui.core.eventlog import EventLog
+
+    recorder: TelemetryRecorder | None = None
+
+    def record(handle):
+        nonlocal recorder
+        if not args.record:
+            return None
+        sim = handle.simulator
+        recorder = TelemetryRecorder(args.record, truth=sim.sim_configuration if sim else None)
+        return recorder.put
+
+    running = start_station(
+        config, station_spec(args), on_tick_for=record, realtime=config.control.realtime
+    )
+    handle, worker = running.handle, running.worker
     events = EventLog()
     events.connected(handle.description, getattr(args, "can_source", ""))
-    recorder = None
-    worker = None
     status = 0
     try:
-        sim = handle.simulator
-        if args.record:
-            recorder = TelemetryRecorder(args.record, truth=sim.sim_configuration if sim else None)
-        worker = ControlWorker(
-            config,
-            handle.station,
-            backend=handle.description,
-            # real hardware starts uncalibrated whatever the flag: only the simulator is known
-            # to start straight (the same rule as the console's control process)
-            calibrated=not args.uncalibrated and sim is not None,
-            on_tick=recorder.put if recorder else None,
-            realtime=config.control.realtime,
-        )
-        worker.start()
         # the script's clock starts with the loop: entering real time (locking memory, say)
         # may take a while, and a step must not run out before the loop has seen it
         t_wait = time.perf_counter() + STARTUP_WAIT_S
@@ -214,8 +227,7 @@ def run(config, steps, args) -> int:
             if snap.loop.note:
                 say(snap.loop.note)
     finally:
-        if worker is not None:
-            worker.stop()
+        running.stop()
         if recorder is not None:
             recorder.close()
             if recorder.failure:  # e.g. a full disk: the CSV holds the complete rows only
@@ -223,7 +235,6 @@ def run(config, steps, args) -> int:
                 status = status or 1
             elif recorder.dropped:
                 print(f"warning: {recorder.dropped} telemetry rows dropped", file=sys.stderr)
-        handle.close()
         events.close()
         events.disconnected("run ended")
     if args.plot and args.record:

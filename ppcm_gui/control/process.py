@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import dataclasses
 import itertools
 import logging
 import multiprocessing
@@ -37,13 +38,16 @@ import time
 import traceback
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ppcm_gui.core.commands import Command
 from ppcm_gui.core.config import Config
 from ppcm_gui.core.pipes import picklable, send_quiet
 from ppcm_gui.core.snapshot import Snapshot
 from ppcm_gui.core.station import SIMULATOR_CALLS
+
+if TYPE_CHECKING:
+    from ppcm_gui.control.startup import StationSpec
 
 log = logging.getLogger(__name__)
 
@@ -85,21 +89,17 @@ class WorkerProcess:
     def __init__(
         self,
         config: Config,
+        spec: StationSpec | None = None,
         *,
-        interface: str | None = None,
-        channel: str | None = None,
-        bitrate: int | None = None,
-        seed: int = 0,
-        sim_calibrated: bool = True,
-        calibrated: bool | None = None,
         sim_process: bool = True,
         nice: int = CHILD_NICE,
         startup_timeout: float = STARTUP_TIMEOUT_S,
     ) -> None:
-        """``calibrated=None``: the simulator as ``sim_calibrated``, hardware uncalibrated.
+        """The child opens ``spec``'s station by the one start-up path (its calibration rule).
 
         ``sim_process``: the embedded simulator runs in a third process (its own interpreter),
-        so the control loop's interpreter holds only the loop, the driver and the pipes.
+        so the control loop's interpreter holds only the loop, the driver and the pipes; the
+        loop always drains the bus itself (no receive thread beside it).
 
         ``nice`` is added to the child's niceness (negative = higher priority; needs
         CAP_SYS_NICE or RLIMIT_NICE, otherwise the child logs it and runs at normal priority).
@@ -111,17 +111,12 @@ class WorkerProcess:
             raise ValueError(
                 f"startup_timeout = {startup_timeout!r}: out of range, allowed [0.1, 600] s"
             )
-        self._args = {
-            "interface": interface,
-            "channel": channel,
-            "bitrate": bitrate,
-            "seed": seed,
-            "sim_calibrated": sim_calibrated,
-            "sim_process": sim_process,
-            "receive_in_loop": True,  # no receive thread beside the loop in its interpreter
-        }
+        from ppcm_gui.control.startup import StationSpec
+
+        self._spec = dataclasses.replace(
+            spec or StationSpec(), sim_process=sim_process, receive_in_loop=True
+        )
         self._config = config
-        self._calibrated = calibrated
         self._startup_timeout = startup_timeout
         self._ctx = multiprocessing.get_context("spawn")
         self._process: multiprocessing.process.BaseProcess | None = None
@@ -156,8 +151,7 @@ class WorkerProcess:
             target=_child_main,
             args=(
                 self._config,
-                self._args,
-                self._calibrated,
+                self._spec,
                 self._nice,
                 os.getpid(),
                 cmd_r,
@@ -381,8 +375,7 @@ class WorkerProcess:
 
 def _child_main(
     config: Config,
-    args: dict,
-    calibrated: bool | None,
+    spec: StationSpec,
     nice: int,
     parent_pid: int,
     cmd_r: Connection,
@@ -391,8 +384,7 @@ def _child_main(
     """Entry point of the child: open the station, run the worker, pump until told or orphaned."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl+C is the console's to handle
     signal.signal(signal.SIGTERM, _raise_exit)  # terminate() still stops the loop in order
-    from ppcm_gui.control.worker import ControlWorker
-    from ppcm_gui.devices.factory import open_station
+    from ppcm_gui.control.startup import start_station
 
     _raise_priority(nice)
     if config.control.realtime:
@@ -406,19 +398,9 @@ def _child_main(
     reason, stop_timeout = "stopped", 2.0
     try:
         try:
-            handle = open_station(config, **args)
-            on_sim = handle.simulator is not None
-            cal = (
-                (args["sim_calibrated"] if on_sim else False) if calibrated is None else calibrated
-            )
-            worker = ControlWorker(
-                config,
-                handle.station,
-                backend=handle.description,
-                calibrated=cal,
-                realtime=config.control.realtime,
-            )
-            worker.start()
+            running = start_station(config, spec, realtime=config.control.realtime)
+            handle, worker = running.handle, running.worker
+            on_sim = running.on_simulator
         except BaseException as exc:
             reason = f"start-up failed: {type(exc).__name__}: {exc}"
             send_quiet(evt_w, ("bye", reason, picklable(exc, WorkerProcessError)))
