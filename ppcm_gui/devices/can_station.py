@@ -22,6 +22,7 @@ import numpy as np
 from ppcm_gui.core.config import Config
 from ppcm_gui.core.station import (
     N_TENDONS,
+    GripperState,
     LinkHealth,
     StationFault,
     StationFeedback,
@@ -54,17 +55,6 @@ from ppcm_gui.devices.protocol import (
     encode_clear_faults,
     encode_tendon_velocities,
 )
-<<<<<<< HEAD
-=======
-from ppcm_gui.devices.station import (
-    N_TENDONS,
-    GripperState,
-    LinkHealth,
-    StationFault,
-    StationFeedback,
-    StationState,
-)
->>>>>>> rt12
 
 log = logging.getLogger(__name__)
 
