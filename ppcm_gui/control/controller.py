@@ -488,7 +488,10 @@ class Controller:
         names = ("proximal", "middle", "distal")
         for k in range(3):
             kappa, _, s = rows[k]
-            if kappa <= k_max[k] * margin and limits.bend_angle(kappa, s, n_h[k]) <= b_max[k] * margin:
+            if (
+                kappa <= k_max[k] * margin
+                and limits.bend_angle(kappa, s, n_h[k]) <= b_max[k] * margin
+            ):
                 span = (s_max[k] - s_min[k]) * (margin - 1)
                 if s_min[k] - span <= s <= s_max[k] + span:
                     continue  # the usual case: nothing beyond a limit

@@ -36,10 +36,18 @@ import sys
 import threading
 import time
 import traceback
-from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from typing import TYPE_CHECKING, Any
 
+from ppcm_gui.control.messages import (
+    Bye,
+    CallReply,
+    Ready,
+    SendCommand,
+    SimulatorCall,
+    Snapshots,
+    StopRequest,
+)
 from ppcm_gui.core.commands import Command
 from ppcm_gui.core.config import Config
 from ppcm_gui.core.pipes import picklable, send_quiet
@@ -63,13 +71,6 @@ _PUMP_S = 0.005  # child: wait this long for commands, then forward pending snap
 
 class WorkerProcessError(RuntimeError):
     """The child could not start, died, or a call to it failed in transport."""
-
-
-@dataclass(frozen=True, slots=True)
-class _Ready:
-    description: str
-    has_simulator: bool
-    pid: int
 
 
 def check_simulator_call(name: str) -> None:
@@ -130,7 +131,7 @@ class WorkerProcess:
         self._call_ids = itertools.count(1)
         self._ready = threading.Event()
         self._gone = threading.Event()  # the child's event pipe reached EOF (or it said bye)
-        self._startup: _Ready | BaseException | None = None
+        self._startup: Ready | BaseException | None = None
         self._threads: list[threading.Thread] = []
         self._stopped = False
         self._released = False
@@ -176,7 +177,7 @@ class WorkerProcess:
                 f"control process did not start within {self._startup_timeout} s"
             )
         started = self._startup
-        if not isinstance(started, _Ready):
+        if not isinstance(started, Ready):
             self._abort(grace=2.0)  # it said bye and is exiting on its own
             if isinstance(started, BaseException):
                 raise started
@@ -194,14 +195,14 @@ class WorkerProcess:
             return
         self._stopped = True
         if not self._gone.is_set():
-            self._outbox.put(("stop", float(timeout)))
+            self._outbox.put(StopRequest(float(timeout)))
         self._abort(grace=timeout + 1.0)  # the child's own stop is bounded by ``timeout``
 
     def send(self, command: Command) -> None:
         """Queue ``command`` for the child; never blocks, raises only when the child is gone."""
         if not self.is_alive():
             raise WorkerProcessError(f"control process is not running ({self.exit_reason})")
-        self._outbox.put(("cmd", command))
+        self._outbox.put(SendCommand(command))
 
     def drain_snapshots(self) -> list[Snapshot]:
         with self._lock:
@@ -224,11 +225,11 @@ class WorkerProcess:
 
     @property
     def description(self) -> str:
-        return self._startup.description if isinstance(self._startup, _Ready) else ""
+        return self._startup.description if isinstance(self._startup, Ready) else ""
 
     @property
     def has_simulator(self) -> bool:
-        return isinstance(self._startup, _Ready) and self._startup.has_simulator
+        return isinstance(self._startup, Ready) and self._startup.has_simulator
 
     def simulator_call(
         self, name: str, *args: Any, timeout: float = CALL_TIMEOUT_S, **kwargs: Any
@@ -245,7 +246,7 @@ class WorkerProcess:
         slot: list = [threading.Event(), None, None]
         with self._lock:
             self._replies[call_id] = slot
-        self._outbox.put(("call", call_id, name, args, kwargs))
+        self._outbox.put(SimulatorCall(call_id, name, args, kwargs))
         try:
             deadline = time.monotonic() + timeout
             while not slot[0].wait(0.05):
@@ -269,23 +270,24 @@ class WorkerProcess:
         try:
             while True:
                 msg = conn.recv()
-                kind = msg[0]
-                if kind == "snaps":
-                    self._take(msg[1])
-                elif kind == "reply":
+                if isinstance(msg, Snapshots):
+                    self._take(msg.snapshots)
+                elif isinstance(msg, CallReply):
                     with self._lock:
-                        slot = self._replies.get(msg[1])
+                        slot = self._replies.get(msg.call_id)
                     if slot is not None:
-                        slot[1], slot[2] = msg[2], msg[3]
+                        slot[1], slot[2] = msg.value, msg.error
                         slot[0].set()
-                elif kind == "ready":
-                    self._startup = msg[1]
+                elif isinstance(msg, Ready):
+                    self._startup = msg
                     self._ready.set()
-                elif kind == "bye":
-                    self.exit_reason = msg[1]
+                elif isinstance(msg, Bye):
+                    self.exit_reason = msg.reason
                     if not self._ready.is_set():
-                        self._startup = msg[2]
+                        self._startup = msg.error
                     break
+                else:
+                    raise TypeError(f"unknown message {type(msg).__name__}")
         except (EOFError, OSError):
             if not self.exit_reason:
                 self.exit_reason = self._death()
@@ -335,7 +337,7 @@ class WorkerProcess:
                 conn.send(item)
             except (OSError, ValueError):  # child gone: the feeder reports it
                 return
-            if item[0] == "stop":
+            if isinstance(item, StopRequest):
                 return
 
     def _abort(self, grace: float = 0.0) -> None:
@@ -403,9 +405,9 @@ def _child_main(
             on_sim = running.on_simulator
         except BaseException as exc:
             reason = f"start-up failed: {type(exc).__name__}: {exc}"
-            send_quiet(evt_w, ("bye", reason, picklable(exc, WorkerProcessError)))
+            send_quiet(evt_w, Bye(reason, picklable(exc, WorkerProcessError)))
             return
-        evt_w.send(("ready", _Ready(handle.description, on_sim, os.getpid())))
+        evt_w.send(Ready(handle.description, on_sim, os.getpid()))
         reason, stop_timeout = _pump(worker, handle.simulator, parent_pid, cmd_r, evt_w)
     except SystemExit:
         reason = "terminated"
@@ -424,7 +426,7 @@ def _child_main(
             if worker is not None and reason != _STOPPED:  # nobody may be left to tell
                 print(f"ppcm control process: {reason}; loop stopped, robot held", file=sys.stderr)
             if worker is not None:
-                send_quiet(evt_w, ("bye", reason, None))
+                send_quiet(evt_w, Bye(reason))
             evt_w.close()
             cmd_r.close()
 
@@ -450,14 +452,15 @@ def _pump(
         try:
             while cmd_r.poll(_PUMP_S):
                 msg = cmd_r.recv()
-                kind = msg[0]
-                if kind == "cmd":
-                    worker.send(msg[1])
-                elif kind == "call":
-                    evt_w.send(("reply", msg[1], *_call(simulator, msg[2], msg[3], msg[4])))
-                elif kind == "stop":
+                if isinstance(msg, SendCommand):
+                    worker.send(msg.command)
+                elif isinstance(msg, SimulatorCall):
+                    evt_w.send(_call(simulator, msg))
+                elif isinstance(msg, StopRequest):
                     _forward(worker, evt_w)
-                    return _STOPPED, max(0.1, 0.75 * float(msg[1]))
+                    return _STOPPED, max(0.1, 0.75 * msg.timeout_s)
+                else:
+                    raise TypeError(f"unknown message {type(msg).__name__}")
         except (EOFError, OSError):
             return "console process gone (command pipe closed)", 2.0
         try:
@@ -473,17 +476,17 @@ def _pump(
 def _forward(worker, evt_w: Connection) -> None:
     snaps = worker.drain_snapshots()
     if snaps:
-        evt_w.send(("snaps", snaps))
+        evt_w.send(Snapshots(snaps))
 
 
-def _call(simulator, name: str, args: tuple, kwargs: dict) -> tuple[Any, BaseException | None]:
+def _call(simulator: Any, call: SimulatorCall) -> CallReply:
     try:
-        check_simulator_call(name)
+        check_simulator_call(call.name)
         if simulator is None:
             raise WorkerProcessError("no simulator: the station is hardware")
-        return getattr(simulator, name)(*args, **kwargs), None
+        return CallReply(call.call_id, getattr(simulator, call.name)(*call.args, **call.kwargs))
     except Exception as exc:
-        return None, picklable(exc, WorkerProcessError)
+        return CallReply(call.call_id, error=picklable(exc, WorkerProcessError))
 
 
 def _raise_exit(_signum: int, _frame: object) -> None:
