@@ -156,7 +156,7 @@ def test_gui_with_a_misspelt_scene_says_so_in_a_dialog(qapp_theme, tmp_path, con
         box = console.window.last_problem
         assert box is not None and box.isVisible()
         assert "turbin" in box.text() and "sim:turbine" in box.text()
-        assert console.camera is None
+        assert not console.camera.running
     finally:
         console.window.close()
         console.shutdown()

@@ -47,7 +47,7 @@ def test_arbiter_follows_the_newest_held_source(events):
     """Reference model: a stack of held sources in activation order; the worker must always
     run the top one's newest command, and be stopped when the stack is empty."""
     worker: list = []
-    arb = Arbiter(worker.append)
+    arb = Arbiter(worker.append, clock=lambda: 0.0)  # virtual time: no source lapses on a slow host
     held: list[str] = []
     last: dict[str, cmd.Command] = {}
     for n, (source, press) in enumerate(events):
@@ -72,7 +72,7 @@ def test_arbiter_follows_the_newest_held_source(events):
 
 def test_arbiter_passes_other_commands_and_blocks_a_latched_source():
     worker: list = []
-    arb = Arbiter(worker.append)
+    arb = Arbiter(worker.append, clock=lambda: 0.0)
     arb.submit("keyboard", _vel(0, 1e-3))
     arb.submit("joystick", cmd.EmergencyStop("x"))
     assert worker[-1] == cmd.EmergencyStop("x")

@@ -14,33 +14,26 @@ import logging
 from collections.abc import Iterable
 
 from PySide6.QtCore import Signal
-from PySide6.QtWidgets import QFrame, QHBoxLayout, QLabel, QPushButton, QWidget
+from PySide6.QtWidgets import QWidget
+
+from ppcm_gui.widgets.status import Banner
 
 log = logging.getLogger(__name__)
 
 
-class ControlLossBanner(QFrame):
+class ControlLossBanner(Banner):
     """Red banner: control process lost, with "Restart control process"."""
 
     restartRequested = Signal()
 
     def __init__(self, parent: QWidget | None = None) -> None:
-        super().__init__(parent)
-        self.setObjectName("banner")  # the safe-stop banner's style: the operator knows it
-        layout = QHBoxLayout(self)
-        layout.setContentsMargins(10, 6, 10, 6)
-        self.text = QLabel("")
-        self.text.setObjectName("bannerText")
-        self.text.setWordWrap(True)
-        self.button = QPushButton("Restart control process")
-        self.button.setToolTip(
+        super().__init__(  # the safe-stop banner's style: the operator knows it
+            "Restart control process",
             "Starts the control process again and re-synchronises with the station, "
-            "which holds the robot meanwhile"
+            "which holds the robot meanwhile",
+            parent,
         )
         self.button.clicked.connect(self.restartRequested.emit)
-        layout.addWidget(self.text, 1)
-        layout.addWidget(self.button)
-        self.hide()
 
 
 class ControlLoss:

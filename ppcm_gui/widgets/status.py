@@ -15,10 +15,13 @@ from ppcm_gui.console.presenter import Field, StatusView
 from ppcm_gui.widgets import theme
 
 
-class SafeStopBanner(QFrame):
-    acknowledged = Signal()
+class Banner(QFrame):
+    """The red banner above the video: a wrapped text and one button (hidden until shown).
 
-    def __init__(self, parent: QWidget | None = None) -> None:
+    One style for every stop the operator must act on, so it is recognised at a glance.
+    """
+
+    def __init__(self, button: str, tip: str, parent: QWidget | None = None) -> None:
         super().__init__(parent)
         self.setObjectName("banner")
         layout = QHBoxLayout(self)
@@ -26,13 +29,22 @@ class SafeStopBanner(QFrame):
         self.text = QLabel("")
         self.text.setObjectName("bannerText")
         self.text.setWordWrap(True)
-        self.button = QPushButton("Acknowledge")
-        self.button.setToolTip("Clears the latch if the cause is gone (Ctrl+Enter)")
-        self.button.clicked.connect(self.acknowledged.emit)
+        self.button = QPushButton(button)
+        self.button.setToolTip(tip)
         layout.addWidget(self.text, 1)
         layout.addWidget(self.button)
-        self.current = None
         self.hide()
+
+
+class SafeStopBanner(Banner):
+    acknowledged = Signal()
+
+    def __init__(self, parent: QWidget | None = None) -> None:
+        super().__init__(
+            "Acknowledge", "Clears the latch if the cause is gone (Ctrl+Enter)", parent
+        )
+        self.button.clicked.connect(self.acknowledged.emit)
+        self.current = None
 
     def show_safe_stop(self, safe_stop) -> None:
         """Show (or hide when None) the latched safe stop."""

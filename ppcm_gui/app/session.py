@@ -1,0 +1,199 @@
+"""The console's station and control worker: (re)connect, simulator calls, the fault menu.
+
+The app owns the station handle and the control worker and the order they start and stop in;
+the window only sees the bridge. The simulator's fault-injection menu is built here from the
+session, never by a widget.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+
+from ppcm_gui.app.options import ConsoleOptions
+
+log = logging.getLogger("ppcm_gui")
+
+
+class Session:
+    """Station handle + control worker, (re)connectable; attaches the worker to the bridge.
+
+    In process mode (the default unless ``options.in_process`` or a factory is injected) the
+    worker is a :class:`WorkerProcess` that owns the station, and ``handle`` stays None.
+    """
+
+    def __init__(
+        self,
+        config,
+        options: ConsoleOptions,
+        bridge,
+        *,
+        open_station: Callable | None = None,
+        make_worker: Callable | None = None,
+    ) -> None:
+        self.config = config
+        self.options = options
+        self.bridge = bridge
+        self._open_station = open_station
+        self._make_worker = make_worker
+        self.in_process = options.in_process or open_station is not None or make_worker is not None
+        self.handle = None
+        self.worker = None
+
+    @property
+    def connected(self) -> bool:
+        return self.worker is not None
+
+    @property
+    def simulator(self):
+        """The in-process StationNode, or None (hardware, process mode, disconnected)."""
+        return None if self.handle is None else getattr(self.handle, "simulator", None)
+
+    @property
+    def has_simulator(self) -> bool:
+        if self.handle is not None:
+            return self.simulator is not None
+        return bool(getattr(self.worker, "has_simulator", False))
+
+    @property
+    def description(self) -> str:
+        if self.handle is not None:
+            return self.handle.description
+        return getattr(self.worker, "description", "")
+
+    def simulator_call(self, name: str, *args, **kwargs):
+        """An allow-listed simulator method, in this process or in the control process."""
+        from ppcm_gui.control.process import check_simulator_call
+
+        check_simulator_call(name)
+        if self.handle is None and self.worker is not None and self.has_simulator:
+            return self.worker.simulator_call(name, *args, **kwargs)
+        sim = self.simulator
+        if sim is None:
+            raise RuntimeError("not connected to the simulator")
+        return getattr(sim, name)(*args, **kwargs)
+
+    def connect(self) -> None:
+        if self.worker is not None:
+            return
+        if not self.in_process:
+            self._connect_process()
+            return
+        open_station = self._open_station
+        if open_station is None:
+            from ppcm_gui.devices.factory import open_station
+        o = self.options
+        handle = open_station(
+            self.config,
+            interface=o.interface,
+            channel=o.channel,
+            bitrate=o.bitrate,
+            seed=o.seed,
+            sim_calibrated=o.sim_calibrated,
+        )
+        try:
+            make_worker = self._make_worker
+            if make_worker is None:
+                from ppcm_gui.control.worker import ControlWorker as make_worker
+            backend = handle.description
+            # Hardware starts uncalibrated (the operator calibrates); the simulator as asked.
+            calibrated = o.sim_calibrated if handle.simulator is not None else False
+            worker = make_worker(
+                self.config, handle.station, backend=backend, calibrated=calibrated
+            )
+            worker.start()
+        except BaseException:
+            handle.close()
+            raise
+        self.handle, self.worker = handle, worker
+        self.bridge.attach(worker)
+
+    def _connect_process(self) -> None:
+        from ppcm_gui.control.process import WorkerProcess
+
+        o = self.options
+        worker = WorkerProcess(
+            self.config,
+            interface=o.interface,
+            channel=o.channel,
+            bitrate=o.bitrate,
+            seed=o.seed,
+            sim_calibrated=o.sim_calibrated,
+            nice=o.child_nice,
+        )
+        worker.start()  # blocks until the child's loop runs (about a second), as opening does
+        self.worker = worker
+        self.bridge.attach(worker)
+
+    def disconnect(self) -> None:
+        """Stop the loop (it holds the robot), then release the bus; idempotent."""
+        worker, handle = self.worker, self.handle
+        self.worker = self.handle = None
+        self.bridge.detach()
+        try:
+            if worker is not None:
+                worker.stop(2.0)
+        finally:
+            if handle is not None:
+                handle.close()
+
+
+def connect_failure_text(exc: BaseException) -> str:
+    """One line for a failed connect: the adapter's own explanation, else type and message."""
+    from ppcm_gui.devices.factory import StationOpenError
+
+    text = " ".join(str(exc).split())
+    if isinstance(exc, StationOpenError) or (text and type(exc).__name__ == "StationOpenError"):
+        return text
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def fault_actions(session: Session, notify: Callable[[str], None]):
+    """Simulator menu entries for the plant's faults (empty on hardware)."""
+    if not session.has_simulator:
+        return []
+    try:
+        from ppcm_gui.devices.sim.plant import PlantFault
+    except ImportError:
+        return []
+    per_tendon = {"TENDON_BREAK", "SENSOR_STUCK", "SENSOR_DROPPED"}
+
+    def inject(fault, tendon=None):
+        def run() -> None:
+            if not session.has_simulator:
+                notify("not connected to the simulator")
+                return
+            try:
+                session.simulator_call("inject_plant_fault", fault, tendon)
+            except Exception as exc:
+                notify(f"injection refused: {exc}")
+                return
+            where = f" on tendon {tendon + 1}" if tendon is not None else ""
+            notify(f"simulator: injected {fault.value}{where}")
+
+        return run
+
+    def clear_all() -> None:
+        if not session.has_simulator:
+            return
+        try:
+            for fault in PlantFault:
+                session.simulator_call("clear_plant_fault", fault)
+        except Exception as exc:
+            notify(f"clearing refused: {exc}")
+            return
+        notify("simulator: all injected faults cleared")
+
+    actions: list[tuple[str, Callable]] = []
+    for fault in PlantFault:
+        if fault.name in per_tendon:
+            for t in range(9):
+                actions.append((f"{fault.value.capitalize()}: tendon {t + 1}", inject(fault, t)))
+        elif fault.name == "MOTOR_STALL":
+            actions.append(("Motor stall: ballscrew", inject(fault, None)))
+            actions.append(("Motor stall: tendon 1", inject(fault, 0)))
+        else:
+            actions.append((fault.value.capitalize(), inject(fault, None)))
+        actions.append(("-", lambda: None))
+    actions.append(("Clear all injected faults", clear_all))
+    return actions
