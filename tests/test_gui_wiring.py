@@ -41,13 +41,19 @@ def _vel(section: int, k: float) -> cmd.SetSectionVelocity:
     return cmd.SetSectionVelocity(section, kappa_dot=k)
 
 
+def _virtual_clock():
+    """1 us per reading: the order of inputs is kept, and nothing lapses however slow the host."""
+    steps = itertools.count()
+    return lambda: 1e-6 * next(steps)
+
+
 @settings(max_examples=150, deadline=None)
 @given(st.lists(st.tuples(st.sampled_from(("keyboard", "joystick")), st.booleans()), max_size=30))
 def test_arbiter_follows_the_newest_held_source(events):
     """Reference model: a stack of held sources in activation order; the worker must always
     run the top one's newest command, and be stopped when the stack is empty."""
     worker: list = []
-    arb = Arbiter(worker.append, clock=lambda: 0.0)  # virtual time: no source lapses on a slow host
+    arb = Arbiter(worker.append, clock=_virtual_clock())  # no source lapses on a slow host
     held: list[str] = []
     last: dict[str, cmd.Command] = {}
     for n, (source, press) in enumerate(events):
@@ -72,7 +78,7 @@ def test_arbiter_follows_the_newest_held_source(events):
 
 def test_arbiter_passes_other_commands_and_blocks_a_latched_source():
     worker: list = []
-    arb = Arbiter(worker.append, clock=lambda: 0.0)
+    arb = Arbiter(worker.append, clock=_virtual_clock())
     arb.submit("keyboard", _vel(0, 1e-3))
     arb.submit("joystick", cmd.EmergencyStop("x"))
     assert worker[-1] == cmd.EmergencyStop("x")
