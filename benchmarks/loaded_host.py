@@ -63,6 +63,7 @@ class Phase:
     plot_hz: list[float] = field(default_factory=list)
     latency_ms: list[float] = field(default_factory=list)
     load: float = 0.0
+    loads: list[float] = field(default_factory=list)  # 1-min load average, every ~5 s
 
 
 def _bend_deg(config, c: np.ndarray) -> np.ndarray:
@@ -161,6 +162,7 @@ def run_phase(app, config, args, name: str) -> Phase:
         dt = time.perf_counter() - t0
         out.fps.append((w.video.frames_shown - f0) / dt)
         out.plot_hz.append((w.tensions.updates - p0) / dt)
+        out.loads.append(os.getloadavg()[0])
     close_idle()
     timer.stop()
     out.latency_ms = [x * 1e3 for x in paint.latency]
@@ -194,6 +196,8 @@ def report(phases: list[Phase]) -> bool:
         print(f"{label:<36}" + "".join(fmt.format(v) for v in values) + ratio + f"  {target}")
 
     row("load average (1 min, at end)", [p.load for p in phases])
+    row("load average, lowest seen", [min(p.loads, default=math.nan) for p in phases])
+    row("load average, highest seen", [max(p.loads, default=math.nan) for p in phases])
     row("uncaused safe stops", [len(p.stops) for p in phases], "{:12.0f}", "(0)")
     row("idle episodes judged", [p.idle_episodes for p in phases], "{:12.0f}")
     row(
