@@ -22,7 +22,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ppcm_gui.config import Config, ConfigError, config_from_dict
+from ppcm_gui.core import limits
+from ppcm_gui.core.config import Config, ConfigError, config_from_dict
 
 if TYPE_CHECKING:
     from ppcm_gui.control.kinematics import ManipulatorModel
@@ -413,7 +414,7 @@ class Controller:
         for k, row in enumerate(rows):
             kappa, phi, s = row
             s = min(max(s, s_min[k]), s_max[k])
-            kmax = min(k_max[k], b_max[k] / max(s - n_h[k], 1e-9))
+            kmax = limits.curvature_limit_scalar(s, k_max[k], b_max[k], n_h[k])
             row[0] = min(max(kappa, 0.0), kmax)
             row[1] = math.pi - (math.pi - phi) % _TWO_PI  # wrap_angle
             row[2] = s
@@ -487,11 +488,14 @@ class Controller:
         names = ("proximal", "middle", "distal")
         for k in range(3):
             kappa, _, s = rows[k]
-            if kappa <= k_max[k] * margin and kappa * (s - n_h[k]) <= b_max[k] * margin:
+            if (
+                kappa <= k_max[k] * margin
+                and limits.bend_angle(kappa, s, n_h[k]) <= b_max[k] * margin
+            ):
                 span = (s_max[k] - s_min[k]) * (margin - 1)
                 if s_min[k] - span <= s <= s_max[k] + span:
                     continue  # the usual case: nothing beyond a limit
-            bend = meas[:, 0] * (meas[:, 2] - self._n_h)
+            bend = limits.bend_angle(meas[:, 0], meas[:, 2], self._n_h)
             if meas[k, 0] > self.model.kappa_max[k] * margin:
                 return (
                     f"{names[k]} curvature {meas[k, 0]:.4g} 1/mm beyond kappa_max "

@@ -19,7 +19,15 @@ from collections.abc import Callable
 import can
 import numpy as np
 
-from ppcm_gui.config import Config
+from ppcm_gui.core.config import Config
+from ppcm_gui.core.station import (
+    N_TENDONS,
+    GripperState,
+    LinkHealth,
+    StationFault,
+    StationFeedback,
+    StationState,
+)
 from ppcm_gui.devices import secoc
 from ppcm_gui.devices.bus_integrity import (  # noqa: F401 - the limits stay importable here
     INTEGRITY_HOLD_S,
@@ -46,14 +54,6 @@ from ppcm_gui.devices.protocol import (
     drive_command_values,
     encode_clear_faults,
     encode_tendon_velocities,
-)
-from ppcm_gui.devices.station import (
-    N_TENDONS,
-    GripperState,
-    LinkHealth,
-    StationFault,
-    StationFeedback,
-    StationState,
 )
 
 log = logging.getLogger(__name__)
@@ -94,7 +94,7 @@ class _Receiver(can.Listener):
 
 
 class CanDriveStation:
-    """:class:`~ppcm_gui.devices.station.DriveStation` over python-can and ``ppcm.dbc``."""
+    """:class:`~ppcm_gui.core.station.DriveStation` over python-can and ``ppcm.dbc``."""
 
     def __init__(
         self,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import enum
 
-from ppcm_gui.devices.station import N_TENDONS
+from ppcm_gui.core.station import N_TENDONS
 
 
 class FrameId(enum.IntEnum):

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ppcm_gui.core.station import N_TENDONS, GripperState, StationFault, StationState
 from ppcm_gui.devices import secoc
 from ppcm_gui.devices.e2e import AliveCounters
 from ppcm_gui.devices.frame_ids import (
@@ -20,7 +21,6 @@ from ppcm_gui.devices.frame_ids import (
     VELOCITY_SIGNALS,
     FrameId,
 )
-from ppcm_gui.devices.station import N_TENDONS, GripperState, StationFault, StationState
 
 if TYPE_CHECKING:
     from ppcm_gui.devices.protocol import Protocol

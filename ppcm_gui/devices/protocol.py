@@ -21,6 +21,7 @@ from typing import NamedTuple
 
 import cantools
 
+from ppcm_gui.core.resources import resource_path
 from ppcm_gui.devices.bus_load import BusLoadMeter, frame_bits_worst_case
 from ppcm_gui.devices.codec import compile_message
 from ppcm_gui.devices.e2e import (
@@ -59,7 +60,6 @@ from ppcm_gui.devices.messages import (
     heartbeat_values,
 )
 from ppcm_gui.devices.reception_clock import ReceptionClock
-from ppcm_gui.resources import resource_path
 
 __all__ = [  # the names moved out stay importable from here
     "CONSOLE_TO_STATION",
