@@ -189,26 +189,17 @@ class Planner:
         return c
 
     def _scores(self, configs: np.ndarray, geo: ViewGeometry) -> np.ndarray:
-        """View cost of each configuration (lower is better), inf when unusable.
+        """View cost of each configuration (lower is better), inf when it collides.
 
-        Usable: clearance (coarse backbone) above the margin, the viewed point inside the
-        usable field of view and its ray hitting the chosen blade first, every row to cross
-        passed by the distal within VIA_TOL_MM of the gap centre along the channel.
+        Smooth beyond the field of view too, so the refinement can walk into it: the off-axis
+        angle over the usable half-angle, the distance against ``distance_mm``, the gap error of
+        each row to cross, and a little for low clearance.
         """
         gaps = self.clearances(configs, SOLVE_SPACING_MM)
         out = np.full(len(configs), np.inf)
         for i in np.flatnonzero(gaps >= self.margin_mm + 0.3):
-            c = configs[i]
-            pose = self.model.tip_pose(c)
-            tip, z = pose[:3, 3], pose[:3, 2]
-            ray = geo.point - tip
-            rho = float(np.linalg.norm(ray))
-            alpha = math.degrees(math.acos(float(np.clip(ray @ z / rho, -1.0, 1.0))))
-            if alpha > self.view_half_angle_deg or rho < 4.0:
-                continue
-            via = self._via_error(c, geo)
-            if via > VIA_TOL_MM * 6:
-                continue
+            alpha, rho = self._aim(configs[i], geo)
+            via = self._via_error(configs[i], geo)
             out[i] = (
                 (alpha / self.view_half_angle_deg) ** 2
                 + ((rho - self._distance) / self._distance) ** 2
@@ -216,6 +207,23 @@ class Planner:
                 + 0.2 * max(0.0, 3.0 - float(gaps[i]))
             )
         return out
+
+    def _aim(self, c: np.ndarray, geo: ViewGeometry) -> tuple[float, float]:
+        """(off-axis angle in degrees, distance in mm) of the viewed point from the camera."""
+        pose = self.model.tip_pose(c)
+        ray = geo.point - pose[:3, 3]
+        rho = float(np.linalg.norm(ray))
+        cos = float(np.clip(ray @ pose[:3, 2] / max(rho, 1e-9), -1.0, 1.0))
+        return math.degrees(math.acos(cos)), rho
+
+    def _usable(self, c: np.ndarray, geo: ViewGeometry, target: ViewTarget) -> bool:
+        alpha, rho = self._aim(c, geo)
+        return (
+            alpha <= self.view_half_angle_deg
+            and rho >= 4.0
+            and self._via_error(c, geo) <= VIA_TOL_MM
+            and self._sees(c, geo, target)
+        )
 
     def _via_error(self, c: np.ndarray, geo: ViewGeometry) -> float:
         if not geo.crossings:
@@ -246,7 +254,7 @@ class Planner:
         pool = [(float(sc), c) for sc, c in zip(scores, batch, strict=True) if math.isfinite(sc)]
         pool.sort(key=lambda x: x[0])
         pool = pool[:4]
-        for scale in (1.0, 0.5, 0.25):
+        for scale in (1.0, 0.6, 0.35, 0.2, 0.1):
             if not pool or time.perf_counter() > deadline:
                 break
             more = []
@@ -255,7 +263,7 @@ class Planner:
                 sc = self._scores(cand, geo)
                 more += [(float(v), x) for v, x in zip(sc, cand, strict=True) if math.isfinite(v)]
             pool = sorted(pool + more, key=lambda x: x[0])[:4]
-        return [c for _, c in pool if self._sees(c, geo, target)]
+        return [c for _, c in pool if self._usable(c, geo, target)]
 
     # ------------------------------------------------------------------ path
 
@@ -292,7 +300,7 @@ class Planner:
 
         def add(name: str, nxt: np.ndarray, bend: bool) -> None:
             nonlocal c
-            if np.allclose(nxt, c):
+            if np.allclose(_u(nxt), _u(c), atol=1e-9) and np.allclose(nxt[:, 2], c[:, 2]):
                 return
             steps = 1
             if bend:

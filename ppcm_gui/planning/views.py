@@ -88,7 +88,7 @@ def view_geometry(engine, target: ViewTarget, disk_mm: float, margin_mm: float) 
     lo, hi = sorted((port_x, cam_x))
     crossings = []
     for i, row in enumerate(engine.stages):
-        if i == target.stage or not lo < row.axial_mm < hi:
+        if not lo < row.axial_mm < hi:  # the viewed row too, when the view is on its far side
             continue
         crossings.append(_crossing(engine, i, row, target, st, cam_x > port_x, disk_mm, margin_mm))
     crossings.sort(key=lambda c: abs(float(engine.to_engine(c.point)[0]) - port_x))

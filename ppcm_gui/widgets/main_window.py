@@ -82,6 +82,7 @@ from ppcm_gui.widgets.status import SafeStopBanner, StatusFields
 from ppcm_gui.widgets.survey import install_survey
 from ppcm_gui.widgets.teleop import KEY_ACTIONS, KEY_SECTIONS, HeldActions, RateLimits, TeleopDriver
 from ppcm_gui.widgets.tensions import WINDOWS_S, TensionPlots
+from ppcm_gui.widgets.view3d_dock import View3DDock
 
 TICK_MS = 30  # ~33 Hz: plots and video refresh every tick
 SLOW_EVERY = 3  # numbers and arc shapes every 3rd tick (~11 Hz): readable, and cheaper
@@ -202,6 +203,8 @@ class MainWindow(QMainWindow):
         self.docks["inspection"] = self.inspection
         self.inspection.setWidget(scrolling(self.inspection.widget(), "inspection"))
         self.tabifyDockWidget(self.docks["arcs"], self.inspection)
+        self.view3d = self.docks["view3d"] = View3DDock(self, config)  # view14: the 3-D view
+        self.tabifyDockWidget(self.docks["arcs"], self.view3d)
         self.setMinimumSize(0, 0)  # tabifying fixes the current minimum; let the layout decide
         self.docks["arcs"].raise_()
         self.strip.annotateRequested.connect(self.annotate)
@@ -581,6 +584,7 @@ class MainWindow(QMainWindow):
                 )
                 if slow:
                     self.arcs.show_shape(latest.configuration, latest.commanded, latest.tip_pose)
+                    self.view3d.show_snapshot(latest, scene_of(self.camera_spec))  # view14
                 self.grippers.show_grippers(latest.grippers)
             # a snapshot drained after the loss must not show the dead link as ok again
             if snaps and (slow or latest.safe_stop is not None) and not self.control_loss.lost:
