@@ -57,16 +57,16 @@ def test_point_clearance_agrees_with_the_scenes_exact_query_point_by_point(c, en
 def test_row_gap_is_the_normal_distance_between_neighbouring_plates(engine):
     m = engine.scene
     b = m.blades
-    for si, st in enumerate(engine.stages):
-        r = 0.5 * (st.hub_radius_mm + st.tip_radius_mm)
+    for si, row in enumerate(engine.stages):
+        r = 0.5 * (row.hub_radius_mm + row.tip_radius_mm)
         k0, k1 = m.blade_id(si, 0), m.blade_id(si, 1)
-        mid = 0.5 * (st.hub_radius_mm + st.tip_radius_mm)
+        mid = 0.5 * (row.hub_radius_mm + row.tip_radius_mm)
         p0 = b.center[k0] + (r - mid) * b.span_dir[k0]
         p1 = b.center[k1] + (r - mid) * b.span_dir[k1]
-        normal_gap = abs((p1 - p0) @ b.normal[k0]) - st.thickness_mm
+        normal_gap = abs((p1 - p0) @ b.normal[k0]) - row.thickness_mm
         # The plates are 360/N deg apart, not parallel: agreement to the chord-vs-arc level.
-        assert row_gap_mm(st, r) == pytest.approx(normal_gap, rel=0.02)
-        assert row_gap_mm(st, r) == pytest.approx(st.gap_at(r), abs=1e-9)
+        assert row_gap_mm(row, r) == pytest.approx(normal_gap, rel=0.02)
+        assert row_gap_mm(row, r) == pytest.approx(row.gap_at(r), abs=1e-9)
     gaps = engine.row_gaps(8.0, 1.0)
     for g in gaps:
         assert g.passable == (g.best_mm >= 10.0)
