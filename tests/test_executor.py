@@ -69,7 +69,7 @@ def test_retract_drives_the_same_waypoints_back_to_the_start():
         if c:
             here = _goal(c)
             out.append(here)
-    assert [int(round((w[0, 2] - 38) / 5)) for w in out] == [1, 0]
+    assert [round((w[0, 2] - 38) / 5) for w in out] == [1, 0]
     assert ex.update(_snap(plan.waypoints[0])) == [] and ex.state is State.RETRACTED
 
 

@@ -24,7 +24,7 @@ from ppcm_gui.planning.views import PlanRefused, ViewTarget, view_geometry
 MODEL = ManipulatorModel()
 START = np.array([[0.0, 0.0, 38.0], [0.0, 0.0, 44.0], [0.0, 0.0, 78.0]])
 OPEN = open_engine()
-TARGET = ViewTarget(0, 0, "aft", span=0.3)
+TARGET = ViewTarget(0, 22, "aft", span=0.3)  # not in sight from the start
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +45,7 @@ def test_the_plan_moves_and_ends_where_the_camera_sees_the_chosen_blade(plan):
     angle = math.degrees(math.acos(ray @ pose[:3, 2] / np.linalg.norm(ray)))
     assert angle <= 55.0
     hit = OPEN.blade_at_ray(pose[:3, 3], ray)
-    assert hit is not None and (hit.stage, hit.blade) == (0, 0)
+    assert hit is not None and (hit.stage, hit.blade) == (0, 22)
     assert np.allclose(hit.point, geo.point, atol=1e-6)  # nothing in between
 
 

@@ -26,7 +26,7 @@ CFG = load_config(use_user_file=False)
 def test_the_executed_plan_reaches_the_view_without_touching_metal():
     model = ManipulatorModel(CFG)
     engine = open_engine()
-    target = ViewTarget(0, 0, "aft", span=0.3)
+    target = ViewTarget(0, 22, "aft", span=0.3)
     with LockstepRig(CFG) as rig:
         for _ in range(50):
             rig.step()
@@ -46,4 +46,4 @@ def test_the_executed_plan_reaches_the_view_without_touching_metal():
     ray = point - pose[:3, 3]
     assert math.degrees(math.acos(ray @ pose[:3, 2] / np.linalg.norm(ray))) <= 60.0  # in the lens
     hit = engine.blade_at_ray(pose[:3, 3], ray)
-    assert hit is not None and (hit.stage, hit.blade) == (0, 0)
+    assert hit is not None and (hit.stage, hit.blade) == (0, 22)

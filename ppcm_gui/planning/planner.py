@@ -108,7 +108,7 @@ class Planner:
             )
         self._distance = target.distance_mm
         rng = np.random.default_rng(seed)
-        goals = self._goals(geo, target, rng, t0 + 0.6 * budget_s)
+        goals = self._goals(geo, target, rng, t0 + 0.6 * budget_s, start)
         if not goals:
             how = (
                 f"that passes the {geo.crossings[0].name} gap along its channel "
@@ -247,9 +247,10 @@ class Planner:
         hit = self.engine.blade_at_ray(tip, geo.point - tip)
         return hit is not None and (hit.stage, hit.blade) == (target.stage, target.blade)
 
-    def _goals(self, geo: ViewGeometry, target: ViewTarget, rng, deadline: float):
-        """Goal candidates, best first: a uniform batch, then refinement around the best."""
-        batch = self._sample(rng, GOAL_SAMPLES, None, 1.0)
+    def _goals(self, geo: ViewGeometry, target: ViewTarget, rng, deadline: float, start):
+        """Goal candidates, best first: a uniform batch (and the start: the view may already be
+        in sight), then refinement around the best; the start goes first when usable."""
+        batch = np.concatenate([start[None], self._sample(rng, GOAL_SAMPLES, None, 1.0)])
         scores = self._scores(batch, geo)
         pool = [(float(sc), c) for sc, c in zip(scores, batch, strict=True) if math.isfinite(sc)]
         pool.sort(key=lambda x: x[0])
@@ -263,7 +264,10 @@ class Planner:
                 sc = self._scores(cand, geo)
                 more += [(float(v), x) for v, x in zip(sc, cand, strict=True) if math.isfinite(v)]
             pool = sorted(pool + more, key=lambda x: x[0])[:4]
-        return [c for _, c in pool if self._usable(c, geo, target)]
+        out = [c for _, c in pool if self._usable(c, geo, target)]
+        if self._usable(start, geo, target):  # no motion beats a better angle
+            out.insert(0, start.copy())
+        return out
 
     # ------------------------------------------------------------------ path
 
