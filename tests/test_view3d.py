@@ -53,20 +53,33 @@ def test_point_clearance_agrees_with_the_scenes_exact_query_point_by_point(c, en
     assert per.min() == pytest.approx(min(engine.clearance(pts, 4.0), CUTOFF_MM - 4.0), abs=1e-9)
 
 
+def test_row_gap_formula_matches_the_issue_figures_for_r2():
+    # metal14: the turbine's rows were made passable (issue 14 part 4); the issue's figures are
+    # for the old R2 (46 blades, stagger 38 deg, 1 mm), rebuilt here; NGV2 is the tight row now.
+    import dataclasses
+
+    r2 = dataclasses.replace(TURBINE.stages[3], blade_count=46, stagger_deg=38.0)
+    assert row_gap_mm(r2, 63.5) == pytest.approx(5.8, abs=0.05)
+    assert row_gap_mm(r2, 77.0) == pytest.approx(7.3, abs=0.05)
+    gaps = {g.name: g for g in TURBINE.row_gaps(8.0, 1.0)}
+    assert gaps["R2"].passable
+    assert not gaps["NGV2"].passable and "impassable" in gaps["NGV2"].reason()
+
+
 @pytest.mark.parametrize("engine", [TURBINE, COMPRESSOR], ids=["turbine", "compressor"])
 def test_row_gap_is_the_normal_distance_between_neighbouring_plates(engine):
     m = engine.scene
     b = m.blades
-    for si, row in enumerate(engine.stages):
-        r = 0.5 * (row.hub_radius_mm + row.tip_radius_mm)
+    for si, stage in enumerate(engine.stages):
+        r = 0.5 * (stage.hub_radius_mm + stage.tip_radius_mm)
         k0, k1 = m.blade_id(si, 0), m.blade_id(si, 1)
-        mid = 0.5 * (row.hub_radius_mm + row.tip_radius_mm)
+        mid = 0.5 * (stage.hub_radius_mm + stage.tip_radius_mm)
         p0 = b.center[k0] + (r - mid) * b.span_dir[k0]
         p1 = b.center[k1] + (r - mid) * b.span_dir[k1]
-        normal_gap = abs((p1 - p0) @ b.normal[k0]) - row.thickness_mm
+        normal_gap = abs((p1 - p0) @ b.normal[k0]) - stage.thickness_mm
         # The plates are 360/N deg apart, not parallel: agreement to the chord-vs-arc level.
-        assert row_gap_mm(row, r) == pytest.approx(normal_gap, rel=0.02)
-        assert row_gap_mm(row, r) == pytest.approx(row.gap_at(r), abs=1e-9)
+        assert row_gap_mm(stage, r) == pytest.approx(normal_gap, rel=0.02)
+        assert row_gap_mm(stage, r) == pytest.approx(stage.gap_at(r), abs=1e-9)
     gaps = engine.row_gaps(8.0, 1.0)
     for g in gaps:
         assert g.passable == (g.best_mm >= 10.0)

@@ -45,3 +45,11 @@ def curvature_limit(s: _T, kappa_max: _T, bend: _T, disk_length: _T | float) -> 
     """
     arc = np.maximum(np.subtract(s, disk_length), _MIN_ARC_MM)
     return np.minimum(kappa_max, np.divide(bend, arc))  # type: ignore[return-value]
+
+
+def curvature_limit_scalar(s: float, kappa_max: float, bend: float, disk_length: float) -> float:
+    """:func:`curvature_limit` for one section on plain floats (the controller's per-tick clamp).
+
+    The same formula without numpy's per-call overhead, which dominates for three sections.
+    """
+    return min(kappa_max, bend / max(s - disk_length, _MIN_ARC_MM))
