@@ -8,13 +8,15 @@ follow-the-leader exactly (the body passes where the tip passed) and the proxima
 straight translation; bends at fixed length sweep, and are checked as such.
 
 1. The goal configuration: a seeded batch of configurations (proximal straight) scored at once
-   (one batched clearance query), then three rounds of refinement around the best. Usable: the
+   (one batched clearance query), then five rounds of refinement around the best (the start pose
+   first when it already sees the view: no motion at all). Usable: the
    margin kept, the viewed blade edge within 55 deg of the camera axis and its ray meeting the
    chosen blade first, each row to cross passed by the distal through the gap centre along the
    channel. Cost: off-axis angle, distance from ``distance_mm``, gap error, little clearance.
 2. The path: phase orders are tried (bend the platform then extend it, or extend then bend; the
-   distal likewise), each checked densely (backbone every <= 1.5 mm, configurations every
-   <= 1 mm of motion) against the engine model; the first order that keeps the margin wins.
+   distal likewise), each checked densely (backbone every <= 2 mm, no backbone point moving more
+   than 2 mm between checked configurations: the sphere envelope errs by < 0.13 mm) against the
+   engine model; the first order that keeps the margin wins.
 
 Everything is Qt-free; the engine model is the console-side object (planning/engine_model.py).
 """
@@ -108,7 +110,13 @@ class Planner:
             )
         self._distance = target.distance_mm
         rng = np.random.default_rng(seed)
-        goals = self._goals(geo, target, rng, t0 + 0.6 * budget_s, start)
+        if (
+            self._usable(start, geo, target)
+            and self.clearances([start], CHECK_SPACING_MM)[0] >= self.margin_mm
+        ):
+            goals = [start.copy()]  # already in sight: no motion at all
+        else:
+            goals = self._goals(geo, target, rng, t0 + 0.6 * budget_s, start)
         if not goals:
             how = (
                 f"that passes the {geo.crossings[0].name} gap along its channel "

@@ -209,7 +209,9 @@ class View3D(QWidget):
         frames = np.concatenate(self.shapes.disk_frames(c))
         if gaps is None and self.engine is not None:
             both = np.concatenate([pts, frames[:, :3, 3]])
-            all_gaps = self.engine.point_clearance(both, self.radius_mm)
+            # Colours saturate at 3 margins: exact distances beyond that are not needed (cheap).
+            cutoff = self.radius_mm + 4.0 * self.margin_mm + 2.0
+            all_gaps = self.engine.point_clearance(both, self.radius_mm, cutoff)
             gaps, disk_gaps = all_gaps[: len(pts)], all_gaps[len(pts) :]
         else:
             disk_gaps = None if gaps is None else _nearest(pts, gaps, frames[:, :3, 3])
