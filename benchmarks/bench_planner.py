@@ -2,8 +2,9 @@
 
 Baseline measured in the same process: one batched clearance query of the straight robot (the
 unit of work the planner repeats), so the ratio says how many such queries a plan costs and is
-comparable across loads. Prints the median of 3 seeded plans per view, the outcome (planned /
-refused: the refusal is also planning work) and ``uptime``'s load.
+comparable across loads. The time budget is lifted (30 s) so every plan does its full search
+and the time is the work, not the budget. Prints the median of 3 seeded plans per view, the
+outcome (planned / refused: the refusal is also planning work) and ``uptime``'s load.
 Run: ``.venv/bin/python benchmarks/bench_planner.py``.
 """
 
@@ -64,7 +65,7 @@ def main() -> int:
         for seed in range(3):
             t0 = time.perf_counter()
             try:
-                plan = planner.plan(target, START, seed=seed)
+                plan = planner.plan(target, START, seed=seed, budget_s=30.0)
                 outcome = f"{len(plan.waypoints)} waypoints, {plan.min_clearance_mm:.2f} mm"
                 ok += 1
             except PlanRefused as exc:

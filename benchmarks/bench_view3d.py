@@ -1,7 +1,8 @@
 """3-D view frame time: snapshot update (shapes, clearance, vertex arrays) and a full render read
 back, under Xvfb + Mesa llvmpipe (software GL: an upper bound of a real GPU's cost).
 
-The update alone is printed beside the whole frame, so the GL share is their difference. Run: ``.venv/bin/python benchmarks/bench_view3d.py`` (starts xvfb-run).
+The update alone is printed beside the whole frame, so the GL share is their difference.
+Run: ``.venv/bin/python benchmarks/bench_view3d.py`` (starts xvfb-run).
 """
 
 from __future__ import annotations
