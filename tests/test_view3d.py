@@ -165,3 +165,27 @@ def test_offscreen_falls_back_to_a_note(qtbot):
     view.show_state(C, C, MODEL.tip_pose(C))
     assert view.updates == 1  # unchanged shapes are not recomputed
     view.show_plan(np.zeros((3, 3)))  # no GL: a no-op, never an error
+
+
+def test_the_dock_takes_the_engine_by_name_and_the_guards_margin(qtbot):
+    from types import SimpleNamespace
+
+    from PySide6.QtWidgets import QMainWindow
+
+    from ppcm_gui.core.config import load_config
+    from ppcm_gui.widgets.view3d_dock import View3DDock
+
+    window = QMainWindow()
+    qtbot.addWidget(window)
+    dock = View3DDock(window, load_config(use_user_file=False))
+    window.show()
+    C = np.array([[0.0, 0.0, 38.0], [0.0, 0.0, 44.0], [0.0, 0.0, 78.0]])
+    guard = SimpleNamespace(margin_mm=3.0, point=(0.0, 0.0, 100.0), surface_point=(0, 5.0, 100))
+    snap = SimpleNamespace(
+        configuration=C, commanded=C, tip_pose=MODEL.tip_pose(C), clearance=guard
+    )
+    dock.show_snapshot(snap, "turbine")
+    assert dock.view.engine is not None and dock.view.engine.name == "turbine"
+    assert dock.view.margin_mm == 3.0 and dock.view.updates == 1
+    dock.show_snapshot(snap, "no-such-engine")
+    assert dock.view.engine is None and "no-such-engine" in dock.error

@@ -43,6 +43,7 @@ ENGINE_STYLE = {
 }
 GHOST_RGBA = (0.85, 0.85, 0.90, 0.35)
 PLAN_RGBA = (0.95, 0.80, 0.30, 1.0)
+DANGER_LINE = (1.0, 0.25, 0.2, 1.0)  # closest point -> nearest metal
 LIGHT = np.array([0.3, -0.5, 0.8])  # display frame, from above and in front
 TUBE_RADIUS_MM = 4.0  # the guide disks (8 mm, Table II) are the widest part
 
@@ -148,6 +149,9 @@ class View3D(QWidget):
         )
         self._plan = gl.GLLinePlotItem(color=PLAN_RGBA, width=2, glOptions="opaque")
         self._plan.setVisible(False)
+        self._nearest = gl.GLLinePlotItem(color=DANGER_LINE, width=3, mode="lines")
+        self._nearest.setVisible(False)
+        view.addItem(self._nearest)
         for item in (self._ghost, self._backbone, self._disks, self._frame, self._frustum):
             view.addItem(item)
         view.addItem(self._plan)
@@ -254,6 +258,16 @@ class View3D(QWidget):
             return
         self._plan.setData(pos=self.display(tip_path))
         self._plan.setVisible(True)
+
+    def show_nearest(self, point, surface_point) -> None:
+        """Mark the closest backbone point and the metal point it is closest to (None: hide)."""
+        if self.view is None:
+            return
+        if point is None or surface_point is None:
+            self._nearest.setVisible(False)
+            return
+        self._nearest.setData(pos=self.display(np.array([point, surface_point], dtype=float)))
+        self._nearest.setVisible(True)
 
     def look_at(self, point_base: np.ndarray, distance_mm: float | None = None) -> None:
         """Centre the orbit on a base-frame point (e.g. the tip)."""

@@ -3,7 +3,9 @@
 Kept out of ``main_window.py`` (two hook lines there): the window says which simulated scene the
 camera shows and hands over snapshots; this picks the console-side engine model of that name
 (``planning.engine_model.ConsoleEngine``) and draws. On hardware an engine-model file would be
-given the same way (``set_engine_name``).
+given the same way (``set_engine_name``). When the worker's clearance guard reports (the
+snapshot's ``clearance``), its margin sets the colours and its closest point is marked; the
+per-point colours are still computed here (the snapshot carries per-section minima only).
 """
 
 from __future__ import annotations
@@ -45,4 +47,10 @@ class View3DDock(QDockWidget):
         if not self.isVisible():
             return
         self.set_engine_name(engine_name)
+        guard = getattr(snapshot, "clearance", None)  # the worker's clearance guard (metal14)
+        if guard is not None:
+            self.view.margin_mm = guard.margin_mm  # colours on the guard's configured margin
+            self.view.show_nearest(guard.point, guard.surface_point)
+        else:
+            self.view.show_nearest(None, None)
         self.view.show_state(snapshot.configuration, snapshot.commanded, snapshot.tip_pose)
