@@ -189,3 +189,38 @@ def test_the_dock_takes_the_engine_by_name_and_the_guards_margin(qtbot):
     assert dock.view.margin_mm == 3.0 and dock.view.updates == 1
     dock.show_snapshot(snap, "no-such-engine")
     assert dock.view.engine is None and "no-such-engine" in dock.error
+
+
+def test_the_dock_plans_shows_and_drives_a_view_through_worker_commands(qtbot):
+    from types import SimpleNamespace
+
+    from PySide6.QtWidgets import QMainWindow
+
+    from ppcm_gui.core import commands as cmd
+    from ppcm_gui.core.config import load_config
+    from ppcm_gui.widgets.view3d_dock import View3DDock
+
+    sent = []
+    window = QMainWindow()
+    qtbot.addWidget(window)
+    dock = View3DDock(window, load_config(use_user_file=False), sent.append)
+    window.show()
+    C = np.array([[0.0, 0.0, 38.0], [0.0, 0.0, 44.0], [0.0, 0.0, 78.0]])
+    snap = SimpleNamespace(
+        configuration=C, commanded=C, tip_pose=MODEL.tip_pose(C), clearance=None,
+        messages=(), safe_stop=None,
+    )  # fmt: skip
+    dock.show_snapshot(snap, "turbine")
+    dock.stage.setValue(1)  # R1: behind the too-tight NGV2
+    dock.plan_view()
+    assert dock.plan is None and "NGV2" in dock.status.text()
+    dock.stage.setValue(3)
+    dock.blade.setValue(12)
+    dock.side.setCurrentText("aft")
+    dock.plan_view()
+    assert dock.plan is not None and "waypoints" in dock.status.text()
+    dock.drive()
+    dock.show_snapshot(snap, "turbine")  # the start already sees R2 blade 12: done at once
+    assert dock.executor.state.value == "done" and sent == []
+    dock.take_over()
+    assert all(isinstance(c, cmd.StopMotion) for c in sent)

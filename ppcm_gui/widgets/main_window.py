@@ -156,7 +156,7 @@ class MainWindow(
         self.docks["inspection"] = self.inspection
         self.inspection.setWidget(scrolling(self.inspection.widget(), "inspection"))
         self.tabifyDockWidget(self.docks["arcs"], self.inspection)
-        self.view3d = self.docks["view3d"] = View3DDock(self, config)  # view14: the 3-D view
+        self.view3d = self.docks["view3d"] = View3DDock(self, config, self.bridge.send)  # view14
         self.tabifyDockWidget(self.docks["arcs"], self.view3d)
         self.setMinimumSize(0, 0)  # tabifying fixes the current minimum; let the layout decide
         self.docks["arcs"].raise_()
