@@ -92,8 +92,8 @@ def baseline(app, config, camera_spec: str, seconds: float) -> dict:
     from PySide6.QtCore import QTimer
 
     from ppcm_gui.app import ConsoleOptions, Session
-    from ppcm_gui.console.bridge import WorkerBridge
     from ppcm_gui.devices.camera import CameraThread, open_camera
+    from ppcm_gui.widgets.bridge import WorkerBridge
 
     bridge = WorkerBridge()
     session = Session(config, ConsoleOptions(in_process=True), bridge)

@@ -302,9 +302,9 @@ class Console:
     ) -> None:
         from PySide6.QtCore import QTimer
 
-        from ppcm_gui.console.bridge import WorkerBridge
         from ppcm_gui.console.camera_service import CameraService, default_spec
         from ppcm_gui.core.eventlog import EventLog
+        from ppcm_gui.widgets.bridge import WorkerBridge
         from ppcm_gui.widgets.main_window import MainWindow
 
         self.config = config
@@ -433,7 +433,7 @@ def _screenshot(console: Console, app, path: Path, after_s: float) -> int:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if "--headless" in argv:
-        from ppcm_gui.console.headless import main as headless_main
+        from ppcm_gui.headless import main as headless_main
 
         return headless_main(argv)
     parser = build_parser()

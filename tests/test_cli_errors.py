@@ -26,7 +26,7 @@ def _private_dirs(tmp_path, monkeypatch):
 
 
 def _headless(capsys, *extra: str) -> tuple[int, list[str]]:
-    from ppcm_gui.console.headless import main
+    from ppcm_gui.headless import main
 
     rc = main(["--headless", "--script", SCRIPT, "--quiet", *extra])
     err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]

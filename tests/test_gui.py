@@ -240,7 +240,7 @@ def test_a_joystick_plugs_in_as_an_input_device(qtbot):
 
 
 def test_bridge_emits_edges_once_and_refuses_without_a_worker(qtbot):
-    from ppcm_gui.console.bridge import WorkerBridge
+    from ppcm_gui.widgets.bridge import WorkerBridge
     from tests.conftest import FakeWorker
 
     bridge = WorkerBridge()

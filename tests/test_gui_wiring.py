@@ -15,7 +15,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from PySide6.QtCore import QSettings, Qt
 
-from ppcm_gui.console.bridge import WorkerBridge
 from ppcm_gui.console.camera_service import CameraService, scene_of
 from ppcm_gui.console.input_hub import Arbiter
 from ppcm_gui.control.kinematics import ManipulatorModel
@@ -24,6 +23,7 @@ from ppcm_gui.core import limits
 from ppcm_gui.core.config import load_config
 from ppcm_gui.devices.joystick import FakeInputDevice
 from ppcm_gui.inspection import SessionInfo
+from ppcm_gui.widgets.bridge import WorkerBridge
 from ppcm_gui.widgets.geometry import tip_bend_deg
 from ppcm_gui.widgets.sections import SectionCard
 from tests.conftest import FakeWorker, simple_shape

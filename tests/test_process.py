@@ -151,7 +151,7 @@ def test_drain_never_blocks_and_the_deque_is_bounded(proc):
 
 
 def test_sigkill_of_the_child_is_detected_within_half_a_second(qtbot):
-    from ppcm_gui.console.bridge import WorkerBridge
+    from ppcm_gui.widgets.bridge import WorkerBridge
 
     w = WorkerProcess(CONFIG)
     w.start()

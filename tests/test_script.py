@@ -227,7 +227,7 @@ def test_telemetry_recorder_on_a_full_disk_keeps_every_complete_row(tmp_path):
 
 
 def test_headless_refuses_a_bad_script_before_opening_anything(tmp_path, capsys):
-    from ppcm_gui.console.headless import main
+    from ppcm_gui.headless import main
 
     bad = tmp_path / "bad.toml"
     bad.write_text("[[step]]\nwait_s = 1\n[[step]]\nsection = 'tip'\nduration_s = 1\n")
@@ -293,7 +293,7 @@ def test_a_step_the_worker_refuses_fails_the_run():
 
 def test_headless_run_with_a_refused_step_exits_non_zero(tmp_path, capsys):
     """Motion on an uncalibrated robot is refused by the worker: the run fails (exit 1)."""
-    from ppcm_gui.console.headless import main
+    from ppcm_gui.headless import main
 
     script = tmp_path / "s.toml"
     script.write_text('[[step]]\nsection = "distal"\nkappa_dot = 0.002\nduration_s = 0.5\n')

@@ -79,7 +79,7 @@ def test_start_station_on_hardware_starts_uncalibrated(hardware):
 
 
 def _headless(tmp_path, capsys, *extra: str) -> tuple[int, str]:
-    from ppcm_gui.console.headless import main
+    from ppcm_gui.headless import main
 
     script = tmp_path / "move.toml"
     script.write_text(MOVE)

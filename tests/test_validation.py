@@ -272,8 +272,8 @@ def test_compensation_modes_against_no_compensation(mode, short_off):
 
 def test_short_real_time_headless_run(tmp_path):
     """The real path: threads, CAN to the embedded simulator, CSV recorder, plot."""
-    from ppcm_gui.console.headless import main
     from ppcm_gui.control.telemetry import read_telemetry
+    from ppcm_gui.headless import main
 
     script = tmp_path / "short.toml"
     script.write_text(

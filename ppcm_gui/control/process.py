@@ -3,7 +3,7 @@
 PySide6 holds the GIL through its C++ calls, so in one interpreter every paint delays the 500 Hz
 loop (measured: jitter p99 4.5 ms with the console vs 1.1 ms without). Here the child process
 owns the station (CAN driver + embedded simulator, or the real bus) and the ``ControlWorker``;
-the GUI process keeps a proxy with the ``WorkerLike`` surface of :mod:`ppcm_gui.console.bridge`.
+the GUI process keeps a proxy with the ``WorkerLike`` surface of :mod:`ppcm_gui.widgets.bridge`.
 
 Channels (``multiprocessing`` "spawn" context: a process that has Qt loaded is never forked):
 

@@ -15,8 +15,19 @@ from dataclasses import dataclass, field
 import can
 
 from ppcm_gui.core.config import Config
+from ppcm_gui.core.registry import LazyRegistry
 from ppcm_gui.devices import secoc
 from ppcm_gui.devices.can_station import CanDriveStation
+
+#: The embedded simulator's parts, imported only when a station spec asks for the simulator.
+SIMULATOR = LazyRegistry(
+    "simulator part",
+    {
+        "plant": "ppcm_gui.devices.sim.plant:Plant",
+        "node": "ppcm_gui.devices.sim.station_node:StationNode",
+        "process": "ppcm_gui.devices.sim.station_process:open_station_process",
+    },
+)
 
 
 class StationOpenError(RuntimeError):
@@ -134,9 +145,7 @@ def open_station(
         )
     simulate = iface == "virtual" if embedded_simulator is None else embedded_simulator
     if simulate and sim_process and iface == "virtual":
-        from ppcm_gui.devices.sim.station_process import open_station_process
-
-        return open_station_process(
+        return SIMULATOR.load("process")(
             config,
             seed=seed,
             sim_calibrated=sim_calibrated,
@@ -151,9 +160,7 @@ def open_station(
     key = secoc.load_or_create_key()  # the robot's pairing key; the simulator gets the same
     try:
         if simulate:
-            from ppcm_gui.devices.sim.plant import Plant
-            from ppcm_gui.devices.sim.station_node import StationNode
-
+            Plant, StationNode = SIMULATOR.load("plant"), SIMULATOR.load("node")
             node_bus = _bus(iface, chan, rate)
             buses.append(node_bus)
             plant = Plant(config, seed=seed, calibrated=sim_calibrated)

@@ -29,7 +29,6 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from ppcm_gui.console.bridge import WorkerBridge
 from ppcm_gui.console.camera_service import CameraService
 from ppcm_gui.console.capture_service import CaptureService
 from ppcm_gui.console.input_hub import InputDevice, InputHub, sdl_joystick
@@ -40,6 +39,7 @@ from ppcm_gui.inspection import InspectionError, SessionStore
 from ppcm_gui.inspection.capture import TelemetryRecorder
 from ppcm_gui.widgets import theme
 from ppcm_gui.widgets.arcs import ArcViews, ShapeFn
+from ppcm_gui.widgets.bridge import WorkerBridge
 from ppcm_gui.widgets.calibration import CalibrationProgress
 from ppcm_gui.widgets.camera_menu import CameraMenu
 from ppcm_gui.widgets.captures import CaptureStrip

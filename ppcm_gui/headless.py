@@ -119,7 +119,7 @@ def _main(args) -> int:
 
 def _fail(message: str, code: int) -> int:
     """One line on stderr and in the log; the exit code."""
-    logging.getLogger("ppcm_gui.console.headless").info("headless run refused: %s", message)
+    logging.getLogger("ppcm_gui.headless").info("headless run refused: %s", message)
     print(f"error: {message}", file=sys.stderr)
     return code
 
