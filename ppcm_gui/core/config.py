@@ -12,6 +12,7 @@ import dataclasses
 import math
 import os
 import tomllib
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_type_hints
@@ -47,6 +48,11 @@ class ConfigError(ValueError):
 def _rng(lo: float, hi: float, *, length: int | None = None) -> Any:
     """Field metadata: allowed closed range (and list length) of a value."""
     return field(metadata={"range": (lo, hi), "length": length})
+
+
+def _meta() -> Any:
+    """A required field without a range (a choice or a flag, checked by its own rule)."""
+    return field(metadata={})
 
 
 @dataclass(frozen=True)
@@ -102,7 +108,7 @@ class SectionsConfig:
     middle: SectionConfig
     distal: SectionConfig
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[SectionConfig]:
         return iter((self.proximal, self.middle, self.distal))
 
     def __getitem__(self, index: int) -> SectionConfig:
@@ -145,12 +151,12 @@ class ControlConfig:
     s_rate_max_mm_s: float = _rng(0.01, 1000.0)
     link_timeout_s: float = _rng(0.001, 10.0)
     deadline_miss_limit: int = _rng(1, 100000)
-    compensation_mode: str = field(metadata={})  # one of COMPENSATION_MODES
+    compensation_mode: str = _meta()  # one of COMPENSATION_MODES
     config_loop_gain_per_s: float = _rng(0.0, 100.0)
     straight_kappa_per_mm: float = _rng(0.0, 0.1)
     limit_fault_margin: float = _rng(0.0, 1.0)
     stretch_rate_gain: float = _rng(0.0, 1.0)
-    realtime: bool = field(metadata={})  # SCHED_FIFO, locked memory, GC in slack (control process)
+    realtime: bool = _meta()  # SCHED_FIFO, locked memory, GC in slack (control process)
 
 
 @dataclass(frozen=True)
@@ -193,7 +199,7 @@ def default_config_path() -> Path:
 
 
 def _rating_keys() -> list[tuple[str, ...]]:
-    out = []
+    out: list[tuple[str, ...]] = []
     for key in HARDWARE_RATINGS:
         parts = tuple(key.split("."))
         if parts[1] == "*":
@@ -210,14 +216,16 @@ def _range_of(parts: tuple[str, ...]) -> tuple[float, float]:
         "drive": DriveConfig,
         "sections": SectionConfig,
     }[parts[0]]
-    return next(f for f in dataclasses.fields(cls) if f.name == parts[-1]).metadata["range"]
+    lo, hi = next(f for f in dataclasses.fields(cls) if f.name == parts[-1]).metadata["range"]
+    return float(lo), float(hi)
 
 
-def check_ratings(defaults: dict, user: dict, source: Path | str) -> None:
+def check_ratings(defaults: dict[str, Any], user: dict[str, Any], source: Path | str) -> None:
     """Refuse a user file that raises a hardware rating above the shipped value (or a minimum
     below it), naming the key, the value and the allowed range."""
     for parts in _rating_keys():
-        d, u = defaults, user
+        d: Any = defaults
+        u: Any = user
         for p in parts:
             d = d.get(p) if isinstance(d, dict) else None
             u = u.get(p) if isinstance(u, dict) else None
@@ -252,7 +260,7 @@ def load_config(
     user_file: Path | str | None = None,
     *,
     use_user_file: bool = True,
-    overrides: dict | None = None,
+    overrides: dict[str, Any] | None = None,
 ) -> Config:
     """Defaults, then the user file (if present), then ``overrides`` (a nested dict), validated.
 
@@ -280,7 +288,7 @@ def load_config(
     return config_from_dict(data)
 
 
-def _read_toml(path: Path) -> dict:
+def _read_toml(path: Path) -> dict[str, Any]:
     try:
         with open(path, "rb") as f:
             return tomllib.load(f)
@@ -292,7 +300,7 @@ def _read_toml(path: Path) -> dict:
         raise ConfigError(f"{path}: cannot be read: {exc}") from exc
 
 
-def merge(base: dict, over: dict) -> dict:
+def merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     """Recursive dict merge: tables merge, everything else is replaced."""
     out = dict(base)
     for key, value in over.items():
@@ -303,11 +311,11 @@ def merge(base: dict, over: dict) -> dict:
     return out
 
 
-def config_from_dict(data: dict) -> Config:
+def config_from_dict(data: dict[str, Any]) -> Config:
     """Validate a nested dict (as read from TOML) into a :class:`Config`."""
     if not isinstance(data, dict):
         raise ConfigError(f"configuration must be a table, got {type(data).__name__}")
-    cfg = _build(Config, data, "")
+    cfg: Config = _build(Config, data, "")
     _check_relations(cfg)
     return cfg
 
@@ -331,7 +339,7 @@ def _build(cls: type, data: Any, prefix: str) -> Any:
     for name, f in fields.items():
         key = prefix + name
         hint = hints[name]
-        if dataclasses.is_dataclass(hint):
+        if isinstance(hint, type) and dataclasses.is_dataclass(hint):
             if hint is SectionConfig:
                 values[name] = dataclasses.replace(_build(hint, data[name], key + "."), name=name)
             else:
@@ -392,10 +400,10 @@ def check_control_value(key: str, value: Any) -> Any:
 def _number(key: str, value: Any, lo: float, hi: float) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ConfigError(f"{key} = {value!r}: expected a number in [{lo}, {hi}]")
-    value = float(value)
-    if not math.isfinite(value) or not lo <= value <= hi:
-        raise ConfigError(f"{key} = {value!r}: out of range, allowed [{lo}, {hi}]")
-    return value
+    number = float(value)
+    if not math.isfinite(number) or not lo <= number <= hi:
+        raise ConfigError(f"{key} = {number!r}: out of range, allowed [{lo}, {hi}]")
+    return number
 
 
 def _check_relations(cfg: Config) -> None:

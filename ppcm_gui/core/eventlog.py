@@ -10,6 +10,11 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Iterable
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ppcm_gui.core.snapshot import SafeStop, Snapshot
+    from ppcm_gui.core.station import StationFault
 
 log = logging.getLogger("ppcm_gui.events")
 
@@ -19,8 +24,8 @@ REPEAT_WINDOW_S = 5.0
 class EventLog:
     def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
         self._clock = clock
-        self._safe_stop = None
-        self._faults = None
+        self._safe_stop: SafeStop | None = None
+        self._faults: StationFault | None = None
         self._last_message = ""
         self._last_t = -1e9
         self._repeats = 0
@@ -34,7 +39,7 @@ class EventLog:
     def connect_failed(self, reason: str) -> None:
         log.error("connect failed: %s", reason)
 
-    def safe_stop(self, safe_stop) -> None:
+    def safe_stop(self, safe_stop: SafeStop | None) -> None:
         if safe_stop == self._safe_stop:
             return
         self._safe_stop = safe_stop
@@ -43,7 +48,7 @@ class EventLog:
         else:
             log.warning("SAFE STOP: %s: %s", safe_stop.cause.value, safe_stop.detail)
 
-    def station_faults(self, faults) -> None:
+    def station_faults(self, faults: StationFault) -> None:
         if faults == self._faults:
             return
         first, self._faults = self._faults is None, faults
@@ -65,7 +70,7 @@ class EventLog:
     def worker_died(self, reason: str = "") -> None:
         log.error("control loop stopped%s", f": {reason}" if reason else "")
 
-    def snapshot(self, snap) -> None:
+    def snapshot(self, snap: Snapshot) -> None:
         """Everything one snapshot says (headless loop)."""
         self.safe_stop(snap.safe_stop)
         self.station_faults(snap.station_faults)

@@ -35,7 +35,7 @@ def bend_max(section: _SectionSpec) -> float:
 
 def bend_angle(kappa: _T, s: _T, disk_length: _T | float) -> _T:
     """Bend angle ``kappa (s - n h)`` (rad): the disks do not bend, only the arcs between them."""
-    return kappa * (s - disk_length)  # type: ignore[return-value]
+    return kappa * (s - disk_length)
 
 
 def curvature_limit(s: _T, kappa_max: _T, bend: _T, disk_length: _T | float) -> _T:
@@ -44,7 +44,8 @@ def curvature_limit(s: _T, kappa_max: _T, bend: _T, disk_length: _T | float) -> 
     Floats for the views, one value per section (arrays) for the controller and the modes.
     """
     arc = np.maximum(np.subtract(s, disk_length), _MIN_ARC_MM)
-    return np.minimum(kappa_max, np.divide(bend, arc))  # type: ignore[return-value]
+    out: _T = np.minimum(kappa_max, np.divide(bend, arc))
+    return out
 
 
 def curvature_limit_scalar(s: float, kappa_max: float, bend: float, disk_length: float) -> float:

@@ -40,7 +40,7 @@ def setup_logging(
     try:
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / LOG_NAME
-        fh = logging.handlers.RotatingFileHandler(
+        fh: logging.Handler = logging.handlers.RotatingFileHandler(
             path, maxBytes=MAX_BYTES, backupCount=BACKUPS, encoding="utf-8"
         )
     except OSError as exc:
