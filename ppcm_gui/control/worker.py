@@ -24,6 +24,7 @@ import numpy as np
 
 from ppcm_gui.control.calibration import Calibration
 from ppcm_gui.control.controller import Controller, ControlOutput
+from ppcm_gui.control.dispatch import HANDLERS, MOTION, CommandHandlers
 from ppcm_gui.control.grippers import (
     ALL_CLOSED,
     ActuatorState,
@@ -39,7 +40,7 @@ from ppcm_gui.control.realtime import (
     leave_realtime,
 )
 from ppcm_gui.core import commands as cmd
-from ppcm_gui.core.config import Config, ConfigError
+from ppcm_gui.core.config import Config
 from ppcm_gui.core.snapshot import (
     CalibrationState,
     CalibrationView,
@@ -66,7 +67,6 @@ MESSAGE_LIMIT = 32  # messages kept for the next snapshot
 GOAL_LENGTH_TOL_MM = 0.2  # GoToConfiguration: a section length this close is reached
 GOAL_LENGTH_GAIN_PER_S = 2.0  # push-pull speed per mm of remaining length error
 GOAL_LENGTH_MIN_SPEED_MM_S = 0.5
-ACK_WINDOW_S = 1.0  # after AcknowledgeSafeStop the cause must clear within this time
 CLEAR_RETRY_S = 0.05  # inside that window a refused clear is asked again this often
 STARTUP_GRACE_S = 1.0  # before any motion: link hiccups wait (no latch)
 # Ride-through: the worker pauses motion (no latch) while the newest feedback is older than this
@@ -144,7 +144,7 @@ class _Ring:
         return self.data[: self.n]
 
 
-class ControlWorker:
+class ControlWorker(CommandHandlers):
     """Runs the controller at the control rate in its own thread; see module docstring."""
 
     def __init__(
@@ -730,87 +730,18 @@ class ControlWorker:
         return ""
 
     def _apply(self, c: cmd.Command, now: float) -> None:
-        motion = (
-            cmd.SetSectionVelocity,
-            cmd.SetConfigurationVelocity,
-            cmd.Straighten,
-            cmd.GoToConfiguration,
-        )
-        if isinstance(c, motion):
+        """Run the handler registered for the command's type (``control/dispatch.py``)."""
+        handler = HANDLERS.get(type(c))
+        if handler is None:
+            raise TypeError(f"unknown command {c!r}")
+        if type(c) in MOTION:
             refusal = self._motion_refusal()
             if refusal:
                 raise ValueError(refusal)
             self._end_manual_grippers()
             self._goal_lengths = None  # a new motion command replaces a go-to
             self._moved = True
-        if isinstance(c, cmd.SetSectionVelocity):
-            if isinstance(c.section, bool) or c.section not in (0, 1, 2):
-                raise ValueError(f"section = {c.section!r}: allowed 0, 1, 2")
-            cdot = np.zeros((3, 3))
-            cdot[c.section] = (c.kappa_dot, c.phi_dot, 0.0)
-            self._set_velocity(cdot, c.section, c.s_dot, now)
-        elif isinstance(c, cmd.SetConfigurationVelocity):
-            cdot = np.asarray(c.cdot, dtype=float)
-            if cdot.shape != (3, 3):
-                raise ValueError(f"cdot must be 3x3, got shape {cdot.shape}")
-            pushing = np.flatnonzero(cdot[:, 2])
-            if pushing.size > 1:
-                raise ValueError(
-                    f"s_dot on sections {list(pushing)}: one section pushes/pulls at a time"
-                )
-            k = int(pushing[0]) if pushing.size else None
-            self._set_velocity(cdot, k, float(cdot[k, 2]) if k is not None else 0.0, now)
-        elif isinstance(c, cmd.StopMotion):
-            self.controller.stop()
-            self.actuator.request(None, 0.0)
-            self._velocity_t = None
-            self._goal_lengths = None
-        elif isinstance(c, cmd.EmergencyStop):
-            self._latch(SafeStopCause.EMERGENCY_STOP, c.reason, now)
-        elif isinstance(c, cmd.AcknowledgeSafeStop):
-            if self._safe_stop is not None:  # the only place a clear is sent from
-                self._station.clear_faults()
-                self._clear_sent_t = now
-                self._ack_deadline = now + ACK_WINDOW_S
-        elif isinstance(c, cmd.StartCalibration):
-            if self._safe_stop is not None:
-                raise ValueError("safe stop latched; acknowledge first")
-            self.controller.stop()
-            self.actuator.request(None, 0.0)
-            self._calibration.start(now, c.section_lengths_mm)
-            self._calibrating = True
-            self._moved = True  # grippers open, tendons moving: a link loss latches at once
-        elif isinstance(c, cmd.CancelCalibration):
-            if self._calibrating:
-                self._calibration.cancel()
-        elif isinstance(c, cmd.Straighten):
-            self.actuator.request(None, 0.0)
-            self.controller.straighten()
-        elif isinstance(c, cmd.GoToConfiguration):
-            self.actuator.request(None, 0.0)
-            goal = np.asarray(c.configuration, dtype=float)
-            self.controller.set_goal(goal)
-            m = self.model
-            self._goal_lengths = np.clip(goal[:, 2], m.s_min, m.s_max)
-            self._goal_section = None
-        elif isinstance(c, cmd.SetGrippers):
-            self._set_grippers(c.closed)
-        elif isinstance(c, cmd.UpdateControlParams):
-            try:
-                self.controller.update_params(c.changes)
-            except ConfigError as exc:
-                raise ValueError(str(exc)) from exc
-            self._configure_rates()
-            self._message(f"control parameters updated: {dict(c.changes)}")
-        elif isinstance(c, cmd.SetCompensation):
-            self.controller.set_compensation(c.enabled)
-        elif isinstance(c, cmd.Shutdown):
-            self.controller.stop()
-            self.actuator.request(None, 0.0)
-            self._hold_station()
-            self._shutdown_requested = True
-        else:
-            raise TypeError(f"unknown command {c!r}")
+        handler(self, c, now)
 
     def _set_velocity(self, cdot: np.ndarray, section: int | None, s_dot: float, now: float):
         if not np.all(np.isfinite(cdot)) or not math.isfinite(s_dot):
