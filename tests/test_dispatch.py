@@ -13,5 +13,5 @@ def test_every_command_type_has_exactly_one_handler():
 
 
 def test_the_motion_commands_are_registered_commands():
-    assert MOTION <= set(HANDLERS)
+    assert set(HANDLERS) >= MOTION
     assert cmd.StopMotion not in MOTION and cmd.EmergencyStop not in MOTION

@@ -110,6 +110,12 @@ class CommandHandlers:
     def _on_set_compensation(self: ControlWorker, c: cmd.SetCompensation, now: float) -> None:
         self.controller.set_compensation(c.enabled)
 
+    def _on_clearance_override(
+        self: ControlWorker, c: cmd.ClearanceOverride, now: float
+    ) -> None:  # metal14: a deliberate touch, always logged
+        self.guard.set_override(c.enabled)
+        self._message(f"clearance guard override {'ON' if c.enabled else 'off'}: {c.reason}")
+
     def _on_shutdown(self: ControlWorker, c: cmd.Shutdown, now: float) -> None:
         self.controller.stop()
         self.actuator.request(None, 0.0)
@@ -133,5 +139,6 @@ HANDLERS: dict[type, Handler] = {
     cmd.SetGrippers: CommandHandlers._on_set_grippers,
     cmd.UpdateControlParams: CommandHandlers._on_update_params,
     cmd.SetCompensation: CommandHandlers._on_set_compensation,
+    cmd.ClearanceOverride: CommandHandlers._on_clearance_override,
     cmd.Shutdown: CommandHandlers._on_shutdown,
 }
