@@ -282,3 +282,15 @@ def fake_console(shared_fake_console, qtbot):
     c.window.activateWindow()  # window shortcuts need the active window
     qtbot.waitUntil(lambda: c.bridge.latest is not None and c.bridge.latest.safe_stop is None)
     return c
+
+
+@pytest.fixture
+def private_dirs(tmp_path, monkeypatch):
+    """Logs, data, config (the pairing key) in the test's folder; no host python-can config."""
+    import can
+
+    for var in ("XDG_STATE_HOME", "XDG_DATA_HOME", "XDG_CONFIG_HOME", "XDG_CACHE_HOME"):
+        monkeypatch.setenv(var, str(tmp_path / var.lower()))
+    for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setattr(can.util, "CONFIG_FILES", [])

@@ -15,14 +15,7 @@ from ppcm_gui.devices.factory import StationOpenError, explain_bus_error
 SCRIPT = "resources/scripts/validation.toml"
 
 
-@pytest.fixture(autouse=True)
-def _private_dirs(tmp_path, monkeypatch):
-    """Logs, data and config in the test's folder; no python-can configuration of the host."""
-    for var in ("XDG_STATE_HOME", "XDG_DATA_HOME", "XDG_CONFIG_HOME", "XDG_CACHE_HOME"):
-        monkeypatch.setenv(var, str(tmp_path / var.lower()))
-    for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
-        monkeypatch.delenv(var, raising=False)
-    monkeypatch.setattr(can.util, "CONFIG_FILES", [])
+pytestmark = pytest.mark.usefixtures("private_dirs")
 
 
 def _headless(capsys, *extra: str) -> tuple[int, list[str]]:

@@ -19,14 +19,7 @@ CONFIG = load_config(use_user_file=False)
 MOVE = '[[step]]\nsection = "proximal"\nkappa_dot = 0.002\nduration_s = 0.2\n'
 
 
-@pytest.fixture(autouse=True)
-def _private_dirs(tmp_path, monkeypatch):
-    """The pairing key, logs and data in the test's folder; no host python-can configuration."""
-    for var in ("XDG_STATE_HOME", "XDG_DATA_HOME", "XDG_CONFIG_HOME", "XDG_CACHE_HOME"):
-        monkeypatch.setenv(var, str(tmp_path / var.lower()))
-    for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
-        monkeypatch.delenv(var, raising=False)
-    monkeypatch.setattr(can.util, "CONFIG_FILES", [])
+pytestmark = pytest.mark.usefixtures("private_dirs")
 
 
 @pytest.mark.parametrize("sim_calibrated", [True, False])
