@@ -28,7 +28,6 @@ from ppcm_gui.inspection.report import (
     report_html,
     stage_findings,
     write_report,
-    write_report_pdf,
 )
 
 
@@ -177,6 +176,8 @@ def test_marks_svg_counts():
 
 
 def test_pdf_report(qapp, session, tmp_path):
+    from ppcm_gui.widgets.report_pdf import write_report_pdf
+
     s, _ = session
     try:
         path = write_report_pdf(s, tmp_path / "r.pdf")

@@ -1,4 +1,4 @@
-"""Inspection report: one self-contained HTML file (no Qt), and a PDF through Qt (lazy import).
+"""Inspection report: one self-contained HTML file (no Qt; the PDF is printed by ``widgets``).
 
 The HTML embeds every capture as base64 PNG with its marks as an SVG layer over the image, so
 the file can be mailed or archived alone and the original pixels stay untouched. Qt's rich text
@@ -10,7 +10,6 @@ from __future__ import annotations
 import base64
 import datetime as _dt
 import html
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,7 +44,7 @@ td,th{border:1px solid #999;padding:3px 8px;text-align:left}
 
 
 @dataclass(frozen=True, slots=True)
-class _Item:
+class ReportItem:
     record: CaptureRecord
     image_path: Path
     observation: Observation
@@ -53,22 +52,25 @@ class _Item:
     error: str = ""
 
 
-def _e(value: object) -> str:
+def html_text(value: object) -> str:
     """HTML-escaped text; lone surrogates (unencodable) are shown as their ``\\udxxx`` escape."""
     text = str(value).encode("utf-8", "backslashreplace").decode("utf-8")
     return html.escape(text, quote=True)
 
 
-def _items(session: Session) -> list[_Item]:
+_e = html_text  # short: the report templates use it on every field
+
+
+def _items(session: Session) -> list[ReportItem]:
     out = []
     for rec in session.captures:
         img = session.folder / rec.image
         try:
             data = read_sidecar(session.folder / rec.sidecar)
             obs = Observation.from_dict(data.get("observation", {}))
-            out.append(_Item(rec, img, obs, data))
+            out.append(ReportItem(rec, img, obs, data))
         except InspectionError as exc:
-            out.append(_Item(rec, img, Observation(rec.classification), None, str(exc)))
+            out.append(ReportItem(rec, img, Observation(rec.classification), None, str(exc)))
     return out
 
 
@@ -202,7 +204,7 @@ def _disposition_text(obs: Observation) -> str:
     return f"{obs.disposition} (limit: {obs.limit})"
 
 
-def _stages(session: Session, items: list[_Item]) -> list[str]:
+def _stages(session: Session, items: list[ReportItem]) -> list[str]:
     out = ["<h2>Findings per stage</h2>", "<table><tr><th>Stage</th><th>Findings</th></tr>"]
     observed = {it.record.image: it.observation for it in items}
     inspected = {c.stage for c in session.captures}
@@ -226,7 +228,7 @@ def _stages(session: Session, items: list[_Item]) -> list[str]:
     return out
 
 
-def _capture(item: _Item, image_html: Callable[[_Item], str]) -> list[str]:
+def _capture(item: ReportItem, image_html: Callable[[ReportItem], str]) -> list[str]:
     r, obs = item.record, item.observation
     cls = "finding" if obs.is_finding else "ok"
     marks = "".join(
@@ -268,7 +270,7 @@ def _capture(item: _Item, image_html: Callable[[_Item], str]) -> list[str]:
     ]
 
 
-def _html_image(item: _Item) -> str:
+def _html_image(item: ReportItem) -> str:
     try:
         data = item.image_path.read_bytes()
     except OSError as exc:
@@ -284,7 +286,7 @@ def _html_image(item: _Item) -> str:
     )
 
 
-def _sign_off_summary(items: list[_Item]) -> list[str]:
+def _sign_off_summary(items: list[ReportItem]) -> list[str]:
     findings = [it for it in items if it.observation.is_finding]
     open_ = [it for it in findings if not it.observation.signed_off]
     if not findings:
@@ -298,7 +300,7 @@ def _sign_off_summary(items: list[_Item]) -> list[str]:
 
 def report_html(
     session: Session,
-    image_html: Callable[[_Item], str] = _html_image,
+    image_html: Callable[[ReportItem], str] = _html_image,
     progress: Progress | None = None,
 ) -> str:
     """The report as one HTML string (images embedded); ``progress(done, total)`` per capture."""
@@ -320,7 +322,7 @@ def report_html(
     return "\n".join(p for p in parts if p)
 
 
-def _default_path(session: Session, suffix: str) -> Path:
+def default_path(session: Session, suffix: str) -> Path:
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
     return session.folder / f"report_{stamp}{suffix}"
 
@@ -329,51 +331,6 @@ def write_report(
     session: Session, path: Path | str | None = None, progress: Progress | None = None
 ) -> Path:
     """Write the self-contained HTML report (atomically); default in the session folder."""
-    path = Path(path) if path is not None else _default_path(session, ".html")
+    path = Path(path) if path is not None else default_path(session, ".html")
     write_atomic(path, report_html(session, progress=progress).encode("utf-8"))
-    return path
-
-
-def write_report_pdf(
-    session: Session, path: Path | str | None = None, progress: Progress | None = None
-) -> Path:
-    """Print the report to PDF with Qt (needs a QGuiApplication); marks are burnt into copies."""
-    from PySide6.QtCore import QBuffer, QByteArray, QIODevice, QMarginsF, QUrl
-    from PySide6.QtGui import QImage, QPageLayout, QPageSize, QPdfWriter, QTextDocument
-
-    path = Path(path) if path is not None else _default_path(session, ".pdf")
-    doc = QTextDocument()
-    page_w_px = 640
-
-    def image_html(item: _Item) -> str:
-        bgr = cv2.imread(str(item.image_path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            return f'<p class="finding">image missing: {_e(item.image_path.name)}</p>'
-        ok, buf = cv2.imencode(".png", burn_marks(bgr, item.observation.marks))
-        qimg = QImage.fromData(buf.tobytes(), "PNG") if ok else QImage()
-        name = f"img:{item.record.image}"
-        doc.addResource(QTextDocument.ResourceType.ImageResource, QUrl(name), qimg)
-        h = math.ceil(page_w_px * bgr.shape[0] / bgr.shape[1])
-        return f'<p><img src="{_e(name)}" width="{page_w_px}" height="{h}"></p>'
-
-    doc.setHtml(report_html(session, image_html, progress))
-    buffer = QBuffer()
-    data = QByteArray()
-    buffer.setData(data)
-    buffer.open(QIODevice.OpenModeFlag.WriteOnly)
-    writer = QPdfWriter(buffer)
-    writer.setPageLayout(
-        QPageLayout(
-            QPageSize(QPageSize.PageSizeId.A4),
-            QPageLayout.Orientation.Portrait,
-            QMarginsF(15, 15, 15, 15),
-            QPageLayout.Unit.Millimeter,
-        )
-    )
-    writer.setResolution(96)
-    doc.setPageSize(writer.pageLayout().paintRectPixels(96).size().toSizeF())
-    doc.print_(writer)
-    del writer  # flushes the PDF into the buffer
-    buffer.close()
-    write_atomic(path, bytes(buffer.data()))
     return path

@@ -18,6 +18,7 @@ from ppcm_gui.inspection.fields import InspectionError
 from ppcm_gui.inspection.session import Session
 
 KINDS = ("html", "pdf")
+Writer = Callable[..., Path]  # (session, path, progress=...) -> the written file
 
 
 class ReportJob:
@@ -35,9 +36,15 @@ class ReportJob:
         *,
         on_progress: Callable[[int, int], None] | None = None,
         on_done: Callable[[Path | None, str], None] | None = None,
+        pdf_writer: Writer | None = None,
     ) -> None:
+        """``pdf_writer`` prints the PDF (it needs Qt: the console passes
+        :func:`ppcm_gui.widgets.report_pdf.write_report_pdf`)."""
         if kind not in KINDS:
             raise InspectionError(f"report kind = {kind!r}: allowed {', '.join(KINDS)}")
+        if kind == "pdf" and pdf_writer is None:
+            raise InspectionError("report kind = 'pdf': needs a PDF writer (printed with Qt)")
+        self._pdf_writer = pdf_writer
         self.session = dataclasses.replace(session, captures=list(session.captures))
         self.kind = kind
         self.path = Path(path) if path is not None else None
@@ -66,9 +73,9 @@ class ReportJob:
                 self._on_progress(done, total)
 
     def _run(self) -> None:
-        from ppcm_gui.inspection.report import write_report, write_report_pdf
+        from ppcm_gui.inspection import report  # looked up now: tests replace its writer
 
-        write = write_report if self.kind == "html" else write_report_pdf
+        write = report.write_report if self._pdf_writer is None else self._pdf_writer
         try:
             self.result = write(self.session, self.path, progress=self._progress)
         except Exception as exc:  # the thread's boundary: every failure is reported, none lost

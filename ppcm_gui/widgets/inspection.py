@@ -40,6 +40,7 @@ from ppcm_gui.inspection import (
 )
 from ppcm_gui.inspection.report_job import ReportJob
 from ppcm_gui.widgets.observation import ObservationDialog, annotate_capture
+from ppcm_gui.widgets.report_pdf import write_report_pdf
 from ppcm_gui.widgets.session_dialog import FREE, SessionDialog, new_session
 from ppcm_gui.widgets.theme import DANGER, OK, TEXT_DIM
 
@@ -253,7 +254,11 @@ class InspectionPanel(QWidget):
         signals.done.connect(self._report_done)
         self._job_signals = signals
         self._job = ReportJob(
-            self._session, kind, on_progress=signals.progress.emit, on_done=signals.done.emit
+            self._session,
+            kind,
+            on_progress=signals.progress.emit,
+            on_done=signals.done.emit,
+            pdf_writer=write_report_pdf if kind == "pdf" else None,
         )
         self.progress.setRange(0, max(1, len(self._session.captures)))
         self.progress.setValue(0)
