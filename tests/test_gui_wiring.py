@@ -343,6 +343,12 @@ def test_sim_endoscope_camera_renders_the_tip_view(wired, qtbot):
     assert window.settings.value("camera/spec") == "sim:turbine"
     assert window.camera.scene is not None
     assert window.captures.scene is window.camera.scene  # one scene: rendered, turned, named
+    console = window.survey.console
+    console.connect_tool("sim")  # the simulated turning tool turns that same scene
+    try:
+        assert console.tool.spool.scene is window.camera.scene
+    finally:
+        console.disconnect_tool()
     assert not window.set_camera("sim:nowhere")  # refused, old camera kept
     assert "turbine" in window.camera.description
 
