@@ -9,8 +9,12 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from ppcm_gui.app.options import ConsoleOptions
+
+if TYPE_CHECKING:
+    from ppcm_gui.control.startup import StationSpec
 
 log = logging.getLogger("ppcm_gui")
 
@@ -82,11 +86,10 @@ class Session:
         from ppcm_gui.control.startup import start_station
 
         running = start_station(self.config, self._spec(), **self._injected)
-        handle, worker = running.handle, running.worker
-        self.handle, self.worker = handle, worker
-        self.bridge.attach(worker)
+        self.handle, self.worker = running.handle, running.worker
+        self.bridge.attach(running.worker)
 
-    def _spec(self):
+    def _spec(self) -> StationSpec:
         """The station the options ask for (the one start-up path builds it)."""
         from ppcm_gui.control.startup import StationSpec
 
@@ -100,9 +103,9 @@ class Session:
         )
 
     @property
-    def _injected(self) -> dict:
+    def _injected(self) -> dict[str, Callable]:
         """The tests' station opener / worker factory, when given."""
-        out: dict = {}
+        out: dict[str, Callable] = {}
         if self._open_station is not None:
             out["opener"] = self._open_station
         if self._make_worker is not None:
