@@ -1,0 +1,120 @@
+"""Clearance of the whole manipulator against the full engine model, and the plant step with
+contact and gravity. Targets (issue 14): < 1 ms per clearance call, < 0.5 ms plant step median.
+
+Clearance: the guard's sample set (control/clearance_guard.py: 3 sections x per_section points,
+2.5 mm apart at the longest lengths) on random measured shapes, against every object of the
+scene (casing with the port bore, hub, every blade of every row). Plant: tendons moving in the
+turbine scene (gravity on) and bending into a plate (contact active). Medians against a 6x6
+``np.linalg.solve`` measured in the same process; say the load with every figure.
+
+    .venv/bin/python benchmarks/bench_clearance.py
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+from ppcm_gui.control.clearance_guard import ClearanceGuard
+from ppcm_gui.control.kinematics import ManipulatorModel
+from ppcm_gui.core.config import load_config
+from ppcm_gui.devices.sim.plant import Plant
+from ppcm_gui.devices.sim.scene import Scene
+from ppcm_gui.engine.clearance import clearance, nearest, point_gaps
+
+
+def median_us(fn, n: int) -> float:
+    out = []
+    for _ in range(n):
+        t = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t)
+    return 1e6 * float(np.median(out))
+
+
+def main() -> None:
+    cfg = load_config(use_user_file=False)
+    model = ManipulatorModel(cfg)
+    a = np.random.default_rng(0).normal(size=(6, 6)) + 6 * np.eye(6)
+    b = np.ones(6)
+    base = median_us(lambda: np.linalg.solve(a, b), 2000)
+    print(f"load average {os.getloadavg()}; 6x6 solve {base:.1f} us")
+    rng = np.random.default_rng(1)
+    for name in ("compressor", "turbine"):
+        scene = Scene.load(name)
+        guard = ClearanceGuard(cfg, model, engine=scene)
+        shapes = []
+        for _ in range(50):
+            C = np.zeros((3, 3))
+            C[:, 0] = rng.uniform(0.0, 0.01, 3)
+            C[:, 1] = rng.uniform(-np.pi, np.pi, 3)
+            C[:, 2] = [rng.uniform(sec.s_min_mm, sec.s_max_mm) for sec in cfg.sections]
+            shapes.append(guard.points(C))
+        pts = shapes[0]
+        blades = len(scene.blades)
+        print(
+            f"{name}: {len(pts)} points x (casing + hub + {blades} blades in "
+            f"{len(scene.stages)} rows)"
+        )
+        it = iter(shapes * 40)
+        for label, fn in (
+            ("clearance()", lambda sc=scene, it=it: clearance(sc, next(it), 4.0)),
+            ("nearest()", lambda sc=scene, it=it: nearest(sc, next(it), 4.0)),
+            ("point_gaps()", lambda sc=scene, it=it: point_gaps(sc, next(it), 4.0, 14.0)),
+        ):
+            us = median_us(fn, 400)
+            print(f"  {label:14s} median {us:7.1f} us  ({us / base:5.1f}x solve)")
+        C = np.array([[0.002, 0.0, 60.0], [0.003, 1.0, 60.0], [0.004, -1.0, 100.0]])
+        print(
+            f"  guard.evaluate median {median_us(lambda g=guard, c=C: g.evaluate(c), 100):7.1f} us"
+        )
+    # plant step: tendons moving in the turbine scene (gravity on), and pressed on a plate
+    for label, scene in (("turbine, gravity, free", Scene.load("turbine")),):
+        plant = Plant(cfg, scene=scene)
+        vel = np.zeros(9)
+        vel[[6, 8]] = -2.0
+        us = median_us(lambda p=plant, v=vel: p.step(0.002, v, 0.0, (True,) * 4), 300)
+        print(f"plant step ({label}): median {us:.0f} us ({us / base:.0f}x solve)")
+    wall = {
+        "name": "wall",
+        "engine": {
+            "casing_radius_mm": 200.0,
+            "hub_radius_mm": 0.0,
+            "hub_start_mm": 0.0,
+            "hub_end_mm": 0.0,
+        },
+        "port": {"axial_mm": 0.0, "angle_deg": 0.0, "tilt_deg": 0.0, "diameter_mm": 10.0},
+        "sim": {"gravity_m_s2": 9.81},
+        "stage": [
+            {
+                "name": "W",
+                "kind": "rotor",
+                "axial_mm": 0.0,
+                "blade_count": 1,
+                "hub_radius_mm": 60.0,
+                "tip_radius_mm": 190.0,
+                "chord_mm": 60.0,
+                "stagger_deg": 0.0,
+                "thickness_mm": 1.0,
+                "clocking_deg": 5.0,
+            }
+        ],
+    }
+    plant = Plant(cfg, scene=Scene.from_dict(wall))
+    vel = np.zeros(9)
+    vel[[6, 8]] = -4.0
+    for _ in range(200):
+        plant.step(0.002, vel, 0.0, (True,) * 4)
+    assert plant.sim_contacts(), "expected contact with the plate"
+    us = median_us(lambda: plant.step(0.002, vel, 0.0, (True,) * 4), 300)
+    print(
+        f"plant step (pressed on a plate, gravity, {len(plant.sim_contacts())} contacts): "
+        f"median {us:.0f} us ({us / base:.0f}x solve)"
+    )
+    print(f"load average at the end {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
