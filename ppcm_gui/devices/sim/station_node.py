@@ -251,6 +251,14 @@ class StationNode(FirmwareCommands):
     def sim_energy(self) -> float:
         return self._forward("sim_energy")
 
+    def sim_contacts(self) -> list:
+        """Every true contact with the scene (``Plant.sim_contacts``), as plain dicts."""
+        return [c.as_dict() for c in self._forward("sim_contacts")]
+
+    def sim_clearance(self) -> Any:
+        """True minimum clearance to the scene (``Plant.sim_clearance``), None without one."""
+        return self._forward("sim_clearance")
+
     def sim_state(self) -> tuple[StationState, StationFault]:
         """Station mode and fault bits as the next heartbeat will report them."""
         return self._state, self._fault_bits()
