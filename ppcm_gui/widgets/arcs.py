@@ -124,6 +124,37 @@ class ArcViews(QWidget):
         view.addItem(self._gl_camera)
         return view
 
+    def show_clearance(self, view) -> None:
+        """metal14: colour each section's measured arc by its clearance (``ClearanceView``):
+        its own colour when clear, orange inside the margin, red at the stop gap; mark the
+        closest point. None (no engine model) restores the section colours."""
+        if view is None:
+            colours = [theme.SECTION_COLOURS[s] for s in range(3)]
+        else:
+            colours = [
+                theme.DANGER
+                if g <= view.stop_gap_mm
+                else theme.WARNING
+                if g <= view.margin_mm
+                else theme.SECTION_COLOURS[s]
+                for s, g in enumerate(view.section_gap_mm)
+            ]
+        if getattr(self, "_arc_colours", None) != colours:
+            self._arc_colours = colours
+            for k in range(len(PROJECTIONS)):
+                for s in range(3):
+                    self.measured[k][s].setPen(pg.mkPen(colours[s], width=3))
+        if not hasattr(self, "closest"):
+            self.closest = [
+                p.plot(pen=None, symbol="x", symbolSize=10, symbolPen=theme.DANGER)
+                for p in self.plots
+            ]
+        for k, (_, h, v) in enumerate(PROJECTIONS):
+            if view is None or view.gap_mm > view.margin_mm:
+                self.closest[k].setData([], [])
+            else:
+                self.closest[k].setData([view.point[h]], [view.point[v]])
+
     def show_shape(
         self, configuration: np.ndarray, commanded: np.ndarray | None, tip_pose: np.ndarray
     ) -> None:

@@ -110,6 +110,7 @@ class _Overlay(QWidget):
         self.section = 2
         self.mode = "section"
         self.warning = ""  # e.g. a clearance warning, shown as a filled chip
+        self.clearance: tuple[str, str] | None = None  # metal14: (chip text, colour)
         self.section_bend_deg: float | None = None
         self.tip_bend_deg: float | None = None
         self.up_angle: float | None = None  # displayed, ccw from screen right
@@ -130,6 +131,9 @@ class _Overlay(QWidget):
         self._chip(p, 18 + w, 10, f"mode: {self.mode.upper()}", QColor(theme.ACCENT))
         if self.warning:
             self._chip(p, 10, self.height() - 72, self.warning, QColor(theme.DANGER), filled=True)
+        if self.clearance:  # metal14: clearance chip (text, colour), top right
+            text, col = self.clearance
+            self._chip(p, max(10, self.width() - 12 - 8 * len(text)), 10, text, QColor(col))
         lines = []
         if self.section_bend_deg is not None:
             lines.append(f"section bend {self.section_bend_deg:6.1f}°")
@@ -358,6 +362,24 @@ class EndoscopeView(QWidget):
             o.up_angle = None if a is None else round(displayed_angle(a, self._rotation), 2)
         self._update_overlay()
 
+    def show_clearance(self, view) -> None:
+        """metal14: the clearance chip from a ``ClearanceView`` (None: no engine model)."""
+        if view is None:
+            self.overlay.clearance = None
+        else:
+            colour = (
+                theme.DANGER
+                if view.gap_mm <= view.stop_gap_mm
+                else theme.WARNING
+                if view.gap_mm <= view.margin_mm
+                else theme.OK
+            )
+            text = f"clearance {view.gap_mm:.1f} mm · {view.object}"
+            if view.override:
+                text += " · OVERRIDE"
+            self.overlay.clearance = (text, colour)
+        self._update_overlay()
+
     def _update_overlay(self) -> None:
         o = self.overlay
         state = (
@@ -370,6 +392,7 @@ class EndoscopeView(QWidget):
             o.frozen,
             o.status,
             o.camera,
+            o.clearance,
             o.size().toTuple(),
         )
         if state != self._overlay_state:

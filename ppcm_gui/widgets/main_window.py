@@ -263,6 +263,9 @@ class MainWindow(
             )
             if view.numbers:
                 self.arcs.show_shape(latest.configuration, latest.commanded, latest.tip_pose)
+            clearance = getattr(latest, "clearance", None)  # metal14: engine proximity
+            self.arcs.show_clearance(clearance)
+            self.video.show_clearance(clearance)
             self.grippers.show_grippers(latest.grippers)
         if view.status is not None:
             self.status.show_status(view.status)

@@ -1,0 +1,58 @@
+"""metal14: the clearance chip on the endoscope overlay and the arc colouring by proximity."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pytestqt")
+
+from ppcm_gui.control.kinematics import ManipulatorModel
+from ppcm_gui.core.config import load_config
+from ppcm_gui.core.snapshot import ClearanceView
+from ppcm_gui.widgets import theme
+from ppcm_gui.widgets.arcs import ArcViews
+from ppcm_gui.widgets.endoscope import EndoscopeView
+
+CFG = load_config(use_user_file=False)
+
+
+def view(gap: float, section_gaps=(20.0, 2.0, 0.3), override=False) -> ClearanceView:
+    return ClearanceView(
+        gap_mm=gap,
+        point=(1.0, 2.0, 150.0),
+        surface_point=(1.0, 2.5, 150.0),
+        object="R1 blade 3",
+        section_gap_mm=section_gaps,
+        scale=0.5,
+        margin_mm=3.0,
+        stop_gap_mm=0.5,
+        override=override,
+    )
+
+
+def test_clearance_chip_names_gap_and_object_coloured_by_proximity(qtbot):
+    w = EndoscopeView()
+    qtbot.addWidget(w)
+    w.show_clearance(view(10.0))
+    assert w.overlay.clearance == ("clearance 10.0 mm · R1 blade 3", theme.OK)
+    w.show_clearance(view(2.0))
+    assert w.overlay.clearance[1] == theme.WARNING
+    w.show_clearance(view(0.2, override=True))
+    assert w.overlay.clearance[1] == theme.DANGER and "OVERRIDE" in w.overlay.clearance[0]
+    w.show_clearance(None)
+    assert w.overlay.clearance is None
+
+
+def test_arcs_coloured_by_section_clearance_and_closest_point_marked(qtbot):
+    model = ManipulatorModel(CFG)
+    arcs = ArcViews(lambda c: model.backbone_points(c, 16))
+    qtbot.addWidget(arcs)
+    arcs.show_clearance(view(0.3))
+    assert arcs._arc_colours == [theme.SECTION_COLOURS[0], theme.WARNING, theme.DANGER]
+    x, _ = arcs.closest[0].getData()
+    assert len(x) == 1
+    arcs.show_clearance(None)
+    assert arcs._arc_colours == [theme.SECTION_COLOURS[s] for s in range(3)]
+    assert len(arcs.closest[0].getData()[0] or []) == 0
+    assert np.isfinite(arcs.measured[0][0].opts["pen"].widthF())
