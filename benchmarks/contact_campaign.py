@@ -7,8 +7,9 @@ row in front of it along the engine axis, so every section can bend into the row
 starts from where the previous one left the robot, bends a random section at the maximum
 curvature rate (``control.kappa_rate_max_per_mm_s``) in a random plane facing the row until the
 guard has stopped it (or a time-out), then retreats at the same speed (moving away is always
-allowed) until the section is nearly straight again. Reported: penetrations (target 0), the
-closest true gap, how many approaches reached the guard's margin, and the cost.
+allowed) to a random gap 1-6 mm beyond the margin (or a straight section). Reported:
+penetrations (target 0), the closest true gap, how many approaches reached the guard's margin,
+and the cost.
 
     .venv/bin/python benchmarks/contact_campaign.py [approaches] [seed]
 """
@@ -122,7 +123,7 @@ class Campaign:
     def drive(self, section: int, kappa_dot: float, phi_dot: float, until) -> float:
         """Hold a section velocity (refreshed at 100 Hz) until ``until(gap)``; min gap seen."""
         lowest = math.inf
-        for _ in range(400):  # at most 4 s
+        for _ in range(250):  # at most 2.5 s
             self.worker.send(SetSectionVelocity(section, kappa_dot=kappa_dot, phi_dot=phi_dot))
             for _ in range(POLL_TICKS):
                 lowest = min(lowest, self.tick())
@@ -144,20 +145,27 @@ class Campaign:
         guard = self.worker.guard
         stopped = [0]
 
+        kappa_max = self.config.sections[section].kappa_max_per_mm
+
         def done(gap: float) -> bool:
-            # the guard has held (or all but held) motion for 10 polls (100 ms)
+            # the guard has held (or all but held) motion for 10 polls (100 ms), or the
+            # section reached its curvature limit without meeting the row
             stopped[0] = stopped[0] + 1 if guard.scale < 0.05 else 0
-            return stopped[0] >= 10
+            at_limit = self.worker.controller.commanded[section, 0] >= 0.97 * kappa_max
+            return stopped[0] >= 10 or at_limit
 
         gap = self.drive(section, self.kappa_rate, 0.0, done)
         self.settle(0.05)
         gap = min(gap, self.result.closest_gap_mm)
-        retreat_until = 0.002 + float(self.rng.uniform(0.0, 0.004))  # random next start
+        # back off to a random gap beyond the margin (the next approach starts from there)
+        clear_to = self.margin + float(self.rng.uniform(1.0, 6.0))
 
-        def straight(_gap: float) -> bool:
-            return self.worker.controller.measured[section, 0] < retreat_until
+        def backed_off(_gap: float) -> bool:
+            view = guard.view()
+            kappa = self.worker.controller.measured[section, 0]
+            return kappa < 2e-3 or (view is not None and view.gap_mm > clear_to)
 
-        self.drive(section, -self.kappa_rate, 0.0, straight)
+        self.drive(section, -self.kappa_rate, 0.0, backed_off)
         self.settle(0.05)
         return gap
 

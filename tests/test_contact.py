@@ -106,7 +106,8 @@ def test_gravity_gradient_matches_finite_differences(u, frac, where):
     fd = np.array(
         [(ext.energy(u + h * e, s) - ext.energy(u - h * e, s)) / (2 * h) for e in np.eye(6)]
     )
-    np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-9)
+    # central differences of an energy of ~10 N mm lose ~1e-16 E / h to rounding per entry
+    np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-7 * max(1.0, np.abs(fd).max()))
 
 
 def _pressed_u(rng: np.random.Generator) -> np.ndarray:
