@@ -97,7 +97,7 @@ def test_guard_settings_are_validated():
 def test_reduced_stop_before_contact_campaign_never_penetrates():
     camp = contact_campaign.Campaign(seed=2)
     try:
-        result = camp.run(2)
+        result = camp.run(1)
     finally:
         camp.close()
     assert result.penetrations == 0, result

@@ -79,6 +79,11 @@ class ClearanceGuard:
     def active(self) -> bool:
         return self.engine is not None
 
+    @property
+    def gap_mm(self) -> float:
+        """Minimum clearance at the last evaluation (nan before one / without an engine)."""
+        return self._eval.view_gap if self._eval is not None else math.nan
+
     # -- inputs -------------------------------------------------------------------------------
     def operator(self, cdot: np.ndarray, section: int | None, s_dot: float) -> None:
         """The operator's raw velocity (before the guard), as the worker applied it."""

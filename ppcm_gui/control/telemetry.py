@@ -41,6 +41,7 @@ def columns() -> list[str]:
     cols += [f"gripper_{g}" for g in "abcd"]
     cols += ["ballscrew_mm", "station_faults", "safe_stop", "compensation", "period_ms"]
     cols += ["compute_us"]
+    cols += ["clearance_mm", "guard_scale"]  # metal14: clearance guard (nan: no engine model)
     return cols
 
 
@@ -171,6 +172,7 @@ def _row(rec: TickRecord, truth: np.ndarray | None, phase: str) -> list:
     row += [g.name for g in rec.grippers]
     row += [f"{rec.ballscrew_mm:.3f}", rec.station_faults, rec.safe_stop, int(rec.compensation)]
     row += [f"{rec.period_s * 1e3:.4f}", f"{rec.compute_s * 1e6:.1f}"]
+    row += [f"{rec.clearance_mm:.4g}", f"{rec.guard_scale:.3g}"]  # metal14
     return row
 
 

@@ -106,6 +106,8 @@ class TickRecord:
     period_s: float
     compute_s: float
     compensation: bool
+    clearance_mm: float = math.nan  # metal14: guard's minimum clearance (nan: no engine model)
+    guard_scale: float = 1.0  # metal14: guard's speed factor toward metal
 
 
 _switch_lock = threading.Lock()
@@ -910,6 +912,8 @@ class ControlWorker:
                     period_s=period,
                     compute_s=compute,
                     compensation=self.controller.compensation,
+                    clearance_mm=self.guard.gap_mm,  # metal14
+                    guard_scale=self.guard.scale,
                 )
             )
         self._ticks_since_snap += 1
