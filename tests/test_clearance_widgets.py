@@ -56,3 +56,35 @@ def test_arcs_coloured_by_section_clearance_and_closest_point_marked(qtbot):
     assert arcs._arc_colours == [theme.SECTION_COLOURS[s] for s in range(3)]
     assert len(arcs.closest[0].getData()[0] or []) == 0
     assert np.isfinite(arcs.measured[0][0].opts["pen"].widthF())
+
+
+def test_capture_sidecar_carries_the_clearance():
+    from types import SimpleNamespace
+
+    from ppcm_gui.inspection.capture import sidecar_from_snapshot, to_jsonable
+
+    snap = SimpleNamespace(
+        configuration=np.array([[0.0, 0.0, 38.0], [0.0, 0.0, 44.0], [0.0, 0.0, 78.0]]),
+        commanded=np.zeros((3, 3)),
+        tip_pose=np.eye(4),
+        tendon_tension_n=np.zeros(9),
+        tendon_position_mm=np.zeros(9),
+        grippers=SimpleNamespace(
+            states=("CLOSED",) * 4,
+            d_area=1,
+            ballscrew_mm=0.0,
+            pressure_mpa=0.6,
+            tubes=[],
+            sequence="",
+        ),
+        calibration=SimpleNamespace(state="DONE"),
+        compensation=True,
+        station_faults=0,
+        safe_stop=None,
+        t=1.0,
+        seq=1,
+        backend="test",
+        clearance=view(1.25),
+    )
+    meta = to_jsonable(sidecar_from_snapshot(snap))
+    assert meta["clearance"]["gap_mm"] == 1.25 and meta["clearance"]["object"] == "R1 blade 3"

@@ -234,6 +234,17 @@ def sidecar_from_snapshot(snapshot: Any, **extra: Any) -> dict[str, Any]:
         if snapshot.safe_stop is None
         else {"cause": snapshot.safe_stop.cause, "detail": snapshot.safe_stop.detail},
     }
+    clearance = getattr(snapshot, "clearance", None)  # metal14: nearest metal at the capture
+    if clearance is not None:
+        meta["clearance"] = {
+            "gap_mm": float(clearance.gap_mm),
+            "object": clearance.object,
+            "point": list(clearance.point),
+            "surface_point": list(clearance.surface_point),
+            "section_gap_mm": list(clearance.section_gap_mm),
+            "guard_scale": float(clearance.scale),
+            "override": bool(clearance.override),
+        }
     meta.update(extra)
     return meta
 
