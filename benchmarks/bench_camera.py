@@ -6,7 +6,12 @@ baseline timed in the same loop (interleaved, so both see the same machine load)
 Then ``Scene.clearance`` of 100 backbone points (budget 1 ms), against ``np.linalg.norm`` of
 the same points as its baseline.
 
-    .venv/bin/python benchmarks/bench_camera.py [--frames 60]
+Then the per-pose caches, A/B in the same process (interleaved frame by frame, so both sides
+see the same load): a renderer with ``cache=False`` (A) against one with the caches (B) at the
+console's internal scale (0.35), for a still probe (frame cache: only the noise is redone) and
+while the turning tool turns the rotors one degree per frame (hub/casing cache).
+
+    .venv/bin/python benchmarks/bench_camera.py [--frames 60] [--scale 0.35]
 """
 
 from __future__ import annotations
@@ -73,6 +78,7 @@ def _report(label: str, ts: np.ndarray, tb: np.ndarray) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--scale", type=float, default=0.35, help="internal scale of the A/B part")
     args = ap.parse_args()
     cv2.setNumThreads(1)
     frame = np.random.default_rng(0).integers(0, 255, (720, 1280, 3), dtype=np.uint8)
@@ -97,6 +103,8 @@ def main() -> None:
             _report(label, ts, tb)
     _report("all views", np.concatenate(all_ts), np.concatenate(all_tb))
 
+    cache_ab(args.frames, args.scale)
+
     # Clearance of a 100-point backbone: 8 mm straight in through the compressor port, an
     # 8 mm-radius quarter arc turning forward, then 30 mm forward through R1's blade row.
     scene = Scene.load("compressor")
@@ -113,6 +121,35 @@ def main() -> None:
         f"p95 {np.percentile(ts, 95) * 1e3:6.1f} us  baseline (norm) "
         f"{np.median(tb) * 1e3:5.1f} us  ratio {np.median(ts) / np.median(tb):5.1f}x"
     )
+
+
+def cache_ab(frames: int, scale: float) -> None:
+    from ppcm_gui.devices.sim.turning import SpoolRotation
+
+    print(f"per-pose caches at internal scale {scale}: A = cache off, B = cache on")
+    for name in ("compressor", "turbine"):
+        scene = Scene.load(name)
+        a = EndoscopeRenderer(scene, internal_scale=scale, cache=False)
+        b = EndoscopeRenderer(scene, internal_scale=scale)
+        spool = SpoolRotation(scene)
+        for label, pose in _views(scene).items():
+            for mode in ("still", "turning"):
+                ta, tb = np.empty(frames), np.empty(frames)
+                for i in range(frames):
+                    if mode == "turning":
+                        spool.set_position(float(i))
+                    t0 = time.perf_counter()
+                    a.render(pose, index=i)
+                    t1 = time.perf_counter()
+                    b.render(pose, index=i)
+                    t2 = time.perf_counter()
+                    ta[i], tb[i] = t1 - t0, t2 - t1
+                ma, mb = np.median(ta[1:]) * 1e3, np.median(tb[1:]) * 1e3
+                print(
+                    f"  {label:>18} {mode:>7}: A {ma:6.2f} ms  B {mb:6.2f} ms  "
+                    f"(min A {ta.min() * 1e3:5.2f} B {tb.min() * 1e3:5.2f})  A/B {ma / mb:4.1f}x"
+                )
+            spool.set_position(0.0)
 
 
 if __name__ == "__main__":

@@ -318,3 +318,23 @@ def test_camera_without_pose_or_with_a_failing_provider_keeps_running():
         cam.stop()
     with pytest.raises(ValueError, match="fps = 0"):
         SimulatedCamera(r, broken, fps=0)
+
+
+def test_per_pose_caches_give_the_uncached_frames():
+    """Still probe (frame cache), turning rotor (hub/casing cache), new pose: every frame equals
+    the one a renderer without caches makes."""
+    from ppcm_gui.devices.sim.turning import SpoolRotation
+
+    scene = Scene.load("compressor")
+    cached = EndoscopeRenderer(scene, width=320, height=180)
+    cold = EndoscopeRenderer(scene, width=320, height=180, cache=False)
+    spool = SpoolRotation(scene)
+    pose, _ = _aim(scene, 1, 0, 0.6, 0.3, 12.0)
+    other, _ = _aim(scene, 1, 3, 0.5, 0.5, 20.0)
+    for k, (p, angle) in enumerate([(pose, 0.0), (pose, 0.0), (pose, 3.0), (other, 3.0)]):
+        spool.set_position(angle)
+        np.testing.assert_array_equal(cached.render(p, index=k), cold.render(p, index=k))
+        np.testing.assert_array_equal(cached.labels(p), cold.labels(p))
+    a = cached.render(pose, index=9)
+    a[:] = 0  # a caller writing into its frame must not change the cached one
+    assert cached.render(pose, index=9).any()

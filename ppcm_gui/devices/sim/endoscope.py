@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 
 from ppcm_gui.devices.sim.endoscope_camera import SimulatedCamera, look_at
+from ppcm_gui.devices.sim.endoscope_post import add_noise, depth_of_field, expose, make_noise
 from ppcm_gui.devices.sim.endoscope_raster import check_pose, cylinders, rasterise
 from ppcm_gui.devices.sim.endoscope_textures import (
     MIP_LEVELS,
@@ -59,6 +60,12 @@ _TINT = {
 }
 
 
+def _pose_key(r_ce: np.ndarray, t_ce: np.ndarray) -> bytes:
+    """Cache key of a camera pose, quantised (1e-9 rotation, 1e-6 mm): a still probe's pose
+    jitters at rounding level, and a change below that cannot move a pixel."""
+    return np.concatenate([np.round(r_ce.ravel(), 9), np.round(t_ce, 6)]).tobytes()
+
+
 class EndoscopeRenderer:
     """Renders BGR frames of a :class:`Scene` seen from a tip pose; deterministic per seed."""
 
@@ -76,6 +83,7 @@ class EndoscopeRenderer:
         led_power: float = 1.0,
         camera: FisheyeCamera | None = None,
         camera_mount: np.ndarray | None = None,
+        cache: bool = True,
     ) -> None:
         if not (isinstance(width, int) and 16 <= width <= 8192):
             raise ValueError(f"width = {width!r}: out of range, allowed integer [16, 8192]")
@@ -129,7 +137,13 @@ class EndoscopeRenderer:
         # Texel size (mm) of each blade's level-0 tile: picks the mip level per frame.
         self._texel_mm = np.maximum(2 * b.half_span / TILE_SPAN, 2 * b.half_chord / TILE_CHORD)
         self._cyl_noise = cylinder_noise(self.seed)
-        self._noise = self._make_noise()
+        self._noise = make_noise(self.seed, self.noise_sigma, width, height)
+        # Per-pose caches (see render): the probe is held still for most of an inspection and
+        # the whole survey, so the hub/casing pass and, while no blade moves, the whole frame
+        # before the noise are reused. One entry each, replaced whole (thread-safe to read).
+        self.cache = bool(cache)
+        self._static: tuple[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+        self._frame: tuple[bytes, object, np.ndarray] | None = None
 
     # ----------------------------------------------------------------- setup
 
@@ -161,15 +175,6 @@ class EndoscopeRenderer:
             np.float32
         )
 
-    def _make_noise(self) -> tuple[np.ndarray, np.ndarray]:
-        """Two saturating uint8 planes (positive, negative) of seeded Gaussian read noise."""
-        rng = np.random.default_rng([self.seed, 0x0015E])
-        shape = (self.height + 64, self.width + 64, 3)
-        n = np.rint(rng.normal(0.0, self.noise_sigma, size=shape)).astype(np.int16)
-        pos = np.clip(n, 0, 255).astype(np.uint8)
-        neg = np.clip(-n, 0, 255).astype(np.uint8)
-        return pos, neg
-
     # ----------------------------------------------------------------- projection
 
     def project(self, points_cam: np.ndarray) -> np.ndarray:
@@ -197,14 +202,21 @@ class EndoscopeRenderer:
         if index is None:
             index = round(30.0 * t)
         r_ce, t_ce = self._engine_to_camera(tip_pose)
+        blades = self.scene.blades  # a turning tool swaps the whole object when blades move
+        key = _pose_key(r_ce, t_ce)
+        hit = self._frame
+        if self.cache and hit is not None and hit[0] == key and hit[1] is blades:
+            return self._add_noise(hit[2], int(index))
         ids = rasterise(
             self.scene, r_ce, t_ce, self._project_internal, (self._w, self._h), self.fov_deg
         )
         depth, albedo, shade = self._shade(ids, r_ce, t_ce)
-        img = self._expose(albedo, shade)
-        img = self._depth_of_field(img, depth)
+        img = expose(albedo, shade)
+        img = depth_of_field(img, depth, self.focus_range_mm, self._scale)
         if (self._w, self._h) != (self.width, self.height):
             img = cv2.resize(img, (self.width, self.height), interpolation=cv2.INTER_LINEAR)
+        if self.cache:
+            self._frame = (key, blades, img)
         return self._add_noise(img, int(index))
 
     def labels(self, tip_pose: np.ndarray) -> np.ndarray:
@@ -254,25 +266,7 @@ class EndoscopeRenderer:
         """
         sc = self.scene
         h, w = self._h, self._w
-        # Hub and casing are smooth: solve them at half resolution, upsample in one go.
-        o_e = (-r_ce.T @ t_ce).astype(np.float32)
-        d_e = r_ce.T.astype(np.float32) @ self._rays_low_t  # (3, n) camera -> engine
-        lw, lh = self._low_size
-        cyl = cv2.resize(
-            cylinders(sc, self._cyl_noise, self._rub_bands, o_e, d_e).reshape(lh, lw, 3),
-            (w, h),
-            interpolation=cv2.INTER_LINEAR,
-        )
-        depth_t = np.ascontiguousarray(cyl[..., 0]).reshape(-1)
-        cos_i = np.ascontiguousarray(cyl[..., 1]).reshape(-1)
-        base = cyl[..., 2]
-        tint = _TINT[sc.finish] * 255.0
-        # BGR albedo and gloss in one 4-channel buffer: one texture lookup fills both.
-        surf = cv2.merge(
-            [cv2.convertScaleAbs(base, alpha=float(c)) for c in tint]
-            + [np.full((h, w), round(0.15 * 255), dtype=np.uint8)]
-        )
-
+        depth_t, cos_i, surf = (a.copy() for a in self._static_pass(r_ce, t_ce))
         flat = ids.reshape(-1)
         sel = np.flatnonzero(flat)
         if labels and not sel.size:
@@ -341,54 +335,40 @@ class EndoscopeRenderer:
         depth_z = depth_t * self._rays_t[2]
         return depth_z.reshape(h, w), surf, shade.reshape(h, w)
 
-    def _expose(self, surf: np.ndarray, shade: np.ndarray) -> np.ndarray:
-        """Stateless auto-gain on the bright end, display gamma, uint8.
-
-        Albedo is stored display-encoded, so only the one-channel irradiance needs the
-        gamma: (a_lin s)^(1/2.2) = a_disp s^(1/2.2).
-        """
-        lum = (surf[::8, ::8, :3].max(axis=2).astype(np.float32) * (1.0 / 255.0)) ** 2.2
-        lum = (lum * shade[::8, ::8]).ravel()
-        q = int(0.985 * (lum.size - 1))
-        p = float(np.partition(lum, q)[q])
-        gain = float(np.clip(0.85 / max(p, 1e-9), 0.01, 4.0))
-        sg = cv2.pow(cv2.multiply(shade, gain), 1.0 / 2.2)
-        out = cv2.multiply(surf, cv2.merge([sg, sg, sg, sg]), dtype=cv2.CV_8U)
-        return cv2.cvtColor(out, cv2.COLOR_BGRA2BGR)
-
-    def _depth_of_field(self, img: np.ndarray, depth: np.ndarray) -> np.ndarray:
-        """Blend the sharp frame with a blurred one whose strength follows the depth.
-
-        Everything blurred is made at half resolution (pyrDown already blurs by ~1 px): there
-        the medium and strong blur are mixed by the blur map, then one upsample and one blend
-        with the sharp frame.
-        """
-        near, far = self.focus_range_mm
+    def _static_pass(
+        self, r_ce: np.ndarray, t_ce: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Hub and casing (they never move): flat depth, incidence and the 4-channel surface
+        buffer, cached for the last pose (callers copy before writing blades into them)."""
+        key = _pose_key(r_ce, t_ce)
+        hit = self._static
+        if self.cache and hit is not None and hit[0] == key:
+            return hit[1]
+        sc = self.scene
+        h, w = self._h, self._w
+        # Hub and casing are smooth: solve them at half resolution, upsample in one go.
+        o_e = (-r_ce.T @ t_ce).astype(np.float32)
+        d_e = r_ce.T.astype(np.float32) @ self._rays_low_t  # (3, n) camera -> engine
         lw, lh = self._low_size
-        d = cv2.resize(depth, (lw, lh), interpolation=cv2.INTER_NEAREST)
-        # Sigma in output px: 8 px at 200 mm (80 mm beyond a 120 mm far limit), 6 px at 0 mm.
-        k_far = self._scale * 8.0 / (2.0 / 3.0 * far)
-        k_near = self._scale * 6.0 / near
-        sig = np.maximum(np.maximum((d - far) * k_far, (near - d) * k_near), 0.0)
-        if float(sig.max()) <= 0.05:
-            return img
-        # Erode first: an in-focus edge in front of a blurred background must stay sharp.
-        sig = cv2.blur(cv2.erode(np.minimum(sig, 8.0), np.ones((5, 5), np.uint8)), (3, 3))
-        s1, s2 = 1.2, 3.8  # internal-px sigma of the two blurred layers
-        small = cv2.pyrDown(img)
-        w2 = np.clip((sig - s1) * (1.0 / (s2 - s1)), 0.0, 1.0)
-        blurred = cv2.blendLinear(small, cv2.GaussianBlur(small, (0, 0), 1.8), 1.0 - w2, w2)
-        size = (self._w, self._h)
-        blurred = cv2.resize(blurred, size, interpolation=cv2.INTER_LINEAR)
-        w1 = cv2.resize(np.clip(sig * (1.0 / s1), 0.0, 1.0), size, interpolation=cv2.INTER_LINEAR)
-        return cv2.blendLinear(img, blurred, 1.0 - w1, w1)
+        cyl = cv2.resize(
+            cylinders(sc, self._cyl_noise, self._rub_bands, o_e, d_e).reshape(lh, lw, 3),
+            (w, h),
+            interpolation=cv2.INTER_LINEAR,
+        )
+        depth_t = np.ascontiguousarray(cyl[..., 0]).reshape(-1)
+        cos_i = np.ascontiguousarray(cyl[..., 1]).reshape(-1)
+        base = cyl[..., 2]
+        tint = _TINT[sc.finish] * 255.0
+        # BGR albedo and gloss in one 4-channel buffer: one texture lookup fills both.
+        surf = cv2.merge(
+            [cv2.convertScaleAbs(base, alpha=float(c)) for c in tint]
+            + [np.full((h, w), round(0.15 * 255), dtype=np.uint8)]
+        )
+
+        out = (depth_t, cos_i, surf)
+        if self.cache:
+            self._static = (key, out)
+        return out
 
     def _add_noise(self, img: np.ndarray, index: int) -> np.ndarray:
-        if self.noise_sigma <= 0:
-            return img
-        rng = np.random.default_rng([self.seed, index & 0x7FFFFFFF])
-        ox1, oy1, ox2, oy2 = (int(v) for v in rng.integers(0, 64, size=4))
-        pos, neg = self._noise
-        hh, ww = self.height, self.width
-        out = cv2.add(img, pos[oy1 : oy1 + hh, ox1 : ox1 + ww])
-        return cv2.subtract(out, neg[oy2 : oy2 + hh, ox2 : ox2 + ww])
+        return add_noise(img, index, self.seed, self.noise_sigma, self._noise)

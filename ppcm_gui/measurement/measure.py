@@ -1,0 +1,140 @@
+"""Lengths, depths and areas in millimetres from marked points of a stereo pair, each with its
+first-order uncertainty (motion, marking, matching: ``uncertainty.py``) and a reliability flag.
+
+All points of one pair share the same motion error, so a measurement is propagated jointly on
+the one parameter vector ``[motion (6), uv_a (2n), uv_b (2n)]``: common errors of two endpoints
+(most of the motion error) correctly cancel in a length instead of being added twice.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ppcm_gui.measurement.stereo import Match, StereoPair, find_match, points_from
+from ppcm_gui.measurement.uncertainty import MeasuredValue, judge, propagate, second_order
+
+MARK_PX = 0.3  # 1-sigma of the inspector's mark on a zoomed image [assumption]
+
+
+@dataclass
+class PointSet:
+    """Marked points of one stereo pair, matched in B, ready to measure."""
+
+    pair: StereoPair
+    uv_a: np.ndarray  # (n, 2)
+    matches: list[Match]
+    mark_px: float = MARK_PX
+
+    @classmethod
+    def mark(cls, pair: StereoPair, uv_a, *, mark_px: float = MARK_PX, **kw) -> PointSet:
+        uv = np.atleast_2d(np.asarray(uv_a, dtype=float))
+        return cls(pair, uv, [find_match(pair, p, **kw) for p in uv], mark_px)
+
+    @property
+    def n(self) -> int:
+        return len(self.uv_a)
+
+    @property
+    def all_found(self) -> bool:
+        return all(m.ok for m in self.matches)
+
+    def theta(self) -> np.ndarray:
+        uvb = np.array([m.uv_b for m in self.matches]).reshape(-1)
+        return np.concatenate([np.zeros(6), self.uv_a.reshape(-1), uvb])
+
+    def blocks(self) -> dict[str, np.ndarray]:
+        """Parameter covariance per source (same shape each; their sum is the total)."""
+        n = self.n
+        size = 6 + 4 * n
+        out = {k: np.zeros((size, size)) for k in ("motion", "marking", "matching")}
+        out["motion"][:6, :6] = self.pair.motion_cov
+        ia = np.arange(6, 6 + 2 * n)
+        out["marking"][ia, ia] = self.mark_px**2
+        for i, m in enumerate(self.matches):
+            j = 6 + 2 * n + 2 * i
+            out["matching"][j : j + 2, j : j + 2] = m.cov_px
+        return out
+
+    def points_cam(self, theta: np.ndarray | None = None) -> np.ndarray:
+        """Triangulated points (n, 3) in the camera-A frame."""
+        th = self.theta() if theta is None else theta
+        return points_from(self.pair.camera, self.pair.relative, th, self.n)
+
+    def points_base(self) -> np.ndarray:
+        p = self.points_cam()
+        pose = np.asarray(self.pair.pose_a, float)
+        return p @ pose[:3, :3].T + pose[:3, 3]
+
+    def point_sigma_mm(self) -> np.ndarray:
+        """1-sigma position error of each point (n,), all sources (first order)."""
+        total = sum(self.blocks().values())
+        _, cov, _ = propagate(lambda th: self.points_cam(th).reshape(-1), self.theta(), total)
+        return np.sqrt(np.trace(cov.reshape(self.n, 3, self.n, 3), axis1=1, axis2=3))
+
+    def evaluate(
+        self, kind: str, fn: Callable[[np.ndarray], float], idx: list[int], unit: str = "mm"
+    ) -> MeasuredValue:
+        """Value of ``fn(points)`` with its propagated uncertainty and reliability."""
+        if not idx or max(idx) >= self.n or min(idx) < 0:
+            raise ValueError(f"point indices {idx!r}: allowed 0..{self.n - 1}")
+
+        def f(th: np.ndarray) -> np.ndarray:
+            return np.array([fn(self.points_cam(th))])
+
+        blocks = self.blocks()
+        total = sum(blocks.values())
+        value, cov, jac = propagate(f, self.theta(), total)
+        budget = {k: float(np.sqrt(max((jac @ b @ jac.T)[0, 0], 0.0))) for k, b in blocks.items()}
+        # Curvature term and bias (as mean-square error about the value), see second_order.
+        extra, bias = second_order(f, self.theta(), total)
+        budget["nonlinearity"] = float(np.sqrt(extra + bias * bias))
+        sigma = float(np.sqrt(cov[0, 0] + extra + bias * bias))
+        ok = all(self.matches[i].ok for i in idx)
+        return judge(kind, float(value[0]), sigma, budget, unit=unit, match_ok=ok)
+
+    # ------------------------------------------------------------------ measurements
+
+    def length(self, i: int = 0, j: int = 1) -> MeasuredValue:
+        return self.evaluate("length", lambda p: float(np.linalg.norm(p[i] - p[j])), [i, j])
+
+    def polyline(self, idx: list[int]) -> MeasuredValue:
+        if len(idx) < 2:
+            raise ValueError(f"polyline of {len(idx)} points: need >= 2")
+        return self.evaluate(
+            "polyline", lambda p: float(np.linalg.norm(np.diff(p[idx], axis=0), axis=1).sum()), idx
+        )
+
+    def depth(self, plane: list[int], point: int) -> MeasuredValue:
+        """Distance of ``point`` from the best-fit plane of the ``plane`` points (>= 3)."""
+        if len(plane) < 3:
+            raise ValueError(f"plane of {len(plane)} points: need >= 3")
+        return self.evaluate(
+            "depth", lambda p: point_plane_distance(p[plane], p[point]), [*plane, point]
+        )
+
+    def area(self, idx: list[int]) -> MeasuredValue:
+        """Area of the polygon through the points (in order, >= 3), on its best-fit plane."""
+        if len(idx) < 3:
+            raise ValueError(f"area of {len(idx)} points: need >= 3")
+        return self.evaluate("area", lambda p: polygon_area(p[idx]), idx, unit="mm²")
+
+
+def plane_fit(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(centroid, unit normal) of the least-squares plane."""
+    c = pts.mean(axis=0)
+    _, _, vt = np.linalg.svd(pts - c)
+    return c, vt[-1]
+
+
+def point_plane_distance(plane_pts: np.ndarray, p: np.ndarray) -> float:
+    c, n = plane_fit(plane_pts)
+    return float(abs((p - c) @ n))
+
+
+def polygon_area(pts: np.ndarray) -> float:
+    _, n = plane_fit(pts)
+    s = np.sum(np.cross(pts, np.roll(pts, -1, axis=0)), axis=0)
+    return float(0.5 * abs(s @ n))

@@ -1,0 +1,256 @@
+"""Stereo from the robot's own motion: mark in view A, find along the epipolar curve in view B,
+triangulate, with the uncertainty of every step carried along (``uncertainty.py``).
+
+View A is taken at camera pose ``pose_a``; the tip then moves by a small known baseline to the
+commanded camera pose ``pose_b`` and view B is taken. A marked pixel in A is a ray; its points
+at depths ``depth_range_mm`` project into B on a curve (the fisheye bends epipolar lines). The
+search compares a patch around the mark with patches along that curve (normalised
+cross-correlation, one ``cv2.remap`` for all candidates), then refines in 2-D around the best
+(``cv2.matchTemplate`` + parabola fits: sub-pixel, and it tolerates the small off-curve shift a
+motion error causes). Rays are triangulated by the midpoint method in the camera-A frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ppcm_gui.measurement.camera_model import FisheyeCamera, pose_inverse, rotation_vector_matrix
+
+PATCH = 21  # px, odd
+REFINE = 8  # px either side of the coarse best for the 2-D refinement
+FLOOR_PX = 0.7  # matching floor per axis: appearance change between the views (docs/measurement.md)
+AMBIGUOUS = 0.9  # second-best NCC above this fraction of the best (far from it): ambiguous
+
+
+def gray32(img: np.ndarray) -> np.ndarray:
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    return img.astype(np.float32)
+
+
+@dataclass(frozen=True)
+class StereoPair:
+    """Two views and what the robot says about them (everything a re-measurement needs)."""
+
+    image_a: np.ndarray
+    image_b: np.ndarray
+    pose_a: np.ndarray  # camera A in the base frame
+    pose_b: np.ndarray  # camera B in the base frame as commanded
+    camera: FisheyeCamera
+    motion_cov: np.ndarray  # 6x6, see uncertainty.MotionErrorModel
+    noise_dn: float = 2.0
+
+    @property
+    def relative(self) -> np.ndarray:
+        """Commanded camera-B pose in the camera-A frame."""
+        return pose_inverse(np.asarray(self.pose_a, float)) @ np.asarray(self.pose_b, float)
+
+    @property
+    def baseline_mm(self) -> float:
+        return float(np.linalg.norm(self.relative[:3, 3]))
+
+
+@dataclass(frozen=True)
+class Match:
+    uv_b: np.ndarray  # (2,) pixel in B
+    score: float  # NCC of the refined match
+    cov_px: np.ndarray  # 2x2 localisation covariance (px^2)
+    ambiguous: bool
+    found: bool
+
+    @property
+    def ok(self) -> bool:
+        return self.found and not self.ambiguous and self.score > 0.6
+
+
+def perturbed_relative(rel: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(R, t) of camera B in A after a motion error ``delta`` (dt mm, rotation vector rad)."""
+    r = rotation_vector_matrix(delta[3:6]) @ rel[:3, :3]
+    return r, rel[:3, 3] + delta[:3]
+
+
+def triangulate(da: np.ndarray, ob: np.ndarray, db: np.ndarray) -> np.ndarray:
+    """Midpoint of the shortest segment between rays (0, da) and (ob, db) (N, 3 each)."""
+    w0 = -ob
+    a = np.einsum("ij,ij->i", da, da)
+    b = np.einsum("ij,ij->i", da, db)
+    c = np.einsum("ij,ij->i", db, db)
+    d = np.einsum("ij,ij->i", da, w0)
+    e = np.einsum("ij,ij->i", db, w0)
+    den = np.maximum(a * c - b * b, 1e-15)
+    s = (b * e - c * d) / den
+    t = (a * e - b * d) / den
+    return 0.5 * (s[:, None] * da + ob + t[:, None] * db)
+
+
+def points_from(camera: FisheyeCamera, rel: np.ndarray, theta: np.ndarray, n: int) -> np.ndarray:
+    """Triangulated points (n, 3), camera-A frame, from the parameter vector
+    ``[motion error (6), uv_a (2n), uv_b (2n)]`` (the vector the uncertainty is propagated on)."""
+    r, t = perturbed_relative(rel, theta[:6])
+    uva = theta[6 : 6 + 2 * n].reshape(n, 2)
+    uvb = theta[6 + 2 * n : 6 + 4 * n].reshape(n, 2)
+    da = camera.unproject(uva)
+    db = camera.unproject(uvb) @ r.T
+    return triangulate(da, np.broadcast_to(t, (n, 3)), db)
+
+
+def _patches(img: np.ndarray, centres: np.ndarray, size: int) -> np.ndarray:
+    """(n, size, size) bilinear patches centred on float pixel positions (one remap)."""
+    off = np.arange(size, dtype=np.float32) - (size - 1) / 2
+    mx = (centres[:, 0, None, None] + off[None, None, :]).astype(np.float32)
+    my = (centres[:, 1, None, None] + off[None, :, None]).astype(np.float32)
+    mx = np.broadcast_to(mx, (len(centres), size, size)).reshape(len(centres), -1)
+    my = np.broadcast_to(my, (len(centres), size, size)).reshape(len(centres), -1)
+    out = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(len(centres), size, size)
+
+
+def _ncc(template: np.ndarray, cands: np.ndarray) -> np.ndarray:
+    a = template - template.mean()
+    a /= np.linalg.norm(a) + 1e-9
+    b = cands - cands.mean(axis=(1, 2), keepdims=True)
+    b /= np.linalg.norm(b.reshape(len(b), -1), axis=1)[:, None, None] + 1e-9
+    return np.einsum("ij,nij->n", a, b)
+
+
+def epipolar_curve(
+    pair: StereoPair,
+    uv_a: np.ndarray,
+    depth_range_mm: tuple[float, float],
+    step_px: float = 0.7,
+    margin: int = PATCH,
+) -> np.ndarray:
+    """Pixels in B (m, 2) of the A-ray's points over the depth range, about ``step_px`` apart."""
+    cam = pair.camera
+    rel = pair.relative
+    d = cam.unproject(np.asarray(uv_a, float)[None])[0]
+    t = np.geomspace(depth_range_mm[0], depth_range_mm[1], 4000)
+    xb = (t[:, None] * d - rel[:3, 3]) @ rel[:3, :3]  # R^T (x - t)
+    front = xb[:, 2] > 0.5
+    uv = cam.project(xb[front])
+    m = margin
+    inside = (uv[:, 0] >= m) & (uv[:, 1] >= m) & (uv[:, 0] < cam.width - m)
+    inside &= uv[:, 1] < cam.height - m
+    uv = uv[inside]
+    if len(uv) < 2:
+        return uv
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(uv, axis=0), axis=1))])
+    s = np.arange(0.0, arc[-1], step_px)
+    return np.stack([np.interp(s, arc, uv[:, 0]), np.interp(s, arc, uv[:, 1])], 1)
+
+
+def find_match(
+    pair: StereoPair,
+    uv_a: np.ndarray,
+    *,
+    depth_range_mm: tuple[float, float] = (3.0, 200.0),
+    patches: tuple[int, ...] = (31, 45, 61),
+) -> Match:
+    """The marked pixel's counterpart in B, with its localisation covariance.
+
+    The smallest patch that gives an unambiguous, precise (< 0.35 px along the curve) match
+    wins; weak texture gets a larger patch. A match must survive the left-right check: the
+    search from B back into A lands within 1 px of the mark.
+    """
+    ga, gb = gray32(pair.image_a), gray32(pair.image_b)
+    uv_a = np.asarray(uv_a, float)
+    best: Match | None = None
+    for size in patches:
+        m = _search(pair, ga, gb, uv_a, depth_range_mm, size)
+        if m.found:
+            back = _search(_reverse(pair), gb, ga, m.uv_b, _reverse_range(pair, m), size)
+            if not back.found or np.linalg.norm(back.uv_b - uv_a) > 1.0:
+                m = Match(m.uv_b, m.score, m.cov_px, True, m.found)
+        if best is None or (m.ok and (not best.ok or np.trace(m.cov_px) < np.trace(best.cov_px))):
+            best = m
+        if m.ok and np.sqrt(np.linalg.eigvalsh(m.cov_px).max()) < 0.35:
+            break
+    assert best is not None
+    return best
+
+
+def _reverse(pair: StereoPair) -> StereoPair:
+    return StereoPair(
+        pair.image_b, pair.image_a, pair.pose_b, pair.pose_a, pair.camera, pair.motion_cov,
+        pair.noise_dn,
+    )  # fmt: skip
+
+
+def _reverse_range(pair: StereoPair, m: Match) -> tuple[float, float]:
+    return (3.0, 200.0)
+
+
+def _search(
+    pair: StereoPair,
+    ga: np.ndarray,
+    gb: np.ndarray,
+    uv_a: np.ndarray,
+    depth_range_mm: tuple[float, float],
+    size: int,
+) -> Match:
+    bad = Match(np.full(2, np.nan), 0.0, np.eye(2) * 1e6, True, False)
+    curve = epipolar_curve(pair, uv_a, depth_range_mm, margin=size)
+    if len(curve) < 3:
+        return bad
+    tmpl = _patches(ga, uv_a[None], size)[0]
+    if tmpl.std() < 1e-3:
+        return bad
+    score = _ncc(tmpl, _patches(gb, curve, size))
+    k = int(np.argmax(score))
+    # Ambiguity: another local maximum (a separate lobe, not the flank of the best) nearly
+    # as good as the best.
+    inner = score[1:-1]
+    peaks = np.flatnonzero((inner >= score[:-2]) & (inner >= score[2:])) + 1
+    far = peaks[np.linalg.norm(curve[peaks] - curve[k], axis=1) > 3.0]
+    ambiguous = bool(far.size) and float(score[far].max()) > AMBIGUOUS * score[k]
+    # 2-D refinement around the coarse best; a motion error moves the match off the curve,
+    # so a peak on the window's border moves the window (a few steps at most).
+    half = size // 2 + REFINE
+    centre = curve[k]
+    for _ in range(4):
+        region = _patches(gb, centre[None], 2 * half + 1)[0]
+        res = cv2.matchTemplate(region, tmpl, cv2.TM_CCOEFF_NORMED)
+        py, px = np.unravel_index(int(np.argmax(res)), res.shape)
+        if 0 < px < res.shape[1] - 1 and 0 < py < res.shape[0] - 1:
+            break
+        centre = centre + np.array([px - REFINE, py - REFINE], dtype=float)
+    else:
+        return Match(centre, float(res.max()), np.eye(2) * 1e6, True, False)
+    curve = curve.copy()
+    curve[k] = centre
+
+    def vertex(m1: float, c0: float, p1: float) -> float:
+        den = m1 - 2 * c0 + p1
+        return 0.0 if den >= 0 else float(np.clip(0.5 * (m1 - p1) / den, -0.5, 0.5))
+
+    dx = vertex(res[py, px - 1], res[py, px], res[py, px + 1])
+    dy = vertex(res[py - 1, px], res[py, px], res[py + 1, px])
+    uv_b = curve[k] + np.array([px - REFINE + dx, py - REFINE + dy])
+    cov = _localisation_cov(pair, tmpl, gb, uv_b)
+    return Match(uv_b, float(res[py, px]), cov, ambiguous, True)
+
+
+def _localisation_cov(pair: StereoPair, tmpl: np.ndarray, gb: np.ndarray, uv_b: np.ndarray):
+    """Cramér-Rao covariance of a patch translation: 2 s^2 (sum g g^T)^-1, where s^2 is the
+    larger of the sensor noise (plus quantisation) and the residual the match actually left
+    (appearance change between the views counts as noise), plus a floor."""
+    gx = cv2.Sobel(tmpl, cv2.CV_32F, 1, 0, ksize=3) / 8.0
+    gy = cv2.Sobel(tmpl, cv2.CV_32F, 0, 1, ksize=3) / 8.0
+    inner = (slice(1, -1), slice(1, -1))
+    gx, gy = gx[inner], gy[inner]
+    fisher = np.array([[np.sum(gx * gx), np.sum(gx * gy)], [np.sum(gx * gy), np.sum(gy * gy)]])
+    got = _patches(gb, uv_b[None], tmpl.shape[0])[0]
+    a = np.stack([tmpl.ravel(), np.ones(tmpl.size)], 1)
+    coef, *_ = np.linalg.lstsq(a, got.ravel(), rcond=None)
+    resid = got.ravel() - a @ coef
+    s2 = max(pair.noise_dn**2 + 1.0 / 12.0, float(np.mean(resid**2)) / 2.0)
+    # The residual is in B's brightness units: scale the gradients the same way.
+    fisher *= coef[0] ** 2 if coef[0] > 0 else 1.0
+    try:
+        cov = 2.0 * s2 * np.linalg.inv(fisher + 1e-9 * np.eye(2))
+    except np.linalg.LinAlgError:
+        cov = np.eye(2) * 1e6
+    return cov + FLOOR_PX**2 * np.eye(2)
