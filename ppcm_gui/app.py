@@ -21,8 +21,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ppcm_gui import __version__, paths
-from ppcm_gui.config import ConfigError, load_config, user_config_path
+from ppcm_gui import __version__
+from ppcm_gui.core import paths
+from ppcm_gui.core.config import ConfigError, load_config, user_config_path
 
 log = logging.getLogger("ppcm_gui")
 
@@ -165,48 +166,40 @@ class Session:
         if not self.in_process:
             self._connect_process()
             return
-        open_station = self._open_station
-        if open_station is None:
-            from ppcm_gui.devices.factory import open_station
+        from ppcm_gui.control.startup import start_station
+
+        running = start_station(self.config, self._spec(), **self._injected)
+        handle, worker = running.handle, running.worker
+        self.handle, self.worker = handle, worker
+        self.bridge.attach(worker)
+
+    def _spec(self):
+        """The station the options ask for (the one start-up path builds it)."""
+        from ppcm_gui.control.startup import StationSpec
+
         o = self.options
-        handle = open_station(
-            self.config,
+        return StationSpec(
             interface=o.interface,
             channel=o.channel,
             bitrate=o.bitrate,
             seed=o.seed,
             sim_calibrated=o.sim_calibrated,
         )
-        try:
-            make_worker = self._make_worker
-            if make_worker is None:
-                from ppcm_gui.control.worker import ControlWorker as make_worker
-            backend = handle.description
-            # Hardware starts uncalibrated (the operator calibrates); the simulator as asked.
-            calibrated = o.sim_calibrated if handle.simulator is not None else False
-            worker = make_worker(
-                self.config, handle.station, backend=backend, calibrated=calibrated
-            )
-            worker.start()
-        except BaseException:
-            handle.close()
-            raise
-        self.handle, self.worker = handle, worker
-        self.bridge.attach(worker)
+
+    @property
+    def _injected(self) -> dict:
+        """The tests' station opener / worker factory, when given."""
+        out: dict = {}
+        if self._open_station is not None:
+            out["opener"] = self._open_station
+        if self._make_worker is not None:
+            out["make_worker"] = self._make_worker
+        return out
 
     def _connect_process(self) -> None:
         from ppcm_gui.control.process import WorkerProcess
 
-        o = self.options
-        worker = WorkerProcess(
-            self.config,
-            interface=o.interface,
-            channel=o.channel,
-            bitrate=o.bitrate,
-            seed=o.seed,
-            sim_calibrated=o.sim_calibrated,
-            nice=o.child_nice,
-        )
+        worker = WorkerProcess(self.config, self._spec(), nice=self.options.child_nice)
         worker.start()  # blocks until the child's loop runs (about a second), as opening does
         self.worker = worker
         self.bridge.attach(worker)
@@ -309,10 +302,9 @@ class Console:
     ) -> None:
         from PySide6.QtCore import QTimer
 
-        from ppcm_gui.bridge import WorkerBridge
-        from ppcm_gui.devices.camera import CameraError, CameraThread
-        from ppcm_gui.eventlog import EventLog
-        from ppcm_gui.inputs import console_camera
+        from ppcm_gui.console.bridge import WorkerBridge
+        from ppcm_gui.console.camera_service import CameraService, default_spec
+        from ppcm_gui.core.eventlog import EventLog
         from ppcm_gui.widgets.main_window import MainWindow
 
         self.config = config
@@ -327,25 +319,22 @@ class Console:
 
             model = ManipulatorModel(config)
             shape_fn = model.backbone_points
+        # The one camera owner: the window shows it, the survey and the captures read its scene;
+        # its thread takes the tip pose from the newest snapshot.
+        self.camera = CameraService(lambda: self.bridge.latest, seed=options.seed)
         on_simulator = (options.interface or config.can.interface) == "virtual"
-        default = "sim" if on_simulator else "test"  # the simulator comes with its endoscope
-        spec = options.camera or self.settings.value("camera/spec", None) or default
-        self.camera = None
+        spec = (
+            options.camera or self.settings.value("camera/spec", None) or default_spec(on_simulator)
+        )
         camera_error = ""
         try:
-            source = (
-                camera_source
-                if camera_source is not None
-                else console_camera(spec, seed=options.seed)
-            )
-            cam = CameraThread(source)
-            cam.start()
-            self.camera = cam
+            if camera_source is not None:
+                self.camera.use(camera_source, spec)
+            else:
+                self.camera.open(spec)
             self.settings.setValue("camera/spec", spec)
-        except CameraError as exc:
-            camera_error = str(exc)
         except Exception as exc:  # a camera driver failure must never stop the console
-            camera_error = f"{spec}: {type(exc).__name__}: {exc}"
+            camera_error = self.camera.error or f"{spec}: {type(exc).__name__}: {exc}"
         capture_dir = paths.data_root(
             options.capture_dir, self.settings.value(paths.DATA_ROOT_KEY, "")
         )
@@ -421,8 +410,7 @@ class Console:
             self.events.close()
             self.session.disconnect()
         finally:
-            if self.camera is not None:
-                self.camera.stop()
+            self.camera.stop()
 
 
 def _screenshot(console: Console, app, path: Path, after_s: float) -> int:
@@ -445,7 +433,7 @@ def _screenshot(console: Console, app, path: Path, after_s: float) -> int:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if "--headless" in argv:
-        from ppcm_gui.headless import main as headless_main
+        from ppcm_gui.console.headless import main as headless_main
 
         return headless_main(argv)
     parser = build_parser()
@@ -492,7 +480,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     if args.screenshot is not None:
         os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
-    from ppcm_gui.logs import close_logging, setup_logging
+    from ppcm_gui.core.logs import close_logging, setup_logging
     from ppcm_gui.qtcheck import explain_platform_failure
 
     log_file = setup_logging()
@@ -511,7 +499,7 @@ def main(argv: list[str] | None = None) -> int:
     app.setDesktopFileName("ppcm-gui")  # matches the installed .desktop entry
     from PySide6.QtGui import QIcon
 
-    from ppcm_gui.resources import resource_path
+    from ppcm_gui.core.resources import resource_path
 
     app.setWindowIcon(QIcon(str(resource_path("icons", "ppcm-gui.svg"))))
     apply_theme(app)
@@ -552,18 +540,9 @@ def main(argv: list[str] | None = None) -> int:
 
 def camera_problem(spec: str) -> str:
     """Why ``--camera spec`` cannot work ("" if it may), without opening a device."""
-    from ppcm_gui.devices.camera import CameraError, check_scene, open_camera
-    from ppcm_gui.inputs import scene_of
+    from ppcm_gui.console.camera_service import camera_problem as problem
 
-    name = scene_of(spec)
-    try:
-        if name is not None:
-            check_scene(name, spec)
-        else:
-            open_camera(spec)  # parses and validates only; nothing is opened before start()
-    except CameraError as exc:
-        return str(exc)
-    return ""
+    return problem(spec)
 
 
 def _join_stragglers(timeout: float = 1.0) -> None:

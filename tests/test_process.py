@@ -20,12 +20,13 @@ import numpy as np
 import pytest
 from PySide6.QtCore import Qt
 
-from ppcm_gui.config import load_config
-from ppcm_gui.control import commands as cmd
 from ppcm_gui.control.process import SIMULATOR_CALLS, WorkerProcess, WorkerProcessError
-from ppcm_gui.control.snapshot import SafeStopCause
+from ppcm_gui.control.startup import StationSpec
+from ppcm_gui.core import commands as cmd
+from ppcm_gui.core.config import load_config
+from ppcm_gui.core.snapshot import SafeStopCause
+from ppcm_gui.core.station import StationFault
 from ppcm_gui.devices.sim.plant import PlantFault
-from ppcm_gui.devices.station import StationFault
 
 CONFIG = load_config(use_user_file=False)
 WAIT_S = 20.0
@@ -68,7 +69,7 @@ def clear_safe_stop(worker: WorkerProcess) -> None:
 
 @pytest.fixture(scope="module")
 def proc():
-    w = WorkerProcess(CONFIG, seed=3)
+    w = WorkerProcess(CONFIG, StationSpec(seed=3))
     w.start()
     yield w
     w.stop()
@@ -150,7 +151,7 @@ def test_drain_never_blocks_and_the_deque_is_bounded(proc):
 
 
 def test_sigkill_of_the_child_is_detected_within_half_a_second(qtbot):
-    from ppcm_gui.bridge import WorkerBridge
+    from ppcm_gui.console.bridge import WorkerBridge
 
     w = WorkerProcess(CONFIG)
     w.start()
@@ -194,7 +195,7 @@ def test_stop_is_clean_and_idempotent():
 
 
 def test_start_up_failure_raises_the_childs_error_and_leaves_nothing():
-    w = WorkerProcess(CONFIG, bitrate=5)
+    w = WorkerProcess(CONFIG, StationSpec(bitrate=5))
     with pytest.raises(ValueError, match=r"bitrate = 5.*allowed"):
         w.start()
     assert not w.is_alive() and "start-up failed" in w.exit_reason
@@ -206,7 +207,7 @@ def _script(body: str) -> str:
     head = [
         "import sys, time",
         f"sys.path.insert(0, {str(ROOT)!r})",
-        "from ppcm_gui.config import load_config",
+        "from ppcm_gui.core.config import load_config",
         "from ppcm_gui.control.process import WorkerProcess",
         "",
         "def main():",
