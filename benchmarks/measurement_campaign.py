@@ -159,14 +159,19 @@ def _measure_once(scene, r, d, rng, model, index, got, ratio, attempt) -> Case:
     )  # fmt: skip
 
 
-def campaign(per_defect: int = 3, seed: int = 0, scenes=("compressor", "turbine")) -> list[Case]:
+def campaign(
+    per_defect: int = 3,
+    seed: int = 0,
+    scenes: tuple[str, ...] = ("compressor", "turbine"),
+    max_defects: int | None = None,
+) -> list[Case]:
     rng = np.random.default_rng(seed)
     model = MotionErrorModel()
     cases: list[Case] = []
     for name in scenes:
         scene = Scene.load(name)
         r = EndoscopeRenderer(scene)
-        for d in scene.defects:
+        for d in scene.defects[:max_defects]:
             for _ in range(per_defect):
                 c = measure_case(scene, r, d, rng, model, len(cases))
                 if c is not None:

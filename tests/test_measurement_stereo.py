@@ -232,3 +232,32 @@ def test_baseline_keeps_clearance_and_prefers_texture():
     with pytest.raises(ValueError, match="no sideways move"):
         plan_baseline(pose, lambda p, r: -1.0, length_mm=2.0, radius_mm=1.0)
     assert baseline_length(10.0) == 1.2 and baseline_length(100.0) == 5.0
+
+
+def test_pair_round_trips_and_remeasures_identically(tmp_path):
+    import json
+
+    from ppcm_gui.measurement.record import PairFileError, load_pair, save_pair, sidecar_entry
+
+    pair, uv_a, _, _ = _rendered_pair(1, 0.1)
+    path = save_pair(tmp_path, "cap0001", pair)
+    back = load_pair(path)
+    np.testing.assert_array_equal(back.image_a, pair.image_a)
+    np.testing.assert_array_equal(back.pose_b, pair.pose_b)
+    marks = np.stack([uv_a, uv_a + [0.0, 40.0]])
+    first = PointSet.mark(pair, marks)
+    again = PointSet.mark(back, marks)
+    assert again.length().value == first.length().value
+    entry = sidecar_entry(path.name, again, [again.length()])
+    assert entry["results"][0]["unit"] == "mm" and json.dumps(entry)
+    data = json.loads(path.read_text())
+    data["schema_version"] = 9
+    path.write_text(json.dumps(data))
+    with pytest.raises(PairFileError, match="schema_version = 9"):
+        load_pair(path)
+    data["schema_version"] = 1
+    data["image_a"] = "../etc/passwd"
+    path.write_text(json.dumps(data))
+    with pytest.raises(PairFileError, match="file name beside the pair"):
+        load_pair(path)
+    assert sorted(p.suffix for p in tmp_path.iterdir()) == [".json", ".png", ".png"]
