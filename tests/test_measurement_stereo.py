@@ -244,7 +244,7 @@ def test_pair_round_trips_and_remeasures_identically(tmp_path):
     back = load_pair(path)
     np.testing.assert_array_equal(back.image_a, pair.image_a)
     np.testing.assert_array_equal(back.pose_b, pair.pose_b)
-    marks = np.stack([uv_a, uv_a + [0.0, 40.0]])
+    marks = np.stack([uv_a, uv_a + np.array([0.0, 40.0])])
     first = PointSet.mark(pair, marks)
     again = PointSet.mark(back, marks)
     assert again.length().value == first.length().value
