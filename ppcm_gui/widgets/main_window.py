@@ -30,7 +30,7 @@ from PySide6.QtWidgets import (
 )
 
 from ppcm_gui.console.bridge import WorkerBridge
-from ppcm_gui.console.camera_service import CameraService
+from ppcm_gui.console.camera_service import CameraService, scene_of
 from ppcm_gui.console.capture_service import CaptureService
 from ppcm_gui.console.input_hub import InputDevice, InputHub, sdl_joystick
 from ppcm_gui.console.presenter import JoystickView, TickView, WindowPresenter
@@ -54,6 +54,7 @@ from ppcm_gui.widgets.status import SafeStopBanner, StatusFields
 from ppcm_gui.widgets.survey import install_survey
 from ppcm_gui.widgets.teleop import HeldActions, RateLimits, TeleopDriver
 from ppcm_gui.widgets.tensions import TensionPlots
+from ppcm_gui.widgets.view3d_dock import View3DDock
 from ppcm_gui.widgets.window_inputs import WindowInputs
 from ppcm_gui.widgets.window_menus import WindowMenus, icon
 from ppcm_gui.widgets.window_operations import WindowOperations
@@ -155,6 +156,8 @@ class MainWindow(
         self.docks["inspection"] = self.inspection
         self.inspection.setWidget(scrolling(self.inspection.widget(), "inspection"))
         self.tabifyDockWidget(self.docks["arcs"], self.inspection)
+        self.view3d = self.docks["view3d"] = View3DDock(self, config, self.bridge.send)  # view14
+        self.tabifyDockWidget(self.docks["arcs"], self.view3d)
         self.setMinimumSize(0, 0)  # tabifying fixes the current minimum; let the layout decide
         self.docks["arcs"].raise_()
         self.strip.annotateRequested.connect(self.annotate)
@@ -263,6 +266,7 @@ class MainWindow(
             )
             if view.numbers:
                 self.arcs.show_shape(latest.configuration, latest.commanded, latest.tip_pose)
+                self.view3d.show_snapshot(latest, scene_of(self.camera_spec))  # view14
             self.grippers.show_grippers(latest.grippers)
         if view.status is not None:
             self.status.show_status(view.status)
