@@ -261,3 +261,22 @@ def test_pair_round_trips_and_remeasures_identically(tmp_path):
     with pytest.raises(PairFileError, match="file name beside the pair"):
         load_pair(path)
     assert sorted(p.suffix for p in tmp_path.iterdir()) == [".json", ".png", ".png"]
+
+
+def test_measurement_results_reach_the_capture_sidecar_and_the_report(tmp_path):
+    from ppcm_gui.inspection import SessionInfo, SessionStore
+    from ppcm_gui.inspection.report import write_report
+    from ppcm_gui.measurement.record import result_lines, save_pair, sidecar_entry
+
+    pair, uv_a, _, _ = _rendered_pair(1, 0.1)
+    ps = PointSet.mark(pair, np.stack([uv_a, uv_a + np.array([0.0, 40.0])]))
+    res = ps.length()
+    session = SessionStore(tmp_path).create(SessionInfo("ESN-7", "HPC"))
+    pair_file = save_pair(session.folder, "measure0001", pair).name
+    entry = sidecar_entry(pair_file, ps, [res])
+    session.capture(pair.image_a, extra={"measurement": entry})
+    text = write_report(session).read_text(encoding="utf-8")
+    (line,) = result_lines({"measurement": entry})
+    assert line.startswith(f"length {res.value:.2f} ± {res.plus_minus:.2f} mm")
+    assert line.replace("±", "&#177;") in text or line in text
+    assert result_lines({"measurement": {"results": [{"kind": "length"}]}}) == []

@@ -24,6 +24,7 @@ from ppcm_gui.inspection.model import CaptureRecord, Mark, Observation
 from ppcm_gui.inspection.naming import blade_label, classification_label
 from ppcm_gui.inspection.session import Session
 from ppcm_gui.inspection.storage import read_sidecar
+from ppcm_gui.measurement.record import result_lines
 from ppcm_gui.survey.report_section import survey_sections
 
 Progress = Callable[[int, int], None]  # (captures done, captures in all)
@@ -263,6 +264,8 @@ def _capture(item: _Item, image_html: Callable[[_Item], str]) -> list[str]:
         f"<tr><th>Comment</th><td>{_e(obs.comment or '-')}</td></tr>",
         *mro,
         f"<tr><th>Marks</th><td><ul>{marks}</ul></td></tr>" if obs.marks else "",
+        # meas16 hook: stereo measurements (mm, +/-) from the sidecar (issue 16).
+        *(f"<tr><th>Measurement</th><td>{_e(t)}</td></tr>" for t in result_lines(item.sidecar)),
         f'<tr><th>Warning</th><td class="finding">{_e(item.error)}</td></tr>' if item.error else "",
         "</table></div>",
     ]

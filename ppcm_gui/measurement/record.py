@@ -128,3 +128,24 @@ def sidecar_entry(pair_file: str, points: PointSet, results: list[MeasuredValue]
         "points_base_mm": points.points_base().tolist(),
         "results": [r.to_dict() for r in results],
     }
+
+
+def result_lines(sidecar: dict | None) -> list[str]:
+    """The sidecar's measurement results as text lines for the report and the annotation view:
+    ``length 2.41 ± 0.15 mm (accuracy index 6 %)``, unreliable ones with their advice."""
+    entry = (sidecar or {}).get("measurement")
+    if not isinstance(entry, dict):
+        return []
+    out = []
+    for r in entry.get("results", []):
+        try:
+            line = (
+                f"{r['kind']} {float(r['value']):.2f} ± {float(r['plus_minus']):.2f} {r['unit']}"
+                f" (accuracy index {float(r['accuracy_index_pct']):.0f} %)"
+            )
+        except (KeyError, TypeError, ValueError):
+            continue  # a damaged entry is left out, never shown as a number
+        if not r.get("reliable", False):
+            line += f" UNRELIABLE: {r.get('advice', '')}"
+        out.append(line)
+    return out
