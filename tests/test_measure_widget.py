@@ -37,3 +37,19 @@ def test_clicks_become_marks_and_a_length_in_mm(qtbot):
     assert res.unit == "mm" and res.value > 0 and "mm" in view.result.text()
     view.clear_button.click()
     assert view.canvas.marks == []
+
+
+def test_annotation_view_shows_the_capture_measurement_in_mm(qtbot, tmp_path):
+    from ppcm_gui.inspection import SessionInfo, SessionStore
+    from ppcm_gui.measurement.measure import PointSet
+    from ppcm_gui.measurement.record import sidecar_entry
+    from ppcm_gui.widgets.observation import ObservationDialog
+
+    pair, uv_a, _, _ = _rendered_pair(1, 0.1)
+    ps = PointSet.mark(pair, np.stack([uv_a, uv_a + np.array([0.0, 40.0])]))
+    res = ps.length()
+    session = SessionStore(tmp_path).create(SessionInfo("ESN-7", "HPC"))
+    rec = session.capture(pair.image_a, extra={"measurement": sidecar_entry("p.json", ps, [res])})
+    dlg = ObservationDialog(session.folder / rec.image, session)
+    qtbot.addWidget(dlg)
+    assert f"length {res.value:.2f} ± {res.plus_minus:.2f} mm" in dlg.where.text()

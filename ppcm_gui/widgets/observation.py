@@ -51,6 +51,7 @@ from ppcm_gui.inspection import (
     read_sidecar,
     write_observation,
 )
+from ppcm_gui.measurement.record import result_lines
 from ppcm_gui.widgets.session_dialog import parse_blade
 from ppcm_gui.widgets.theme import ACCENT, DANGER
 
@@ -247,6 +248,10 @@ class ObservationDialog(QDialog):
             f"{ins.get('location', '-')} - original image is never modified"
         )
         self.where = where
+        # meas16 hook: the capture's stereo measurements in mm with +/- (issue 16).
+        measured = result_lines(data)
+        if measured:
+            where.setText(where.text() + "\n" + "\n".join(measured))
         self.blade = QLineEdit("" if self._blade0 is None else str(self._blade0))
         self.blade.setPlaceholderText("unknown - enter the blade number if you know it")
         self.disposition = QComboBox()
