@@ -15,7 +15,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from PySide6.QtCore import QSettings, Qt
 
-from ppcm_gui.console.bridge import WorkerBridge
 from ppcm_gui.console.camera_service import CameraService, scene_of
 from ppcm_gui.console.input_hub import Arbiter
 from ppcm_gui.control.kinematics import ManipulatorModel
@@ -24,6 +23,7 @@ from ppcm_gui.core import limits
 from ppcm_gui.core.config import load_config
 from ppcm_gui.devices.joystick import FakeInputDevice
 from ppcm_gui.inspection import SessionInfo
+from ppcm_gui.widgets.bridge import WorkerBridge
 from ppcm_gui.widgets.geometry import tip_bend_deg
 from ppcm_gui.widgets.sections import SectionCard
 from tests.conftest import FakeWorker, simple_shape
@@ -343,6 +343,12 @@ def test_sim_endoscope_camera_renders_the_tip_view(wired, qtbot):
     assert window.settings.value("camera/spec") == "sim:turbine"
     assert window.camera.scene is not None
     assert window.captures.scene is window.camera.scene  # one scene: rendered, turned, named
+    console = window.survey.console
+    console.connect_tool("sim")  # the simulated turning tool turns that same scene
+    try:
+        assert console.tool.spool.scene is window.camera.scene
+    finally:
+        console.disconnect_tool()
     assert not window.set_camera("sim:nowhere")  # refused, old camera kept
     assert "turbine" in window.camera.description
 
