@@ -40,6 +40,8 @@ SIMULATOR_CALLS = frozenset(
         "sim_stats",
         "sim_frames_per_second",
         "sim_bus_load_percent",
+        "sim_contacts",  # added by rt12: StationNode forwards these since metal14's contact model
+        "sim_clearance",
     }
 )
 GRIPPERS = ("a", "b", "c", "d")

@@ -303,6 +303,12 @@ class StationProcess:
     def sim_bus_load_percent(self) -> float:
         return self.call("sim_bus_load_percent")
 
+    def sim_contacts(self) -> list:
+        return self.call("sim_contacts")
+
+    def sim_clearance(self) -> Any:
+        return self.call("sim_clearance")
+
 
 def start_station_process(
     config: Config,
