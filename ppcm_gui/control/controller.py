@@ -39,8 +39,8 @@ _ZERO9.setflags(write=False)
 _KAPPA_FLOOR = 1e-7  # 1/mm; Jacobian evaluation point, so phi_dot = u_dot.e_t / kappa is finite
 _FB_RATE_FACTOR = 4.0  # the kappa/phi loop may exceed the operator rate limits by this factor
 
+SECTION_NAMES, _TWO_PI = ("proximal", "middle", "distal"), 2 * math.pi
 _PHI_RATE_CEILING = 4 * math.pi  # rad/s: plane turn rate allowed for a straight section
-_TWO_PI = 2 * math.pi
 
 
 def config_to_dict(config: Config) -> dict:
@@ -116,10 +116,8 @@ class Controller:
         self._goal: np.ndarray | None = None
         self._compensation = True
         self._failed_forward = 0
-        m = model
-        self._limits = tuple(
-            [float(x) for x in a] for a in (m.s_min, m.s_max, m.kappa_max, m.bend_max, self._n_h)
-        )
+        lims = (model.s_min, model.s_max, model.kappa_max, model.bend_max, self._n_h)
+        self._limits = tuple(a.tolist() for a in lims)  # plain floats for the 3-row pieces
         self._apply_config(config)
         self.reset_pid()
 
@@ -412,8 +410,7 @@ class Controller:
         rows = c.tolist()  # plain floats: 3 rows, cheaper than small numpy ops
         s_min, s_max, k_max, b_max, n_h = self._limits
         for k, row in enumerate(rows):
-            kappa, phi, s = row
-            s = min(max(s, s_min[k]), s_max[k])
+            kappa, phi, s = row[0], row[1], min(max(row[2], s_min[k]), s_max[k])
             kmax = limits.curvature_limit_scalar(s, k_max[k], b_max[k], n_h[k])
             row[0] = min(max(kappa, 0.0), kmax)
             row[1] = math.pi - (math.pi - phi) % _TWO_PI  # wrap_angle
@@ -483,33 +480,20 @@ class Controller:
 
     def _limit_fault(self, meas: np.ndarray) -> str | None:
         margin = 1.0 + self._config.control.limit_fault_margin
-        rows = meas.tolist()
-        s_min, s_max, k_max, b_max, n_h = self._limits
-        names = ("proximal", "middle", "distal")
-        for k in range(3):
-            kappa, _, s = rows[k]
-            if (
-                kappa <= k_max[k] * margin
-                and limits.bend_angle(kappa, s, n_h[k]) <= b_max[k] * margin
-            ):
-                span = (s_max[k] - s_min[k]) * (margin - 1)
-                if s_min[k] - span <= s <= s_max[k] + span:
-                    continue  # the usual case: nothing beyond a limit
-            bend = limits.bend_angle(meas[:, 0], meas[:, 2], self._n_h)
-            if meas[k, 0] > self.model.kappa_max[k] * margin:
+        s_min, s_max, k_max, b_max, n_h = self._limits  # plain floats: cheaper per tick
+        for k, (kappa, _, s) in enumerate(meas.tolist()):
+            name, bend = SECTION_NAMES[k], limits.bend_angle(kappa, s, n_h[k])
+            span = (s_max[k] - s_min[k]) * (margin - 1)
+            if kappa > k_max[k] * margin:
                 return (
-                    f"{names[k]} curvature {meas[k, 0]:.4g} 1/mm beyond kappa_max "
-                    f"{self.model.kappa_max[k]:.4g} 1/mm (+{margin - 1:.0%})"
+                    f"{name} curvature {kappa:.4g} 1/mm beyond kappa_max "
+                    f"{k_max[k]:.4g} 1/mm (+{margin - 1:.0%})"
                 )
-            if bend[k] > self.model.bend_max[k] * margin:
+            if bend > b_max[k] * margin:
                 return (
-                    f"{names[k]} bend {math.degrees(bend[k]):.1f} deg beyond capability "
-                    f"{math.degrees(self.model.bend_max[k]):.1f} deg (+{margin - 1:.0%})"
+                    f"{name} bend {math.degrees(bend):.1f} deg beyond capability "
+                    f"{math.degrees(b_max[k]):.1f} deg (+{margin - 1:.0%})"
                 )
-            span = (self.model.s_max[k] - self.model.s_min[k]) * (margin - 1)
-            if not self.model.s_min[k] - span <= meas[k, 2] <= self.model.s_max[k] + span:
-                return (
-                    f"{names[k]} length {meas[k, 2]:.1f} mm outside "
-                    f"[{self.model.s_min[k]:g}, {self.model.s_max[k]:g}] mm"
-                )
+            if not s_min[k] - span <= s <= s_max[k] + span:
+                return f"{name} length {s:.1f} mm outside [{s_min[k]:g}, {s_max[k]:g}] mm"
         return None
