@@ -147,3 +147,24 @@ def test_every_temporary_exception_is_still_needed():
         if not path.exists() or len(path.read_text(encoding="utf-8").splitlines()) <= MAX_LINES:
             stale.append(rel)
     assert not stale, f"no longer over {MAX_LINES} lines, remove from TOO_LONG_FOR_NOW: {stale}"
+
+
+def test_every_internal_import_resolves_even_inside_functions():
+    """A lazy import of a moved module fails only when its branch runs; find it statically."""
+    import ast
+    import importlib.util
+
+    missing = []
+    for folder in ("ppcm_gui", "tests", "benchmarks"):
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                    names = [node.module]
+                elif isinstance(node, ast.Import):
+                    names = [a.name for a in node.names]
+                else:
+                    continue
+                for name in names:
+                    if name.startswith("ppcm_gui") and importlib.util.find_spec(name) is None:
+                        missing.append(f"{path.relative_to(ROOT)}:{node.lineno} {name}")
+    assert not missing, missing

@@ -41,9 +41,9 @@ class Console:
     ) -> None:
         from PySide6.QtCore import QTimer
 
-        from ppcm_gui.console.bridge import WorkerBridge
         from ppcm_gui.console.camera_service import CameraService, default_spec
         from ppcm_gui.core.eventlog import EventLog
+        from ppcm_gui.widgets.bridge import WorkerBridge
         from ppcm_gui.widgets.main_window import MainWindow
 
         self.config = config

@@ -44,7 +44,7 @@ def _screenshot(console: Console, app, path: Path, after_s: float) -> int:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if "--headless" in argv:
-        from ppcm_gui.console.headless import main as headless_main
+        from ppcm_gui.headless import main as headless_main
 
         return headless_main(argv)
     parser = build_parser()
