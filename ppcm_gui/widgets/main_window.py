@@ -157,6 +157,7 @@ class MainWindow(
         self.inspection.setWidget(scrolling(self.inspection.widget(), "inspection"))
         self.tabifyDockWidget(self.docks["arcs"], self.inspection)
         self.view3d = self.docks["view3d"] = View3DDock(self, config, self.bridge.send)  # view14
+        self.view3d.setWidget(scrolling(self.view3d.widget(), "view3d"))  # fits 1366x768
         self.tabifyDockWidget(self.docks["arcs"], self.view3d)
         self.setMinimumSize(0, 0)  # tabifying fixes the current minimum; let the layout decide
         self.docks["arcs"].raise_()
