@@ -29,7 +29,6 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from ppcm_gui.console.bridge import WorkerBridge
 from ppcm_gui.console.camera_service import CameraService, scene_of
 from ppcm_gui.console.capture_service import CaptureService
 from ppcm_gui.console.input_hub import InputDevice, InputHub, sdl_joystick
@@ -40,6 +39,7 @@ from ppcm_gui.inspection import InspectionError, SessionStore
 from ppcm_gui.inspection.capture import TelemetryRecorder
 from ppcm_gui.widgets import theme
 from ppcm_gui.widgets.arcs import ArcViews, ShapeFn
+from ppcm_gui.widgets.bridge import WorkerBridge
 from ppcm_gui.widgets.calibration import CalibrationProgress
 from ppcm_gui.widgets.camera_menu import CameraMenu
 from ppcm_gui.widgets.captures import CaptureStrip
@@ -268,6 +268,9 @@ class MainWindow(
             if view.numbers:
                 self.arcs.show_shape(latest.configuration, latest.commanded, latest.tip_pose)
                 self.view3d.show_snapshot(latest, scene_of(self.camera_spec))  # view14
+            clearance = getattr(latest, "clearance", None)  # metal14: engine proximity
+            self.arcs.show_clearance(clearance)
+            self.video.show_clearance(clearance)
             self.grippers.show_grippers(latest.grippers)
         if view.status is not None:
             self.status.show_status(view.status)
