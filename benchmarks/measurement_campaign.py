@@ -21,10 +21,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ppcm_gui.core.camera_model import pose_inverse, rotation_vector_matrix
 from ppcm_gui.devices.sim.endoscope import EndoscopeRenderer, look_at
 from ppcm_gui.devices.sim.scene import Defect, Scene
 from ppcm_gui.measurement.baseline import baseline_length, plan_baseline
-from ppcm_gui.measurement.camera_model import pose_inverse, rotation_vector_matrix
 from ppcm_gui.measurement.measure import MARK_PX, PointSet
 from ppcm_gui.measurement.stereo import StereoPair
 from ppcm_gui.measurement.uncertainty import MotionErrorModel

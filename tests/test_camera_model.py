@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ppcm_gui.measurement.camera_model import (
+from ppcm_gui.core.camera_model import (
     BORESCOPE_D,
     FisheyeCamera,
     MountedCamera,

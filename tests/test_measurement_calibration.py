@@ -13,6 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from ppcm_gui.core.camera_model import FisheyeCamera, pose_inverse
 from ppcm_gui.devices.sim.endoscope import EndoscopeRenderer
 from ppcm_gui.devices.sim.scene import Scene
 from ppcm_gui.devices.sim.target import BoardRenderer, board_views
@@ -24,7 +25,6 @@ from ppcm_gui.measurement.calibration import (
     board_pose,
     find_corners,
 )
-from ppcm_gui.measurement.camera_model import FisheyeCamera, pose_inverse
 from ppcm_gui.measurement.handeye import hand_eye, transform_error
 
 BOARD = Board(9, 6, 1.0)

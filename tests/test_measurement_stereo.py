@@ -11,10 +11,10 @@ import pytest
 from hypothesis import Phase, given, settings
 from hypothesis import strategies as st
 
+from ppcm_gui.core.camera_model import FisheyeCamera, pose_inverse
 from ppcm_gui.devices.sim.endoscope import EndoscopeRenderer, look_at
 from ppcm_gui.devices.sim.scene import Scene
 from ppcm_gui.measurement.baseline import baseline_length, plan_baseline
-from ppcm_gui.measurement.camera_model import FisheyeCamera, pose_inverse
 from ppcm_gui.measurement.measure import PointSet, point_plane_distance, polygon_area
 from ppcm_gui.measurement.stereo import Match, StereoPair, find_match, points_from, triangulate
 from ppcm_gui.measurement.uncertainty import (

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ppcm_gui.measurement.camera_model import FisheyeCamera
+from ppcm_gui.core.camera_model import FisheyeCamera
 
 GRID = (4, 3)  # coverage cells across x image width, y height
 MIN_VIEWS = 8

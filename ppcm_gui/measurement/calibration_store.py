@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ppcm_gui.core.camera_model import FisheyeCamera
 from ppcm_gui.measurement.calibration import Board, CalibrationResult
-from ppcm_gui.measurement.camera_model import FisheyeCamera
 
 SCHEMA_VERSION = 1
 KIND = "ppcm-endoscope-fisheye-calibration"

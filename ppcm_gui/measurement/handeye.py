@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ppcm_gui.measurement.camera_model import pose_inverse
+from ppcm_gui.core.camera_model import pose_inverse
 
 MIN_POSES = 3
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ppcm_gui.measurement.camera_model import FisheyeCamera
+from ppcm_gui.core.camera_model import FisheyeCamera
 from ppcm_gui.measurement.measure import PointSet
 from ppcm_gui.measurement.stereo import StereoPair
 from ppcm_gui.measurement.uncertainty import MeasuredValue

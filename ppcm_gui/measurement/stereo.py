@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ppcm_gui.measurement.camera_model import FisheyeCamera, pose_inverse, rotation_vector_matrix
+from ppcm_gui.core.camera_model import FisheyeCamera, pose_inverse, rotation_vector_matrix
 
 PATCH = 21  # px, odd
 REFINE = 8  # px either side of the coarse best for the 2-D refinement

@@ -33,7 +33,8 @@ import numpy as np
 
 COVERAGE_K = 2.0
 RELIABLE_REL = 0.10  # a result whose +/- exceeds 10 % of its value is unreliable
-RELIABLE_ABS_MM = 0.25  # ...unless the +/- is below this anyway (tiny features)
+RELIABLE_ABS_MM = 0.25  # ...unless the +/- is below this anyway (tiny features),
+RELIABLE_REL_MAX = 0.4  # ...and never above 40 % (there the propagation is not linear)
 
 
 @dataclass(frozen=True)
@@ -173,7 +174,10 @@ def judge(
 ) -> MeasuredValue:
     """Flag a result whose +/- is too large, and say which source to attack."""
     pm = COVERAGE_K * sigma
-    ok = match_ok and (pm <= RELIABLE_REL * abs(value) or pm <= RELIABLE_ABS_MM)
+    ok = match_ok and (
+        pm <= RELIABLE_REL * abs(value)
+        or (pm <= RELIABLE_ABS_MM and pm <= RELIABLE_REL_MAX * abs(value))
+    )
     advice = ""
     if not match_ok:
         advice = "the feature was not found reliably in the second view: mark a textured point"

@@ -13,7 +13,7 @@ Rendering is a small deferred renderer built on OpenCV + numpy, sized for ~30 fr
 4. Depth of field: sharp inside [10, 120] mm, Gaussian blur growing outside it, made by blending
    two pre-blurred layers by a per-pixel blur map. Then upscale and seeded sensor noise.
 
-Lens: OpenCV's fisheye model (``ppcm_gui.measurement.camera_model``: equidistant base with the
+Lens: OpenCV's fisheye model (``ppcm_gui.core.camera_model``: equidistant base with the
 Kannala-Brandt k1..k4 distortion), ``fov_deg`` is the **diagonal** field of view; a calibration
 can recover it (``intrinsics()`` is the truth). Camera frame: looks along +z, image x = camera +x
 (right), image down = camera +y (OpenCV convention), so image "up" is camera -y. Poses are the tip
@@ -28,6 +28,7 @@ import math
 import cv2
 import numpy as np
 
+from ppcm_gui.core.camera_model import FisheyeCamera, MountedCamera
 from ppcm_gui.devices.sim.endoscope_camera import SimulatedCamera, look_at
 from ppcm_gui.devices.sim.endoscope_post import add_noise, depth_of_field, expose, make_noise
 from ppcm_gui.devices.sim.endoscope_raster import check_pose, cylinders, rasterise
@@ -41,7 +42,6 @@ from ppcm_gui.devices.sim.endoscope_textures import (
     defect_pixel,
 )
 from ppcm_gui.devices.sim.scene import Scene
-from ppcm_gui.measurement.camera_model import FisheyeCamera, MountedCamera
 
 __all__ = [
     "TILE_CHORD",

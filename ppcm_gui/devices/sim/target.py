@@ -12,7 +12,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ppcm_gui.measurement.camera_model import FisheyeCamera
+from ppcm_gui.core.camera_model import FisheyeCamera
 
 
 class BoardRenderer:

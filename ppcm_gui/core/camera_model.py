@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -99,13 +100,15 @@ class FisheyeCamera:
         """θd(θ) of the Kannala-Brandt polynomial."""
         t2 = theta * theta
         k1, k2, k3, k4 = self.D
-        return theta * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+        out: np.ndarray = theta * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+        return out
 
     def distort_derivative(self, theta: np.ndarray) -> np.ndarray:
         """dθd/dθ."""
         t2 = theta * theta
         k1, k2, k3, k4 = self.D
-        return 1.0 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+        out: np.ndarray = 1.0 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+        return out
 
     def undistort_theta(self, theta_d: np.ndarray, iterations: int = 12) -> np.ndarray:
         """θ from θd by Newton's method (the polynomial is monotonic over the field)."""
@@ -160,7 +163,7 @@ class FisheyeCamera:
 
     # ------------------------------------------------------------------ (de)serialise
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return {
             "K": self.K.tolist(),
             "D": self.D.tolist(),
@@ -169,7 +172,7 @@ class FisheyeCamera:
         }
 
     @classmethod
-    def from_dict(cls, data: dict) -> FisheyeCamera:
+    def from_dict(cls, data: dict[str, Any]) -> FisheyeCamera:
         return cls(
             np.asarray(data["K"], dtype=float),
             np.asarray(data["D"], dtype=float),
@@ -204,7 +207,8 @@ class MountedCamera:
         return self.camera.size
 
     def camera_pose(self, tip_pose: np.ndarray) -> np.ndarray:
-        return np.asarray(tip_pose, dtype=float) @ self.T_tip_camera
+        out: np.ndarray = np.asarray(tip_pose, dtype=float) @ self.T_tip_camera
+        return out
 
 
 def pose_inverse(t: np.ndarray) -> np.ndarray:
@@ -222,7 +226,9 @@ def rotation_vector_matrix(rv: np.ndarray) -> np.ndarray:
     a = float(np.linalg.norm(rv))
     if a < 1e-12:
         kx = np.array([[0, -rv[2], rv[1]], [rv[2], 0, -rv[0]], [-rv[1], rv[0], 0]])
-        return np.eye(3) + kx
+        small: np.ndarray = np.eye(3) + kx
+        return small
     k = rv / a
     kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(a) * kx + (1 - math.cos(a)) * (kx @ kx)
+    out: np.ndarray = np.eye(3) + math.sin(a) * kx + (1 - math.cos(a)) * (kx @ kx)
+    return out
