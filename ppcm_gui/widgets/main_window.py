@@ -157,6 +157,7 @@ class MainWindow(
         self.inspection.setWidget(scrolling(self.inspection.widget(), "inspection"))
         self.tabifyDockWidget(self.docks["arcs"], self.inspection)
         self.view3d = self.docks["view3d"] = View3DDock(self, config, self.bridge.send)  # view14
+        self.view3d.setWidget(scrolling(self.view3d.widget(), "view3d"))  # fits 1366x768
         self.tabifyDockWidget(self.docks["arcs"], self.view3d)
         self.setMinimumSize(0, 0)  # tabifying fixes the current minimum; let the layout decide
         self.docks["arcs"].raise_()
@@ -267,6 +268,9 @@ class MainWindow(
             if view.numbers:
                 self.arcs.show_shape(latest.configuration, latest.commanded, latest.tip_pose)
                 self.view3d.show_snapshot(latest, scene_of(self.camera_spec))  # view14
+            clearance = getattr(latest, "clearance", None)  # metal14: engine proximity
+            self.arcs.show_clearance(clearance)
+            self.video.show_clearance(clearance)
             self.grippers.show_grippers(latest.grippers)
         if view.status is not None:
             self.status.show_status(view.status)
