@@ -40,6 +40,8 @@ SIMULATOR_CALLS = frozenset(
         "sim_stats",
         "sim_frames_per_second",
         "sim_bus_load_percent",
+        "sim_contacts",  # metal14: true contacts with the scene
+        "sim_clearance",  # metal14: true minimum clearance to the scene
     }
 )
 GRIPPERS = ("a", "b", "c", "d")

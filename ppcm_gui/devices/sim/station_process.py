@@ -288,6 +288,12 @@ class StationProcess:
     def sim_energy(self) -> float:
         return self.call("sim_energy")
 
+    def sim_contacts(self) -> list:  # metal14: true contacts with the scene, plain dicts
+        return self.call("sim_contacts")
+
+    def sim_clearance(self) -> Any:  # metal14: true minimum clearance (None: no scene)
+        return self.call("sim_clearance")
+
     def sim_state(self) -> tuple[StationState, StationFault]:
         return self.call("sim_state")
 
