@@ -15,7 +15,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from PySide6.QtCore import QSettings, Qt
 
-from ppcm_gui.console.bridge import WorkerBridge
 from ppcm_gui.console.camera_service import CameraService, scene_of
 from ppcm_gui.console.input_hub import Arbiter
 from ppcm_gui.control.kinematics import ManipulatorModel
@@ -24,6 +23,7 @@ from ppcm_gui.core import limits
 from ppcm_gui.core.config import load_config
 from ppcm_gui.devices.joystick import FakeInputDevice
 from ppcm_gui.inspection import SessionInfo
+from ppcm_gui.widgets.bridge import WorkerBridge
 from ppcm_gui.widgets.geometry import tip_bend_deg
 from ppcm_gui.widgets.sections import SectionCard
 from tests.conftest import FakeWorker, simple_shape
@@ -41,13 +41,19 @@ def _vel(section: int, k: float) -> cmd.SetSectionVelocity:
     return cmd.SetSectionVelocity(section, kappa_dot=k)
 
 
+def _virtual_clock():
+    """1 us per reading: the order of inputs is kept, and nothing lapses however slow the host."""
+    steps = itertools.count()
+    return lambda: 1e-6 * next(steps)
+
+
 @settings(max_examples=150, deadline=None)
 @given(st.lists(st.tuples(st.sampled_from(("keyboard", "joystick")), st.booleans()), max_size=30))
 def test_arbiter_follows_the_newest_held_source(events):
     """Reference model: a stack of held sources in activation order; the worker must always
     run the top one's newest command, and be stopped when the stack is empty."""
     worker: list = []
-    arb = Arbiter(worker.append)
+    arb = Arbiter(worker.append, clock=_virtual_clock())  # no source lapses on a slow host
     held: list[str] = []
     last: dict[str, cmd.Command] = {}
     for n, (source, press) in enumerate(events):
@@ -72,7 +78,7 @@ def test_arbiter_follows_the_newest_held_source(events):
 
 def test_arbiter_passes_other_commands_and_blocks_a_latched_source():
     worker: list = []
-    arb = Arbiter(worker.append)
+    arb = Arbiter(worker.append, clock=_virtual_clock())
     arb.submit("keyboard", _vel(0, 1e-3))
     arb.submit("joystick", cmd.EmergencyStop("x"))
     assert worker[-1] == cmd.EmergencyStop("x")
@@ -337,6 +343,12 @@ def test_sim_endoscope_camera_renders_the_tip_view(wired, qtbot):
     assert window.settings.value("camera/spec") == "sim:turbine"
     assert window.camera.scene is not None
     assert window.captures.scene is window.camera.scene  # one scene: rendered, turned, named
+    console = window.survey.console
+    console.connect_tool("sim")  # the simulated turning tool turns that same scene
+    try:
+        assert console.tool.spool.scene is window.camera.scene
+    finally:
+        console.disconnect_tool()
     assert not window.set_camera("sim:nowhere")  # refused, old camera kept
     assert "turbine" in window.camera.description
 

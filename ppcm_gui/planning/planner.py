@@ -8,13 +8,15 @@ follow-the-leader exactly (the body passes where the tip passed) and the proxima
 straight translation; bends at fixed length sweep, and are checked as such.
 
 1. The goal configuration: a seeded batch of configurations (proximal straight) scored at once
-   (one batched clearance query), then three rounds of refinement around the best. Usable: the
+   (one batched clearance query), then five rounds of refinement around the best (the start pose
+   first when it already sees the view: no motion at all). Usable: the
    margin kept, the viewed blade edge within 55 deg of the camera axis and its ray meeting the
    chosen blade first, each row to cross passed by the distal through the gap centre along the
    channel. Cost: off-axis angle, distance from ``distance_mm``, gap error, little clearance.
 2. The path: phase orders are tried (bend the platform then extend it, or extend then bend; the
-   distal likewise), each checked densely (backbone every <= 1.5 mm, configurations every
-   <= 1 mm of motion) against the engine model; the first order that keeps the margin wins.
+   distal likewise), each checked densely (backbone every <= 2 mm, no backbone point moving more
+   than 2 mm between checked configurations: the sphere envelope errs by < 0.13 mm) against the
+   engine model; the first order that keeps the margin wins.
 
 Everything is Qt-free; the engine model is the console-side object (planning/engine_model.py).
 """
@@ -108,7 +110,13 @@ class Planner:
             )
         self._distance = target.distance_mm
         rng = np.random.default_rng(seed)
-        goals = self._goals(geo, target, rng, t0 + 0.6 * budget_s)
+        if (
+            self._usable(start, geo, target)
+            and self.clearances([start], CHECK_SPACING_MM)[0] >= self.margin_mm
+        ):
+            goals = [start.copy()]  # already in sight: no motion at all
+        else:
+            goals = self._goals(geo, target, rng, t0 + 0.6 * budget_s, start)
         if not goals:
             how = (
                 f"that passes the {geo.crossings[0].name} gap along its channel "
@@ -189,26 +197,17 @@ class Planner:
         return c
 
     def _scores(self, configs: np.ndarray, geo: ViewGeometry) -> np.ndarray:
-        """View cost of each configuration (lower is better), inf when unusable.
+        """View cost of each configuration (lower is better), inf when it collides.
 
-        Usable: clearance (coarse backbone) above the margin, the viewed point inside the
-        usable field of view and its ray hitting the chosen blade first, every row to cross
-        passed by the distal within VIA_TOL_MM of the gap centre along the channel.
+        Smooth beyond the field of view too, so the refinement can walk into it: the off-axis
+        angle over the usable half-angle, the distance against ``distance_mm``, the gap error of
+        each row to cross, and a little for low clearance.
         """
         gaps = self.clearances(configs, SOLVE_SPACING_MM)
         out = np.full(len(configs), np.inf)
         for i in np.flatnonzero(gaps >= self.margin_mm + 0.3):
-            c = configs[i]
-            pose = self.model.tip_pose(c)
-            tip, z = pose[:3, 3], pose[:3, 2]
-            ray = geo.point - tip
-            rho = float(np.linalg.norm(ray))
-            alpha = math.degrees(math.acos(float(np.clip(ray @ z / rho, -1.0, 1.0))))
-            if alpha > self.view_half_angle_deg or rho < 4.0:
-                continue
-            via = self._via_error(c, geo)
-            if via > VIA_TOL_MM * 6:
-                continue
+            alpha, rho = self._aim(configs[i], geo)
+            via = self._via_error(configs[i], geo)
             out[i] = (
                 (alpha / self.view_half_angle_deg) ** 2
                 + ((rho - self._distance) / self._distance) ** 2
@@ -216,6 +215,23 @@ class Planner:
                 + 0.2 * max(0.0, 3.0 - float(gaps[i]))
             )
         return out
+
+    def _aim(self, c: np.ndarray, geo: ViewGeometry) -> tuple[float, float]:
+        """(off-axis angle in degrees, distance in mm) of the viewed point from the camera."""
+        pose = self.model.tip_pose(c)
+        ray = geo.point - pose[:3, 3]
+        rho = float(np.linalg.norm(ray))
+        cos = float(np.clip(ray @ pose[:3, 2] / max(rho, 1e-9), -1.0, 1.0))
+        return math.degrees(math.acos(cos)), rho
+
+    def _usable(self, c: np.ndarray, geo: ViewGeometry, target: ViewTarget) -> bool:
+        alpha, rho = self._aim(c, geo)
+        return (
+            alpha <= self.view_half_angle_deg
+            and rho >= 4.0
+            and self._via_error(c, geo) <= VIA_TOL_MM
+            and self._sees(c, geo, target)
+        )
 
     def _via_error(self, c: np.ndarray, geo: ViewGeometry) -> float:
         if not geo.crossings:
@@ -239,14 +255,15 @@ class Planner:
         hit = self.engine.blade_at_ray(tip, geo.point - tip)
         return hit is not None and (hit.stage, hit.blade) == (target.stage, target.blade)
 
-    def _goals(self, geo: ViewGeometry, target: ViewTarget, rng, deadline: float):
-        """Goal candidates, best first: a uniform batch, then refinement around the best."""
-        batch = self._sample(rng, GOAL_SAMPLES, None, 1.0)
+    def _goals(self, geo: ViewGeometry, target: ViewTarget, rng, deadline: float, start):
+        """Goal candidates, best first: a uniform batch (and the start: the view may already be
+        in sight), then refinement around the best; the start goes first when usable."""
+        batch = np.concatenate([start[None], self._sample(rng, GOAL_SAMPLES, None, 1.0)])
         scores = self._scores(batch, geo)
         pool = [(float(sc), c) for sc, c in zip(scores, batch, strict=True) if math.isfinite(sc)]
         pool.sort(key=lambda x: x[0])
         pool = pool[:4]
-        for scale in (1.0, 0.5, 0.25):
+        for scale in (1.0, 0.6, 0.35, 0.2, 0.1):
             if not pool or time.perf_counter() > deadline:
                 break
             more = []
@@ -255,7 +272,10 @@ class Planner:
                 sc = self._scores(cand, geo)
                 more += [(float(v), x) for v, x in zip(sc, cand, strict=True) if math.isfinite(v)]
             pool = sorted(pool + more, key=lambda x: x[0])[:4]
-        return [c for _, c in pool if self._sees(c, geo, target)]
+        out = [c for _, c in pool if self._usable(c, geo, target)]
+        if self._usable(start, geo, target):  # no motion beats a better angle
+            out.insert(0, start.copy())
+        return out
 
     # ------------------------------------------------------------------ path
 
@@ -292,7 +312,7 @@ class Planner:
 
         def add(name: str, nxt: np.ndarray, bend: bool) -> None:
             nonlocal c
-            if np.allclose(nxt, c):
+            if np.allclose(_u(nxt), _u(c), atol=1e-9) and np.allclose(nxt[:, 2], c[:, 2]):
                 return
             steps = 1
             if bend:
