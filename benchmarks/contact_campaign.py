@@ -134,6 +134,9 @@ class Campaign:
 
     def approach(self) -> float:
         """One randomized approach toward the row and the retreat; its closest true gap."""
+        stop = self.worker.safe_stop
+        if stop is not None:  # a latched stop refuses motion: the rest would not be approaches
+            raise RuntimeError(f"safe stop latched ({stop.cause.value}: {stop.detail})")
         section = int(self.rng.choice([0, 1, 2], p=[0.3, 0.3, 0.4]))
         # bend plane facing the row (+x of the base frame), +-60 deg
         phi_target = float(self.rng.uniform(-math.pi / 3, math.pi / 3))
