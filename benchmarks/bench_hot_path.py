@@ -31,7 +31,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
 
-from ppcm_gui.control import commands as cmd  # noqa: E402
+from ppcm_gui.core import commands as cmd  # noqa: E402
 from ppcm_gui.core.config import load_config  # noqa: E402
 from ppcm_gui.core.station import GripperState, StationFault, StationState  # noqa: E402
 from ppcm_gui.devices.protocol import (  # noqa: E402
