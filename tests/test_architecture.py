@@ -32,7 +32,6 @@ MAX_LINES = 500
 #: Temporary exceptions, each with its owner (issue 11); an entry must leave the list as soon
 #: as its file is split (the next test checks that).
 TOO_LONG_FOR_NOW = {
-    "ppcm_gui/control/controller.py",  # rt12: hot path on plain floats, in flight
     # r11core's own, not split in time (issue 11, reported): the control loop (step 4), the
     # push-pull sequencer and the two console-side mapping modules
     "ppcm_gui/control/worker.py",
