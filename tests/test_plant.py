@@ -648,7 +648,8 @@ def test_gravity_energy_matches_the_3d_disk_centres(u, frac):
         sec.section_mass_g / 1000.0 / len(c) * 9.81 * c[:, 1].sum()
         for sec, c in zip(config.sections, centres, strict=True)
     )
-    assert model.gravity_energy(u) == pytest.approx(expected, rel=1e-12, abs=1e-12)
+    # two formulations (backbone samples vs disk centres) sum in different orders: rounding only
+    assert model.gravity_energy(u) == pytest.approx(expected, rel=1e-9, abs=1e-12)
 
 
 def test_gravity_sags_the_robot_downwards():
