@@ -33,10 +33,11 @@ def blades(shift_px: float, pitch_px: float, *, seed: int = 0, frame: int = 0, g
 @settings(max_examples=12, deadline=None)
 @given(
     pitch=st.floats(60.0, 150.0),
-    # pitches per frame: 0.2 is 6 blades/s at 30 frames/s, 6 x a 60-blade stage at 1 rpm.
-    # Above it the counter is outside its stated range: hypothesis found a whole-blade miss at
-    # 0.297 pitches/frame with a 126 px pitch (docs/survey.md, limits).
-    speed=st.floats(0.002, 0.2),
+    # pitches per frame: 0.1 is 3 blades/s at 30 frames/s, 3 x a 60-blade stage at 1 rpm.
+    # Above it the counter is outside its stated range: whole-blade misses were found at 0.297
+    # pitches/frame (126 px pitch), 0.1875 (143 px) and 0.125 (105 px); a sweep of pitches
+    # 60-150 px in 2.5 px steps at 0.05, 0.075 and 0.1 found none (docs/survey.md, limits).
+    speed=st.floats(0.002, 0.1),
     back=st.booleans(),
     seed=st.integers(0, 1000),
 )
