@@ -275,6 +275,25 @@ class EngineModel:
         chord = 0.5 * (d @ b.chord_dir[k] / b.half_chord[k] + 1)
         return float(span), float(chord)
 
+    def ray_blades(self, o: np.ndarray, d: np.ndarray) -> tuple[float, int]:
+        """First blade a ray (engine frame, unit ``d``) meets: (distance, index), or (inf, -1)."""
+        b = self.blades
+        den = b.normal @ d
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.einsum("ij,ij->i", b.normal, b.center - o) / den
+            p = o + t[:, None] * d - b.center
+        inside = (
+            (np.abs(np.einsum("ij,ij->i", p, b.span_dir)) <= b.half_span)
+            & (np.abs(np.einsum("ij,ij->i", p, b.chord_dir)) <= b.half_chord)
+            & (t > 0)
+            & np.isfinite(t)
+        )
+        if not inside.any():
+            return math.inf, -1
+        t = np.where(inside, t, np.inf)
+        k = int(np.argmin(t))
+        return float(t[k]), k
+
     def in_port_hole(self, q_e: np.ndarray) -> np.ndarray:
         """Whether casing points (engine frame, on the casing) fall inside the port hole."""
         rel = q_e - self._t_port.astype(q_e.dtype)

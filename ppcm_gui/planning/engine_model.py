@@ -123,28 +123,17 @@ class ConsoleEngine:
         o = m.to_engine(np.asarray(origin, dtype=float).reshape(3))
         d = m._R @ np.asarray(direction, dtype=float).reshape(3)
         d = d / np.linalg.norm(d)
-        b = m.blades
-        den = b.normal @ d
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.einsum("ij,ij->i", b.normal, b.center - o) / den
-            p = o + t[:, None] * d - b.center
-        inside = (
-            (np.abs(np.einsum("ij,ij->i", p, b.span_dir)) <= b.half_span)
-            & (np.abs(np.einsum("ij,ij->i", p, b.chord_dir)) <= b.half_chord)
-            & (t > 0)
-            & np.isfinite(t)
-        )
-        if not inside.any():
+        tk, k = m.ray_blades(o, d)
+        if k < 0:
             return None
-        t = np.where(inside, t, np.inf)
-        k = int(np.argmin(t))
+        b = m.blades
         # Nearer metal along the ray (hub, casing): sample it with the exact distances.
-        steps = np.linspace(0.0, t[k], max(2, math.ceil(t[k] / 0.5)))
+        steps = np.linspace(0.0, tk, max(2, math.ceil(tk / 0.5)))
         pe = o + steps[:, None] * d
         d_cas, d_hub, _ = surface_distances(m, pe)
         if np.any(np.minimum(d_cas, d_hub)[1:] < 0.0):
             return None
-        return RayHit(int(b.stage[k]), int(b.index[k]), m.to_base(o + t[k] * d), float(t[k]))
+        return RayHit(int(b.stage[k]), int(b.index[k]), m.to_base(o + tk * d), tk)
 
     def row_gaps(self, disk_diameter_mm: float, margin_mm: float) -> list[RowGap]:
         out = []

@@ -213,31 +213,13 @@ class Scene(EngineModel):
         if not nd > 0:
             raise ValueError(f"direction = {direction!r}: must be a non-zero vector")
         d = d / nd
-        t, k = self._ray_blades(o, d)
+        t, k = self.ray_blades(o, d)
         if k < 0:
             return None
         if self._ray_surfaces(o, d) < t:
             return None
         b = self.blades
         return RayHit(int(b.stage[k]), int(b.index[k]), self.to_base(o + t * d), float(t))
-
-    def _ray_blades(self, o: np.ndarray, d: np.ndarray) -> tuple[float, int]:
-        b = self.blades
-        den = b.normal @ d
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.einsum("ij,ij->i", b.normal, b.center - o) / den
-            p = o + t[:, None] * d - b.center
-        inside = (
-            (np.abs(np.einsum("ij,ij->i", p, b.span_dir)) <= b.half_span)
-            & (np.abs(np.einsum("ij,ij->i", p, b.chord_dir)) <= b.half_chord)
-            & (t > 0)
-            & np.isfinite(t)
-        )
-        if not inside.any():
-            return math.inf, -1
-        t = np.where(inside, t, np.inf)
-        k = int(np.argmin(t))
-        return float(t[k]), k
 
     def _ray_surfaces(self, o: np.ndarray, d: np.ndarray) -> float:
         """Distance to the nearest hub or casing hit (casing inside the port hole excluded)."""
