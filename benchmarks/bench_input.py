@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ppcm_gui.console.teleop import TeleopMapper, load_mappings
+from ppcm_gui.console.mapping import load_mappings
+from ppcm_gui.console.teleop import TeleopMapper
 from ppcm_gui.control.kinematics import ManipulatorModel
 from ppcm_gui.core import commands as cmd
 from ppcm_gui.core.config import load_config

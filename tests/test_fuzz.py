@@ -22,8 +22,8 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
+from ppcm_gui.console.mapping import MappingError, load_mappings, parse_mapping
 from ppcm_gui.console.script import ScriptError, parse_script
-from ppcm_gui.console.teleop import MappingError, load_mappings, parse_mapping
 from ppcm_gui.core.config import ConfigError, default_config_path, load_config
 from ppcm_gui.core.resources import resources_dir
 from ppcm_gui.core.station import GripperState, StationFault, StationState
@@ -200,7 +200,8 @@ def test_fuzz_mapping_text_parses_or_is_refused_with_mapping_error(text):
     else:
         for ax in m.axes.values():  # whatever is accepted shapes every input into [-1, 1]
             for raw in (-1.0, -0.5, 0.0, 0.5, 1.0):
-                assert -1.0 - 1e-9 <= ax.shape(raw) / max(ax.scale, 1e-300) <= 1.0 + 1e-9
+                # scale may be negative (a reversed axis) or zero: bound by its magnitude
+                assert abs(ax.shape(raw)) <= abs(ax.scale) + 1e-9
     _tally("mapping text", refused)
 
 

@@ -204,7 +204,7 @@ def test_driver_refreshes_while_held_and_stops_at_once(qtbot, config):
 
 
 def test_a_joystick_plugs_in_as_an_input_device(qtbot):
-    from ppcm_gui.console.teleop import parse_mapping
+    from ppcm_gui.console.mapping import parse_mapping
     from ppcm_gui.devices.joystick import FakeInputDevice
     from ppcm_gui.widgets.teleop import MappedJoystickInput
 

@@ -8,11 +8,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ppcm_gui.console.teleop import (
+from ppcm_gui.console.input_capture import InputCapture
+from ppcm_gui.console.mapping import (
     AXIS_ROLES,
     BUTTON_ACTIONS,
     AxisMapping,
-    InputCapture,
     Mapping,
     load_mappings,
     mapping_to_toml,

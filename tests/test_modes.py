@@ -13,14 +13,14 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from ppcm_gui.console import modes
+from ppcm_gui.console import bounded_solve, jacobians, modes, rates, retraction
 from ppcm_gui.control.kinematics import ManipulatorModel
 from ppcm_gui.core.config import load_config
 
 CFG = load_config(use_user_file=False)
 MODEL = ManipulatorModel(CFG)
-LIMITS = modes.RateLimits.from_control(CFG.control)
-DT = modes.POLL_DT_S
+LIMITS = rates.RateLimits.from_control(CFG.control)
+DT = rates.POLL_DT_S
 NH = np.array([sec.disk_length for sec in MODEL.sections])
 
 
@@ -59,13 +59,13 @@ def assert_rate_limited(cdot: np.ndarray) -> None:
 
 def _rotation_fd(C: np.ndarray, k: int, j: int) -> np.ndarray:
     """World angular velocity per unit (ux, uy, s)[j] of section k, by central differences."""
-    q = np.column_stack([modes.curvature_vectors(C), C[:, 2]])
+    q = np.column_stack([rates.curvature_vectors(C), C[:, 2]])
     h = 1e-3 if j == 2 else 1e-7
 
     def rot(dq: float) -> np.ndarray:
         p = q.copy()
         p[k, j] += dq
-        return MODEL.tip_pose(modes.configuration_from_u(p[:, :2], p[:, 2], C[:, 1]))[:3, :3]
+        return MODEL.tip_pose(rates.configuration_from_u(p[:, :2], p[:, 2], C[:, 1]))[:3, :3]
 
     w = (rot(h) - rot(-h)) / (2 * h) @ rot(0.0).T
     return np.array([w[2, 1], w[0, 2], w[1, 0]])
@@ -74,7 +74,7 @@ def _rotation_fd(C: np.ndarray, k: int, j: int) -> np.ndarray:
 @settings(max_examples=25, deadline=None)
 @given(C=configs)
 def test_tip_angular_jacobian_matches_finite_differences(C):
-    jac = modes.tip_angular_jacobian(MODEL, C)
+    jac = jacobians.tip_angular_jacobian(MODEL, C)
     for k in range(3):
         for j in range(3):
             scale = max(1.0, float(np.abs(jac[:, 3 * k + j]).max()))
@@ -83,7 +83,7 @@ def test_tip_angular_jacobian_matches_finite_differences(C):
 
 def test_tip_angular_jacobian_is_regular_at_the_straight_pose():
     C = _config([0, 0, 0], [0.0, 1.0, -2.0], [0.5, 0.5, 0.5])
-    jac = modes.tip_angular_jacobian(MODEL, C)
+    jac = jacobians.tip_angular_jacobian(MODEL, C)
     for k in range(3):
         np.testing.assert_allclose(jac[:, 3 * k], _rotation_fd(C, k, 0), atol=1e-5)
         assert np.linalg.matrix_rank(jac[:2, 3 * k : 3 * k + 2]) == 2
@@ -93,12 +93,12 @@ def test_tip_angular_jacobian_is_regular_at_the_straight_pose():
 @given(C=configs)
 def test_position_jacobian_predicts_the_frame_motion(C):
     """Independent check: a small step along the Jacobian's columns, through the frames."""
-    jac = modes.section_tip_position_jacobian(MODEL, C, tip=2)
+    jac = jacobians.section_tip_position_jacobian(MODEL, C, tip=2)
     rng = np.random.default_rng(0)
     dq = rng.normal(size=9) * np.tile([1e-5, 1e-5, 1e-2], 3)
     dq[6:] = 0.0
-    q = np.column_stack([modes.curvature_vectors(C), C[:, 2]]) + dq.reshape(3, 3)
-    moved = MODEL.section_frames(modes.configuration_from_u(q[:, :2], q[:, 2], C[:, 1]))[2]
+    q = np.column_stack([rates.curvature_vectors(C), C[:, 2]]) + dq.reshape(3, 3)
+    moved = MODEL.section_frames(rates.configuration_from_u(q[:, :2], q[:, 2], C[:, 1]))[2]
     actual = moved[:3, 3] - MODEL.section_frames(C)[2][:3, 3]
     np.testing.assert_allclose(jac @ dq, actual, atol=1e-3 * np.linalg.norm(actual) + 1e-9)
 
@@ -116,10 +116,10 @@ def test_rates_from_udot_realise_a_scaled_udot_away_from_straight(C, udot):
     assume(np.abs(udot).max() > 1e-6)  # below that the finite difference is all rounding
     C = C.copy()
     C[:, 0] = np.maximum(C[:, 0], 2 * LIMITS.straight_kappa)
-    cdot = modes.rates_from_udot(C, udot, np.zeros(3), LIMITS)
+    cdot = rates.rates_from_udot(C, udot, np.zeros(3), LIMITS)
     assert np.all(np.abs(cdot) <= LIMITS.array * (1 + 1e-12))
     h = 1e-6
-    realised = (modes.curvature_vectors(C + h * cdot) - modes.curvature_vectors(C - h * cdot)) / (
+    realised = (rates.curvature_vectors(C + h * cdot) - rates.curvature_vectors(C - h * cdot)) / (
         2 * h
     )
     factor = float(np.sum(realised * udot) / max(np.sum(udot * udot), 1e-300))
@@ -140,9 +140,9 @@ def test_near_straight_motion_never_goes_against_the_wanted_one(phi, kappa, dire
     C = np.array([[0.0, 0.0, 100.0], [0.0, 0.0, 100.0], [kappa * LIMITS.straight_kappa, phi, 120]])
     udot = np.zeros((3, 2))
     udot[2] = 0.005 * np.array([math.cos(direction), math.sin(direction)])
-    cdot = modes.rates_from_udot(C, udot, np.zeros(3), LIMITS)
+    cdot = rates.rates_from_udot(C, udot, np.zeros(3), LIMITS)
     after = step(C, cdot, 1e-3)
-    du = modes.curvature_vectors(after)[2] - modes.curvature_vectors(C)[2]
+    du = rates.curvature_vectors(after)[2] - rates.curvature_vectors(C)[2]
     assert float(du @ udot[2]) >= -1e-12
     delta = math.remainder(direction - phi, 2 * math.pi)
     if abs(delta) > 1e-6:
@@ -161,20 +161,20 @@ def test_bounded_dls_never_pushes_through_a_bound(seed, n_tight):
     G = rng.normal(size=(3, 4))
     slack = rng.uniform(0.0, 0.01, size=3)
     slack[:n_tight] = 0.0
-    x = modes.solve_with_bounds(A, v, G, slack, DT)
+    x = bounded_solve.solve_with_bounds(A, v, G, slack, DT)
     assert np.all(G @ x <= slack / DT + 1e-9)
-    if n_tight == 0 and np.all(G @ modes.dls(A, v) <= slack / DT):
-        np.testing.assert_allclose(x, modes.dls(A, v))
+    if n_tight == 0 and np.all(G @ bounded_solve.dls(A, v) <= slack / DT):
+        np.testing.assert_allclose(x, bounded_solve.dls(A, v))
     if n_tight == 0:
         # Free problem: x is the DLS solution, possibly shortened by one common factor.
-        free = modes.dls(A, v)
+        free = bounded_solve.dls(A, v)
         assert abs(np.dot(x, free)) == pytest.approx(np.linalg.norm(x) * np.linalg.norm(free))
 
 
 def test_dls_is_least_squares_with_small_damping():
     rng = np.random.default_rng(3)
     A, v = rng.normal(size=(3, 6)), rng.normal(size=3)
-    x = modes.dls(A, v, damping=1e-6)
+    x = bounded_solve.dls(A, v, damping=1e-6)
     np.testing.assert_allclose(A @ x, v, atol=1e-8)
     np.testing.assert_allclose(x, np.linalg.pinv(A) @ v, atol=1e-8)
 
@@ -182,11 +182,11 @@ def test_dls_is_least_squares_with_small_damping():
 def test_steering_configuration_takes_the_commanded_plane_only_near_straight():
     measured = np.array([[0.0005, 2.0, 50.0], [0.01, 1.0, 60.0], [0.0, -3.0, 90.0]])
     commanded = np.array([[0.0, -1.0, 51.0], [0.012, 0.5, 61.0], [0.0002, 0.7, 91.0]])
-    out = modes.steering_configuration(measured, commanded, LIMITS.straight_kappa)
+    out = rates.steering_configuration(measured, commanded, LIMITS.straight_kappa)
     np.testing.assert_array_equal(out[:, 1], [-1.0, 1.0, 0.7])
     np.testing.assert_array_equal(out[:, [0, 2]], measured[:, [0, 2]])
     with pytest.raises(ValueError, match="configuration"):
-        modes.steering_configuration(measured, np.full((3, 3), np.nan), 0.001)
+        rates.steering_configuration(measured, np.full((3, 3), np.nan), 0.001)
 
 
 # --------------------------------------------------------------------------- camera steering
@@ -317,7 +317,7 @@ def test_platform_pushes_the_proximal_when_the_middle_is_at_its_length_bound():
     assert back[1, 2] < 0.0 and back[0, 2] == 0.0
     sideways = modes.PlatformMode(MODEL, CFG.control).velocity(C, 1.0, 0.0, 0.0)
     pushed = sideways[:, 2][sideways[:, 2] != 0.0]
-    assert np.all(np.abs(pushed) >= modes.S_DEADBAND * LIMITS.s)  # no negligible push-pull
+    assert np.all(np.abs(pushed) >= rates.S_DEADBAND * LIMITS.s)  # no negligible push-pull
 
 
 # --------------------------------------------------------------------------- retraction
@@ -329,7 +329,7 @@ def test_platform_pushes_the_proximal_when_the_middle_is_at_its_length_bound():
     max_points=st.integers(4, 40),
 )
 def test_recorder_keeps_the_start_spacing_and_bounded_memory(steps, max_points):
-    rec = modes.PathRecorder(spacing=1.0, max_points=max_points)
+    rec = retraction.PathRecorder(spacing=1.0, max_points=max_points)
     C = _config([0, 0, 0], [0, 0, 0], [0, 0, 0])
     first = C.copy()
     rec.add(C)
@@ -340,14 +340,14 @@ def test_recorder_keeps_the_start_spacing_and_bounded_memory(steps, max_points):
         assert len(rec) < max_points
     np.testing.assert_array_equal(rec.points[0], first)
     for a, b in zip(rec.points, rec.points[1:], strict=False):
-        assert modes.path_distance(a, b) >= 1.0 - 1e-12
+        assert retraction.path_distance(a, b) >= 1.0 - 1e-12
 
 
 def test_recorder_refuses_bad_settings():
     with pytest.raises(ValueError, match="spacing"):
-        modes.PathRecorder(spacing=0.0)
+        retraction.PathRecorder(spacing=0.0)
     with pytest.raises(ValueError, match="max_points"):
-        modes.PathRecorder(max_points=2)
+        retraction.PathRecorder(max_points=2)
 
 
 @settings(max_examples=8, deadline=None)
@@ -356,7 +356,7 @@ def test_retraction_retraces_a_random_path_to_its_start(seed, max_points):
     rng = np.random.default_rng(seed)
     C = _config(rng.uniform(0, 0.3, 3), rng.uniform(-math.pi, math.pi, 3), rng.uniform(0, 0.3, 3))
     start = C.copy()
-    rec = modes.PathRecorder(spacing=1.0, max_points=max_points)
+    rec = retraction.PathRecorder(spacing=1.0, max_points=max_points)
     rec.add(C)
     for _ in range(40):  # 40 random 0.1 s insertion moves
         cdot = rng.uniform(-1, 1, (3, 3)) * LIMITS.array
@@ -369,13 +369,13 @@ def test_retraction_retraces_a_random_path_to_its_start(seed, max_points):
             c[:, 0] = np.minimum(c[:, 0], kmax)
             C = c
             rec.add(C)
-    retract = modes.Retraction(rec, CFG.control)
+    retract = retraction.Retraction(rec, CFG.control)
     worst = 0.0
-    path_u = np.array([modes.curvature_vectors(p) for p in rec.points])  # (n, 3, 2)
+    path_u = np.array([rates.curvature_vectors(p) for p in rec.points])  # (n, 3, 2)
     path_s = np.array([p[:, 2] for p in rec.points])  # (n, 3)
 
     def off_path(c: np.ndarray) -> float:
-        du = (path_u - modes.curvature_vectors(c)) * modes.CURVATURE_SCALE_MM2
+        du = (path_u - rates.curvature_vectors(c)) * retraction.CURVATURE_SCALE_MM2
         ds = path_s - c[:, 2]
         return float(np.sqrt((du**2).sum(axis=(1, 2)) + (ds**2).sum(axis=1)).min())
 
@@ -388,19 +388,19 @@ def test_retraction_retraces_a_random_path_to_its_start(seed, max_points):
         assert_within_limits(C)
         worst = max(worst, off_path(C))
     assert retract.done
-    assert modes.path_distance(C, start) < retract.tolerance * 1.01
+    assert retraction.path_distance(C, start) < retract.tolerance * 1.01
     assert worst < 5.0 * rec.spacing  # stays on the recorded path
     assert not np.any(retract.velocity(C, 1.0))
 
 
 def test_retraction_speed_follows_the_operator_and_stops_at_zero():
-    rec = modes.PathRecorder()
+    rec = retraction.PathRecorder()
     a = _config([0.2, 0.2, 0.2], [0, 0, 0], [0.2, 0.2, 0.2])
     b = _config([0.6, 0.6, 0.6], [0, 0, 0], [0.2, 0.2, 0.2])
     rec.add(a)
     rec.add(b)
     rec.add(a)  # back again: the path is a -> b -> a
-    retract = modes.Retraction(rec, CFG.control)
+    retract = retraction.Retraction(rec, CFG.control)
     assert len(rec) == 3
     full = retract.velocity(a, 1.0)  # at the newest point: popped, heads for b
     assert len(rec) == 2 and full[0, 0] > 0.0
@@ -434,7 +434,7 @@ def test_camera_mode_through_the_real_controller_and_worker():
     def drive(up: float, right: float, seconds: float) -> None:
         for i in range(round(seconds / period)):
             if i % per_poll == 0:
-                c = modes.steering_configuration(
+                c = rates.steering_configuration(
                     worker.controller.measured,
                     worker.controller.commanded,
                     CFG.control.straight_kappa_per_mm,

@@ -17,7 +17,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from fakes import PlantStation
 
-from ppcm_gui.console.modes import CameraSteering, PathRecorder, Retraction, steering_configuration
+from ppcm_gui.console.modes import CameraSteering
+from ppcm_gui.console.rates import steering_configuration
+from ppcm_gui.console.retraction import PathRecorder, Retraction
 from ppcm_gui.control.worker import ControlWorker
 from ppcm_gui.core.commands import SetConfigurationVelocity, SetSectionVelocity, StopMotion
 from ppcm_gui.core.config import load_config

@@ -11,14 +11,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ppcm_gui.console.teleop import (
+from ppcm_gui.console.mapping import (
     AxisMapping,
     MappingError,
-    TeleopMapper,
     load_mappings,
     mapping_for,
     parse_mapping,
 )
+from ppcm_gui.console.teleop import TeleopMapper
 from ppcm_gui.core.commands import EmergencyStop, SetSectionVelocity, StopMotion
 from ppcm_gui.core.config import load_config
 from ppcm_gui.devices.joystick import FakeInputDevice, InputPoller, InputState
@@ -243,6 +243,8 @@ def test_sdl_device_polls_without_a_window():
 # --------------------------------------------------------------------------- modes
 
 from ppcm_gui.console import modes as _modes  # noqa: E402
+from ppcm_gui.console import rates as _rates  # noqa: E402
+from ppcm_gui.console import retraction as _retraction  # noqa: E402
 from ppcm_gui.console.teleop import MODES  # noqa: E402
 from ppcm_gui.control.kinematics import ManipulatorModel  # noqa: E402
 from ppcm_gui.core.commands import SetConfigurationVelocity  # noqa: E402
@@ -283,7 +285,7 @@ class Loop:
                 self.cdot = np.array(c.cdot)
             elif isinstance(c, StopMotion):
                 self.cdot = np.zeros((3, 3))
-        self.C = self.C + self.cdot * _modes.POLL_DT_S
+        self.C = self.C + self.cdot * _rates.POLL_DT_S
         self.C[:, 0] = np.maximum(self.C[:, 0], 0.0)
         return out
 
@@ -318,7 +320,7 @@ def test_camera_mode_sends_the_steering_velocity_and_stops_once():
     loop.mapper.set_mode("camera")
     out = loop.update(_xbox(axes=(0.0, -1.0, 0.0, 0.0)))  # full stick up
     expected = _modes.CameraSteering(MODEL, CFG.control, (1, 2)).velocity(
-        loop.C - loop.cdot * _modes.POLL_DT_S, 1.0, 0.0
+        loop.C - loop.cdot * _rates.POLL_DT_S, 1.0, 0.0
     )
     assert out.moving and out.mode == "camera"
     assert isinstance(loop.sent[-1], SetConfigurationVelocity)
@@ -379,7 +381,7 @@ def test_retract_mode_drives_the_recorded_path_back_with_the_pulled_stick():
         loop.update(_xbox(axes=axes))
     loop.update(_xbox())
     assert len(loop.mapper.recorder) > 10
-    assert _modes.path_distance(loop.C, start) > 5.0
+    assert _retraction.path_distance(loop.C, start) > 5.0
     loop.mapper.set_mode("retract")
     out = loop.update(_xbox(axes=(0.0, 0.0, 0.0, -1.0)))  # push-pull forward: nothing
     assert not out.moving
@@ -392,6 +394,6 @@ def test_retract_mode_drives_the_recorded_path_back_with_the_pulled_stick():
         assert out.moving and out.mode == "retract"
     assert loop.mapper.retraction_done
     assert loop.sent[-1] == StopMotion()
-    assert _modes.path_distance(loop.C, start) < 1.0
+    assert _retraction.path_distance(loop.C, start) < 1.0
     out = loop.update(_xbox(axes=(0.0, 0.0, 0.0, 1.0)))
     assert not out.moving

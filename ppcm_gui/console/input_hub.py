@@ -1,7 +1,7 @@
 """The console's input hub (no Qt): keyboard/pad and joystick drive one robot, one arbiter.
 
 Two :class:`~ppcm_gui.console.teleop.TeleopMapper` instances share the selected section, the
-mode and one :class:`~ppcm_gui.console.modes.PathRecorder`: the joystick's is fed by the
+mode and one :class:`~ppcm_gui.console.retraction.PathRecorder`: the joystick's is fed by the
 :class:`~ppcm_gui.devices.joystick.InputPoller` thread at 100 Hz, the keyboard's by the GUI
 thread (on every press/release and at 25 Hz). One re-entrant lock serialises both mappers, so
 mode logic and the recorder only ever run in one thread at a time (an update costs 24-600 us).
@@ -28,15 +28,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ppcm_gui.console.modes import PathRecorder, steering_configuration
-from ppcm_gui.console.teleop import (
-    MODES,
-    AxisMapping,
-    Mapping,
-    TeleopMapper,
-    TeleopOutput,
-    load_mappings,
-)
+from ppcm_gui.console.mapping import AxisMapping, Mapping, load_mappings
+from ppcm_gui.console.rates import steering_configuration
+from ppcm_gui.console.retraction import PathRecorder
+from ppcm_gui.console.teleop import MODES, TeleopMapper, TeleopOutput
 from ppcm_gui.control.kinematics import ManipulatorModel
 from ppcm_gui.core.commands import (
     VELOCITY_TIMEOUT_S,

@@ -25,12 +25,12 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
+from ppcm_gui.console.input_capture import InputCapture
 from ppcm_gui.console.input_hub import InputState
-from ppcm_gui.console.teleop import (
+from ppcm_gui.console.mapping import (
     AXIS_ROLES,
     BUTTON_ACTIONS,
     AxisMapping,
-    InputCapture,
     Mapping,
     MappingError,
     mapping_to_toml,

@@ -124,7 +124,7 @@ class MappedJoystickInput:
         self._latched = False
 
     def _raw(self) -> Demand:
-        from ppcm_gui.console.teleop import AXIS_ROLES
+        from ppcm_gui.console.mapping import AXIS_ROLES
 
         state = self._latest()
         if state is None or not state.connected:

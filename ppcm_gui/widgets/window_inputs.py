@@ -11,7 +11,7 @@ from pathlib import Path
 from PySide6.QtCore import QEvent, QObject, Qt
 from PySide6.QtWidgets import QWidget
 
-from ppcm_gui.console.teleop import load_mappings, mapping_for
+from ppcm_gui.console.mapping import load_mappings, mapping_for
 from ppcm_gui.widgets.mapping_dialog import MappingDialog
 from ppcm_gui.widgets.teleop import KEY_ACTIONS, KEY_SECTIONS
 
