@@ -21,6 +21,7 @@ from hypothesis import strategies as st
 from PySide6.QtCore import QEvent, Qt
 from PySide6.QtGui import QFocusEvent
 
+from ppcm_gui.console.rates import RateLimits
 from ppcm_gui.core import commands as cmd
 from ppcm_gui.core.config import load_config
 from ppcm_gui.core.snapshot import SafeStop, SafeStopCause
@@ -31,7 +32,6 @@ from ppcm_gui.widgets.ring import RingBuffer
 from ppcm_gui.widgets.teleop import (
     Demand,
     HeldActions,
-    RateLimits,
     TeleopDriver,
     combine,
     velocity_command,
@@ -162,7 +162,7 @@ def test_opposite_keys_cancel_and_demands_combine_clipped():
 )
 def test_velocity_never_exceeds_the_configured_rate_limits(d, speed, section):
     config = CONFIG
-    limits = RateLimits.from_config(config)
+    limits = RateLimits.from_control(config.control)
     c = velocity_command(section, Demand(*d), limits, speed)
     assert c.section == section
     assert abs(c.kappa_dot) <= config.control.kappa_rate_max_per_mm_s * speed + 1e-15
@@ -172,7 +172,7 @@ def test_velocity_never_exceeds_the_configured_rate_limits(d, speed, section):
 
 
 def test_velocity_command_bad_values(config):
-    limits = RateLimits.from_config(config)
+    limits = RateLimits.from_control(config.control)
     with pytest.raises(ValueError, match="section 3"):
         velocity_command(3, Demand(), limits, 0.5)
     with pytest.raises(ValueError, match="speed 0"):
@@ -181,7 +181,7 @@ def test_velocity_command_bad_values(config):
 
 def test_driver_refreshes_while_held_and_stops_at_once(qtbot, config):
     sent: list = []
-    driver = TeleopDriver(sent.append, RateLimits.from_config(config))
+    driver = TeleopDriver(sent.append, RateLimits.from_control(config.control))
     keys = HeldActions("k")
     driver.add_device(keys)
     keys.press("kappa+")
@@ -216,7 +216,7 @@ def test_a_joystick_plugs_in_as_an_input_device(qtbot):
     stick = FakeInputDevice()
     joystick = MappedJoystickInput(stick.poll, mapping)
     sent: list = []
-    driver = TeleopDriver(sent.append, RateLimits.from_config(CONFIG))
+    driver = TeleopDriver(sent.append, RateLimits.from_control(CONFIG.control))
     driver.add_device(joystick)
     stick.set_axis(1, -1.0)  # full forward, inverted -> bend +
     driver.update()

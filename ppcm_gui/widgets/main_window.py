@@ -33,6 +33,7 @@ from ppcm_gui.console.camera_service import CameraService, scene_of
 from ppcm_gui.console.capture_service import CaptureService
 from ppcm_gui.console.input_hub import InputDevice, InputHub, sdl_joystick
 from ppcm_gui.console.presenter import JoystickView, TickView, WindowPresenter
+from ppcm_gui.console.rates import RateLimits
 from ppcm_gui.control.kinematics import ManipulatorModel
 from ppcm_gui.core.commands import AcknowledgeSafeStop, CancelCalibration, EmergencyStop
 from ppcm_gui.inspection import InspectionError, SessionStore
@@ -52,7 +53,7 @@ from ppcm_gui.widgets.scrolling import scrolling
 from ppcm_gui.widgets.sections import SectionsPanel
 from ppcm_gui.widgets.status import SafeStopBanner, StatusFields
 from ppcm_gui.widgets.survey import install_survey
-from ppcm_gui.widgets.teleop import HeldActions, RateLimits, TeleopDriver
+from ppcm_gui.widgets.teleop import HeldActions, TeleopDriver
 from ppcm_gui.widgets.tensions import TensionPlots
 from ppcm_gui.widgets.view3d_dock import View3DDock
 from ppcm_gui.widgets.window_inputs import WindowInputs
@@ -173,7 +174,7 @@ class MainWindow(
         self.joystickAction.connect(self._joystick_action)  # queued into the GUI thread
         self.keys = HeldActions("keyboard")
         self.teleop = TeleopDriver(
-            self.bridge.send, RateLimits.from_config(config), self, hub=self.hub
+            self.bridge.send, RateLimits.from_control(config.control), self, hub=self.hub
         )
         self.teleop.add_device(self.keys)
         self.teleop.add_device(self.pad.input)

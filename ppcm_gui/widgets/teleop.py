@@ -1,7 +1,9 @@
 """Teleoperation: input devices produce a demand, the driver turns it into velocity commands.
 
-An :class:`InputDevice` reports a normalised demand (kappa, phi, s in [-1, 1]); keyboard, the
-on-screen pad and later a joystick are all input devices. :class:`TeleopDriver` polls them at
+A :class:`DemandSource` reports a normalised demand (kappa, phi, s in [-1, 1]); keyboard, the
+on-screen pad and a mapped joystick are all demand sources (a raw joystick, the thing polled for
+an ``InputState``, is ``devices.joystick.InputDevice``). Rate limits are the console's
+:class:`~ppcm_gui.console.rates.RateLimits`. :class:`TeleopDriver` polls them at
 25 Hz, scales by the configured rate limits and the speed setting, and sends
 ``SetSectionVelocity`` while a demand is held (the worker's dead-man needs a refresh within
 0.25 s) and ``StopMotion`` the moment it ends.
@@ -13,7 +15,6 @@ the section, the path recorder and the arbitration with the joystick.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
@@ -21,6 +22,7 @@ from typing import Protocol, runtime_checkable
 from PySide6.QtCore import QObject, Qt, QTimer, Signal
 
 from ppcm_gui.console.input_hub import InputHub, keyboard_state
+from ppcm_gui.console.rates import RateLimits
 from ppcm_gui.core.commands import Command, SetSectionVelocity, StopMotion
 
 REFRESH_HZ = 25.0
@@ -55,20 +57,10 @@ class Demand:
         return self.kappa == 0.0 and self.phi == 0.0 and self.s == 0.0
 
 
-@dataclass(frozen=True, slots=True)
-class RateLimits:
-    kappa_per_mm_s: float
-    phi_rad_s: float
-    s_mm_s: float
-
-    @classmethod
-    def from_config(cls, config) -> RateLimits:
-        c = config.control
-        return cls(c.kappa_rate_max_per_mm_s, math.radians(c.phi_rate_max_deg_s), c.s_rate_max_mm_s)
-
-
 @runtime_checkable
-class InputDevice(Protocol):
+class DemandSource(Protocol):
+    """What the driver polls: a normalised demand, and a way to let go of it."""
+
     name: str
 
     def demand(self) -> Demand:
@@ -110,7 +102,7 @@ class HeldActions:
 
 
 class MappedJoystickInput:
-    """A joystick as an :class:`InputDevice`: its newest ``InputState`` (polled off the GUI
+    """A joystick as a :class:`DemandSource`: its newest ``InputState`` (polled off the GUI
     thread by ``devices.joystick.InputPoller``) shaped by a ``control.teleop.Mapping``.
 
     After :meth:`release_all` (focus loss, safe stop) the stick must pass through neutral before
@@ -165,9 +157,9 @@ def velocity_command(section: int, demand: Demand, limits: RateLimits, speed: fl
 
     return SetSectionVelocity(
         section=section,
-        kappa_dot=clip(demand.kappa) * limits.kappa_per_mm_s * speed,
-        phi_dot=clip(demand.phi) * limits.phi_rad_s * speed,
-        s_dot=clip(demand.s) * limits.s_mm_s * speed,
+        kappa_dot=clip(demand.kappa) * limits.kappa * speed,
+        phi_dot=clip(demand.phi) * limits.phi * speed,
+        s_dot=clip(demand.s) * limits.s * speed,
     )
 
 
@@ -202,7 +194,7 @@ class TeleopDriver(QObject):
         self._send = send
         self.hub = hub  # None: section mode only, direct sends (no joystick)
         self.limits = limits
-        self.devices: list[InputDevice] = []
+        self.devices: list[DemandSource] = []
         self._section = 2
         self._speed = 0.5
         self._moving = False
@@ -212,7 +204,7 @@ class TeleopDriver(QObject):
         self._timer.timeout.connect(self.update)
         self._timer.start()
 
-    def add_device(self, device: InputDevice) -> None:
+    def add_device(self, device: DemandSource) -> None:
         self.devices.append(device)
 
     @property
