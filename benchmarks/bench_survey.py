@@ -23,7 +23,9 @@ import time
 import cv2
 import numpy as np
 
-from ppcm_gui.devices.camera import CameraThread, RenderedSource, TestPatternSource
+from ppcm_gui.devices.camera import CameraThread
+from ppcm_gui.devices.camera_pattern import TestPatternSource
+from ppcm_gui.devices.camera_rendered import RenderedSource
 from ppcm_gui.inspection import SessionInfo, SessionStore
 from ppcm_gui.survey.counter import BladeCounter
 from ppcm_gui.survey.service import CountingService

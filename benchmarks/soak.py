@@ -149,7 +149,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ppcm_gui.app import Console, ConsoleOptions
     from ppcm_gui.core.config import load_config
-    from ppcm_gui.devices.camera import TestPatternSource
+    from ppcm_gui.devices.camera_pattern import TestPatternSource
 
     figures = Figures()
     sys.excepthook = lambda t, e, tb: figures.exceptions.append(f"{t.__name__}: {e}")

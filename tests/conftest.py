@@ -237,7 +237,7 @@ def shared_fake_console(qapp_theme, tmp_path_factory):
     """One console on a FakeWorker and the test pattern (no CAN, no simulator) per test class;
     ``fake_console`` resets its state before each test."""
     from ppcm_gui.app import Console, ConsoleOptions
-    from ppcm_gui.devices.camera import TestPatternSource
+    from ppcm_gui.devices.camera_pattern import TestPatternSource
 
     config = load_config(use_user_file=False)
     tmp_path = tmp_path_factory.mktemp("fake_console")

@@ -9,14 +9,10 @@ import cv2
 import numpy as np
 import pytest
 
-from ppcm_gui.devices.camera import (
-    CameraError,
-    CameraThread,
-    OpenCVSource,
-    RenderedSource,
-    TestPatternSource,
-    open_camera,
-)
+from ppcm_gui.devices.camera import CameraError, CameraThread, open_camera
+from ppcm_gui.devices.camera_opencv import OpenCVSource
+from ppcm_gui.devices.camera_pattern import TestPatternSource
+from ppcm_gui.devices.camera_rendered import RenderedSource
 
 
 def wait_for(predicate, timeout: float = 10.0) -> bool:

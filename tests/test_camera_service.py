@@ -18,7 +18,8 @@ from ppcm_gui.console.camera_service import (
     scene_of,
 )
 from ppcm_gui.console.capture_service import CaptureContext, CaptureService
-from ppcm_gui.devices.camera import CameraError, TestPatternSource
+from ppcm_gui.devices.camera import CameraError
+from ppcm_gui.devices.camera_pattern import TestPatternSource
 from ppcm_gui.devices.sim.scene import Scene
 from ppcm_gui.devices.sim.turning import SpoolRotation
 from ppcm_gui.inspection import locate_in_scene, read_sidecar
@@ -129,7 +130,7 @@ def test_specs_menu_and_problems(monkeypatch):
     assert menu_key("sim") == "sim:compressor" and menu_key("0") == "0" and menu_key("") is None
     assert camera_problem("test:64x48@5") == "" and "sim:turbine" in camera_problem("sim:x")
     from ppcm_gui.console import camera_service
-    from ppcm_gui.devices.camera import CameraDevice
+    from ppcm_gui.devices.camera_listing import CameraDevice
 
     monkeypatch.setattr(camera_service, "list_cameras", lambda: [CameraDevice("0", "USB")])
     menu = camera_choices("rtsp://cam/1")

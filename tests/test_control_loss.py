@@ -24,7 +24,7 @@ WAIT_MS = 60_000
 @pytest.fixture
 def console(qapp_theme, tmp_path):
     from ppcm_gui.app import Console, ConsoleOptions
-    from ppcm_gui.devices.camera import TestPatternSource
+    from ppcm_gui.devices.camera_pattern import TestPatternSource
 
     c = Console(
         CONFIG,

@@ -443,7 +443,7 @@ class TestFakeWindow:
 
 def test_settings_persist_between_sessions(qapp_theme, qtbot, config, tmp_path, settings_path):
     from ppcm_gui.app import Console, ConsoleOptions
-    from ppcm_gui.devices.camera import TestPatternSource
+    from ppcm_gui.devices.camera_pattern import TestPatternSource
     from tests.conftest import FakeHandle, FakeWorker, simple_shape
 
     def build():
@@ -487,7 +487,7 @@ def shared_sim_console(qapp_theme, tmp_path_factory):
     """One console on the real simulator + control worker for the sim tests of this module;
     the closing test runs last and checks the teardown."""
     from ppcm_gui.app import Console, ConsoleOptions
-    from ppcm_gui.devices.camera import TestPatternSource
+    from ppcm_gui.devices.camera_pattern import TestPatternSource
 
     tmp = tmp_path_factory.mktemp("sim_console")
     before = set(threading.enumerate())

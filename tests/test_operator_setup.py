@@ -199,7 +199,7 @@ def _fake_sysfs(root: Path) -> Path:
 
 
 def test_cameras_are_listed_with_their_names(tmp_path):
-    from ppcm_gui.devices.camera import _v4l2_devices
+    from ppcm_gui.devices.camera_listing import _v4l2_devices
 
     found = _v4l2_devices(_fake_sysfs(tmp_path / "v4l"))
     assert [d.spec for d in found] == ["0", "2", "10"]
@@ -210,7 +210,8 @@ def test_cameras_are_listed_with_their_names(tmp_path):
 def test_camera_specs_url_pipeline_and_typos():
     import cv2
 
-    from ppcm_gui.devices.camera import CameraError, OpenCVSource, open_camera
+    from ppcm_gui.devices.camera import CameraError, open_camera
+    from ppcm_gui.devices.camera_opencv import OpenCVSource
 
     assert isinstance(open_camera("http://10.0.0.2/stream.mjpg"), OpenCVSource)
     gst = "gst:videotestsrc ! videoconvert ! appsink"
@@ -228,7 +229,7 @@ def test_camera_specs_url_pipeline_and_typos():
 
 def test_view_camera_offers_devices_and_remembers_a_url(fake_console, monkeypatch, qtbot):
     from ppcm_gui.console import camera_service
-    from ppcm_gui.devices.camera import CameraDevice
+    from ppcm_gui.devices.camera_listing import CameraDevice
 
     w = fake_console.window
     monkeypatch.setattr(

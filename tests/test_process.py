@@ -296,7 +296,7 @@ def test_stop_in_a_fresh_interpreter_prints_no_warnings(tmp_path):
 
 def test_console_on_the_worker_process_bends_and_closes_the_child(qapp_theme, qtbot, tmp_path):
     from ppcm_gui.app import Console, ConsoleOptions
-    from ppcm_gui.devices.camera import TestPatternSource
+    from ppcm_gui.devices.camera_pattern import TestPatternSource
 
     console = Console(
         CONFIG,

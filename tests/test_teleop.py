@@ -228,7 +228,7 @@ def test_poller_survives_a_missing_sdl_device():
 
 def test_sdl_device_polls_without_a_window():
     pytest.importorskip("pygame")
-    from ppcm_gui.devices.joystick import SdlJoystickDevice
+    from ppcm_gui.devices.joystick_sdl import SdlJoystickDevice
 
     device = SdlJoystickDevice()
     try:

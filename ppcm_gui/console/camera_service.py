@@ -24,11 +24,11 @@ from ppcm_gui.devices.camera import (
     CameraSource,
     CameraThread,
     Frame,
-    RenderedSource,
     check_scene,
-    list_cameras,
     open_camera,
 )
+from ppcm_gui.devices.camera_listing import list_cameras
+from ppcm_gui.devices.camera_rendered import SimulatedEndoscope
 
 # Re-exported: widgets see cameras only through this service (never ppcm_gui.devices).
 __all__ = ["SPEC_HELP", "CameraError", "CameraService", "CameraView", "Frame", "scene_of"]
@@ -67,24 +67,8 @@ def open_source(
     The simulated endoscope renders the scene object returned here, so whoever holds it (the
     turning tool, capture naming) sees the geometry the picture shows.
     """
-    name = scene_of(spec)
-    if name is None:
-        return open_camera(spec, seed=seed), None
-    check_scene(name, spec)  # a misspelt scene fails with the list of real ones
-    try:
-        from ppcm_gui.devices.sim.endoscope import EndoscopeRenderer
-        from ppcm_gui.devices.sim.scene import Scene
-
-        scene = Scene.load(name)
-        renderer = EndoscopeRenderer(scene, seed=seed, internal_scale=internal_scale)
-    except Exception as exc:
-        raise CameraError(f"camera {spec!r}: simulated endoscope unavailable: {exc}") from exc
-    source = RenderedSource(
-        lambda pose, t: renderer.render(pose, t),
-        fps=30.0,
-        description=f"simulated endoscope ({name})",
-    )
-    return source, scene
+    source = open_camera(spec, seed=seed, internal_scale=internal_scale)
+    return source, source.scene if isinstance(source, SimulatedEndoscope) else None
 
 
 def camera_problem(spec: str) -> str:

@@ -41,7 +41,7 @@ from ppcm_gui.core.commands import (
     StopMotion,
 )
 from ppcm_gui.core.config import Config
-from ppcm_gui.devices.joystick import InputDevice, InputPoller, InputState
+from ppcm_gui.devices.joystick import InputDevice, InputPoller, InputState, open_joystick
 
 # Re-exported: widgets see input devices only through the hub (never ppcm_gui.devices).
 __all__ = ["Arbiter", "InputDevice", "InputHub", "InputState", "keyboard_state", "sdl_joystick"]
@@ -328,6 +328,4 @@ class InputHub:
 
 def sdl_joystick() -> InputDevice:
     """The SDL joystick device (built inside the poller thread, as SDL requires)."""
-    from ppcm_gui.devices.joystick import SdlJoystickDevice
-
-    return SdlJoystickDevice()
+    return open_joystick("sdl")

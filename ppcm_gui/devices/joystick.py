@@ -1,22 +1,24 @@
-"""Input devices: SDL2 game controllers and joysticks (pygame-ce), and a scriptable fake.
+"""Input devices: their registry, the poller thread and a scriptable fake.
 
 A device only reports raw state (axes in [-1, 1], buttons, connection); turning that into robot
 motion is :mod:`ppcm_gui.console.teleop`'s job, so every mapping works with every device (the
 keyboard and the on-screen pad produce the same :class:`InputState`).
 
-SDL runs with ``SDL_VIDEODRIVER=dummy`` (no window) and is polled from the
+The kinds are named in :data:`JOYSTICKS` and imported only when chosen: SDL2 game controllers
+and joysticks (``joystick_sdl.py``, pygame-ce) and the fake. A device is polled from the
 :class:`InputPoller` thread at 100 Hz or more, never from the GUI thread. A disconnect is reported
 at once as a disconnected, all-zero state, so the mapper commands zero motion (no runaway).
 """
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, cast
+
+from ppcm_gui.core.registry import LazyRegistry
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,50 +79,27 @@ class FakeInputDevice:
         self.set_connected(False)
 
 
-class SdlJoystickDevice:
-    """The first SDL2 joystick/game controller, with hot-plug.
+#: Joystick kind -> its device class, imported when first chosen (pygame only for "sdl").
+JOYSTICKS = LazyRegistry(
+    "joystick kind",
+    {
+        "sdl": "ppcm_gui.devices.joystick_sdl:SdlJoystickDevice",
+        "fake": "ppcm_gui.devices.joystick:FakeInputDevice",
+    },
+)
 
-    Must be created and polled from one thread (SDL's event queue is per thread); the
-    :class:`InputPoller` does both.
+
+def open_joystick(kind: str = "sdl") -> InputDevice:
+    """A new device of ``kind``; an unknown kind is a ValueError naming the allowed ones.
+
+    Call it in the thread that will poll the device (SDL's event queue is per thread).
     """
-
-    def __init__(self) -> None:
-        os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
-        os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
-        import pygame  # imported here: optional at run time, heavy at import
-
-        self._pg = pygame
-        pygame.display.init()  # the event queue needs the (dummy) video subsystem
-        pygame.joystick.init()
-        self._joystick = None
-        self._open_first()
-
-    def _open_first(self) -> None:
-        pg = self._pg
-        self._joystick = pg.joystick.Joystick(0) if pg.joystick.get_count() > 0 else None
-
-    def poll(self) -> InputState:
-        pg = self._pg
-        now = time.perf_counter()
-        for event in pg.event.get((pg.JOYDEVICEADDED, pg.JOYDEVICEREMOVED)):
-            if event.type == pg.JOYDEVICEREMOVED:
-                if (
-                    self._joystick is not None
-                    and event.instance_id == self._joystick.get_instance_id()
-                ):
-                    self._joystick = None
-            elif self._joystick is None:
-                self._open_first()
-        pg.event.pump()
-        js = self._joystick
-        if js is None or not js.get_init():
-            return InputState.disconnected(now)
-        axes = tuple(max(-1.0, min(1.0, js.get_axis(i))) for i in range(js.get_numaxes()))
-        buttons = tuple(bool(js.get_button(i)) for i in range(js.get_numbuttons()))
-        return InputState(js.get_name(), True, axes, buttons, now)
-
-    def close(self) -> None:
-        self._pg.joystick.quit()
+    try:
+        device_class = JOYSTICKS.load(kind)
+    except KeyError:
+        allowed = ", ".join(JOYSTICKS.names())
+        raise ValueError(f"joystick kind {kind!r}: unknown, allowed: {allowed}") from None
+    return cast(InputDevice, device_class())
 
 
 class InputPoller:
