@@ -39,7 +39,7 @@ def list_cameras(
 
 
 def _v4l2_devices(sysfs: Path) -> list[CameraDevice]:
-    out = []
+    out: list[CameraDevice] = []
     if not sysfs.is_dir():
         return out
     for node in sorted(sysfs.glob("video*"), key=lambda p: _natural(p.name)):

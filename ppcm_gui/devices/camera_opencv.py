@@ -85,7 +85,8 @@ class OpenCVSource:
         if self._cap is None:
             if self.achieved is None:
                 raise CameraError(f"camera {self.spec!r} read before open()")
-            return self._retry()
+            self._retry()
+            return None
         ok, bgr = self._cap.read()
         if not ok or bgr is None:
             self._misses += 1
@@ -101,14 +102,13 @@ class OpenCVSource:
     def _retry(self) -> None:
         now = self._clock()
         if now < self._next_retry:
-            return None
+            return
         try:
             self._connect()
         except CameraError:
             self._next_retry = now + self._retry_s
-            return None
+            return
         self.reconnects += 1
-        return None
 
     def _release(self) -> None:
         if self._cap is not None:

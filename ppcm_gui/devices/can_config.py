@@ -19,11 +19,15 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import can
 import can.util
 
-from ppcm_gui.devices.factory import StationOpenError
+from ppcm_gui.devices.factory import BitrateError, StationOpenError
+
+if TYPE_CHECKING:
+    from ppcm_gui.core.config import CanConfig, Config
 
 IGNORE_ENV = "PPCM_PYTHON_CAN_CONFIG"
 
@@ -40,7 +44,7 @@ class CanChoice:
         return f"CAN {self.interface}:{self.channel} at {self.bitrate} bit/s, from {self.source}"
 
 
-def python_can_source(path: str | os.PathLike | None = None) -> tuple[dict, str]:
+def python_can_source(path: str | os.PathLike[str] | None = None) -> tuple[dict[str, Any], str]:
     """python-can's own configuration (environment, then its files) and which source gave it.
 
     Returns ``({}, "")`` when python-can is not configured or ``PPCM_PYTHON_CAN_CONFIG=0``.
@@ -55,7 +59,7 @@ def python_can_source(path: str | os.PathLike | None = None) -> tuple[dict, str]
         shown = "/".join(n for n in names if os.environ.get(n))
         return env, f"python-can: environment {shown}"
     files = [str(path)] if path is not None else list(can.util.CONFIG_FILES)
-    found: dict = {}
+    found: dict[str, Any] = {}
     where = ""
     for name in files:  # python-can reads them in order, later files replacing earlier values
         full = os.path.expanduser(name)
@@ -72,13 +76,13 @@ def python_can_source(path: str | os.PathLike | None = None) -> tuple[dict, str]
 
 
 def resolve_can(
-    config,
+    config: Config,
     interface: str | None = None,
     channel: str | None = None,
     bitrate: int | None = None,
     *,
-    defaults=None,
-    python_can_path: str | os.PathLike | Path | None = None,
+    defaults: CanConfig | None = None,
+    python_can_path: str | os.PathLike[str] | Path | None = None,
 ) -> CanChoice:
     """The adapter to open; raises :class:`StationOpenError` for a python-can config it refuses.
 
@@ -90,6 +94,7 @@ def resolve_can(
 
         defaults = load_config(use_user_file=False).can
     own = config.can
+    base: dict[str, Any]
     if interface:
         base = {"interface": interface}
         source = "command line"
@@ -119,8 +124,14 @@ def resolve_can(
     return CanChoice(iface, str(chan), _int(rate), source)
 
 
-def _int(value) -> int:
-    try:
-        return int(value)
-    except (TypeError, ValueError):
-        return value  # open_station refuses it with the range
+def _int(value: object) -> int:
+    """The bitrate as an int (python-can's files give text); anything else is refused here."""
+    if isinstance(value, int | str):
+        try:
+            return int(value)
+        except ValueError:
+            pass
+    raise BitrateError(
+        f"bitrate = {value!r}: not a whole number of bit/s; try --bitrate 1000000 "
+        "(or the adapter's configured rate)"
+    )

@@ -12,7 +12,7 @@ import enum
 from collections.abc import Mapping
 from typing import Protocol as _Typing
 
-from crccheck.crc import Crc8Autosar, Crc8Base
+from crccheck.crc import Crc, Crc8Autosar
 
 COUNTER_MODULO = 16
 MAX_DELTA_COUNTER = 7  # forward jumps up to this many are "some frames lost", accepted
@@ -56,27 +56,21 @@ def crc8_h2f(data: bytes | bytearray | memoryview, crc: int = CRC8H2F._initvalue
     table = _CRC8_TABLE
     for byte in data:
         crc = table[crc ^ byte]
-    return crc ^ CRC8H2F._xor_output
+    return crc ^ _XOR_OUT
 
 
 def _crc8_table() -> tuple[int, ...]:
     """Register after one byte from zero, for each byte value, by crccheck's algorithm."""
 
-    class _Register(Crc8Base):
-        _poly = CRC8H2F._poly
-        _initvalue = 0
-        _xor_output = 0
-        _reflect_input = False
-        _reflect_output = False
-
     if CRC8H2F._reflect_input or CRC8H2F._reflect_output:  # pragma: no cover - the table's premise
         raise RuntimeError("CRC8H2F is not reflected; crccheck's definition changed")
-    return tuple(_Register.calc(bytes((i,))) for i in range(256))
+    poly = int(CRC8H2F._poly)
+    return tuple(int(Crc(8, poly).process(bytes((i,))).final()) for i in range(256))
 
 
 _CRC8_TABLE = _crc8_table()
-_INIT = CRC8H2F._initvalue
-_XOR_OUT = CRC8H2F._xor_output
+_INIT = int(CRC8H2F._initvalue)
+_XOR_OUT = int(CRC8H2F._xor_output)
 
 
 def e2e_crc(payload: bytes | bytearray, data_id: int) -> int:
@@ -104,7 +98,8 @@ class AliveCounters:
 
 
 class _HasResync(_Typing):
-    resync_s: float
+    @property
+    def resync_s(self) -> float: ...  # read-only: MessageSpec is frozen
 
 
 class CounterSupervisor:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import errno
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import can
@@ -145,7 +146,8 @@ def open_station(
         )
     simulate = iface == "virtual" if embedded_simulator is None else embedded_simulator
     if simulate and sim_process and iface == "virtual":
-        return SIMULATOR.load("process")(
+        open_process: Callable[..., StationHandle] = SIMULATOR.load("process")
+        return open_process(
             config,
             seed=seed,
             sim_calibrated=sim_calibrated,

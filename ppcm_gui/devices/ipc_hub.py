@@ -17,6 +17,7 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Iterator
 
 from ppcm_gui.devices.ipc_wire import (
     CONNECT_TIMEOUT_S,
@@ -216,7 +217,7 @@ def join(
 
 
 @contextlib.contextmanager
-def _dir_lock(path: str):
+def _dir_lock(path: str) -> Iterator[None]:
     if path.startswith("@"):
         yield
         return

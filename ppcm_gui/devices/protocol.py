@@ -146,7 +146,10 @@ class Protocol:
 
     def __init__(self, dbc_path: Path | str | None = None) -> None:
         path = Path(dbc_path) if dbc_path is not None else resource_path("ppcm.dbc")
-        self.database = cantools.database.load_file(str(path))
+        database = cantools.database.load_file(str(path))
+        if not isinstance(database, cantools.database.can.Database):
+            raise ValueError(f"{path}: not a CAN database (DBC)")
+        self.database = database
         self._messages = {m.frame_id: m for m in self.database.messages}
         self.specs: dict[int, MessageSpec] = {
             m.frame_id: self._spec(m) for m in self.database.messages
@@ -183,11 +186,15 @@ class Protocol:
 
     @staticmethod
     def _spec(message: cantools.database.Message) -> MessageSpec:
+        if message.dbc is None:
+            raise ValueError(f"DBC message {message.name}: no attributes (E2EDataID, ...)")
         attrs = message.dbc.attributes
         cycle = message.cycle_time / 1000.0 if message.cycle_time else None
         resync = cycle * CYCLE_RESYNC_PERIODS if cycle else EVENT_RESYNC_S
         signals = []
         for s in message.signals:
+            if s.minimum is None or s.maximum is None:
+                raise ValueError(f"DBC signal {message.name}.{s.name}: no [minimum|maximum]")
             lo = math.ceil((s.minimum - s.offset) / s.scale - 1e-6)
             hi = math.floor((s.maximum - s.offset) / s.scale + 1e-6)
             signals.append(_SignalSpec(s.name, float(s.scale), float(s.offset), lo, hi))
@@ -329,9 +336,17 @@ class Protocol:
         return self._decode_cantools(spec, data)
 
     def _decode_cantools(self, spec: MessageSpec, data: bytes | bytearray) -> Decoded:
-        raw = self._messages[spec.frame_id].decode(
+        decoded = self._messages[spec.frame_id].decode(
             bytes(data), decode_choices=False, scaling=False, allow_truncated=False
         )
+        # Unscaled, without choices and without containers, cantools gives plain numbers.
+        if not isinstance(decoded, dict):
+            raise TypeError(f"{spec.name}: cantools decoded a container message")
+        raw: dict[str, int | float] = {}
+        for name, value in decoded.items():
+            if not isinstance(value, int | float):
+                raise TypeError(f"{spec.name}.{name}: cantools decoded {value!r}, not a number")
+            raw[name] = value
         values: dict[str, float] = {}
         for s in spec.signals:
             r = raw[s.name]

@@ -25,7 +25,7 @@ import contextlib
 import math
 import threading
 from collections.abc import Callable
-from typing import Any
+from typing import Protocol, cast
 
 from ppcm_gui.devices.turning_tool import (
     Direction,
@@ -36,11 +36,21 @@ from ppcm_gui.devices.turning_tool import (
 )
 
 
-def _open_serial(port: str, baudrate: int, timeout: float) -> Any:
+class SerialLine(Protocol):
+    """What the tool needs of a pyserial port (and what a test's fake provides)."""
+
+    def write(self, data: bytes, /) -> int | None: ...
+
+    def readline(self) -> bytes: ...
+
+    def close(self) -> None: ...
+
+
+def _open_serial(port: str, baudrate: int, timeout: float) -> SerialLine:
     import serial  # pyserial; imported here so the console starts without a serial tool
 
     try:
-        return serial.serial_for_url(port, baudrate=baudrate, timeout=timeout)
+        return cast(SerialLine, serial.serial_for_url(port, baudrate=baudrate, timeout=timeout))
     except (serial.SerialException, ValueError) as exc:
         raise TurningToolError(f"turning tool {port!r}: cannot open: {exc}") from exc
 
@@ -55,12 +65,12 @@ class SerialTurningTool:
         *,
         baudrate: int = 115200,
         timeout: float = 0.5,
-        opener: Callable[[str, int, float], Any] = _open_serial,
+        opener: Callable[[str, int, float], SerialLine] = _open_serial,
     ) -> None:
         self.port = port
         self.description = f"turning tool on {port}"
         self._baud, self._timeout, self._opener = baudrate, timeout, opener
-        self._ser: Any = None
+        self._ser: SerialLine | None = None
         self._lock = threading.Lock()
         self._rpm = 0.35
         self._dir = Direction.FORWARD
@@ -72,6 +82,7 @@ class SerialTurningTool:
         with self._lock:
             if self._ser is None:
                 self._ser = self._opener(self.port, self._baud, self._timeout)
+                # optional: pyserial has it, a minimal fake need not
                 reset = getattr(self._ser, "reset_input_buffer", None)
                 if reset is not None:
                     reset()
@@ -89,7 +100,8 @@ class SerialTurningTool:
             self.stop()
         with self._lock:
             ser, self._ser = self._ser, None
-            ser.close()
+            if ser is not None:
+                ser.close()
 
     def _ask(self, command: str) -> str:
         """Send one command line, return its reply line; ``ERR`` raises."""
