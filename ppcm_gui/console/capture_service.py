@@ -83,7 +83,9 @@ class CaptureService:
         self.last = cap
         return cap
 
-    def _sidecar(self, snapshot: Any, context: CaptureContext, extra: dict) -> dict[str, Any]:
+    def _sidecar(
+        self, snapshot: Any, context: CaptureContext, extra: dict[str, Any]
+    ) -> dict[str, Any]:
         extra = {"camera": context.camera, **extra}
         if snapshot is None:
             return {"backend": "disconnected", "warning": "no robot state", **extra}
@@ -93,7 +95,12 @@ class CaptureService:
         return meta
 
     def _session_capture(
-        self, session: Session, image: np.ndarray, snapshot: Any, context: CaptureContext, extra
+        self,
+        session: Session,
+        image: np.ndarray,
+        snapshot: Any,
+        context: CaptureContext,
+        extra: dict[str, Any],
     ) -> Capture:
         camera = {
             "source": context.camera,

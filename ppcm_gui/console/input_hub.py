@@ -41,6 +41,7 @@ from ppcm_gui.core.commands import (
     StopMotion,
 )
 from ppcm_gui.core.config import Config
+from ppcm_gui.core.snapshot import Snapshot
 from ppcm_gui.devices.joystick import InputDevice, InputPoller, InputState, open_joystick
 
 # Re-exported: widgets see input devices only through the hub (never ppcm_gui.devices).
@@ -93,7 +94,7 @@ class Arbiter:
     def __init__(
         self,
         send: Callable[[Command], object],
-        sources=SOURCES,
+        sources: tuple[str, ...] = SOURCES,
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         """``clock`` decides what counts as refreshed; tests give one that only they advance."""
@@ -199,36 +200,36 @@ class InputHub:
         if mappings is None:
             mappings, self.mapping_errors = load_mappings()
         self._on_action = on_action
-        self._snapshot = None
+        self._snapshot: Snapshot | None = None
         self._straight = config.control.straight_kappa_per_mm
         model = model if model is not None else ManipulatorModel(config)
         self.recorder = PathRecorder()
-        common = dict(
-            configuration_provider=self.configuration,
-            path_provider=self.commanded_configuration,
-            model=model,
-            recorder=self.recorder,
-        )
-        self.keyboard = TeleopMapper(
-            {"keyboard": KEYBOARD_MAPPING},
-            config.control,
-            self.arbiter.sender("keyboard"),
-            dt=keyboard_dt,
-            **common,
-        )
-        self.joystick = TeleopMapper(
-            mappings,
-            config.control,
-            self.arbiter.sender("joystick"),
-            on_action=self._joystick_action,
-            dt=joystick_dt,
-            **common,
-        )
+
+        def mapper(
+            mappings: dict[str, Mapping],
+            source: str,
+            dt: float,
+            on_action: Callable[[str], None] | None = None,
+        ) -> TeleopMapper:
+            return TeleopMapper(
+                mappings,
+                config.control,
+                self.arbiter.sender(source),
+                on_action=on_action,
+                configuration_provider=self.configuration,
+                path_provider=self.commanded_configuration,
+                model=model,
+                recorder=self.recorder,
+                dt=dt,
+            )
+
+        self.keyboard = mapper({"keyboard": KEYBOARD_MAPPING}, "keyboard", keyboard_dt)
+        self.joystick = mapper(mappings, "joystick", joystick_dt, self._joystick_action)
         self.joystick_state = InputState.disconnected(0.0)
         self._poller: InputPoller | None = None
 
     # ----- shared state
-    def set_snapshot(self, snapshot) -> None:
+    def set_snapshot(self, snapshot: Snapshot | None) -> None:
         self._snapshot = snapshot
 
     def commanded_configuration(self) -> np.ndarray | None:

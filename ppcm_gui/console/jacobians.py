@@ -30,7 +30,8 @@ def _left_jacobian(r: np.ndarray) -> np.ndarray:
         a = (1.0 - math.cos(theta)) / t2
         b = (theta - math.sin(theta)) / (t2 * theta)
     h = _hat(r)
-    return np.eye(3) + a * h + b * (h @ h)
+    jac: np.ndarray = np.eye(3) + a * h + b * (h @ h)
+    return jac
 
 
 def tip_angular_jacobian(model: ManipulatorModel, C: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from ppcm_gui.core.resources import resources_dir
 
@@ -161,7 +162,7 @@ def parse_mapping(text: str, source: str = "<mapping>") -> Mapping:
     return Mapping(name, tuple(match), axes, buttons, deadman, source)
 
 
-def _axis(spec: dict, table: str, fail: Callable[..., MappingError]) -> AxisMapping:
+def _axis(spec: dict[str, Any], table: str, fail: Callable[..., MappingError]) -> AxisMapping:
     limits = {"dead_zone": (0.0, 0.9), "expo": (0.0, 1.0), "scale": (-1.0, 1.0)}
     for key in spec:
         if key not in ("axis", "invert", *limits):

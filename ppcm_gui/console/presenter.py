@@ -13,11 +13,12 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+
+import numpy as np
 
 from ppcm_gui.console.camera_service import CameraView
-from ppcm_gui.core.snapshot import CalibrationState
-from ppcm_gui.core.station import StationFault
+from ppcm_gui.core.snapshot import CalibrationState, CalibrationView, LoopStats, Snapshot
+from ppcm_gui.core.station import LinkHealth, StationFault
 
 SLOW_EVERY = 3  # numbers and arc shapes every 3rd tick (~11 Hz at 30 ms): readable, cheaper
 STALE_SNAPSHOT_S = 0.3  # no snapshot for this long: the link field says NO DATA
@@ -53,8 +54,8 @@ class OverlayState:
     """What the video overlay shows of the robot (None: not known)."""
 
     section: int
-    configuration: Any
-    tip_pose: Any
+    configuration: np.ndarray | None
+    tip_pose: np.ndarray | None
     mode: str
 
 
@@ -69,12 +70,12 @@ class JoystickView:
 class TickView:
     """Everything the window paints in one tick; None = leave that view as it is."""
 
-    snapshots: tuple[Any, ...]  # new snapshots, oldest first (their samples go to the plots)
-    latest: Any  # newest snapshot, None before the first
+    snapshots: tuple[Snapshot, ...]  # new snapshots, oldest first (their samples go to the plots)
+    latest: Snapshot | None  # newest snapshot, None before the first
     numbers: bool  # slow cadence: numbers, arc shapes and status fields this tick
     plot_sections: bool  # the section plots redraw this tick (every 2nd)
     status: StatusView | None
-    calibration: Any  # CalibrationView for the calibration dialog, or None
+    calibration: CalibrationView | None  # for the calibration dialog, or None
     stale_link: Field | None  # replaces the link field: no data from the control loop
     overlay: OverlayState | None
     camera: CameraView
@@ -84,10 +85,11 @@ class TickView:
 
 
 def fault_names(faults: StationFault) -> list[str]:
-    return [f.name.lower().replace("_", " ") for f in StationFault if f.value and f in faults]
+    # iterating a Flag yields its named members only, so name is never None here
+    return [str(f.name).lower().replace("_", " ") for f in StationFault if f.value and f in faults]
 
 
-def link_field(link: Any) -> Field:
+def link_field(link: LinkHealth) -> Field:
     if link.bus_off:
         return Field("link: BUS OFF", DANGER)
     if not link.connected:
@@ -101,7 +103,7 @@ def link_field(link: Any) -> Field:
     )
 
 
-def loop_field(loop: Any, nominal_rate_hz: float) -> Field:
+def loop_field(loop: LoopStats, nominal_rate_hz: float) -> Field:
     slow = loop.rate_hz < 0.95 * nominal_rate_hz or loop.jitter_p99_ms > 1.0
     lowered = loop.note.startswith("host too slow")
     text = (
@@ -112,7 +114,7 @@ def loop_field(loop: Any, nominal_rate_hz: float) -> Field:
     return Field(text, WARNING if slow or lowered else OK, loop.note or "control loop")
 
 
-def calibration_field(cal: Any) -> Field:
+def calibration_field(cal: CalibrationView) -> Field:
     warn = cal.state in (
         CalibrationState.UNCALIBRATED,
         CalibrationState.FAILED,
@@ -124,14 +126,14 @@ def calibration_field(cal: Any) -> Field:
     return Field(text, WARNING if warn else OK)
 
 
-def faults_field(snap: Any) -> Field:
+def faults_field(snap: Snapshot) -> Field:
     names = fault_names(snap.station_faults)
     if snap.safe_stop is not None:
         names.insert(0, f"SAFE STOP ({snap.safe_stop.cause.value})")
     return Field("faults: " + (", ".join(names) if names else "none"), DANGER if names else OK)
 
 
-def status_view(snap: Any, nominal_rate_hz: float) -> StatusView:
+def status_view(snap: Snapshot, nominal_rate_hz: float) -> StatusView:
     """The status fields of one snapshot."""
     load = snap.link.bus_load_percent
     return StatusView(
@@ -187,8 +189,8 @@ class WindowPresenter:
 
     def present(
         self,
-        snapshots: Sequence[Any],
-        latest: Any,
+        snapshots: Sequence[Snapshot],
+        latest: Snapshot | None,
         *,
         section: int,
         mode: str,

@@ -87,7 +87,8 @@ def stick(name: str, value: float) -> float:
 
 def curvature_vectors(C: np.ndarray) -> np.ndarray:
     """(3, 2) u = kappa (cos phi, sin phi) per section."""
-    return C[:, :1] * np.column_stack([np.cos(C[:, 1]), np.sin(C[:, 1])])
+    u: np.ndarray = C[:, :1] * np.column_stack([np.cos(C[:, 1]), np.sin(C[:, 1])])
+    return u
 
 
 def configuration_from_u(u: np.ndarray, s: np.ndarray, phi_straight: np.ndarray) -> np.ndarray:

@@ -203,7 +203,8 @@ class TeleopMapper:
     def _section_update(
         self, stick: list[float], deadman: bool, actions: tuple[str, ...]
     ) -> TeleopOutput:
-        velocity = tuple(x * lim for x, lim in zip(stick, self._limits, strict=True))
+        (b, r, p), (kl, pl, sl) = stick, self._limits
+        velocity = (b * kl, r * pl, p * sl)
         moving = any(v != 0.0 for v in velocity)
         if moving:
             kd, pd, sd = velocity

@@ -88,7 +88,8 @@ class SetGrippers:
 class UpdateControlParams:
     """Change control parameters at run time (keys of the [control] config table)."""
 
-    changes: dict[str, float] = field(default_factory=dict)
+    # c11 (mypy of console/script.py): values are numbers or text (compensation_mode = "group")
+    changes: dict[str, float | str] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, slots=True)

@@ -113,7 +113,7 @@ class InputPoller:
     def __init__(
         self,
         factory: Callable[[], InputDevice],
-        sink: Callable[[InputState], None],
+        sink: Callable[[InputState], object],
         *,
         rate_hz: float = 100.0,
     ) -> None:

@@ -22,12 +22,15 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 
 from ppcm_gui.core.config import SECTION_NAMES
+
+if TYPE_CHECKING:
+    from ppcm_gui.control.kinematics import ManipulatorModel
 
 SIDECAR_VERSION = 1
 
@@ -181,7 +184,7 @@ def to_jsonable(value: Any) -> Any:
 
 
 @functools.cache
-def _model():
+def _model() -> ManipulatorModel:
     from ppcm_gui.control.kinematics import ManipulatorModel
 
     return ManipulatorModel()

@@ -33,7 +33,9 @@ def check_blade(blade: Any) -> int:
 _SURROGATE = re.compile("[\ud800-\udfff]")
 
 
-def text(d: dict, key: str, where: str, max_len: int = 2000, required: bool = False) -> str:
+def text(
+    d: dict[str, Any], key: str, where: str, max_len: int = 2000, required: bool = False
+) -> str:
     """``d[key]`` (default "") checked to be valid text of at most ``max_len`` characters."""
     v = d.get(key, "")
     if not isinstance(v, str) or len(v) > max_len:
@@ -60,10 +62,10 @@ def plain_name(name: str) -> bool:
 def choice(value: Any, where: str, allowed: tuple[str, ...]) -> str:
     if value not in allowed:
         raise InspectionError(f"{where} = {short(value)}: allowed {', '.join(allowed)}")
-    return value
+    return str(value)  # one of ``allowed``: already a str
 
 
-def bounded_list(d: dict, key: str, limit: int) -> list:
+def bounded_list(d: dict[str, Any], key: str, limit: int) -> list[Any]:
     """``d[key]`` (default empty) checked to be a list of at most ``limit`` entries."""
     v = d.get(key, [])
     if not isinstance(v, list):

@@ -130,7 +130,9 @@ class Mark:
         if not isinstance(d, dict):
             raise InspectionError(f"{where} = {d!r}: expected an object")
         try:
-            return cls(d.get("kind"), d.get("x0"), d.get("y0"), d.get("x1"), d.get("y1"))
+            # unchecked on purpose (Any): __post_init__ validates each value with its reason
+            values: list[Any] = [d.get(k) for k in ("kind", "x0", "y0", "x1", "y1")]
+            return cls(*values)
         except InspectionError as exc:
             raise InspectionError(f"{where}: {exc}") from None
 

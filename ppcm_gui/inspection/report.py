@@ -13,6 +13,7 @@ import html
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -49,7 +50,7 @@ class ReportItem:
     record: CaptureRecord
     image_path: Path
     observation: Observation
-    sidecar: dict | None  # None when the sidecar is unreadable
+    sidecar: dict[str, Any] | None  # None when the sidecar is unreadable
     error: str = ""
 
 
@@ -137,7 +138,7 @@ def burn_marks(image_bgr: np.ndarray, marks: tuple[Mark, ...]) -> np.ndarray:
     return out
 
 
-def _pose_text(data: dict | None) -> str:
+def _pose_text(data: dict[str, Any] | None) -> str:
     pose = None if data is None else data.get("tip_pose")
     try:
         p = np.asarray(pose, dtype=float)

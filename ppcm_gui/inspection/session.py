@@ -308,7 +308,7 @@ class SessionStore:
 
     def list_sessions(self) -> list[SessionSummary]:
         """Readable sessions, newest change first; unreadable folders are skipped, not touched."""
-        out = []
+        out: list[SessionSummary] = []
         self.skipped = []
         if not self.root.is_dir():
             return out

@@ -66,7 +66,7 @@ def json_depth(data: Any, limit: int) -> int:
     depth = 0
     while level and depth <= limit:
         depth += 1
-        nxt: list = []
+        nxt: list[Any] = []
         for node in level:
             values = node.values() if isinstance(node, dict) else node
             nxt += [v for v in values if isinstance(v, dict | list)]

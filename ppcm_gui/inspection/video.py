@@ -101,7 +101,7 @@ class VideoRecorder:
         self.number = self._next_number()
         self._part = self.directory / f".{stem}_{self.number:04d}.part{EXTENSION}"
         self._writer = writer_factory(
-            str(self._part), cv2.VideoWriter_fourcc(*FOURCC), self.fps, self.size
+            str(self._part), cv2.VideoWriter.fourcc(*FOURCC), self.fps, self.size
         )
         if not self._writer.isOpened():
             with contextlib.suppress(FileNotFoundError):

@@ -137,7 +137,8 @@ def profile(image: np.ndarray, region: TrackingRegion) -> np.ndarray:
     strip = region.strip(image)
     p = cv2.resize(strip.mean(axis=0, keepdims=True), (SAMPLES, 1), interpolation=cv2.INTER_AREA)
     p = p[0].astype(np.float64)
-    return p - p.mean()
+    centred: np.ndarray = p - p.mean()
+    return centred
 
 
 _X = (np.arange(SAMPLES) + 0.5) / SAMPLES
@@ -148,7 +149,8 @@ _BASIS = _WINDOW[None, :] * np.exp(-2j * math.pi * _FREQ[:, None] * _X[None, :])
 
 def coefficients(prof: np.ndarray) -> np.ndarray:
     """Windowed Fourier coefficients (F,) of a profile at every candidate frequency."""
-    return _BASIS @ prof
+    c: np.ndarray = _BASIS @ prof
+    return c
 
 
 @dataclass(frozen=True, slots=True)
@@ -215,7 +217,7 @@ class BladeCounter:
     @property
     def min_contrast(self) -> float:
         """Contrast threshold of the sensitivity: 0.1 at 0, 0.001 at 1 (log scale)."""
-        return 0.1 * 10.0 ** (-2.0 * self._sensitivity)
+        return float(0.1 * 10.0 ** (-2.0 * self._sensitivity))
 
     @property
     def reference_blade(self) -> int:
@@ -325,7 +327,7 @@ class BladeCounter:
         # Normalised by the frame's brightness so the auto-gain does not matter.
         k = self.frequency_index
         a = float(amp.max() if k is None else amp[k])
-        return a / (_WINDOW.sum() * max(float(np.mean(image[::16, ::16])), 1.0))
+        return a / (float(_WINDOW.sum()) * max(float(np.mean(image[::16, ::16])), 1.0))
 
     def _state(self, frame: int, contrast: float, fault: str) -> CountState:
         k = self.frequency_index

@@ -201,7 +201,7 @@ class CountingService:
             # Forward is the tool's forward, whichever way the spool turned while learning.
             self.counter.orient(tool.direction.sign)
             self._oriented = True
-            state = self.counter.state
+            state = self.counter.state if self.counter.state is not None else state
         if self._survey is not None:
             for ev in self._survey.feed(frame.image, state, snap):
                 self.events.append(ev)

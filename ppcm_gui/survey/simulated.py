@@ -178,7 +178,9 @@ def count_run(
     bc.set_zero(rig.render(), rig.frame)
     tool.start()
     frames = max(1, round(revolutions * 60.0 / rpm * FPS))
-    worst, faults, locked_after, st = 0.0, {}, math.nan, None
+    worst, locked_after = 0.0, math.nan
+    faults: dict[str, int] = {}
+    st: CountState | None = None
     for k in range(frames):
         if reverse_after is not None and k == round(reverse_after * 60.0 / rpm * FPS):
             tool.set_direction(Direction.REVERSE)
@@ -190,7 +192,7 @@ def count_run(
         if math.isnan(locked_after):
             locked_after = rig.truth_turns(zero)
             bc.orient(1)  # the tool turned forward while it learned
-            st = bc.state
+            st = bc.state if bc.state is not None else st
         worst = max(worst, abs(st.turns - rig.truth_turns(zero)))
     final = math.nan if st is None or not st.locked else st.turns - rig.truth_turns(zero)
     tool.stop()
@@ -260,7 +262,9 @@ def run_survey(
     bc.set_zero(rig.render(), rig.frame, blade=k)
     t_start = rig.t
     tool.start()
-    frames, counts, wrong = 0, {}, []
+    frames = 0
+    wrong: list[tuple[int, int]] = []
+    counts: dict[int, int] = {}
     truth_at: dict[int, float] = {}
     while not survey.done:
         if stop_after_frames is not None and frames >= stop_after_frames:
