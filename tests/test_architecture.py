@@ -104,17 +104,19 @@ def _mypy(cwd: Path, *paths: str) -> subprocess.CompletedProcess[str]:
 
 
 def test_mypy_passes_over_the_qt_free_packages():
-    """core is --strict; the packages still listed in pyproject's not-yet-strict override are
-    analysed (their imports must resolve) but their own errors are not reported yet."""
+    """core, console, inspection, survey, planning and devices outside devices/sim are
+    --strict; the packages still listed in pyproject's not-yet-strict override are analysed
+    (their imports must resolve) but their own errors are not reported yet."""
     result = _mypy(ROOT, *(f"ppcm_gui/{p}" for p in QT_FREE))
     assert result.returncode == 0, result.stdout + result.stderr
 
 
-def test_a_type_error_in_core_fails_mypy(package_copy):
-    bad = package_copy / "ppcm_gui" / "core" / "_bad.py"
+@pytest.mark.parametrize("package", ["core", "console", "devices"])  # c11: console, devices
+def test_a_type_error_in_core_fails_mypy(package_copy, package):
+    bad = package_copy / "ppcm_gui" / package / "_bad.py"
     bad.write_text("def f(x):\n    return x\n\n\nn: int = 'one'\n")
     try:
-        result = _mypy(package_copy, "ppcm_gui/core")
+        result = _mypy(package_copy, f"ppcm_gui/{package}")
     finally:
         bad.unlink()
     assert result.returncode != 0

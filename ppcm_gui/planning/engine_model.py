@@ -16,13 +16,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from ppcm_gui.engine import EngineModel, engine_from_dict, load_engine
 from ppcm_gui.engine.clearance import blade_pairs, check_points, nearest, surface_distances
 from ppcm_gui.engine.clearance import clearance as engine_clearance
+from ppcm_gui.engine.model import Stage
 
 #: Per-point clearance is exact below this distance (mm) and reported as this value above it.
 CUTOFF_MM = 50.0
@@ -72,10 +73,10 @@ class RowGap:
         )
 
 
-def row_gap_mm(stage, radius_mm: float) -> float:
+def row_gap_mm(stage: Stage, radius_mm: float) -> float:
     """pitch x cos(stagger) - thickness at ``radius_mm`` (flat plates, exact normal gap)."""
     pitch = 2.0 * math.pi * radius_mm / stage.blade_count
-    return pitch * math.cos(math.radians(stage.stagger_deg)) - stage.thickness_mm
+    return float(pitch * math.cos(math.radians(stage.stagger_deg)) - stage.thickness_mm)
 
 
 class ConsoleEngine:
@@ -90,13 +91,13 @@ class ConsoleEngine:
         return cls(load_engine(name_or_path))
 
     @classmethod
-    def from_dict(cls, data: dict) -> ConsoleEngine:
+    def from_dict(cls, data: dict[str, Any]) -> ConsoleEngine:
         return cls(engine_from_dict(data))
 
     # ------------------------------------------------------------------ geometry facts
 
     @property
-    def stages(self):
+    def stages(self) -> tuple[Stage, ...]:
         return self.scene.stages
 
     @property
@@ -169,7 +170,8 @@ class ConsoleEngine:
         per = np.minimum(best, cutoff_mm)
         if d.size:
             np.minimum.at(per, ip, d)
-        return per - radius_mm
+        gaps: np.ndarray = per - radius_mm
+        return gaps
 
     def clearance(self, points: np.ndarray, radius_mm: float) -> float:
         """Minimum gap of all points (the engine model's own exact query)."""
@@ -178,7 +180,7 @@ class ConsoleEngine:
     def nearest_object(self, points: np.ndarray, radius_mm: float) -> str:
         """Name of the object nearest to the points ("R2 blade 3", "hub", "casing")."""
         n = nearest(self.scene, points, radius_mm)
-        if n.kind == "blade":
+        if n.kind == "blade" and n.stage is not None:
             return f"{self.scene.stages[n.stage].name} blade {n.blade}"
         return n.kind
 
@@ -250,7 +252,9 @@ def _tube_faces(n: int) -> np.ndarray:
     )
 
 
-def _cylinder(name: str, kind: str, radius: float, x0: float, x1: float, n: int, scene) -> Mesh:
+def _cylinder(
+    name: str, kind: str, radius: float, x0: float, x1: float, n: int, scene: EngineModel
+) -> Mesh:
     a = np.linspace(0, 2 * math.pi, n, endpoint=False)
     ring = np.stack([np.zeros_like(a), radius * np.cos(a), radius * np.sin(a)], axis=1)
     r0, r1 = ring.copy(), ring.copy()

@@ -17,10 +17,15 @@ lock-step test) and returns the commands to send.
 from __future__ import annotations
 
 import enum
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ppcm_gui.core import commands as cmd
+
+if TYPE_CHECKING:
+    from ppcm_gui.core.snapshot import Snapshot
+    from ppcm_gui.planning.planner import Plan
 
 #: A waypoint is reached when the commanded configuration is this close.
 S_TOL_MM = 0.3
@@ -50,7 +55,7 @@ def reached(commanded: np.ndarray, waypoint: np.ndarray) -> bool:
 class PlanExecutor:
     """Feeds a plan's waypoints to the worker one at a time (see the module docstring)."""
 
-    def __init__(self, plan) -> None:
+    def __init__(self, plan: Plan) -> None:
         self.plan = plan
         self.state = State.IDLE
         self.index = 0  # waypoint the robot is at or heading to
@@ -107,7 +112,7 @@ class PlanExecutor:
 
     # ------------------------------------------------------------------ the loop
 
-    def update(self, snapshot) -> list[cmd.Command]:
+    def update(self, snapshot: Snapshot | None) -> list[cmd.Command]:
         """Commands for this snapshot (empty when idle, paused, manual or finished)."""
         if self.state not in (State.RUNNING, State.RETRACTING) or snapshot is None:
             return []
@@ -134,4 +139,5 @@ class PlanExecutor:
             return []
         self._sent = target
         w = self.plan.waypoints[target]
-        return [cmd.GoToConfiguration(tuple(tuple(float(x) for x in row) for row in w))]
+        rows = tuple((float(r[0]), float(r[1]), float(r[2])) for r in w)
+        return [cmd.GoToConfiguration(rows)]

@@ -21,10 +21,14 @@ import time
 import tomllib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ppcm_gui.planning.views import PlanRefused, ViewTarget
+
+if TYPE_CHECKING:
+    from ppcm_gui.planning.engine_model import ConsoleEngine
 
 _EXPERIMENT_KEYS = {"name", "engine", "margin_mm", "budget_s", "max_s", "description"}
 _VIEW_KEYS = {"label", "stage", "blade", "side", "span", "distance_mm"}
@@ -48,7 +52,7 @@ class ViewResult:
     image: str = ""
 
 
-def load_experiment(path: str | Path) -> dict:
+def load_experiment(path: str | Path) -> dict[str, Any]:
     """The script as a dict, validated: errors name the key, the value and what is allowed."""
     with open(path, "rb") as f:
         data = tomllib.load(f)
@@ -72,7 +76,9 @@ def load_experiment(path: str | Path) -> dict:
     return data
 
 
-def seen_blades(engine, pose: np.ndarray, fov_deg: float = 120.0) -> dict[str, list[int]]:
+def seen_blades(
+    engine: ConsoleEngine, pose: np.ndarray, fov_deg: float = 120.0
+) -> dict[str, list[int]]:
     """Blades (per stage name) that rays over the lens's field of view meet first."""
     rot, o = pose[:3, :3], pose[:3, 3]
     out: dict[str, set[int]] = {}
@@ -87,7 +93,9 @@ def seen_blades(engine, pose: np.ndarray, fov_deg: float = 120.0) -> dict[str, l
     return {k: sorted(v) for k, v in sorted(out.items())}
 
 
-def run(script: str | Path, out_dir: str | Path, *, reduced: bool = False, seed: int = 0) -> dict:
+def run(
+    script: str | Path, out_dir: str | Path, *, reduced: bool = False, seed: int = 0
+) -> dict[str, Any]:
     """Run every view of ``script``; results (and images) in ``out_dir``."""
     from ppcm_gui.control.kinematics import ManipulatorModel
     from ppcm_gui.core.config import load_config

@@ -12,10 +12,17 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ppcm_gui.planning.executor import PlanExecutor, State
+
+if TYPE_CHECKING:
+    from ppcm_gui.control.kinematics import ManipulatorModel
+    from ppcm_gui.core.config import Config
+    from ppcm_gui.core.snapshot import Snapshot
+    from ppcm_gui.planning.engine_model import ConsoleEngine
 
 
 @dataclass
@@ -33,7 +40,7 @@ class RunResult:
 class LockstepRig:
     """Worker + lock-step simulator; ``step()`` is one control period."""
 
-    def __init__(self, config, seed: int = 0) -> None:
+    def __init__(self, config: Config, seed: int = 0) -> None:
         from ppcm_gui.control.worker import ControlWorker
         from ppcm_gui.devices.sim.lockstep import LockstepSimulator
 
@@ -70,14 +77,14 @@ class LockstepRig:
 def run_executor(
     rig: LockstepRig,
     executor: PlanExecutor,
-    engine,
-    model,
+    engine: ConsoleEngine,
+    model: ManipulatorModel,
     *,
     radius_mm: float,
     max_s: float = 300.0,
     settle_s: float = 0.5,
     trace_every_s: float = 0.1,
-    on_snapshot: Callable[[float, object], None] | None = None,
+    on_snapshot: Callable[[float, Snapshot], None] | None = None,
 ) -> RunResult:
     """Step until the executor finishes (done / retracted / failed) or ``max_s`` passes."""
     t0 = rig.now

@@ -26,11 +26,17 @@ from __future__ import annotations
 import itertools
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ppcm_gui.planning.views import PlanRefused, ViewGeometry, ViewTarget, view_geometry
+
+if TYPE_CHECKING:
+    from ppcm_gui.control.kinematics import ManipulatorModel
+    from ppcm_gui.planning.engine_model import ConsoleEngine
 
 VIA_TOL_MM = 1.5  # a crossing passes within this of the gap centre (mm-equivalent error)
 CHECK_SPACING_MM = 2.0  # backbone sampling of the path checks (sphere envelope error < 0.13 mm)
@@ -71,7 +77,14 @@ class Plan:
 class Planner:
     """Plans views on one engine model for one manipulator model (both console-side objects)."""
 
-    def __init__(self, engine, model, *, margin_mm: float = 1.0, disk_mm: float = 8.0):
+    def __init__(
+        self,
+        engine: ConsoleEngine,
+        model: ManipulatorModel,
+        *,
+        margin_mm: float = 1.0,
+        disk_mm: float = 8.0,
+    ) -> None:
         """``disk_mm``: guide disk diameter (config ``geometry.disk_outer_diameter_mm``)."""
         if not (math.isfinite(margin_mm) and 0.0 <= margin_mm <= 10.0):
             raise ValueError(f"margin_mm = {margin_mm!r}: out of range, allowed [0, 10]")
@@ -143,7 +156,9 @@ class Planner:
             f"({failure or 'time budget spent'})"
         )
 
-    def clearances(self, configs, spacing_mm: float) -> np.ndarray:
+    def clearances(
+        self, configs: Sequence[np.ndarray] | np.ndarray, spacing_mm: float
+    ) -> np.ndarray:
         """Minimum gap (mm) of each configuration, backbone sampled every ``spacing_mm``."""
         pts, owner = [], []
         for i, c in enumerate(configs):
@@ -162,7 +177,9 @@ class Planner:
 
     # ------------------------------------------------------------------ goal
 
-    def _sample(self, rng: np.random.Generator, n: int, around: np.ndarray | None, scale: float):
+    def _sample(
+        self, rng: np.random.Generator, n: int, around: np.ndarray | None, scale: float
+    ) -> np.ndarray:
         """``n`` configurations: uniform in the usable set, or perturbed around ``around``.
 
         Usable: the proximal straight, and a section bent only when its base is out of the
@@ -255,7 +272,14 @@ class Planner:
         hit = self.engine.blade_at_ray(tip, geo.point - tip)
         return hit is not None and (hit.stage, hit.blade) == (target.stage, target.blade)
 
-    def _goals(self, geo: ViewGeometry, target: ViewTarget, rng, deadline: float, start):
+    def _goals(
+        self,
+        geo: ViewGeometry,
+        target: ViewTarget,
+        rng: np.random.Generator,
+        deadline: float,
+        start: np.ndarray,
+    ) -> list[np.ndarray]:
         """Goal candidates, best first: a uniform batch (and the start: the view may already be
         in sight), then refinement around the best; the start goes first when usable."""
         batch = np.concatenate([start[None], self._sample(rng, GOAL_SAMPLES, None, 1.0)])
@@ -266,7 +290,7 @@ class Planner:
         for scale in (1.0, 0.6, 0.35, 0.2, 0.1):
             if not pool or time.perf_counter() > deadline:
                 break
-            more = []
+            more: list[tuple[float, np.ndarray]] = []
             for _, c in pool[:3]:
                 cand = self._sample(rng, REFINE_SAMPLES, c, scale)
                 sc = self._scores(cand, geo)
@@ -306,9 +330,12 @@ class Planner:
             f"< {self.margin_mm:g} mm margin during '{worst[1]}' near {worst[2]}"
         )
 
-    def _phases(self, start: np.ndarray, goal: np.ndarray, order: tuple[str, ...]):
+    def _phases(
+        self, start: np.ndarray, goal: np.ndarray, order: tuple[str, ...]
+    ) -> tuple[list[np.ndarray], list[tuple[str, int]]]:
         c = start.copy()
-        waypoints, phases = [c.copy()], []
+        waypoints = [c.copy()]
+        phases: list[tuple[str, int]] = []
 
         def add(name: str, nxt: np.ndarray, bend: bool) -> None:
             nonlocal c
@@ -349,7 +376,8 @@ _ORDERS = (
 
 
 def _u(c: np.ndarray) -> np.ndarray:
-    return c[:, :1] * np.column_stack([np.cos(c[:, 1]), np.sin(c[:, 1])])
+    u: np.ndarray = c[:, :1] * np.column_stack([np.cos(c[:, 1]), np.sin(c[:, 1])])
+    return u
 
 
 def _interp(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
@@ -363,13 +391,15 @@ def _interp(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
     return out
 
 
-def _with(c: np.ndarray, rows, kappa: float) -> np.ndarray:
+def _with(c: np.ndarray, rows: Sequence[int], kappa: float) -> np.ndarray:
     out = c.copy()
     out[list(rows), 0] = kappa
     return out
 
 
-def _densify(model, waypoints: list[np.ndarray], step_mm: float):
+def _densify(
+    model: ManipulatorModel, waypoints: list[np.ndarray], step_mm: float
+) -> tuple[np.ndarray, list[int]]:
     """Configurations between waypoints such that no backbone point moves more than ``step_mm``
     (checked on 16 points per section), and the dense index of every waypoint."""
     out, at = [waypoints[0]], [0]

@@ -12,8 +12,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from ppcm_gui.engine.model import Stage
+    from ppcm_gui.planning.engine_model import ConsoleEngine
 
 SIDES = ("fore", "aft")
 
@@ -30,7 +35,7 @@ class ViewTarget:
     span: float = 0.6  # 0 hub .. 1 tip: where on the blade edge the camera looks
     distance_mm: float = 10.0  # camera to the viewed point (preferred)
 
-    def check(self, engine) -> None:
+    def check(self, engine: ConsoleEngine) -> None:
         n = len(engine.stages)
         if not 0 <= self.stage < n:
             raise PlanRefused(f"stage = {self.stage}: out of range, allowed [0, {n - 1}]")
@@ -67,11 +72,13 @@ class ViewGeometry:
     label: str
 
 
-def _blade_angle(stage, blade: int) -> float:
+def _blade_angle(stage: Stage, blade: int) -> float:
     return math.radians(stage.clocking_deg) + 2.0 * math.pi * blade / stage.blade_count
 
 
-def view_geometry(engine, target: ViewTarget, disk_mm: float, margin_mm: float) -> ViewGeometry:
+def view_geometry(
+    engine: ConsoleEngine, target: ViewTarget, disk_mm: float, margin_mm: float
+) -> ViewGeometry:
     """Viewed point, preferred approach and the rows to cross; PlanRefused if one is too tight."""
     target.check(engine)
     st = engine.stages[target.stage]
@@ -96,7 +103,16 @@ def view_geometry(engine, target: ViewTarget, disk_mm: float, margin_mm: float) 
     return ViewGeometry(point, approach, tuple(crossings), label)
 
 
-def _crossing(engine, i, row, target, st, aftward, disk_mm, margin_mm) -> Crossing:
+def _crossing(
+    engine: ConsoleEngine,
+    i: int,
+    row: Stage,
+    target: ViewTarget,
+    st: Stage,
+    aftward: bool,
+    disk_mm: float,
+    margin_mm: float,
+) -> Crossing:
     from ppcm_gui.engine.passage import row_passage
     from ppcm_gui.planning.engine_model import row_gap_mm
 
@@ -135,5 +151,5 @@ def _crossing(engine, i, row, target, st, aftward, disk_mm, margin_mm) -> Crossi
     )
 
 
-def target_label(st, target: ViewTarget) -> str:
+def target_label(st: Stage, target: ViewTarget) -> str:
     return f"{st.name} blade {target.blade}, {target.side} side"
