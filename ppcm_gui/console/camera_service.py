@@ -16,7 +16,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 from ppcm_gui.devices.camera import (
     SPEC_HELP,
@@ -29,6 +29,12 @@ from ppcm_gui.devices.camera import (
 )
 from ppcm_gui.devices.camera_listing import list_cameras
 from ppcm_gui.devices.camera_rendered import SimulatedEndoscope
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from ppcm_gui.core.snapshot import Snapshot
+    from ppcm_gui.devices.sim.scene import Scene
 
 # Re-exported: widgets see cameras only through this service (never ppcm_gui.devices).
 __all__ = ["SPEC_HELP", "CameraError", "CameraService", "CameraView", "Frame", "scene_of"]
@@ -43,7 +49,7 @@ SCENES = ("compressor", "turbine")
 SIM_INTERNAL_SCALE = 0.35
 STOP_TIMEOUT_S = 1.0
 
-Opener = Callable[[str], tuple[CameraSource, Any]]  # spec -> (source, scene or None)
+Opener = Callable[[str], "tuple[CameraSource, Scene | None]"]  # spec -> (source, scene or None)
 
 
 def scene_of(spec: str | None) -> str | None:
@@ -61,7 +67,7 @@ def default_spec(on_simulator: bool) -> str:
 
 def open_source(
     spec: str, *, seed: int = 0, internal_scale: float = SIM_INTERNAL_SCALE
-) -> tuple[CameraSource, Any]:
+) -> tuple[CameraSource, Scene | None]:
     """(source, scene) for a camera spec; the scene is None unless the source renders one.
 
     The simulated endoscope renders the scene object returned here, so whoever holds it (the
@@ -129,7 +135,7 @@ class CameraView:
 class _PosedBySnapshots:
     """A source whose tip pose is the newest snapshot's, read by the camera thread itself."""
 
-    def __init__(self, source: CameraSource, snapshot: Callable[[], Any]) -> None:
+    def __init__(self, source: CameraSource, snapshot: Callable[[], Snapshot | None]) -> None:
         self.source = source
         self._snapshot = snapshot
         self.description = source.description
@@ -138,7 +144,7 @@ class _PosedBySnapshots:
     def open(self) -> None:
         self.source.open()
 
-    def read(self, tip_pose: Any) -> Any:
+    def read(self, tip_pose: np.ndarray | None) -> np.ndarray | None:
         snap = self._snapshot()
         return self.source.read(tip_pose if snap is None else snap.tip_pose)
 
@@ -156,7 +162,7 @@ class CameraService:
 
     def __init__(
         self,
-        snapshot: Callable[[], Any] = lambda: None,
+        snapshot: Callable[[], Snapshot | None] = lambda: None,
         *,
         seed: int = 0,
         opener: Opener | None = None,
@@ -167,7 +173,7 @@ class CameraService:
         self._opener: Opener = opener or (lambda spec: open_source(spec, seed=seed))
         self._thread: CameraThread | None = None
         self.spec = ""
-        self.scene: Any = None  # the simulated endoscope's scene, None for a real camera
+        self.scene: Scene | None = None  # the simulated endoscope's scene, None for a real camera
         self.error = ""  # why the last open failed, "" after a success
 
     # ----- lifecycle
@@ -186,7 +192,7 @@ class CameraService:
             )
             raise
 
-    def use(self, source: CameraSource, spec: str = "", scene: Any = None) -> None:
+    def use(self, source: CameraSource, spec: str = "", scene: Scene | None = None) -> None:
         """Run ``source`` (already built, e.g. by a test) as the camera; stops the old one."""
         thread = CameraThread(_PosedBySnapshots(source, self._snapshot))
         thread.start()  # raises before anything is replaced

@@ -13,12 +13,16 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ppcm_gui.inspection.capture import Capture, CaptureWriter, sidecar_from_snapshot
 from ppcm_gui.inspection.session import Session
+
+if TYPE_CHECKING:
+    from ppcm_gui.core.snapshot import Snapshot
+    from ppcm_gui.devices.sim.scene import Scene
 
 #: A snapshot older than this is flagged in the sidecar: the control loop stalled.
 STALE_SNAPSHOT_S = 0.3
@@ -47,7 +51,7 @@ class CaptureService:
         self,
         capture_dir: Path | str,
         *,
-        scene: Callable[[], Any] = lambda: None,
+        scene: Callable[[], Scene | None] = lambda: None,
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         self.capture_dir = Path(capture_dir)
@@ -58,14 +62,14 @@ class CaptureService:
         self.last: Capture | None = None
 
     @property
-    def scene(self) -> Any:
+    def scene(self) -> Scene | None:
         """The scene captures are named from now (the camera service's), None for a real camera."""
         return self._scene()
 
     def capture(
         self,
         image: np.ndarray,
-        snapshot: Any,
+        snapshot: Snapshot | None,
         context: CaptureContext,
         session: Session | None = None,
     ) -> Capture:
@@ -84,7 +88,7 @@ class CaptureService:
         return cap
 
     def _sidecar(
-        self, snapshot: Any, context: CaptureContext, extra: dict[str, Any]
+        self, snapshot: Snapshot | None, context: CaptureContext, extra: dict[str, Any]
     ) -> dict[str, Any]:
         extra = {"camera": context.camera, **extra}
         if snapshot is None:
@@ -98,7 +102,7 @@ class CaptureService:
         self,
         session: Session,
         image: np.ndarray,
-        snapshot: Any,
+        snapshot: Snapshot | None,
         context: CaptureContext,
         extra: dict[str, Any],
     ) -> Capture:

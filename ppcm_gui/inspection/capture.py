@@ -31,6 +31,7 @@ from ppcm_gui.core.config import SECTION_NAMES
 
 if TYPE_CHECKING:
     from ppcm_gui.control.kinematics import ManipulatorModel
+    from ppcm_gui.core.snapshot import Samples, Snapshot
 
 SIDECAR_VERSION = 1
 
@@ -190,7 +191,7 @@ def _model() -> ManipulatorModel:
     return ManipulatorModel()
 
 
-def sidecar_from_snapshot(snapshot: Any, **extra: Any) -> dict[str, Any]:
+def sidecar_from_snapshot(snapshot: Snapshot, **extra: Any) -> dict[str, Any]:
     """What an inspection report needs next to the image: where the robot was and how it was."""
     c = np.asarray(snapshot.configuration, dtype=float)
     bends = _model().bend_angles(c)  # kappa (s - n h): only the arcs between the disks bend
@@ -301,7 +302,7 @@ class TelemetryRecorder:
                 self._part.unlink()
             raise CaptureError(f"telemetry {self._part}: cannot be written: {exc}") from exc
 
-    def write_samples(self, samples: Any) -> bool:
+    def write_samples(self, samples: Samples) -> bool:
         """Append one batch of rows; False once recording has stopped (see ``failure``)."""
         if self._fd is None:
             return False

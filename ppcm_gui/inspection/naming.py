@@ -10,11 +10,14 @@ from __future__ import annotations
 import re
 import unicodedata
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ppcm_gui.inspection.fields import InspectionError, check_blade
+
+if TYPE_CHECKING:
+    from ppcm_gui.devices.sim.scene import Scene
 
 # Field widths keep every stem within CaptureWriter's 64-character prefix limit.
 _WIDTH = {"esn": 20, "module": 12, "stage": 8, "location": 8}
@@ -96,7 +99,7 @@ class AutoLocation:
 EDGE_BAND = 0.12  # fraction of chord/span counted as the edge / tip / platform
 
 
-def locate_in_scene(scene: Any, tip_pose: np.ndarray) -> AutoLocation | None:
+def locate_in_scene(scene: Scene, tip_pose: np.ndarray) -> AutoLocation | None:
     """Which blade the camera (looking along +z of ``tip_pose``) has in the image centre.
 
     None when the centre ray meets the hub or casing first, or nothing. The face is PS when the

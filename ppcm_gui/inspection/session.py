@@ -14,7 +14,7 @@ import logging
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -35,6 +35,10 @@ from ppcm_gui.inspection.naming import (
     locate_in_scene,
     sanitise,
 )
+
+if TYPE_CHECKING:
+    from ppcm_gui.core.snapshot import Snapshot
+    from ppcm_gui.devices.sim.scene import Scene
 
 log = logging.getLogger(__name__)
 
@@ -150,9 +154,9 @@ class Session:
     def capture(
         self,
         image: np.ndarray,
-        snapshot: Any = None,
+        snapshot: Snapshot | None = None,
         *,
-        scene: Any = None,
+        scene: Scene | None = None,
         camera: dict[str, Any] | None = None,
         extra: dict[str, Any] | None = None,
         naming: Naming | None = None,

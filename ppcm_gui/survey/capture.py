@@ -9,7 +9,7 @@ and ``session.json`` loses nothing; ``survey`` adds the count.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -18,11 +18,14 @@ from ppcm_gui.inspection import (
     Session,
 )
 
+if TYPE_CHECKING:
+    from ppcm_gui.core.snapshot import Snapshot
+
 
 def survey_capture(
     session: Session,
     image: np.ndarray,
-    snapshot: Any,
+    snapshot: Snapshot | None,
     *,
     stage: str,
     blade: int,

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 from ppcm_gui.devices.turning_tool import (
     MAX_RPM,
@@ -26,6 +26,11 @@ from ppcm_gui.survey.counter import BladeCounter, TrackingRegion
 from ppcm_gui.survey.coverage import StageCoverage, stage_coverage
 from ppcm_gui.survey.service import CountingService, CountView
 from ppcm_gui.survey.survey import BladeSurvey, SurveyPlan
+
+if TYPE_CHECKING:
+    from ppcm_gui.core.snapshot import Snapshot
+    from ppcm_gui.devices.camera import Frame
+    from ppcm_gui.devices.sim.scene import Scene
 
 # Re-exported for the survey dock: widgets reach the tool only through this console.
 __all__ = ["MAX_RPM", "MIN_RPM", "Direction", "SurveyConsole", "SurveyStatus", "open_turning_tool"]
@@ -52,11 +57,11 @@ class SurveyStatus:
 class SurveyConsole:
     def __init__(
         self,
-        frames: Callable[[], Any],
-        snapshot: Callable[[], Any],
+        frames: Callable[[], Frame | None],
+        snapshot: Callable[[], Snapshot | None],
         *,
-        scene: Callable[[], Any] = lambda: None,
-        tool_factory: Callable[[str, Any], TurningTool] | None = None,
+        scene: Callable[[], Scene | None] = lambda: None,
+        tool_factory: Callable[[str, Scene | None], TurningTool] | None = None,
     ) -> None:
         self._scene = scene
         self._frames, self._snapshot = frames, snapshot
@@ -165,7 +170,7 @@ class SurveyConsole:
             self.service.stop()
 
 
-def open_turning_tool(spec: str, scene: Any = None) -> TurningTool:
+def open_turning_tool(spec: str, scene: Scene | None = None) -> TurningTool:
     """A tool for a connect string: ``sim`` needs the simulated endoscope's scene."""
     spec = spec.strip()
     if spec == "sim":

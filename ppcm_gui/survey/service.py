@@ -18,12 +18,16 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 from ppcm_gui.devices.turning_tool import Direction, ToolState, TurningTool, TurningToolError
 from ppcm_gui.survey.counter import BladeCounter, CountState, TrackingRegion
 from ppcm_gui.survey.still import probe_still
 from ppcm_gui.survey.survey import BladeSurvey, SurveyEvent
+
+if TYPE_CHECKING:
+    from ppcm_gui.core.snapshot import Snapshot
+    from ppcm_gui.devices.camera import Frame
 
 DISAGREE_BLADES = 0.5  # count and tool position further apart than this: shown as a disagreement
 
@@ -56,9 +60,9 @@ class CountingService:
 
     def __init__(
         self,
-        frames: Callable[[], Any],  # -> Frame (image, seq) | None: CameraThread.latest
+        frames: Callable[[], Frame | None],  # CameraThread.latest
         *,
-        snapshot: Callable[[], Any] = lambda: None,
+        snapshot: Callable[[], Snapshot | None] = lambda: None,
         tool: TurningTool | None = None,
         counter: BladeCounter | None = None,
         require_still: bool = True,
@@ -190,7 +194,7 @@ class CountingService:
             except Exception as exc:  # keep counting; show the error
                 self.error = f"{type(exc).__name__}: {exc}"
 
-    def _process(self, frame: Any) -> None:
+    def _process(self, frame: Frame) -> None:
         t0 = time.perf_counter()
         snap = self._snapshot()
         still = probe_still(snap) if self.require_still else (True, "")

@@ -7,14 +7,17 @@ commanded, no tendon velocity was sent, no gripper sequence and no calibration r
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ppcm_gui.core.snapshot import CalibrationState
 
+if TYPE_CHECKING:
+    from ppcm_gui.core.snapshot import Snapshot
 
-def probe_still(snapshot: Any) -> tuple[bool, str]:
+
+def probe_still(snapshot: Snapshot | None) -> tuple[bool, str]:
     """(still, why not) from a control :class:`~ppcm_gui.core.snapshot.Snapshot`."""
     if snapshot is None:
         return False, "no robot state"

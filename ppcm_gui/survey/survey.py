@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -22,6 +22,9 @@ import numpy as np
 from ppcm_gui.inspection import LOCATIONS, CaptureRecord, InspectionError, Session
 from ppcm_gui.survey.capture import survey_capture
 from ppcm_gui.survey.counter import CountState
+
+if TYPE_CHECKING:
+    from ppcm_gui.core.snapshot import Snapshot
 
 
 def sharpness(image: np.ndarray, fraction: float = 0.4) -> float:
@@ -76,7 +79,7 @@ class _Candidate:
     score: float
     image: np.ndarray
     state: CountState
-    snapshot: Any
+    snapshot: Snapshot | None
 
 
 @dataclass
@@ -111,7 +114,9 @@ class BladeSurvey:
     def missing(self) -> tuple[int, ...]:
         return tuple(b for b in range(self.plan.blade_count) if b not in self.captured)
 
-    def feed(self, image: np.ndarray, state: CountState, snapshot: Any = None) -> list[SurveyEvent]:
+    def feed(
+        self, image: np.ndarray, state: CountState, snapshot: Snapshot | None = None
+    ) -> list[SurveyEvent]:
         """One counted frame; returns what happened (captures, done)."""
         if self.done:
             return []
