@@ -22,7 +22,6 @@ import numpy as np
 from ppcm_gui.core.config import Config
 from ppcm_gui.core.station import (
     N_TENDONS,
-    GripperState,
     LinkHealth,
     StationFault,
     StationFeedback,
@@ -35,10 +34,10 @@ from ppcm_gui.devices.bus_integrity import (  # noqa: F401 - the limits stay imp
     INTEGRITY_SPEED_MARGIN,
     BusIntegrity,
 )
+from ppcm_gui.devices.messages import gripper_states
 from ppcm_gui.devices.protocol import (
     COUNTER_MODULO,
     FEEDBACK_IDS,
-    GRIPPER_STATE_SIGNALS,
     POSITION_SIGNALS,
     STATION_TO_CONSOLE,
     TENSION_SIGNALS,
@@ -197,10 +196,11 @@ class CanDriveStation:
             )
         if self._closed:
             return
-        pair = (tuple(bool(c) for c in closed), v)
+        a, b, c, d = (bool(x) for x in closed)
+        pair = ((a, b, c, d), v)
         with self._tx_lock:
             if pair != self._drive or not self._drive_active:
-                self._drive, self._drive_dirty = pair, True  # type: ignore[assignment]
+                self._drive, self._drive_dirty = pair, True
             self._drive_active = True
             self._service_drive(self._clock())
 
@@ -416,7 +416,7 @@ class CanDriveStation:
             sample=self._sample_ext,
             tendon_position_mm=np.array(positions),
             tendon_tension_n=np.array([v[n] for n in TENSION_SIGNALS]),
-            grippers=tuple(GripperState(int(v[n])) for n in GRIPPER_STATE_SIGNALS),  # type: ignore[arg-type]
+            grippers=gripper_states(v),
             ballscrew_position_mm=ballscrew,
             pressure_mpa=v["Pressure"],
             state=self._state,

@@ -12,6 +12,7 @@ import errno
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import can
 
@@ -79,12 +80,18 @@ def _bus(interface: str, channel: str, bitrate: int) -> can.BusABC:
         raise StationOpenError(explain_bus_error(exc, interface, channel, bitrate)) from exc
 
 
+class RunningSimulator(Protocol):
+    """What the handle needs of the simulator it started: the node or the station process."""
+
+    def stop(self) -> None: ...
+
+
 @dataclass
 class StationHandle:
     """What ``open_station`` returns; ``close()`` releases everything in the right order."""
 
     station: CanDriveStation
-    simulator: object | None  # the StationNode, or None on hardware
+    simulator: RunningSimulator | None  # StationNode / station process, None on hardware
     description: str
     _buses: list[can.BusABC] = field(default_factory=list, repr=False)
     _closed: bool = field(default=False, repr=False)
@@ -99,7 +106,7 @@ class StationHandle:
         finally:
             try:
                 if self.simulator is not None:
-                    self.simulator.stop()  # type: ignore[attr-defined]
+                    self.simulator.stop()
             finally:
                 for bus in self._buses:
                     bus.shutdown()

@@ -97,10 +97,10 @@ class IpcHub:
                     elif key.data == "wake":
                         with contextlib.suppress(OSError):
                             os.read(self._wake_r, 64)
-                    elif key.data == "hello":
-                        self._greet(key.fileobj)  # type: ignore[arg-type]
-                    else:
-                        self._member_readable(key.fileobj)  # type: ignore[arg-type]
+                    elif key.data == "hello" and isinstance(key.fileobj, socket.socket):
+                        self._greet(key.fileobj)
+                    elif isinstance(key.fileobj, socket.socket):
+                        self._member_readable(key.fileobj)
         except Exception:  # pragma: no cover - a bug here must still release the sockets
             log.exception("ppcm-ipc hub failed")
         finally:

@@ -97,12 +97,20 @@ def encode_feedback(
     return frames
 
 
+def gripper_states(
+    values: Mapping[str, float],
+) -> tuple[GripperState, GripperState, GripperState, GripperState]:
+    """The four grippers' confirmed states (a, b, c, d) from the physical feedback values."""
+    a, b, c, d = (GripperState(int(values[n])) for n in GRIPPER_STATE_SIGNALS)
+    return a, b, c, d
+
+
 def decode_feedback(values: Mapping[str, float]) -> FeedbackSample:
     """Build a sample from the merged physical values of its six frames."""
     return FeedbackSample(
         tendon_position_mm=np.array([values[n] for n in POSITION_SIGNALS]),
         tendon_tension_n=np.array([values[n] for n in TENSION_SIGNALS]),
-        grippers=tuple(GripperState(int(values[n])) for n in GRIPPER_STATE_SIGNALS),  # type: ignore[arg-type]
+        grippers=gripper_states(values),
         ballscrew_position_mm=values["BallscrewPosition"],
         pressure_mpa=values["Pressure"],
     )
