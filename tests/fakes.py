@@ -31,6 +31,14 @@ def default_config(**control: object) -> Config:
     return load_config(use_user_file=False, overrides={"control": control} if control else None)
 
 
+def kinematic_config(**control: object) -> Config:
+    """``default_config`` for the kinematic ``FakeStation``: its tensions do not follow a bend
+    (no statics), so the compliance feed-forward, which winds in the stretch a real robot's
+    tendons take, would only be a disturbance there; off unless a test sets it."""
+    control.setdefault("compliance_feedforward_gain", 0.0)
+    return default_config(**control)
+
+
 def model_for(config: Config) -> ManipulatorModel:
     return ManipulatorModel(config)
 

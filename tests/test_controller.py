@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from fakes import FakeStation, default_config, model_for, straight
+from fakes import FakeStation, kinematic_config, model_for, straight
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
@@ -17,7 +17,8 @@ DT = 0.002
 
 
 def make(drive: dict | None = None, **control):
-    cfg = default_config(**control)
+    control.setdefault("compliance_feedforward_gain", 0.0)
+    cfg = kinematic_config(**control)
     if drive:
         from ppcm_gui.core.config import load_config
 
@@ -342,7 +343,7 @@ def test_straighten_goes_home_within_the_rate_limits():
 
 
 def test_uncalibrated_controller_refuses_to_estimate():
-    cfg = default_config()
+    cfg = kinematic_config()
     ctl = Controller(cfg, model_for(cfg))
     with pytest.raises(RuntimeError, match="not calibrated"):
         ctl.step(DT, np.zeros(9), np.full(9, 5.0))

@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 import pytest
-from fakes import FakeStation, default_config, straight
+from fakes import FakeStation, default_config, kinematic_config, straight
 
 from ppcm_gui.control.worker import ControlWorker
 from ppcm_gui.core import commands as cmd
@@ -21,7 +21,8 @@ class Rig:
 
     def __init__(self, *, calibrated: bool = True, drive: dict | None = None, **control) -> None:
         self.t = 100.0
-        self.cfg = default_config(**control)
+        control.setdefault("compliance_feedforward_gain", 0.0)
+        self.cfg = kinematic_config(**control)
         if drive:
             self.cfg = load_config(
                 use_user_file=False, overrides={"control": control, "drive": drive}

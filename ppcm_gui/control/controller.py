@@ -2,7 +2,8 @@
 
 One :meth:`Controller.step` per control tick: odometry and tensions -> geometric tendon lengths
 (tendon stretch removed) -> configuration by the decoupled forward map -> ``J(C) @ Cdot`` ->
-tension compensation -> slack guard -> speed saturation (whole vector scaled, so the commanded
+compliance feed-forward (the stretch of the tensions the commanded bend needs) -> tension
+compensation -> slack guard -> speed saturation (whole vector scaled, so the commanded
 shape direction is kept). Pure and single-threaded: the worker owns the clock and the station.
 
 What the paper leaves out (see docs/validation.md): the tendons stretch by far more than a bend
@@ -14,7 +15,6 @@ velocity (common mode changes tension, not kappa/phi).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -22,8 +22,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ppcm_gui.control.compliance import ComplianceFeedforward
+from ppcm_gui.control.params import with_control_changes
 from ppcm_gui.core import limits
-from ppcm_gui.core.config import Config, ConfigError, config_from_dict
+from ppcm_gui.core.config import Config
 
 if TYPE_CHECKING:
     from ppcm_gui.control.kinematics import ManipulatorModel
@@ -41,39 +43,6 @@ _FB_RATE_FACTOR = 4.0  # the kappa/phi loop may exceed the operator rate limits 
 
 SECTION_NAMES, _TWO_PI = ("proximal", "middle", "distal"), 2 * math.pi
 _PHI_RATE_CEILING = 4 * math.pi  # rad/s: plane turn rate allowed for a straight section
-
-
-def config_to_dict(config: Config) -> dict:
-    """The nested dict ``config_from_dict`` accepts (tuples as lists, derived names dropped)."""
-
-    def conv(value: Any) -> Any:
-        if dataclasses.is_dataclass(value):
-            return {
-                f.name: conv(getattr(value, f.name))
-                for f in dataclasses.fields(value)
-                if f.name != "name"
-            }
-        if isinstance(value, tuple):
-            return [conv(v) for v in value]
-        return value
-
-    return conv(config)
-
-
-def with_control_changes(config: Config, changes: Mapping[str, Any]) -> Config:
-    """``config`` with some ``[control]`` keys changed, validated like a config file.
-
-    Raises :class:`ConfigError` naming the key, value and allowed range; nothing is applied then.
-    """
-    data = config_to_dict(config)
-    unknown = sorted(set(changes) - set(data["control"]))
-    if unknown:
-        raise ConfigError(
-            f"control.{unknown[0]}: unknown key (value {changes[unknown[0]]!r}); "
-            f"allowed keys: {', '.join(sorted(data['control']))}"
-        )
-    data["control"].update(changes)
-    return config_from_dict(data)
 
 
 def wrap_angle(x: np.ndarray | float) -> np.ndarray | float:
@@ -136,6 +105,7 @@ class Controller:
             [c.kappa_rate_max_per_mm_s, math.radians(c.phi_rate_max_deg_s), c.s_rate_max_mm_s]
         )
         self._group_mode = c.compensation_mode == "group"
+        self._compliance = ComplianceFeedforward(config, self._n_h)
 
     def update_params(self, changes: Mapping[str, Any]) -> Config:
         """Validate and apply ``[control]`` changes between ticks; raises ConfigError, keeps old."""
@@ -310,7 +280,12 @@ class Controller:
         cdot, meas = self._curvature_rates(dt, old, new, raw, straight_k)
         jac = self.model.jacobian(meas)
         stretch = 1.0 + np.maximum(tensions, 0.0) / self._ea
-        v_ik = (jac @ cdot.ravel()) / stretch + self._stretch_rate(dt, positions, tensions, stretch)
+        free = positions + self._offset
+        v_ik = (
+            (jac @ cdot.ravel()) / stretch
+            + self._stretch_rate(dt, positions, tensions, stretch)
+            + self._compliance.velocity(dt, old, new, jac, meas, free, stretch)
+        )
         meas[:, 0] = raw[:, 0]  # evaluation point had kappa >= a tiny floor; report the estimate
 
         slack = tensions < cc.slack_threshold_n
@@ -320,7 +295,6 @@ class Controller:
         # the guard horizon (pushing a tendon does nothing and loses the length estimate):
         # paying out v for H lowers the tension by at most EA v H / free length (the path can
         # only help). Below the threshold no pay-out at all; winding in is always allowed.
-        free = positions + self._offset
         allowed = (
             np.maximum(tensions - cc.slack_threshold_n, 0.0) * free / (self._ea * _SLACK_HORIZON_S)
         )

@@ -156,6 +156,7 @@ class ControlConfig:
     straight_kappa_per_mm: float = _rng(0.0, 0.1)
     limit_fault_margin: float = _rng(0.0, 1.0)
     stretch_rate_gain: float = _rng(0.0, 1.0)
+    compliance_feedforward_gain: float = _rng(0.0, 2.0)
     realtime: bool = _meta()  # SCHED_FIFO, locked memory, GC in slack (control process)
 
 

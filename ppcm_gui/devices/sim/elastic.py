@@ -9,11 +9,11 @@ kinematics instead of echoing them. docs/simulator.md has every modelling choice
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from ppcm_gui.core.backbone import bending_stiffness_nmm2
 from ppcm_gui.core.config import Config
 from ppcm_gui.devices.sim.contact import ExternalLoads
 from ppcm_gui.devices.sim.geometry import N_SECTIONS, N_TENDONS, PlantGeometry, sinc_q
@@ -22,20 +22,6 @@ _DU_MAX = 0.01  # trust region: largest curvature change per Newton iteration [1
 _DECREMENT_TOL = 1e-10  # Newton decrement [N mm] for convergence: ~30x the energy roundoff
 _FULL_STEP_DONE = 1e-4  # after a full Newton step from a decrement below this, the next is ~0
 _DIAG6 = np.diag_indices(2 * N_SECTIONS)
-
-
-def _bending_stiffness(config: Config) -> np.ndarray:
-    """EI per section [N mm^2]: the concentric Ni-Ti tubes it holds plus the disk springs."""
-    e_n_mm2 = config.backbone.youngs_modulus_gpa * 1e3
-    tube_i = np.array(
-        [
-            math.pi / 64.0 * (sec.tube_outer_diameter_mm**4 - sec.tube_inner_diameter_mm**4)
-            for sec in config.sections
-        ]
-    )
-    # proximal: tubes 1, 2, 3; middle: tubes 2, 3; distal: tube 3
-    summed = np.array([tube_i.sum(), tube_i[1:].sum(), tube_i[2]])
-    return e_n_mm2 * summed + config.backbone.spring_bending_stiffness_nmm2
 
 
 @dataclass
@@ -56,7 +42,7 @@ class ElasticModel:
     def __init__(self, geom: PlantGeometry, config: Config) -> None:
         self.geom = geom
         self.ea_n = config.tendon.axial_stiffness_n
-        self.ei = _bending_stiffness(config)
+        self.ei = bending_stiffness_nmm2(config)
         self.gravity_m_s2 = config.sim.gravity_m_s2
         self.disk_mass_kg = np.array(
             [sec.section_mass_g / 1000.0 / sec.n_segments for sec in config.sections]
