@@ -293,6 +293,11 @@ def test_stop_in_a_fresh_interpreter_prints_no_warnings(tmp_path):
 
 # ---------------------------------------------------------------------------- the GUI on it
 
+# Real processes on the wall clock: on a host loaded far beyond two hogs (CI beside other jobs)
+# the simulator process is starved and motion pauses on stale feedback many times over; a bend
+# of 0.002 /mm then took more than 20 s. The conditions are waited for, never timed.
+LIVE_TIMEOUT_MS = 90_000
+
 
 def test_console_on_the_worker_process_bends_and_closes_the_child(qapp_theme, qtbot, tmp_path):
     from ppcm_gui.app import Console, ConsoleOptions
@@ -309,20 +314,23 @@ def test_console_on_the_worker_process_bends_and_closes_the_child(qapp_theme, qt
         assert isinstance(worker, WorkerProcess) and console.session.handle is None
         pid = worker.pid
         w.show()
-        qtbot.waitUntil(lambda: console.bridge.latest is not None, timeout=20000)
+        qtbot.waitUntil(lambda: console.bridge.latest is not None, timeout=LIVE_TIMEOUT_MS)
         clear_safe_stop(worker)
         qtbot.wait(100)
         qtbot.keyClick(w, Qt.Key.Key_3)
         k0 = float(console.bridge.latest.configuration[2, 0])
         qtbot.keyPress(w, Qt.Key.Key_W)
         qtbot.waitUntil(
-            lambda: float(console.bridge.latest.configuration[2, 0]) > k0 + 0.002, timeout=20000
+            lambda: float(console.bridge.latest.configuration[2, 0]) > k0 + 0.002,
+            timeout=LIVE_TIMEOUT_MS,
         )
         qtbot.keyRelease(w, Qt.Key.Key_W)
         found = [a for a in w.sim_menu.actions() if a.text() == "Pressure loss"]
         assert w.sim_menu.isEnabled() and found
         found[0].trigger()
-        qtbot.waitUntil(lambda: "pressure" in w.status.faults.text().lower(), timeout=20000)
+        qtbot.waitUntil(
+            lambda: "pressure" in w.status.faults.text().lower(), timeout=LIVE_TIMEOUT_MS
+        )
     finally:
         w.close()
         console.shutdown()
