@@ -9,7 +9,7 @@ from typing import Any
 from ppcm_gui.core.config import Config, ConfigError, config_from_dict
 
 
-def config_to_dict(config: Config) -> dict:
+def config_to_dict(config: Config) -> dict[str, Any]:
     """The nested dict ``config_from_dict`` accepts (tuples as lists, derived names dropped)."""
 
     def conv(value: Any) -> Any:
@@ -23,7 +23,8 @@ def config_to_dict(config: Config) -> dict:
             return [conv(v) for v in value]
         return value
 
-    return conv(config)
+    result: dict[str, Any] = conv(config)
+    return result
 
 
 def with_control_changes(config: Config, changes: Mapping[str, Any]) -> Config:
