@@ -213,12 +213,15 @@ def test_the_dock_plans_shows_and_drives_a_view_through_worker_commands(qtbot):
     dock.show_snapshot(snap, "turbine")
     dock.stage.setValue(1)  # R1: behind the too-tight NGV2
     dock.plan_view()
-    assert dock.plan is None and "NGV2" in dock.status.text()
+    assert dock.status.text().startswith("planning...")
+    qtbot.waitUntil(lambda: "NGV2" in dock.status.text(), timeout=60_000)
+    assert dock.plan is None and dock.status.text().startswith("refused")
     dock.stage.setValue(3)
     dock.blade.setValue(12)
     dock.side.setCurrentText("aft")
     dock.plan_view()
-    assert dock.plan is not None and "waypoints" in dock.status.text()
+    qtbot.waitUntil(lambda: dock.plan is not None, timeout=60_000)
+    assert "waypoints" in dock.status.text()
     dock.drive()
     dock.show_snapshot(snap, "turbine")  # the start already sees R2 blade 12: done at once
     assert dock.executor.state.value == "done" and sent == []

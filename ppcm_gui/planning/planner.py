@@ -26,7 +26,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -46,6 +46,10 @@ GOAL_SAMPLES = 200  # uniform goal candidates
 REFINE_SAMPLES = 20  # perturbed candidates per refinement round and seed
 VIEW_HALF_ANGLE_DEG = 55.0  # the viewed point within this of the camera axis (lens: 60)
 CURVATURE_WAYPOINT = 0.002  # 1/mm: a bend phase is sent in steps of at most this
+
+
+class PlanCancelled(PlanRefused):
+    """The request was withdrawn (a newer one superseded it) before the planner finished."""
 
 
 @dataclass
@@ -102,15 +106,26 @@ class Planner:
         self.kmax = 0.95 * np.asarray(model.kappa_max, dtype=float)
         self.bmax = 0.95 * np.asarray(model.bend_max, dtype=float)
         self.nh = np.array([sec.disk_length for sec in model.sections])
+        self._cancelled: Callable[[], bool] | None = None
         self._solve_count = math.ceil(float(self.s_max.max()) / SOLVE_SPACING_MM) + 1
 
     # ------------------------------------------------------------------ public
 
     def plan(
-        self, target: ViewTarget, start: np.ndarray, *, budget_s: float = 1.8, seed: int = 0
+        self,
+        target: ViewTarget,
+        start: np.ndarray,
+        *,
+        budget_s: float = 1.8,
+        seed: int = 0,
+        cancelled: Callable[[], bool] | None = None,
     ) -> Plan:
-        """A checked path from ``start`` to a pose viewing ``target``, or PlanRefused (why)."""
+        """A checked path from ``start`` to a pose viewing ``target``, or PlanRefused (why).
+
+        ``cancelled`` is polled between search rounds and candidate paths (a background job's
+        cancel flag, ``planning/job.py``): when it turns true, PlanCancelled is raised."""
         t0 = time.perf_counter()
+        self._cancelled = cancelled
         start = np.asarray(start, dtype=float)
         if start.shape != (3, 3) or not np.all(np.isfinite(start)):
             raise ValueError(f"start = {start!r}: expected a finite (3, 3) configuration")
@@ -142,6 +157,7 @@ class Planner:
             )
         failure = ""
         for n, goal in enumerate(goals):
+            self._check_cancel()
             if n and time.perf_counter() - t0 > budget_s:
                 break
             try:
@@ -155,6 +171,10 @@ class Planner:
             f"{geo.label}: no collision-free path keeping {self.margin_mm:g} mm "
             f"({failure or 'time budget spent'})"
         )
+
+    def _check_cancel(self) -> None:
+        if self._cancelled is not None and self._cancelled():
+            raise PlanCancelled("planning cancelled: superseded by a newer request")
 
     def clearances(
         self, configs: Sequence[np.ndarray] | np.ndarray, spacing_mm: float
@@ -288,6 +308,7 @@ class Planner:
         pool.sort(key=lambda x: x[0])
         pool = pool[:4]
         for scale in (1.0, 0.6, 0.35, 0.2, 0.1):
+            self._check_cancel()
             if not pool or time.perf_counter() > deadline:
                 break
             more: list[tuple[float, np.ndarray]] = []
@@ -306,6 +327,7 @@ class Planner:
     def _path(self, start: np.ndarray, goal: np.ndarray, geo: ViewGeometry) -> Plan:
         worst = None
         for order in _ORDERS:
+            self._check_cancel()
             waypoints, phases = self._phases(start, goal, order)
             dense, at = _densify(self.model, waypoints, MOTION_STEP_MM)
             gaps = self.clearances(dense, CHECK_SPACING_MM)

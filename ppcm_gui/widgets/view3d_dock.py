@@ -10,8 +10,9 @@ per-point colours are still computed here (the snapshot carries per-section mini
 Assisted insertion: choose a view (stage, blade, side), *Plan* shows the planned tip path and
 the goal shape as the ghost for approval, *Drive* hands the plan to the executor (worker
 commands only: GoToConfiguration per waypoint), *Pause*, *Take over* (stop, the operator has the
-robot) and *Retract* (back along the same waypoints) at any time. Planning runs on the GUI
-thread (< 2 s, the planner's budget).
+robot) and *Retract* (back along the same waypoints) at any time. Planning runs in a background
+job (``planning/job.py``): the dock shows "planning..." and collects the outcome from its own
+timer, so the console never blocks; a new *Plan* supersedes (cancels and drops) a pending one.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-from PySide6.QtCore import Qt
+from PySide6.QtCore import Qt, QTimer, Signal
 from PySide6.QtWidgets import (
     QComboBox,
     QDockWidget,
@@ -35,14 +36,20 @@ from PySide6.QtWidgets import (
 from ppcm_gui.control.kinematics import ManipulatorModel
 from ppcm_gui.planning.engine_model import ConsoleEngine
 from ppcm_gui.planning.executor import PlanExecutor, State
+from ppcm_gui.planning.job import PlannerLike, PlanningSlot, PlanOutcome
 from ppcm_gui.planning.planner import Planner
-from ppcm_gui.planning.views import SIDES, PlanRefused, ViewTarget
+from ppcm_gui.planning.views import SIDES, ViewTarget
 from ppcm_gui.widgets.view3d import View3D
 
 PLAN_MARGIN_MM = 0.5  # per side of the disks: the shipped rows' passage gaps allow ~0.7 mm
 
 
+POLL_MS = 50  # how often the dock looks for a finished planning job
+
+
 class View3DDock(QDockWidget):
+    planned = Signal(object)  # PlanOutcome of the current request (never a superseded one)
+
     def __init__(
         self, window: QMainWindow, config, send: Callable[[object], None] | None = None
     ) -> None:
@@ -57,6 +64,11 @@ class View3DDock(QDockWidget):
         self._latest = None
         self._engine_name: str | None = None
         self.error = ""
+        self.planner_factory: Callable[..., PlannerLike] = Planner  # tests put a slow planner here
+        self.planning = PlanningSlot()
+        self._poll = QTimer(self)
+        self._poll.setInterval(POLL_MS)
+        self._poll.timeout.connect(self._collect)
         body = QWidget()
         col = QVBoxLayout(body)
         col.setContentsMargins(0, 0, 0, 0)
@@ -130,20 +142,37 @@ class View3DDock(QDockWidget):
     # ------------------------------------------------------------------ assisted insertion
 
     def plan_view(self) -> None:
+        """Start planning the chosen view in the background (supersedes a pending request)."""
         engine = self.view.engine
         if engine is None or self._latest is None:
             self.status.setText("no engine model or no snapshot yet: nothing to plan in")
             return
         target = ViewTarget(self.stage.value(), self.blade.value(), self.side.currentText())
-        planner = Planner(engine, self.model, margin_mm=PLAN_MARGIN_MM, disk_mm=self.disk_mm)
-        try:
-            self.plan = planner.plan(target, np.asarray(self._latest.commanded))
-        except PlanRefused as exc:
+        planner = self.planner_factory(
+            engine, self.model, margin_mm=PLAN_MARGIN_MM, disk_mm=self.disk_mm
+        )
+        self.plan = None
+        self.executor = None
+        self.view.show_plan(None)
+        self.planning.submit(planner, target, np.asarray(self._latest.commanded))
+        self._poll.start()
+        self.status.setText(f"planning... stage {target.stage} blade {target.blade} {target.side}")
+
+    def _collect(self) -> None:
+        outcome = self.planning.poll()
+        if outcome is None:
+            return
+        self._poll.stop()
+        self._show_outcome(outcome)
+        self.planned.emit(outcome)
+
+    def _show_outcome(self, outcome: PlanOutcome) -> None:
+        if outcome.plan is None:
             self.plan = None
             self.view.show_plan(None)
-            self.status.setText(f"refused: {exc}")
+            self.status.setText(outcome.refusal)
             return
-        self.executor = None
+        self.plan = outcome.plan
         self.view.show_plan(self.plan.tip_path)
         self.status.setText(
             f"{self.plan.view}: {len(self.plan.waypoints)} waypoints, min clearance "
@@ -152,6 +181,9 @@ class View3DDock(QDockWidget):
         )
 
     def drive(self) -> None:
+        if self.planning.busy:
+            self.status.setText("still planning: wait for the plan, then Drive")
+            return
         if self.plan is None:
             self.status.setText("plan a view first")
             return
