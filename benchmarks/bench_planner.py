@@ -26,6 +26,7 @@ from ppcm_gui.control.kinematics import ManipulatorModel
 from ppcm_gui.core.resources import resource_path
 from ppcm_gui.planning.engine_model import ConsoleEngine
 from ppcm_gui.planning.experiment import load_experiment
+from ppcm_gui.planning.job import PlanningJob
 from ppcm_gui.planning.planner import Planner
 from ppcm_gui.planning.views import PlanRefused, ViewTarget
 
@@ -59,6 +60,7 @@ def main() -> int:
     base_ms = (time.perf_counter() - t0) / 50 * 1e3
     print(f"load (1 min) {os.getloadavg()[0]:.2f}; baseline clearance query {base_ms:.2f} ms")
     worst = 0.0
+    every: list[float] = []
     for label, engine, margin, target in views():
         planner = Planner(engine, model, margin_mm=margin)
         times, outcome, ok = [], "", 0
@@ -73,10 +75,29 @@ def main() -> int:
             times.append(time.perf_counter() - t0)
         med = statistics.median(times)
         worst = max(worst, med)
+        every += times
         print(
-            f"{label:58s} {med:5.2f} s ({med * 1e3 / base_ms:4.0f} x base) "
-            f"planned {ok}/3: {outcome}"
+            f"{label:58s} {med:5.2f} s (max {max(times):5.2f} s, {med * 1e3 / base_ms:4.0f} x "
+            f"base) planned {ok}/3: {outcome}"
         )
+    # The console's path: the same plan through the background job (planning/job.py).
+    label, engine, margin, target = list(views())[-1]
+    job_times, job_ok = [], 0
+    for seed in range(3):
+        t0 = time.perf_counter()
+        job = PlanningJob(Planner(engine, model, margin_mm=margin), target, START, seed=seed)
+        while job.outcome() is None:  # the GUI's poll, at its 50 ms timer period
+            time.sleep(0.05)
+        job_times.append(time.perf_counter() - t0)
+        job_ok += job.outcome() is not None and job.outcome().plan is not None  # type: ignore[union-attr]
+    print(
+        f"{label} through PlanningJob (2 s budget, 50 ms poll): median "
+        f"{statistics.median(job_times):.2f} s, max {max(job_times):.2f} s, planned {job_ok}/3"
+    )
+    print(
+        f"all plans: median {statistics.median(every):.2f} s, max {max(every):.2f} s; "
+        f"load now {os.getloadavg()[0]:.2f}"
+    )
     print(
         f"worst median {worst:.2f} s, target {TARGET_S:g} s: {'ok' if worst < TARGET_S else 'OVER'}"
     )
