@@ -272,7 +272,7 @@ def _parse_step(text: str, source: str, i: int, raw: Any, config: Config | None)
     try:
         checked = {key: check_control_value(key, value) for key, value in params.items()}
         if config is not None:
-            from ppcm_gui.control.controller import with_control_changes
+            from ppcm_gui.control.params import with_control_changes
 
             with_control_changes(config, checked)
     except ConfigError as exc:

@@ -28,6 +28,14 @@ CAMERA_ARROW_MM = 25.0
 FRAME_AXIS_MM = 10.0
 
 
+def _curve(plot: pg.PlotItem, pen: object, connect: str = "all") -> pg.PlotCurveItem:
+    """A bare curve: its setData is ~8x cheaper than plot()'s PlotDataItem (25 vs 200 us),
+    and the shapes redraw 24 curves on every changed snapshot."""
+    curve = pg.PlotCurveItem(pen=pen, connect=connect)
+    plot.addItem(curve)
+    return curve
+
+
 def opengl_unavailable_reason() -> str | None:
     """Why a 3-D view cannot be shown here, or None if it can (never crashes)."""
     platform = QGuiApplication.platformName()
@@ -54,10 +62,10 @@ class ArcViews(QWidget):
         self._last_cmd: np.ndarray | None = None
         self.updates = 0
         self.plots: list[pg.PlotItem] = []
-        self.measured: list[list[pg.PlotDataItem]] = []
-        self.ghost: list[list[pg.PlotDataItem]] = []
-        self.camera: list[pg.PlotDataItem] = []
-        self.frame_axes: list[pg.PlotDataItem] = []
+        self.measured: list[list[pg.PlotCurveItem]] = []
+        self.ghost: list[list[pg.PlotCurveItem]] = []
+        self.camera: list[pg.PlotCurveItem] = []
+        self.frame_axes: list[pg.PlotCurveItem] = []
         grid = QGridLayout(self)
         grid.setContentsMargins(2, 2, 2, 2)
         grid.setSpacing(2)
@@ -76,13 +84,11 @@ class ArcViews(QWidget):
                 colour = pg.mkColor(theme.SECTION_COLOURS[s])
                 faded = pg.mkColor(colour)
                 faded.setAlpha(110)
-                ghosts.append(p.plot(pen=pg.mkPen(faded, width=2, style=Qt.PenStyle.DashLine)))
+                ghosts.append(_curve(p, pg.mkPen(faded, width=2, style=Qt.PenStyle.DashLine)))
             for s in range(3):
-                meas.append(p.plot(pen=pg.mkPen(theme.SECTION_COLOURS[s], width=3)))
-            self.frame_axes.append(p.plot(pen=pg.mkPen(theme.TEXT, width=1), connect="pairs"))
-            self.camera.append(
-                p.plot(pen=pg.mkPen(theme.ACCENT, width=2), symbol=None, connect="pairs")
-            )
+                meas.append(_curve(p, pg.mkPen(theme.SECTION_COLOURS[s], width=3)))
+            self.frame_axes.append(_curve(p, pg.mkPen(theme.TEXT, width=1), connect="pairs"))
+            self.camera.append(_curve(p, pg.mkPen(theme.ACCENT, width=2), connect="pairs"))
             self.ghost.append(ghosts)
             self.measured.append(meas)
             self.plots.append(p)
@@ -158,7 +164,8 @@ class ArcViews(QWidget):
     def show_shape(
         self, configuration: np.ndarray, commanded: np.ndarray | None, tip_pose: np.ndarray
     ) -> None:
-        """Redraw if the shape changed (the shape model runs only on change)."""
+        """Redraw what changed: the measured shape and the commanded ghost separately (the shape
+        model runs only on change; while nothing is commanded the ghost stays as it is)."""
         c = np.asarray(configuration, dtype=float)
         cmd = None if commanded is None else np.asarray(commanded, dtype=float)
         same = self._last_c is not None and np.array_equal(c, self._last_c)
@@ -167,9 +174,22 @@ class ArcViews(QWidget):
         )
         if same and same_cmd:
             return
+        if not same_cmd:
+            ghost = None if cmd is None else np.asarray(self.shape_fn(cmd))
+            for k, (_, h, v) in enumerate(PROJECTIONS):
+                for s in range(3):
+                    if ghost is not None:
+                        self.ghost[k][s].setData(ghost[s, :, h], ghost[s, :, v])
+                    else:
+                        self.ghost[k][s].setData([], [])
+            self._last_cmd = None if cmd is None else cmd.copy()
+        if not same:
+            self._show_measured(c, np.asarray(tip_pose, dtype=float))
+            self._last_c = c.copy()
+        self.updates += 1
+
+    def _show_measured(self, c: np.ndarray, pose: np.ndarray) -> None:
         pts = np.asarray(self.shape_fn(c))
-        ghost = None if cmd is None else np.asarray(self.shape_fn(cmd))
-        pose = np.asarray(tip_pose, dtype=float)
         origin, rot = pose[:3, 3], pose[:3, :3]
         axes = np.stack(
             [origin, origin + rot[:, 0] * FRAME_AXIS_MM, origin, origin + rot[:, 1] * FRAME_AXIS_MM]
@@ -178,16 +198,9 @@ class ArcViews(QWidget):
         for k, (_, h, v) in enumerate(PROJECTIONS):
             for s in range(3):
                 self.measured[k][s].setData(pts[s, :, h], pts[s, :, v])
-                if ghost is not None:
-                    self.ghost[k][s].setData(ghost[s, :, h], ghost[s, :, v])
-                else:
-                    self.ghost[k][s].setData([], [])
             self.frame_axes[k].setData(axes[:, h], axes[:, v])
             self.camera[k].setData(cam[:, h], cam[:, v])
         if self.view3d is not None:  # pragma: no cover - needs a GL-capable display
             for s in range(3):
                 self._gl_lines[s].setData(pos=pts[s])
             self._gl_camera.setData(pos=cam)
-        self._last_c = c.copy()
-        self._last_cmd = None if cmd is None else cmd.copy()
-        self.updates += 1

@@ -61,7 +61,7 @@ class TensionPlots(QWidget):
         self.window_s = 20
         self._t0: float | None = None
         self.updates = 0
-        self.curves: list[pg.PlotDataItem] = [None] * 9  # type: ignore[list-item]
+        self.curves: list[pg.PlotCurveItem] = [None] * 9  # type: ignore[list-item]
         self.readouts: list[QLabel] = [None] * 9  # type: ignore[list-item]
         self._states = [""] * 9
         self.plots: list[pg.PlotItem] = []
@@ -124,9 +124,12 @@ class TensionPlots(QWidget):
                 )
             )
             for t in tendons:
-                self.curves[t] = plot.plot(
+                # PlotCurveItem, not plot()'s PlotDataItem: setData is ~8x cheaper (25 vs
+                # 200 us, benchmarks/bench_gui.py), and these curves refresh every GUI tick
+                self.curves[t] = pg.PlotCurveItem(
                     pen=pg.mkPen(theme.tendon_colour(t), width=1), name=f"T{t + 1}"
                 )
+                plot.addItem(self.curves[t])
                 label = QLabel(f"T{t + 1}  --.- N")
                 label.setAlignment(Qt.AlignmentFlag.AlignCenter)
                 label.setMinimumWidth(84)
