@@ -250,13 +250,15 @@ class SectionsPanel(QWidget):
         plot.setLabel("bottom", "t − now [s]")
         plot.setXRange(-HISTORY_S, 0.0, padding=0)
         self.plot = plot
-        self.curves = []
-        for s in range(3):
-            colour = theme.SECTION_COLOURS[s]
-            self.curves.append(plot.plot(pen=pg.mkPen(colour, width=1)))
-        for s in range(3):
-            colour = theme.SECTION_COLOURS[s]
-            self.curves.append(plot.plot(pen=pg.mkPen(colour, width=1, style=Qt.PenStyle.DashLine)))
+        self.curves: list[pg.PlotCurveItem] = []  # bare curves: setData ~8x cheaper than plot()'s
+        for dash in (False, True):
+            for s in range(3):
+                style = Qt.PenStyle.DashLine if dash else Qt.PenStyle.SolidLine
+                curve = pg.PlotCurveItem(
+                    pen=pg.mkPen(theme.SECTION_COLOURS[s], width=1, style=style)
+                )
+                plot.addItem(curve)
+                self.curves.append(curve)
         self.plot_widget.setMinimumHeight(140)
         layout.addWidget(self.plot_widget, 1)
         self.select(2)
