@@ -425,9 +425,12 @@ class TestFakeWindow:
         rec.path.unlink()
 
     def test_three_d_view_falls_back_with_a_note_offscreen(self, fake_console):
-        arcs = fake_console.window.arcs
-        assert arcs.view3d is None
-        assert "offscreen" in arcs.note.text() or "OpenGL" in arcs.note.text()
+        from ppcm_gui.widgets.view3d import View3D
+
+        view = fake_console.window.view3d.findChild(View3D)
+        assert view is not None and not view.available
+        assert "offscreen" in view.note.text() or "OpenGL" in view.note.text()
+        assert "3-D view" in fake_console.window.arcs.note.text()  # the arcs point to it
 
     def test_disconnect_and_reconnect(self, fake_console, qtbot):
         w = fake_console.window

@@ -1,4 +1,4 @@
-"""Arc shapes: the backbone in three orthogonal projections, plus a 3-D view when OpenGL works.
+"""Arc shapes: the backbone in three orthogonal projections (the 3-D view is view3d.py).
 
 The measured shape is drawn solid per section, the commanded shape ghosted behind it, the tip
 frame on top with the camera direction highlighted. Shapes come from an injected
@@ -12,7 +12,6 @@ from collections.abc import Callable
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Qt
-from PySide6.QtGui import QGuiApplication, QOpenGLContext
 from PySide6.QtWidgets import QGridLayout, QLabel, QWidget
 
 from ppcm_gui.widgets import theme
@@ -34,21 +33,6 @@ def _curve(plot: pg.PlotItem, pen: object, connect: str = "all") -> pg.PlotCurve
     curve = pg.PlotCurveItem(pen=pen, connect=connect)
     plot.addItem(curve)
     return curve
-
-
-def opengl_unavailable_reason() -> str | None:
-    """Why a 3-D view cannot be shown here, or None if it can (never crashes)."""
-    platform = QGuiApplication.platformName()
-    if platform in ("offscreen", "minimal", "vnc"):
-        return f"the '{platform}' Qt platform has no OpenGL"
-    try:
-        import pyqtgraph.opengl  # noqa: F401
-    except Exception as exc:  # ImportError (PyOpenGL missing) or a driver error
-        return f"pyqtgraph.opengl unavailable ({type(exc).__name__}: {exc})"
-    ctx = QOpenGLContext()
-    if not ctx.create():
-        return "no OpenGL context could be created"
-    return None
 
 
 class ArcViews(QWidget):
@@ -93,42 +77,17 @@ class ArcViews(QWidget):
             self.measured.append(meas)
             self.plots.append(p)
             grid.addWidget(w, k // 2, k % 2)
-        self.gl_reason = opengl_unavailable_reason()
-        self.view3d = None
-        if self.gl_reason is None:
-            try:
-                self.view3d = self._make_3d()
-            except Exception as exc:  # a broken driver must only cost the 3-D view
-                self.gl_reason = f"3-D view failed to start ({type(exc).__name__}: {exc})"
-        if self.view3d is None:
-            note = QLabel(
-                "3-D view unavailable:\n"
-                f"{self.gl_reason}.\n\nThe three projections show the full shape."
-            )
-            note.setWordWrap(True)
-            note.setAlignment(Qt.AlignmentFlag.AlignCenter)
-            note.setStyleSheet(f"color: {theme.TEXT_DIM}; border: 1px dashed {theme.GRID};")
-            self.note = note
-            grid.addWidget(note, 1, 1)
-        else:  # pragma: no cover - needs a GL-capable display
-            grid.addWidget(self.view3d, 1, 1)
+        note = QLabel(
+            "Three projections of the measured shape (solid) and the command (dashed).\n\n"
+            "The 3-D view (View menu) shows the manipulator inside the engine model."
+        )
+        note.setWordWrap(True)
+        note.setAlignment(Qt.AlignmentFlag.AlignCenter)
+        note.setStyleSheet(f"color: {theme.TEXT_DIM}; border: 1px dashed {theme.GRID};")
+        self.note = note
+        grid.addWidget(note, 1, 1)
         for p in self.plots:
             p.setRange(xRange=(-50, reach_mm * 0.6), yRange=(-150, 150))
-
-    def _make_3d(self):  # pragma: no cover - needs a GL-capable display
-        import pyqtgraph.opengl as gl
-
-        view = gl.GLViewWidget()
-        view.setCameraPosition(distance=500, elevation=20, azimuth=-60)
-        view.addItem(gl.GLGridItem(size=pg.QtGui.QVector3D(400, 400, 1), color=(80, 80, 80, 120)))
-        self._gl_lines = []
-        for s in range(3):
-            item = gl.GLLinePlotItem(color=pg.mkColor(theme.SECTION_COLOURS[s]), width=3)
-            view.addItem(item)
-            self._gl_lines.append(item)
-        self._gl_camera = gl.GLLinePlotItem(color=pg.mkColor(theme.ACCENT), width=2, mode="lines")
-        view.addItem(self._gl_camera)
-        return view
 
     def show_clearance(self, view) -> None:
         """metal14: colour each section's measured arc by its clearance (``ClearanceView``):
@@ -200,7 +159,3 @@ class ArcViews(QWidget):
                 self.measured[k][s].setData(pts[s, :, h], pts[s, :, v])
             self.frame_axes[k].setData(axes[:, h], axes[:, v])
             self.camera[k].setData(cam[:, h], cam[:, v])
-        if self.view3d is not None:  # pragma: no cover - needs a GL-capable display
-            for s in range(3):
-                self._gl_lines[s].setData(pos=pts[s])
-            self._gl_camera.setData(pos=cam)

@@ -23,10 +23,10 @@ from typing import Any, Protocol
 
 import numpy as np
 from PySide6.QtCore import Qt
+from PySide6.QtGui import QGuiApplication, QOpenGLContext
 from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
 
 from ppcm_gui.widgets import theme
-from ppcm_gui.widgets.arcs import opengl_unavailable_reason
 from ppcm_gui.widgets.view3d_meshes import (
     DiskTemplate,
     clearance_colours,
@@ -54,7 +54,19 @@ class Shapes(Protocol):
     def tip_pose(self, C: Any) -> np.ndarray: ...
 
 
-gl_unavailable_reason = opengl_unavailable_reason  # one check, shared with the arc views
+def gl_unavailable_reason() -> str | None:
+    """Why a 3-D view cannot be shown here, or None if it can (never crashes)."""
+    platform = QGuiApplication.platformName()
+    if platform in ("offscreen", "minimal", "vnc"):
+        return f"the '{platform}' Qt platform has no OpenGL"
+    try:
+        import pyqtgraph.opengl  # noqa: F401
+    except Exception as exc:  # ImportError (PyOpenGL missing) or a driver error
+        return f"pyqtgraph.opengl unavailable ({type(exc).__name__}: {exc})"
+    ctx = QOpenGLContext()
+    if not ctx.create():
+        return "no OpenGL context could be created"
+    return None
 
 
 def _rot_x(deg: float) -> np.ndarray:
