@@ -45,6 +45,10 @@ PLAN_MARGIN_MM = 0.5  # per side of the disks: the shipped rows' passage gaps al
 
 
 POLL_MS = 50  # how often the dock looks for a finished planning job
+# The planner's search ends by itself (fixed rounds) in < 2 s on a quiet machine; its budget only
+# cuts it short. Off the GUI thread a cut buys nothing, and at load ~8 the 1.8 s default refused
+# views the full search plans (docs/performance.md, p14), so the console allows more.
+PLAN_BUDGET_S = 6.0
 
 
 class View3DDock(QDockWidget):
@@ -154,7 +158,9 @@ class View3DDock(QDockWidget):
         self.plan = None
         self.executor = None
         self.view.show_plan(None)
-        self.planning.submit(planner, target, np.asarray(self._latest.commanded))
+        self.planning.submit(
+            planner, target, np.asarray(self._latest.commanded), budget_s=PLAN_BUDGET_S
+        )
         self._poll.start()
         self.status.setText(f"planning... stage {target.stage} blade {target.blade} {target.side}")
 
