@@ -184,7 +184,7 @@ def judge(
     elif not ok:
         worst = max(budget, key=budget.get) if budget else ""
         advice = {
-            "motion": "robot motion dominates: tension the tendons, then re-measure",
+            "motion": "robot motion dominates: use a larger baseline, tension slack tendons",
             "matching": "image localisation dominates: move closer or use a larger baseline",
             "marking": "marking dominates: zoom in and mark the points more precisely",
         }.get(worst, "move closer and use a larger baseline")

@@ -1,0 +1,175 @@
+"""Measure mode's sequence through the real worker on the simulator's plant (lock-step).
+
+The worker ticks at 500 Hz of virtual time; the endoscope renders at the plant's *true* tip
+pose, so the robot's real motion error is in view B, while the console measures with the
+controller's estimate and states the +/- from the kinematic motion model. Truth: the blade
+points the marked rays of view A hit, from the true pose.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from fakes import PlantStation
+
+from ppcm_gui.control.worker import ControlWorker
+from ppcm_gui.core import commands as cmd
+from ppcm_gui.core.config import load_config
+from ppcm_gui.devices.sim.endoscope import EndoscopeRenderer
+from ppcm_gui.devices.sim.plant import Plant
+from ppcm_gui.devices.sim.scene import Scene
+from ppcm_gui.measurement.acquisition import AcquisitionSettings, Phase, StereoAcquisition
+from ppcm_gui.measurement.motion_error import TendonErrorModel
+
+CFG = load_config(use_user_file=False)
+PERIOD = 1.0 / CFG.control.rate_hz
+SNAP_TICKS = 10  # 50 Hz snapshots, the console's GUI tick sees each
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return Scene.load("compressor")
+
+
+class Rig:
+    def __init__(self, scene) -> None:
+        self.t = 0.0
+        self.plant = Plant(CFG, seed=5)
+        self.station = PlantStation(self.plant, lambda: self.t)
+        self.worker = ControlWorker(CFG, self.station, backend="lock-step plant")
+        self.model = self.worker.model
+        self.renderer = EndoscopeRenderer(scene, seed=2)
+        self.scene = scene
+        self.frames = 0
+
+    def ticks(self, n: int) -> None:
+        for _ in range(n):
+            self.worker.tick(self.t)
+            self.station.advance(PERIOD)
+            self.t += PERIOD
+
+    def bend_towards_a_blade(self) -> None:
+        """Distal bent up (phi = 90 deg): a first-stage blade fills the left of the view ~20 mm
+        away (the straight robot looks down the annulus)."""
+        s = [sec.s_min_mm for sec in CFG.sections]
+        goal = ((0.002, np.pi / 2, s[0]), (0.003, np.pi / 2, s[1]), (0.006, np.pi / 2, s[2]))
+        self.ticks(250)
+        self.worker.send(cmd.GoToConfiguration(goal))
+        self.ticks(3000)
+
+    def true_pose(self) -> np.ndarray:
+        return self.model.tip_pose(self.plant.sim_configuration())
+
+    def frame(self):
+        self.frames += 1
+        img = self.renderer.render(self.true_pose(), self.frames)
+        return SimpleNamespace(image=img, t=self.t)
+
+    def run(self, acq: StereoAcquisition, seconds: float, sent: list) -> None:
+        for _ in range(round(seconds / (SNAP_TICKS * PERIOD))):
+            self.ticks(SNAP_TICKS)
+            snap = self.worker.latest_snapshot()
+            frame = self.frame() if acq.phase is Phase.GRAB else None
+            for c in acq.update(snap, frame, self.t):
+                sent.append(c)
+                self.worker.send(c)
+            if not acq.busy:
+                return
+
+
+def _truth(rig: Rig, pose_a: np.ndarray, marks: np.ndarray) -> np.ndarray:
+    cam = rig.renderer.intrinsics().camera
+    rays = cam.unproject(marks)
+    pts = []
+    for d in rays:
+        hit = rig.scene.blade_at_ray(pose_a[:3, 3], pose_a[:3, :3] @ d)
+        assert hit is not None, "the mark is not on a blade"
+        pts.append(hit.point)
+    return np.array(pts)
+
+
+def test_measure_sequence_moves_grabs_triangulates_and_returns_the_tip(scene):
+    rig = Rig(scene)
+    rig.bend_towards_a_blade()
+    pose_a_true = rig.true_pose()
+    img_a = rig.renderer.render(pose_a_true, 0)
+    marks = np.array([[200.0, 300.0], [290.0, 400.0]])  # on the left-hand blade of the view
+    truth = _truth(rig, pose_a_true, marks)
+    acq = StereoAcquisition(
+        rig.model,
+        rig.renderer.intrinsics(),
+        TendonErrorModel.from_config(CFG),
+        img_a,
+        marks,
+        rig.t,
+        clearance=scene.clearance,
+        settings=AcquisitionSettings(
+            distance_mm=float(np.linalg.norm(truth[0] - pose_a_true[:3, 3]))
+        ),
+        noise_dn=rig.renderer.noise_sigma,
+    )
+    start_cmd = np.array(rig.worker.controller.commanded)
+    sent: list = []
+    rig.run(acq, 20.0, sent)
+    assert acq.phase is Phase.DONE, (acq.failure, acq.log)
+    gotos = [c for c in sent if isinstance(c, cmd.GoToConfiguration)]
+    assert len(gotos) == 2  # the move and the return, nothing else moved the robot
+    np.testing.assert_allclose(np.array(gotos[1].configuration), start_cmd, atol=1e-12)
+    rig.ticks(1000)
+    back = rig.true_pose()
+    assert np.linalg.norm(back[:3, 3] - pose_a_true[:3, 3]) < 0.3  # tip returned to view A
+    assert acq.pair is not None and acq.points is not None
+    # The robot's own estimate of the move it made is close to the plan.
+    planned = float(np.linalg.norm(acq.baseline_move))
+    assert 0.7 * planned < acq.pair.baseline_mm < 1.3 * planned
+    assert acq.points.all_found
+    res = acq.points.length(0, 1)
+    true_len = float(np.linalg.norm(truth[1] - truth[0]))
+    # Within the stated +/- (a generous 1.5x: one case, not a coverage figure), and sane.
+    assert abs(res.value - true_len) <= 1.5 * res.plus_minus + 0.05, (res, true_len)
+    assert res.plus_minus < 0.5 * true_len
+
+
+def test_a_refused_move_fails_cleanly_and_stops(scene):
+    rig = Rig(scene)
+    rig.bend_towards_a_blade()
+    img = rig.renderer.render(rig.true_pose(), 0)
+    acq = StereoAcquisition(
+        rig.model,
+        rig.renderer.intrinsics(),
+        TendonErrorModel.from_config(CFG),
+        img,
+        [[200.0, 300.0]],
+        rig.t,
+        clearance=lambda pts, r: 0.0,  # no sideways move keeps clearance
+    )
+    sent: list = []
+    rig.run(acq, 5.0, sent)
+    assert acq.phase is Phase.FAILED
+    assert "clearance" in acq.failure
+    assert isinstance(sent[-1], cmd.StopMotion)
+    assert not any(isinstance(c, cmd.GoToConfiguration) for c in sent)
+
+
+def test_a_safe_stop_during_the_move_fails_and_takes_the_tip_back(scene):
+    rig = Rig(scene)
+    rig.bend_towards_a_blade()
+    img = rig.renderer.render(rig.true_pose(), 0)
+    acq = StereoAcquisition(
+        rig.model, rig.renderer.intrinsics(), TendonErrorModel.from_config(CFG), img,
+        [[200.0, 300.0]], rig.t, clearance=scene.clearance,
+    )  # fmt: skip
+    sent: list = []
+    while acq.phase is not Phase.MOVING:
+        rig.run(acq, 0.02, sent)
+    rig.worker.send(cmd.EmergencyStop("test"))
+    rig.run(acq, 1.0, sent)
+    assert acq.phase is Phase.FAILED and "safe stop" in acq.failure
+    assert isinstance(sent[-2], cmd.StopMotion) and isinstance(sent[-1], cmd.GoToConfiguration)
