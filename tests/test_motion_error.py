@@ -88,7 +88,7 @@ def test_relative_delta_inverts_the_stereo_perturbation():
     rng = np.random.default_rng(1)
     me = KinematicMotionError(MODEL, TendonErrorModel.from_config(CFG))
     c = _config([0.002, 0.003, 0.005], [0.3, 1.0, -2.0], [5, 10, 2])
-    rel = me.relative_true(c, c + [[0.0003, 0, 0], [0, 0.05, 0], [0.0002, 0, 0]])
+    rel = me.relative_true(c, c + np.array([[0.0003, 0, 0], [0, 0.05, 0], [0.0002, 0, 0]]))
     delta = np.concatenate([rng.normal(0, 0.1, 3), rng.normal(0, 0.01, 3)])
     r, t = perturbed_relative(rel, delta)
     true = np.eye(4)
