@@ -68,13 +68,20 @@ class CaptureService:
         snapshot: Any,
         context: CaptureContext,
         session: Session | None = None,
+        *,
+        extra: dict[str, Any] | None = None,
     ) -> Capture:
         """Save ``image`` (through ``session`` when one is open); raises CaptureError,
-        InspectionError or OSError with the reason, and nothing is half-written."""
-        extra: dict[str, Any] = {
+        InspectionError or OSError with the reason, and nothing is half-written.
+
+        ``extra``: more sidecar entries (s16 hook, issue 16: ``measurement`` results and the
+        ``undistortion`` flag)."""
+        more = dict(extra or {})
+        extra = {
             "frame_seq": context.frame_seq,
             "display": {"rotation_cw_deg": context.rotation_cw_deg, "frozen": context.frozen},
             "selected_section": context.section,
+            **more,
         }
         if session is not None:
             cap = self._session_capture(session, image, snapshot, context, extra)

@@ -47,6 +47,7 @@ from ppcm_gui.widgets.control_loss import ControlLoss, ControlLossBanner
 from ppcm_gui.widgets.endoscope import EndoscopeView
 from ppcm_gui.widgets.grippers import GrippersPanel
 from ppcm_gui.widgets.inspection import InspectionDock
+from ppcm_gui.widgets.measure_mode import install_measure
 from ppcm_gui.widgets.pad import TeleopPad
 from ppcm_gui.widgets.scrolling import scrolling
 from ppcm_gui.widgets.sections import SectionsPanel
@@ -193,6 +194,7 @@ class MainWindow(
         self.bridge.messagesArrived.connect(self._messages)
         self.bridge.workerDied.connect(self._worker_died)
         self.survey = install_survey(self)  # turning tool, blade counter, survey (issue 15)
+        self.measure = install_measure(self)  # s16: measure mode, undistortion (issue 16)
         self.control_loss = ControlLoss(
             self.control_loss_banner, [self.tensions, self.sections, self.grippers, self.arcs]
         )
@@ -280,7 +282,7 @@ class MainWindow(
             o = view.overlay
             self.video.show_state(o.section, o.configuration, o.tip_pose, mode=o.mode)
         cam = view.camera
-        self.video.show_frame(cam.frame, cam.age_s, cam.description)
+        self.video.show_frame(self.measure.live_frame(cam.frame), cam.age_s, cam.description)
         self.status.paint(self.status.camera, view.camera_status)
 
     @property

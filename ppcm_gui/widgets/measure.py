@@ -21,20 +21,58 @@ from ppcm_gui.measurement.stereo import StereoPair
 from ppcm_gui.measurement.uncertainty import MeasuredValue
 
 KINDS = ("length", "polyline", "depth", "area")
+NEED = {"length": 2, "polyline": 2, "depth": 4, "area": 3}  # marks each kind needs
 
 
-class _Canvas(QLabel):
+def compute(ps: PointSet, kind: str) -> tuple[MeasuredValue | None, str]:
+    """The measurement ``kind`` on all marked points and its one-line text (mm, +/-, accuracy
+    index, advice when unreliable); (None, what is missing) with too few marks."""
+    n = ps.n
+    if n < NEED[kind]:
+        return None, f"{kind}: mark at least {NEED[kind]} points ({n} so far)"
+    idx = list(range(n))
+    if kind == "length":
+        res = ps.length(0, 1) if n == 2 else ps.polyline(idx)
+    elif kind == "polyline":
+        res = ps.polyline(idx)
+    elif kind == "depth":
+        res = ps.depth(idx[:-1], idx[-1])
+    else:
+        res = ps.area(idx)
+    text = f"{kind}: {res.text()}  (accuracy index {res.accuracy_index:.0f} %)"
+    if res.advice:
+        text += f" — {res.advice}"
+    return res, text
+
+
+def _qimage(image: np.ndarray) -> QImage:
+    rgb = np.ascontiguousarray(image)
+    fmt = QImage.Format.Format_RGB888 if rgb.ndim == 3 else QImage.Format.Format_Grayscale8
+    h, w = rgb.shape[:2]
+    return QImage(rgb.data, w, h, rgb.strides[0], fmt).copy()
+
+
+class MarkCanvas(QLabel):
+    """An image (RGB, as camera frames are) with numbered marks and result lines over it."""
+
     clicked = Signal(float, float)  # image pixel coordinates
 
     def __init__(self, image: np.ndarray) -> None:
         super().__init__()
-        rgb = np.ascontiguousarray(image[..., ::-1] if image.ndim == 3 else image)
-        fmt = QImage.Format.Format_RGB888 if rgb.ndim == 3 else QImage.Format.Format_Grayscale8
-        h, w = rgb.shape[:2]
-        self._img = QImage(rgb.data, w, h, rgb.strides[0], fmt).copy()
+        self._img = _qimage(image)
         self.marks: list[tuple[float, float]] = []
+        self.overlay: list[str] = []  # result lines drawn on the image (the annotation view)
+        self.overlay_ok = True
         self.setMinimumSize(320, 180)
         self.setAlignment(Qt.AlignmentFlag.AlignCenter)
+
+    def set_image(self, image: np.ndarray) -> None:
+        self._img = _qimage(image)
+        self.update()
+
+    def add_mark(self, u: float, v: float) -> None:
+        self.marks.append((float(u), float(v)))
+        self.update()
 
     def _scale(self) -> float:
         return min(self.width() / self._img.width(), self.height() / self._img.height())
@@ -76,7 +114,18 @@ class _Canvas(QLabel):
         for i, q in enumerate(pts):
             p.drawEllipse(q, 4, 4)
             p.drawText(q + QPointF(6, -6), str(i + 1))
+        if self.overlay:
+            p.setPen(QPen(QColor(80, 230, 120) if self.overlay_ok else QColor(255, 120, 60), 2))
+            font = p.font()
+            font.setPointSizeF(max(font.pointSizeF(), 11.0))
+            font.setBold(True)
+            p.setFont(font)
+            for k, line in enumerate(self.overlay):
+                p.drawText(QPointF(ox + 8, oy + 22 + 20 * k), line)
         p.end()
+
+
+_Canvas = MarkCanvas  # the earlier name
 
 
 class MeasureView(QWidget):
@@ -87,7 +136,7 @@ class MeasureView(QWidget):
     def __init__(self, pair: StereoPair, parent: QWidget | None = None) -> None:
         super().__init__(parent)
         self.pair = pair
-        self.canvas = _Canvas(pair.image_a)
+        self.canvas = MarkCanvas(pair.image_a)
         self.kind = QComboBox()
         self.kind.addItems(KINDS)
         self.measure_button = QPushButton("Measure")
@@ -108,8 +157,7 @@ class MeasureView(QWidget):
         self.points: PointSet | None = None
 
     def add_mark(self, u: float, v: float) -> None:
-        self.canvas.marks.append((float(u), float(v)))
-        self.canvas.update()
+        self.canvas.add_mark(u, v)
 
     def clear(self) -> None:
         self.canvas.marks.clear()
@@ -119,24 +167,13 @@ class MeasureView(QWidget):
     def measure(self) -> MeasuredValue | None:
         marks = np.array(self.canvas.marks, dtype=float).reshape(-1, 2)
         kind = self.kind.currentText()
-        need = {"length": 2, "polyline": 2, "depth": 4, "area": 3}[kind]
-        if len(marks) < need:
-            self.result.setText(f"{kind}: mark at least {need} points ({len(marks)} so far)")
+        if len(marks) < NEED[kind]:
+            self.result.setText(compute(PointSet(self.pair, marks, []), kind)[1])
             return None
         ps = PointSet.mark(self.pair, marks)
-        idx = list(range(len(marks)))
-        if kind == "length":
-            res = ps.length(0, 1) if len(marks) == 2 else ps.polyline(idx)
-        elif kind == "polyline":
-            res = ps.polyline(idx)
-        elif kind == "depth":
-            res = ps.depth(idx[:-1], idx[-1])
-        else:
-            res = ps.area(idx)
+        res, text = compute(ps, kind)
+        assert res is not None
         self.points, self.last = ps, res
-        text = f"{kind}: {res.text()}  (accuracy index {res.accuracy_index:.0f} %)"
-        if res.advice:
-            text += f" — {res.advice}"
         self.result.setText(text)
         self.measured.emit(res)
         return res

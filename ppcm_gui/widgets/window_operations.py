@@ -56,15 +56,19 @@ class WindowOperations:
             mode=self.hub.mode,
         )
         session = self.inspection.session
+        raw_image = self.measure.raw_image(frame)
+        image, extra = self.measure.for_capture(raw_image)  # s16: undistortion toggle
         try:
-            cap = self.captures.capture(frame.image, self.bridge.latest, context, session)
+            cap = self.captures.capture(image, self.bridge.latest, context, session, extra=extra)
+            if self.measure.undistort is not None:
+                self.measure.undistort.save_raw(cap.image_path, raw_image)
         except (CaptureError, InspectionError, OSError) as exc:
             QMessageBox.warning(self, "Capture failed", str(exc))
             return
         if session is not None:
             self.inspection.panel.refresh()
         self.last_capture = cap
-        self.strip.add_capture(frame.image, cap.image_path)
+        self.strip.add_capture(image, cap.image_path)
         self.statusBar().showMessage(f"captured {cap.image_path}", 5000)
 
     def annotate(self, path: str | Path) -> bool:

@@ -1,0 +1,141 @@
+"""Measure mode in the main window: reachable (tool bar, View menu, M), marks on the frozen live
+view, the sequence talks to the worker only through the bridge, results saved into a capture
+sidecar and re-measurable from the pair; the undistortion toggle for the view and captures."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from test_measurement_stereo import _rendered_pair
+
+from ppcm_gui.core import commands as cmd
+from ppcm_gui.core.camera_model import FisheyeCamera, MountedCamera
+from ppcm_gui.measurement.lens import LensChoice, choose_lens, raw_image_path
+from ppcm_gui.measurement.measure import PointSet
+
+
+@pytest.fixture
+def measure(fake_console, monkeypatch):
+    """The window's measure mode with a lens for the 320x180 test pattern."""
+    mode = fake_console.window.measure
+    lens = LensChoice(MountedCamera(FisheyeCamera.borescope(320, 180)), "test lens")
+    monkeypatch.setattr(mode, "choose_lens", lambda size: lens)
+    yield mode
+    mode.cancel()
+    mode.act_undistort.setChecked(False)
+    fake_console.window.act_freeze.setChecked(False)
+
+
+def test_measure_is_in_the_tool_bar_and_the_view_menu_with_a_shortcut(fake_console):
+    w = fake_console.window
+    act = w.measure.act_measure
+    assert act in w.toolbar.actions()
+    view = next(a.menu() for a in w.menuBar().actions() if a.text() == "&View")
+    assert act in view.actions() and w.measure.act_undistort in view.actions()
+    assert act.shortcut().toString() == "M"
+
+
+def test_entering_freezes_view_a_and_take_view_b_moves_through_the_bridge(
+    fake_console, measure, qtbot
+):
+    w = fake_console.window
+    qtbot.waitUntil(lambda: w.camera.latest() is not None)
+    measure.act_measure.trigger()
+    assert w.video.frozen and measure.dock.isVisible()
+    assert measure.image_a is not None and measure.image_a.shape[:2] == (180, 320)
+    assert not measure.panel.take.isEnabled() or measure.panel.canvas.marks == []
+    assert measure.take_view_b() is False  # no marks yet: told how many are needed
+    assert "at least 2" in measure.panel.status.text()
+    for uv in ((100.0, 80.0), (140.0, 90.0)):
+        measure._clicked(*uv)
+    worker = fake_console.workers[-1]
+    n0 = len(worker.commands)
+    assert measure.take_view_b()
+    # The fake worker stands still: view A is averaged, then the baseline move goes down as a
+    # GoToConfiguration, the only motion command measure mode has.
+    qtbot.waitUntil(
+        lambda: any(isinstance(c, cmd.GoToConfiguration) for c in worker.commands[n0:]),
+        timeout=5000,
+    )
+    assert measure.acquisition is not None and measure.acquisition.busy
+    assert measure.panel.cancel.isEnabled()
+    measure.panel.cancel.click()
+    assert not measure.acquisition.busy and "cancelled" in measure.acquisition.failure
+    sent = worker.commands[n0:]
+    assert isinstance(sent[-2], cmd.StopMotion) and isinstance(sent[-1], cmd.GoToConfiguration)
+
+
+def test_a_result_is_shown_in_mm_saved_into_the_sidecar_and_re_measured(
+    fake_console, measure, qtbot, tmp_path
+):
+    pair, uv_a, _, _ = _rendered_pair(1, 0.1)
+    marks = np.stack([uv_a, uv_a + np.array([0.0, 40.0])])
+    measure.image_a = pair.image_a
+    measure.panel.canvas.set_image(pair.image_a)
+    measure.panel.canvas.marks[:] = [tuple(m) for m in marks]
+    measure.points = PointSet.mark(pair, marks)
+    res = measure.remeasure()
+    assert res is not None and res.unit == "mm"
+    text = measure.panel.result.text()
+    assert f"{res.value:.2f} ± {res.plus_minus:.2f} mm" in text and "accuracy index" in text
+    assert measure.panel.canvas.overlay  # drawn on the annotation view
+    png = measure.save()
+    assert png is not None and png.exists()
+    side = json.loads(png.with_suffix(".json").read_text())
+    entry = side["measurement"]
+    assert entry["results"][0]["value"] == pytest.approx(res.value)
+    pair_path = png.parent / entry["pair"]
+    assert pair_path.exists()
+    # Later, from the saved pair and without the robot: the same marks give the same result.
+    assert measure.open_pair(pair_path)
+    for m in marks:
+        measure._clicked(*m)
+    again = measure.result
+    assert again is not None and again.value == pytest.approx(res.value, rel=1e-6)
+
+
+def test_undistortion_toggle_shows_and_captures_undistorted_and_keeps_the_raw(
+    fake_console, measure, qtbot
+):
+    w = fake_console.window
+    qtbot.waitUntil(lambda: w.camera.latest() is not None)
+    measure.act_undistort.setChecked(True)
+    assert measure.undistort is not None
+    raw = w.camera.latest()
+    shown = measure.live_frame(raw)
+    assert shown is not raw and shown.seq == raw.seq
+    assert not np.array_equal(shown.image, raw.image)
+    assert measure.raw_image(shown) is raw.image
+    qtbot.waitUntil(lambda: w.video.current_frame() is not None)
+    qtbot.waitUntil(lambda: w.video.current_frame() is measure.live_frame(w.camera.latest()))
+    w.capture()
+    cap = w.last_capture
+    side = json.loads(cap.sidecar_path.read_text())
+    assert side["undistortion"]["undistorted"] is True
+    raw_path = raw_image_path(cap.image_path, side)
+    assert raw_path.exists() and raw_path != cap.image_path
+    measure.act_undistort.setChecked(False)
+    w.capture()
+    side = json.loads(w.last_capture.sidecar_path.read_text())
+    assert side["undistortion"] == {"undistorted": False}
+
+
+def test_choose_lens_prefers_the_store_and_refuses_an_uncalibrated_camera(tmp_path):
+    assert not choose_lens(tmp_path, "0", (640, 480)).ok
+    sim = choose_lens(tmp_path, "sim:turbine", (1280, 720))
+    assert sim.ok and "no calibration stored" in sim.source
+    from ppcm_gui.measurement import calibration_store
+    from ppcm_gui.measurement.calibration import Board, CalibrationResult
+
+    lens = FisheyeCamera.borescope(640, 480, fov_deg=100.0)
+    calibration_store.save(tmp_path, CalibrationResult(lens, 0.2, (0.2,), 1, Board(), "0", ""))
+    got = choose_lens(tmp_path, "0", (640, 480))
+    assert got.ok and "calibration" in got.source
+    np.testing.assert_allclose(got.lens.K, lens.K)
