@@ -29,7 +29,13 @@ from numpy.typing import NDArray
 from ppcm_gui.control.kinematics import ManipulatorModel
 from ppcm_gui.core import commands as cmd
 from ppcm_gui.core.camera_model import MountedCamera
-from ppcm_gui.measurement.baseline import ClearanceFn, baseline_length, plan_baseline
+from ppcm_gui.measurement.baseline import (
+    MAX_BASELINE_MM,
+    MIN_BASELINE_MM,
+    ClearanceFn,
+    baseline_length,
+    plan_baseline,
+)
 from ppcm_gui.measurement.baseline_move import baseline_configuration
 from ppcm_gui.measurement.measure import PointSet
 from ppcm_gui.measurement.motion_error import KinematicMotionError, TendonErrorModel
@@ -69,6 +75,17 @@ class AcquisitionSettings:
     margin_mm: float = 0.5
     distance_mm: float = 20.0  # guess of the feature distance (sets the baseline length)
     baseline_ratio: float = 0.12
+    baseline_mm: float | None = None  # the inspector's choice; None: ratio x distance
+
+    def length_mm(self) -> float:
+        if self.baseline_mm is None:
+            return baseline_length(self.distance_mm, self.baseline_ratio)
+        if not (MIN_BASELINE_MM <= self.baseline_mm <= MAX_BASELINE_MM):
+            raise ValueError(
+                f"baseline_mm = {self.baseline_mm!r}: allowed "
+                f"[{MIN_BASELINE_MM}, {MAX_BASELINE_MM}]"
+            )
+        return float(self.baseline_mm)
 
 
 @dataclass
@@ -270,8 +287,8 @@ class StereoAcquisition:
         self._a = self._window
         self._cmd_a = np.asarray(snapshot.commanded, dtype=float)
         pose_a = self.camera.camera_pose(self._a.pose())
-        length = baseline_length(self.settings.distance_mm, self.settings.baseline_ratio)
         try:
+            length = self.settings.length_mm()
             plan = plan_baseline(
                 pose_a,
                 self.clearance,

@@ -24,6 +24,7 @@ from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (
     QComboBox,
     QDockWidget,
+    QDoubleSpinBox,
     QFileDialog,
     QHBoxLayout,
     QLabel,
@@ -39,6 +40,7 @@ from ppcm_gui.inspection import InspectionError
 from ppcm_gui.inspection.capture import CaptureError
 from ppcm_gui.measurement import record
 from ppcm_gui.measurement.acquisition import AcquisitionSettings, Phase, StereoAcquisition
+from ppcm_gui.measurement.baseline import MAX_BASELINE_MM, MIN_BASELINE_MM
 from ppcm_gui.measurement.lens import LensChoice, UndistortedCapture, choose_lens
 from ppcm_gui.measurement.measure import PointSet
 from ppcm_gui.measurement.motion_error import TendonErrorModel
@@ -60,6 +62,12 @@ class MeasurePanel(QWidget):
         self.canvas = MarkCanvas(np.zeros((180, 320, 3), np.uint8))
         self.kind = QComboBox()
         self.kind.addItems(KINDS)
+        self.baseline = QDoubleSpinBox()
+        self.baseline.setRange(MIN_BASELINE_MM, MAX_BASELINE_MM)
+        self.baseline.setSingleStep(0.5)
+        self.baseline.setValue(2.5)
+        self.baseline.setSuffix(" mm")
+        self.baseline.setToolTip("Sideways move of the tip for view B: larger is more precise")
         self.take = QPushButton("Take view B")
         self.take.setToolTip("Move the tip by a small sideways baseline, grab view B, return")
         self.cancel = QPushButton("Cancel")
@@ -73,7 +81,9 @@ class MeasurePanel(QWidget):
         self.result.setWordWrap(True)
         self.result.setObjectName("measure_result")
         row = QHBoxLayout()
-        for w in (self.kind, self.take, self.cancel, self.undo, self.save, self.open_pair):
+        for w in (
+            self.kind, self.baseline, self.take, self.cancel, self.undo, self.save, self.open_pair
+        ):  # fmt: skip
             row.addWidget(w)
         lay = QVBoxLayout(self)
         lay.addWidget(self.canvas, 1)
@@ -233,7 +243,7 @@ class MeasureMode(QObject):
             marks,
             time.perf_counter(),
             clearance=clearance,
-            settings=AcquisitionSettings(),
+            settings=AcquisitionSettings(baseline_mm=self.panel.baseline.value()),
             kappa_max=np.array([s.kappa_max_per_mm for s in cfg.sections]),
             log=self._say,
         )
@@ -281,11 +291,7 @@ class MeasureMode(QObject):
         res, text = compute(self.points, kind)
         self.result = res
         self.panel.result.setText(text)
-        self.panel.canvas.overlay = (
-            [text]
-            if res is None
-            else record.result_lines({"measurement": {"results": [res.to_dict()]}})
-        )
+        self.panel.canvas.overlay = [text] if res is None else overlay_lines(res)
         self.panel.canvas.overlay_ok = res is not None and res.reliable
         self.panel.canvas.update()
         self._buttons()
@@ -398,6 +404,18 @@ class MeasureMode(QObject):
         if und is None:
             return raw, {"undistortion": {"undistorted": False}}
         return und.image(raw), {"undistortion": und.sidecar()}
+
+
+def overlay_lines(res: MeasuredValue) -> list[str]:
+    """What view A shows of a result: value +/- in mm with its accuracy index, then the
+    reliability and, when unreliable, the advice (short lines: the canvas is small)."""
+    lines = [
+        f"{res.kind} {res.value:.2f} ± {res.plus_minus:.2f} {res.unit}",
+        f"accuracy index {res.accuracy_index:.0f} %" + ("" if res.reliable else "  UNRELIABLE"),
+    ]
+    if not res.reliable and res.advice:
+        lines += [part.strip() for part in res.advice.split(":", 1)]
+    return lines
 
 
 def install_measure(window: Any) -> MeasureMode:
