@@ -6,7 +6,9 @@ visible on their blade, the tip clear of the metal): the ends of the defect's sp
 are marked in view A (with the inspector's marking noise), the tip moves sideways by a baseline
 chosen with the scene's clearance, the robot's real motion differs from the commanded one by a
 draw from the motion-error model, view B is rendered at the real pose, and the length is
-measured with the commanded pose. Truth: the exact distance of the two blade points. Feature
+measured with the commanded pose (the motion error: `--motion kinematic`, the default, draws it from
+motion_error's model for a robot configuration that makes the move; `assumed` is the old
+constant model). Truth: the exact distance of the two blade points. Feature
 size: the defect's extent (2 x size_mm).
 
     .venv/bin/python benchmarks/measurement_campaign.py [--per-defect 3] [--seed 0]
@@ -16,20 +18,58 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from ppcm_gui.control.kinematics import ManipulatorModel
 from ppcm_gui.core.camera_model import pose_inverse, rotation_vector_matrix
+from ppcm_gui.core.config import load_config
 from ppcm_gui.devices.sim.endoscope import EndoscopeRenderer, look_at
 from ppcm_gui.devices.sim.scene import Defect, Scene
 from ppcm_gui.measurement.baseline import baseline_length, plan_baseline
+from ppcm_gui.measurement.baseline_move import baseline_configuration
 from ppcm_gui.measurement.measure import MARK_PX, PointSet
+from ppcm_gui.measurement.motion_error import KinematicMotionError, TendonErrorModel
 from ppcm_gui.measurement.stereo import StereoPair
 from ppcm_gui.measurement.uncertainty import MotionErrorModel
 
 TIP_RADIUS_MM = 1.0  # the endoscope tip (the camera end of the manipulator)
+SETTLE_SAMPLES = 50  # snapshots averaged per view (1 s at 50 Hz, as measure mode does)
+
+
+class KinematicMotion:
+    """The motion covariance of ``motion_error`` for a robot that makes the campaign's move:
+    a random bent configuration of the manipulator, the same sideways move in its camera frame
+    (``baseline_move``), tendon tensions at ``ratio`` x F_ref with the change between the views
+    the tension PID leaves (+-0.5 N)."""
+
+    def __init__(self) -> None:
+        cfg = load_config(use_user_file=False)
+        self.cfg = cfg
+        self.model = ManipulatorModel(cfg)
+        self.motion = KinematicMotionError(self.model, TendonErrorModel.from_config(cfg))
+
+    def pair_covariance(
+        self, move_cam: np.ndarray, ratio: float, rng: np.random.Generator
+    ) -> np.ndarray:
+        s = [sec.s_min_mm for sec in self.cfg.sections]
+        for _ in range(20):
+            c = np.array(
+                [[rng.uniform(0.001, 0.006), rng.uniform(-np.pi, np.pi), s[k] + rng.uniform(0, 30)]
+                 for k in range(3)]
+            )  # fmt: skip
+            pose = self.model.tip_pose(c)
+            try:
+                cb = baseline_configuration(self.model, c, pose[:3, :3] @ move_cam)
+            except ValueError:
+                continue
+            ta = self.cfg.control.tension_ref_n * ratio * (1.0 + rng.uniform(0.0, 0.3, 9))
+            tb = ta + rng.uniform(-0.5, 0.5, 9)
+            return self.motion.covariance(c, cb, ta, tb, n_samples=SETTLE_SAMPLES)
+        raise RuntimeError("no configuration makes the move")
 
 
 @dataclass(frozen=True)
@@ -110,7 +150,7 @@ def measure_case(
     r: EndoscopeRenderer,
     d: Defect,
     rng: np.random.Generator,
-    model: MotionErrorModel,
+    model: MotionErrorModel | KinematicMotion,
     index: int,
     attempts: int = 3,
 ) -> Case | None:
@@ -143,7 +183,10 @@ def _measure_once(scene, r, d, rng, model, index, got, ratio, attempt) -> Case:
     pose_b = pose_a.copy()
     pose_b[:3, 3] += plan.move_base
     tension = rng.uniform(0.6, 1.2)
-    cov = model.covariance(b, tension)
+    if isinstance(model, KinematicMotion):
+        cov = model.pair_covariance(pose_a[:3, :3].T @ plan.move_base, tension, rng)
+    else:
+        cov = model.covariance(b, tension)
     delta = rng.multivariate_normal(np.zeros(6), cov)
     rel = pose_inverse(pose_a) @ pose_b
     true_rel = np.eye(4)
@@ -164,9 +207,12 @@ def campaign(
     seed: int = 0,
     scenes: tuple[str, ...] = ("compressor", "turbine"),
     max_defects: int | None = None,
+    motion: str = "kinematic",
 ) -> list[Case]:
     rng = np.random.default_rng(seed)
-    model = MotionErrorModel()
+    model: MotionErrorModel | KinematicMotion = (
+        KinematicMotion() if motion == "kinematic" else MotionErrorModel()
+    )
     cases: list[Case] = []
     for name in scenes:
         scene = Scene.load(name)
@@ -202,9 +248,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--per-defect", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--motion",
+        choices=("kinematic", "assumed"),
+        default="kinematic",
+        help="motion error: motion_error's kinematic model (default) or the old assumed one",
+    )
     args = ap.parse_args()
     t0 = time.perf_counter()
-    cases = campaign(args.per_defect, args.seed)
+    cases = campaign(args.per_defect, args.seed, motion=args.motion)
     for c in cases:
         print(
             f"  {c.scene:>10} defect {c.defect:2d} {c.kind:>12} at {c.distance_mm:4.1f} mm, "
@@ -214,7 +266,7 @@ def main() -> None:
             f"{f'  (attempt {c.attempt})' if c.attempt > 1 else ''}"
         )
     print({k: round(v, 3) for k, v in summary(cases).items()})
-    print(f"wall {time.perf_counter() - t0:.0f} s")
+    print(f"wall {time.perf_counter() - t0:.0f} s, load average {os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":

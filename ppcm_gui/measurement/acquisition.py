@@ -155,7 +155,8 @@ def reached(commanded: Array, goal: Array) -> bool:
 
 
 def _goto(c: Array) -> cmd.GoToConfiguration:
-    return cmd.GoToConfiguration(tuple(tuple(float(x) for x in row) for row in np.asarray(c)))
+    rows = np.asarray(c, dtype=float).reshape(3, 3)
+    return cmd.GoToConfiguration(tuple((float(r[0]), float(r[1]), float(r[2])) for r in rows))
 
 
 class StereoAcquisition:

@@ -71,7 +71,7 @@ def plan_baseline(
             rejected.append(f"{math.degrees(a):.0f} deg: clearance {gap:.2f} mm")
             continue
         tex = 1.0
-        if gx is not None and marks is not None:
+        if gx is not None and gy is not None and marks is not None:
             # The camera moves +d, so the feature moves -d in the image (direction only).
             tex = 0.0
             for u, v in np.atleast_2d(marks):

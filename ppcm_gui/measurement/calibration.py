@@ -57,8 +57,9 @@ def find_corners(gray: np.ndarray, board: Board) -> np.ndarray | None:
     """Sub-pixel inner corners (N, 2) of the board in an 8-bit image, or None if not found."""
     if gray.ndim == 3:
         gray = cv2.cvtColor(gray, cv2.COLOR_BGR2GRAY)
-    flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_ACCURACY
-    ok, corners = cv2.findChessboardCornersSB(gray, board.pattern, flags)
+    # flags stay off: the documented calibration figures were measured without them (the
+    # earlier call passed them where OpenCV expects the corners array, so they never applied)
+    ok, corners = cv2.findChessboardCornersSB(gray, board.pattern)
     if not ok:
         return None
     return orient_corners(gray, corners.reshape(-1, 2).astype(np.float64), board)
@@ -88,10 +89,10 @@ def _tilt(corners: np.ndarray, board: Board) -> str:
     """Which way the board is turned, from the foreshortening of its corner outline (needs no
     calibration yet, so it guides the first views too)."""
     g = corners.reshape(board.rows, board.cols, 2)
-    left = np.linalg.norm(g[-1, 0] - g[0, 0])
-    right = np.linalg.norm(g[-1, -1] - g[0, -1])
-    top = np.linalg.norm(g[0, -1] - g[0, 0])
-    bottom = np.linalg.norm(g[-1, -1] - g[-1, 0])
+    left = float(np.linalg.norm(g[-1, 0] - g[0, 0]))
+    right = float(np.linalg.norm(g[-1, -1] - g[0, -1]))
+    top = float(np.linalg.norm(g[0, -1] - g[0, 0]))
+    bottom = float(np.linalg.norm(g[-1, -1] - g[-1, 0]))
     lr, tb = right / max(left, 1e-9), bottom / max(top, 1e-9)
     if max(lr, 1 / lr) < TILT_RATIO and max(tb, 1 / tb) < TILT_RATIO:
         return "frontal"
@@ -184,8 +185,8 @@ class CalibrationSession:
             advice.append(f"{len(self.views)}/{self.min_views} views: keep collecting")
         names = {(0, 0): "top left", (0, gx - 1): "top right", (gy - 1, 0): "bottom left"}
         names[(gy - 1, gx - 1)] = "bottom right"
-        for (r, c), name in names.items():
-            if cells[r, c] == 0:
+        for (row, col), name in names.items():
+            if cells[row, col] == 0:
                 advice.append(f"no corners near the {name} of the image yet")
         if np.count_nonzero(cells) < cells.size - 1:
             advice.append(f"{np.count_nonzero(cells)}/{cells.size} image regions covered")
@@ -266,4 +267,7 @@ class Undistorter:
         h, w = frame.shape[:2]
         if (w, h) != self.camera.size:
             raise ValueError(f"frame {w}x{h}: the calibration is for {self.camera.size}")
-        return cv2.remap(frame, self._m1, self._m2, cv2.INTER_LINEAR, cv2.BORDER_CONSTANT)
+        out: np.ndarray = cv2.remap(
+            frame, self._m1, self._m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
+        )
+        return out

@@ -15,6 +15,7 @@ import os
 import re
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -34,11 +35,11 @@ def _safe(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("._") or "unnamed"
 
 
-def calibration_path(directory: str | os.PathLike, camera_name: str, serial: str) -> Path:
+def calibration_path(directory: str | os.PathLike[str], camera_name: str, serial: str) -> Path:
     return Path(directory) / f"{_safe(camera_name)}__{_safe(serial or 'no-serial')}.json"
 
 
-def to_json(result: CalibrationResult) -> dict:
+def to_json(result: CalibrationResult) -> dict[str, Any]:
     b = result.board
     return {
         "kind": KIND,
@@ -54,7 +55,7 @@ def to_json(result: CalibrationResult) -> dict:
     }
 
 
-def save(directory: str | os.PathLike, result: CalibrationResult) -> Path:
+def save(directory: str | os.PathLike[str], result: CalibrationResult) -> Path:
     """Write atomically (temp + fsync + rename); returns the file's path."""
     path = calibration_path(directory, result.camera_name, result.serial)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -77,11 +78,11 @@ def _need(cond: bool, path: Path, reason: str) -> None:
         raise CalibrationFileError(f"{path}: {reason}")
 
 
-def _finite(x) -> bool:
+def _finite(x: object) -> bool:
     return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
 
 
-def load(path: str | os.PathLike) -> CalibrationResult:
+def load(path: str | os.PathLike[str]) -> CalibrationResult:
     """Read and validate one file; :class:`CalibrationFileError` says what is wrong."""
     p = Path(path)
     try:
@@ -159,7 +160,7 @@ def load(path: str | os.PathLike) -> CalibrationResult:
     )
 
 
-def load_for(directory: str | os.PathLike, camera_name: str, serial: str) -> CalibrationResult:
+def load_for(directory: str | os.PathLike[str], camera_name: str, serial: str) -> CalibrationResult:
     """The stored calibration of one camera (FileNotFoundError if there is none)."""
     path = calibration_path(directory, camera_name, serial)
     if not path.exists():

@@ -42,7 +42,7 @@ def is_simulated(spec: str) -> bool:
     return s == "sim" or s.startswith("sim:")
 
 
-def choose_lens(store_dir: str | os.PathLike, spec: str, size: tuple[int, int]) -> LensChoice:
+def choose_lens(store_dir: str | os.PathLike[str], spec: str, size: tuple[int, int]) -> LensChoice:
     """The lens for camera ``spec`` whose frames are ``size`` (w, h) pixels."""
     try:
         res = calibration_store.load_for(store_dir, spec, "")
@@ -88,7 +88,7 @@ class UndistortedCapture:
         }
 
     @staticmethod
-    def save_raw(image_path: str | os.PathLike, raw: np.ndarray) -> Path:
+    def save_raw(image_path: str | os.PathLike[str], raw: np.ndarray) -> Path:
         """Write the raw frame beside the capture (temp file + rename)."""
         p = Path(image_path)
         out = p.with_name(p.stem + RAW_SUFFIX)
@@ -103,7 +103,7 @@ class UndistortedCapture:
         return out
 
 
-def raw_image_path(image_path: str | os.PathLike, sidecar: dict[str, Any]) -> Path:
+def raw_image_path(image_path: str | os.PathLike[str], sidecar: dict[str, Any]) -> Path:
     """The raw (distorted) frame of a capture: itself unless the sidecar says undistorted."""
     p = Path(image_path)
     entry = sidecar.get("undistortion")

@@ -10,8 +10,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ppcm_gui.measurement.stereo import Match, StereoPair, find_match, points_from
 from ppcm_gui.measurement.uncertainty import MeasuredValue, judge, propagate, second_order
@@ -29,7 +31,9 @@ class PointSet:
     mark_px: float = MARK_PX
 
     @classmethod
-    def mark(cls, pair: StereoPair, uv_a, *, mark_px: float = MARK_PX, **kw) -> PointSet:
+    def mark(
+        cls, pair: StereoPair, uv_a: ArrayLike, *, mark_px: float = MARK_PX, **kw: Any
+    ) -> PointSet:
         uv = np.atleast_2d(np.asarray(uv_a, dtype=float))
         return cls(pair, uv, [find_match(pair, p, **kw) for p in uv], mark_px)
 
@@ -61,18 +65,26 @@ class PointSet:
     def points_cam(self, theta: np.ndarray | None = None) -> np.ndarray:
         """Triangulated points (n, 3) in the camera-A frame."""
         th = self.theta() if theta is None else theta
-        return points_from(self.pair.camera, self.pair.relative, th, self.n)
+        pts: np.ndarray = points_from(self.pair.camera, self.pair.relative, th, self.n)
+        return pts
 
     def points_base(self) -> np.ndarray:
         p = self.points_cam()
         pose = np.asarray(self.pair.pose_a, float)
-        return p @ pose[:3, :3].T + pose[:3, 3]
+        out: np.ndarray = p @ pose[:3, :3].T + pose[:3, 3]
+        return out
 
     def point_sigma_mm(self) -> np.ndarray:
         """1-sigma position error of each point (n,), all sources (first order)."""
-        total = sum(self.blocks().values())
+        total = self._total()
         _, cov, _ = propagate(lambda th: self.points_cam(th).reshape(-1), self.theta(), total)
-        return np.sqrt(np.trace(cov.reshape(self.n, 3, self.n, 3), axis1=1, axis2=3))
+        sd: np.ndarray = np.sqrt(np.trace(cov.reshape(self.n, 3, self.n, 3), axis1=1, axis2=3))
+        return sd
+
+    def _total(self) -> np.ndarray:
+        blocks = list(self.blocks().values())
+        total: np.ndarray = np.sum(blocks, axis=0)
+        return total
 
     def evaluate(
         self, kind: str, fn: Callable[[np.ndarray], float], idx: list[int], unit: str = "mm"
@@ -85,7 +97,7 @@ class PointSet:
             return np.array([fn(self.points_cam(th))])
 
         blocks = self.blocks()
-        total = sum(blocks.values())
+        total = self._total()
         value, cov, jac = propagate(f, self.theta(), total)
         budget = {k: float(np.sqrt(max((jac @ b @ jac.T)[0, 0], 0.0))) for k, b in blocks.items()}
         # Curvature term and bias (as mean-square error about the value), see second_order.

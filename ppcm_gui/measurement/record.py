@@ -13,6 +13,7 @@ import math
 import os
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -43,7 +44,7 @@ def _atomic_write(path: Path, data: bytes) -> None:
         raise
 
 
-def save_pair(directory: str | os.PathLike, stem: str, pair: StereoPair) -> Path:
+def save_pair(directory: str | os.PathLike[str], stem: str, pair: StereoPair) -> Path:
     """``<stem>_A.png``, ``<stem>_B.png`` and ``<stem>.pair.json``; returns the JSON path."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
@@ -70,7 +71,7 @@ def save_pair(directory: str | os.PathLike, stem: str, pair: StereoPair) -> Path
     return path
 
 
-def _matrix(d: dict, key: str, shape: tuple[int, int], path: Path) -> np.ndarray:
+def _matrix(d: dict[str, Any], key: str, shape: tuple[int, int], path: Path) -> np.ndarray:
     try:
         m = np.array(d[key], dtype=float)
     except (KeyError, TypeError, ValueError) as exc:
@@ -80,7 +81,7 @@ def _matrix(d: dict, key: str, shape: tuple[int, int], path: Path) -> np.ndarray
     return m
 
 
-def load_pair(path: str | os.PathLike) -> StereoPair:
+def load_pair(path: str | os.PathLike[str]) -> StereoPair:
     p = Path(path)
     try:
         d = json.loads(p.read_text(encoding="utf-8"))
@@ -118,7 +119,7 @@ def load_pair(path: str | os.PathLike) -> StereoPair:
     )  # fmt: skip
 
 
-def sidecar_entry(pair_file: str, points: PointSet, results: list[MeasuredValue]) -> dict:
+def sidecar_entry(pair_file: str, points: PointSet, results: list[MeasuredValue]) -> dict[str, Any]:
     """The ``measurement`` entry of a capture sidecar (millimetres, with +/- and flags)."""
     return {
         "pair": pair_file,
@@ -130,7 +131,7 @@ def sidecar_entry(pair_file: str, points: PointSet, results: list[MeasuredValue]
     }
 
 
-def result_lines(sidecar: dict | None) -> list[str]:
+def result_lines(sidecar: dict[str, Any] | None) -> list[str]:
     """The sidecar's measurement results as text lines for the report and the annotation view:
     ``length 2.41 ± 0.15 mm (accuracy index 6 %)``, unreliable ones with their advice."""
     entry = (sidecar or {}).get("measurement")

@@ -46,7 +46,10 @@ class StereoPair:
     @property
     def relative(self) -> np.ndarray:
         """Commanded camera-B pose in the camera-A frame."""
-        return pose_inverse(np.asarray(self.pose_a, float)) @ np.asarray(self.pose_b, float)
+        rel: np.ndarray = pose_inverse(np.asarray(self.pose_a, float)) @ np.asarray(
+            self.pose_b, float
+        )
+        return rel
 
     @property
     def baseline_mm(self) -> float:
@@ -83,7 +86,8 @@ def triangulate(da: np.ndarray, ob: np.ndarray, db: np.ndarray) -> np.ndarray:
     den = np.maximum(a * c - b * b, 1e-15)
     s = (b * e - c * d) / den
     t = (a * e - b * d) / den
-    return 0.5 * (s[:, None] * da + ob + t[:, None] * db)
+    mid: np.ndarray = 0.5 * (s[:, None] * da + ob + t[:, None] * db)
+    return mid
 
 
 def points_from(camera: FisheyeCamera, rel: np.ndarray, theta: np.ndarray, n: int) -> np.ndarray:
@@ -113,7 +117,8 @@ def _ncc(template: np.ndarray, cands: np.ndarray) -> np.ndarray:
     a /= np.linalg.norm(a) + 1e-9
     b = cands - cands.mean(axis=(1, 2), keepdims=True)
     b /= np.linalg.norm(b.reshape(len(b), -1), axis=1)[:, None, None] + 1e-9
-    return np.einsum("ij,nij->n", a, b)
+    score: np.ndarray = np.einsum("ij,nij->n", a, b)
+    return score
 
 
 def epipolar_curve(
@@ -233,7 +238,9 @@ def _search(
     return Match(uv_b, float(res[py, px]), cov, ambiguous, True)
 
 
-def _localisation_cov(pair: StereoPair, tmpl: np.ndarray, gb: np.ndarray, uv_b: np.ndarray):
+def _localisation_cov(
+    pair: StereoPair, tmpl: np.ndarray, gb: np.ndarray, uv_b: np.ndarray
+) -> np.ndarray:
     """Cramér-Rao covariance of a patch translation: 2 s^2 (sum g g^T)^-1, where s^2 is the
     larger of the sensor noise (plus quantisation) and the residual the match actually left
     (appearance change between the views counts as noise), plus a floor."""

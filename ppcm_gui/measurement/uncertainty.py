@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -60,7 +61,9 @@ class MotionErrorModel:
         return np.diag([st**2] * 3 + [sr**2] * 3)
 
 
-def propagate(fn: Callable[[np.ndarray], np.ndarray], theta: np.ndarray, cov: np.ndarray):
+def propagate(
+    fn: Callable[[np.ndarray], np.ndarray], theta: np.ndarray, cov: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """First-order propagation: (value, covariance, Jacobian) of ``fn`` at ``theta``.
 
     Central differences with steps of a tenth of each parameter's sigma: small enough for the
@@ -149,7 +152,7 @@ class MeasuredValue:
         flag = "" if self.reliable else " (unreliable)"
         return f"{self.value:.2f} ± {self.plus_minus:.2f} {self.unit}{flag}"
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return {
             "kind": self.kind,
             "value": self.value,
@@ -182,7 +185,7 @@ def judge(
     if not match_ok:
         advice = "the feature was not found reliably in the second view: mark a textured point"
     elif not ok:
-        worst = max(budget, key=budget.get) if budget else ""
+        worst = max(budget, key=lambda k: budget[k]) if budget else ""
         advice = {
             "motion": "robot motion dominates: use a larger baseline, tension slack tendons",
             "matching": "image localisation dominates: move closer or use a larger baseline",
