@@ -158,7 +158,7 @@ def test_a_refused_move_fails_cleanly_and_stops(scene):
     assert not any(isinstance(c, cmd.GoToConfiguration) for c in sent)
 
 
-def test_a_safe_stop_during_the_move_fails_and_takes_the_tip_back(scene):
+def test_a_safe_stop_during_the_move_fails_and_sends_nothing_but_the_stop(scene):
     rig = Rig(scene)
     rig.bend_towards_a_blade()
     img = rig.renderer.render(rig.true_pose(), 0)
@@ -172,4 +172,24 @@ def test_a_safe_stop_during_the_move_fails_and_takes_the_tip_back(scene):
     rig.worker.send(cmd.EmergencyStop("test"))
     rig.run(acq, 1.0, sent)
     assert acq.phase is Phase.FAILED and "safe stop" in acq.failure
-    assert isinstance(sent[-2], cmd.StopMotion) and isinstance(sent[-1], cmd.GoToConfiguration)
+    n_goto = sum(isinstance(c, cmd.GoToConfiguration) for c in sent)
+    assert n_goto == 1 and isinstance(sent[-1], cmd.StopMotion)  # the move only, no return
+    assert "stays where it stopped" in acq.log[-1]
+
+
+def test_the_operators_cancel_after_the_move_returns_the_tip(scene):
+    rig = Rig(scene)
+    rig.bend_towards_a_blade()
+    img = rig.renderer.render(rig.true_pose(), 0)
+    acq = StereoAcquisition(
+        rig.model, rig.renderer.intrinsics(), TendonErrorModel.from_config(CFG), img,
+        [[200.0, 300.0]], rig.t, clearance=scene.clearance,
+    )  # fmt: skip
+    start_cmd = np.array(rig.worker.controller.commanded)
+    sent: list = []
+    while acq.phase is not Phase.MOVING:
+        rig.run(acq, 0.02, sent)
+    out = acq.cancel()
+    assert isinstance(out[0], cmd.StopMotion) and isinstance(out[1], cmd.GoToConfiguration)
+    np.testing.assert_allclose(np.array(out[1].configuration), start_cmd, atol=1e-12)
+    assert acq.cancel() == []  # once

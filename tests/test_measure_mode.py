@@ -139,3 +139,24 @@ def test_choose_lens_prefers_the_store_and_refuses_an_uncalibrated_camera(tmp_pa
     got = choose_lens(tmp_path, "0", (640, 480))
     assert got.ok and "calibration" in got.source
     np.testing.assert_allclose(got.lens.K, lens.K)
+
+
+def test_the_emergency_stop_ends_the_sequence_without_a_return_move(fake_console, measure, qtbot):
+    w = fake_console.window
+    qtbot.waitUntil(lambda: w.camera.latest() is not None)
+    measure.act_measure.trigger()
+    for uv in ((100.0, 80.0), (140.0, 90.0)):
+        measure._clicked(*uv)
+    worker = fake_console.workers[-1]
+    n0 = len(worker.commands)
+    assert measure.take_view_b()
+    qtbot.waitUntil(
+        lambda: any(isinstance(c, cmd.GoToConfiguration) for c in worker.commands[n0:]),
+        timeout=5000,
+    )
+    w.estop_button.click()
+    assert not measure.acquisition.busy
+    sent = worker.commands[n0:]
+    assert sum(isinstance(c, cmd.GoToConfiguration) for c in sent) == 1  # the move, no return
+    assert any(isinstance(c, cmd.EmergencyStop) for c in sent)
+    assert isinstance(sent[-1], cmd.StopMotion | cmd.EmergencyStop)

@@ -111,18 +111,18 @@ def test_covariance_matches_monte_carlo_through_the_forward_map(c, seed, slack):
     n = 25
     cov = me.covariance(c, cb, ta, tb, rate_a=rate, rate_b=-rate, n_samples=n)
     # Monte Carlo with the sources drawn as the docstring describes them.
-    va = tendons.independent_var(ta, rate, n)
-    vb = tendons.independent_var(tb, -rate, n)
-    off, ea_a = tendons.common_sigma(ta)
-    _, ea_b = tendons.common_sigma(tb)
     la, lb = MODEL.tendon_lengths(c), MODEL.tendon_lengths(cb)
+    va = tendons.independent_var(ta, rate, n, la)
+    vb = tendons.independent_var(tb, -rate, n, lb)
+    off_a, ea_a = tendons.common_sigma(ta, la)
+    off_b, ea_b = tendons.common_sigma(tb, lb)
     rel0 = me.relative_true(c, cb)
     draws = []
     for _ in range(1500):
-        o = rng.normal(0, off, 9)
-        e = rng.normal(0, 1, 9)
-        ca = MODEL.configuration(la + rng.normal(0, np.sqrt(va)) + o + e * ea_a, c[:, 1])
-        cbb = MODEL.configuration(lb + rng.normal(0, np.sqrt(vb)) + o + e * ea_b, cb[:, 1])
+        o = rng.normal(0, 1, 9)  # one offset per load cell (N), scaled by each view's path
+        e = rng.normal(0, 1, 9)  # one EA error per tendon
+        ca = MODEL.configuration(la + rng.normal(0, np.sqrt(va)) + o * off_a + e * ea_a, c[:, 1])
+        cbb = MODEL.configuration(lb + rng.normal(0, np.sqrt(vb)) + o * off_b + e * ea_b, cb[:, 1])
         draws.append(relative_delta(me.relative_true(ca, cbb), rel0))
     mc = np.cov(np.array(draws).T)
     sd_lin, sd_mc = np.sqrt(np.diag(cov)), np.sqrt(np.diag(mc))
@@ -146,8 +146,8 @@ def test_the_baseline_grows_the_common_part_and_slack_grows_everything():
         return np.sqrt(np.diag(me.covariance(c, cb, tension, tension, n_samples=50)))
 
     # Common errors (offsets, EA) cancel in a zero move and grow with it.
-    off_small = tendons.common_sigma(t)
-    assert off_small[0] > 0
+    off_small = tendons.common_sigma(t, MODEL.tendon_lengths(c))
+    assert np.all(off_small[0] > 0)
     assert np.all(sd(4.0, t)[:3] >= sd(1.0, t)[:3] - 1e-9)
     assert np.all(sd(2.0, 0.4 * t) > sd(2.0, t))
 

@@ -211,20 +211,27 @@ class StereoAcquisition:
         if self._log is not None:
             self._log(text)
 
-    def _fail(self, reason: str) -> list[cmd.Command]:
+    def _fail(self, reason: str, *, return_tip: bool = True) -> list[cmd.Command]:
+        """Stop; take the tip back to view A unless ``return_tip`` is False (a safe stop or an
+        emergency stop: nothing but the stop is sent, the operator drives from there)."""
         moved = self.phase in (Phase.MOVING, Phase.SETTLE_B, Phase.GRAB)
         self.phase = Phase.FAILED
         self.failure = reason
-        self._note(f"measurement failed: {reason}")
         out: list[cmd.Command] = [cmd.StopMotion()]
-        if moved and self._cmd_a is not None:
+        if moved and return_tip and self._cmd_a is not None:
             out.append(_goto(self._cmd_a))  # take the tip back to where the inspector had it
+            self._note(f"measurement failed: {reason}; returning the tip to view A")
+        elif moved:
+            self._note(f"measurement failed: {reason}; the tip stays where it stopped")
+        else:
+            self._note(f"measurement failed: {reason}")
         return out
 
-    def cancel(self) -> list[cmd.Command]:
+    def cancel(self, *, return_tip: bool = True) -> list[cmd.Command]:
+        """The operator's cancel (returns the tip) or emergency stop (``return_tip=False``)."""
         if self.phase in (Phase.DONE, Phase.FAILED):
             return []
-        return self._fail("cancelled by the operator")
+        return self._fail("cancelled by the operator", return_tip=return_tip)
 
     @property
     def busy(self) -> bool:
@@ -236,7 +243,8 @@ class StereoAcquisition:
         if not self.busy or snapshot is None:
             return []
         if snapshot.safe_stop is not None:
-            return self._fail(f"safe stop: {snapshot.safe_stop.detail or snapshot.safe_stop.cause}")
+            detail = snapshot.safe_stop.detail or snapshot.safe_stop.cause
+            return self._fail(f"safe stop: {detail}", return_tip=False)
         for message in snapshot.messages:
             if message.startswith("GoToConfiguration refused"):
                 return self._fail(message)

@@ -42,7 +42,7 @@ class TendonErrorModel:
     """Per-tendon length error sources (1 sigma). Defaults follow ``[sim]`` and ``[tendon]``."""
 
     ea_n: float  # axial stiffness EA of the tendon (N)
-    path_mm: float  # tendon length from the drum to the manipulator tip region (stretch acts on it)
+    drive_path_mm: float  # tendon from the winding drum to the port (the stretch acts on it too)
     tension_ref_n: float  # F_ref: at or above it the tendon is taut
     tension_noise_n: float = 0.05  # load-cell noise per sample
     tension_offset_n: float = 0.1 / math.sqrt(3.0)  # per-sensor constant offset (uniform +-0.1 N)
@@ -56,34 +56,43 @@ class TendonErrorModel:
     @classmethod
     def from_config(cls, config: Config) -> TendonErrorModel:
         sim = config.sim
-        inside = sum(s.s_max_mm for s in config.sections)
         return cls(
             ea_n=config.tendon.axial_stiffness_n,
-            path_mm=config.tendon.drive_path_length_mm + inside,
+            drive_path_mm=config.tendon.drive_path_length_mm,
             tension_ref_n=config.control.tension_ref_n,
             tension_noise_n=max(sim.tension_noise_std_n, 1e-4),
             tension_offset_n=sim.tension_offset_max_n / math.sqrt(3.0),
         )
 
-    def independent_var(self, tension_n: Array, rate_mm_s: Array, n_samples: int) -> Array:
-        """(9,) length variance of one view, independent between views (mm^2)."""
+    def path(self, inside_mm: Array) -> Array:
+        """(9,) stretched length of each tendon: drive path plus its length in the sections."""
+        out: Array = self.drive_path_mm + np.asarray(inside_mm, dtype=float)
+        return out
+
+    def independent_var(
+        self, tension_n: Array, rate_mm_s: Array, n_samples: int, inside_mm: Array
+    ) -> Array:
+        """(9,) length variance of one view, independent between views (mm^2);
+        ``inside_mm`` the tendons' lengths in the manipulator (the kinematic model's)."""
         t = np.maximum(np.asarray(tension_n, dtype=float), 0.0)
-        noise = self.path_mm * self.tension_noise_n / self.ea_n / math.sqrt(max(n_samples, 1))
+        path = self.path(inside_mm)
+        noise = path * self.tension_noise_n / self.ea_n / math.sqrt(max(n_samples, 1))
         slack = self.slack_mm * np.clip(1.0 - t / max(self.tension_ref_n, 1e-9), 0.0, 1.0)
         rate = np.abs(np.asarray(rate_mm_s, dtype=float)) * self.sync_s
         quant = self.encoder_mm / math.sqrt(12.0)
         out: Array = noise**2 + slack**2 + rate**2 + quant**2
         return out
 
-    def common_sigma(self, tension_n: Array) -> tuple[float, Array]:
-        """(offset sigma, EA sigma per tendon) of the length errors shared by both views (mm):
-        the offset error is the same length in A and B; the EA error scales with each view's
-        tension (so its A and B parts differ where the tension changed)."""
+    def common_sigma(self, tension_n: Array, inside_mm: Array) -> tuple[Array, Array]:
+        """(offset sigma, EA sigma) per tendon of the length errors shared by both views (mm):
+        one offset per load cell and one EA error per tendon, the same in A and B; each scales
+        with that view's stretched length, the EA part also with its tension (so A and B
+        differ where the tension changed)."""
         t = np.maximum(np.asarray(tension_n, dtype=float), 0.0)
-        return (
-            self.path_mm * self.tension_offset_n / self.ea_n,
-            self.path_mm * t / self.ea_n * self.ea_rel,
-        )
+        path = self.path(inside_mm)
+        off: Array = path * self.tension_offset_n / self.ea_n
+        ea: Array = path * t / self.ea_n * self.ea_rel
+        return off, ea
 
 
 def rotation_log(r: Array) -> Array:
@@ -187,15 +196,18 @@ class KinematicMotionError:
     ) -> Array:
         """6x6 ``motion_cov`` of the pair: configurations and tendon tensions as measured at
         the two views, tendon rates (mm/s) at the grabs, snapshots averaged per view."""
-        ga, gb = self.relative_jacobians(np.asarray(c_a, float), np.asarray(c_b, float))
+        c_a, c_b = np.asarray(c_a, float), np.asarray(c_b, float)
+        ga, gb = self.relative_jacobians(c_a, c_b)
         zero = np.zeros(9)
-        va = self.tendons.independent_var(tension_a, zero if rate_a is None else rate_a, n_samples)
-        vb = self.tendons.independent_var(tension_b, zero if rate_b is None else rate_b, n_samples)
+        ins_a, ins_b = self.model.tendon_lengths(c_a), self.model.tendon_lengths(c_b)
+        tm = self.tendons
+        va = tm.independent_var(tension_a, zero if rate_a is None else rate_a, n_samples, ins_a)
+        vb = tm.independent_var(tension_b, zero if rate_b is None else rate_b, n_samples, ins_b)
         cov = ga @ np.diag(va) @ ga.T + gb @ np.diag(vb) @ gb.T
-        off, ea_a = self.tendons.common_sigma(tension_a)
-        _, ea_b = self.tendons.common_sigma(tension_b)
-        g_off = ga + gb  # the same length error in both views
-        cov += off**2 * g_off @ g_off.T
+        off_a, ea_a = tm.common_sigma(tension_a, ins_a)
+        off_b, ea_b = tm.common_sigma(tension_b, ins_b)
+        g_off = ga * off_a + gb * off_b  # one offset per load cell, in both views
+        cov += g_off @ g_off.T
         g_ea = ga * ea_a + gb * ea_b  # one EA error, scaled by each view's tension
         cov += g_ea @ g_ea.T  # one EA error per tendon (ea_rel is inside ea_a, ea_b)
         out: Array = 0.5 * (cov + cov.T)

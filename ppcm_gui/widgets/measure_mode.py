@@ -118,7 +118,7 @@ class MeasureMode(QObject):
         self.timer.timeout.connect(self.tick)
         p = self.panel
         p.take.clicked.connect(self.take_view_b)
-        p.cancel.clicked.connect(self.cancel)
+        p.cancel.clicked.connect(lambda: self.cancel())
         p.undo.clicked.connect(self.undo_mark)
         p.save.clicked.connect(self.save)
         p.open_pair.clicked.connect(self.open_pair)
@@ -137,8 +137,11 @@ class MeasureMode(QObject):
         view = next(a.menu() for a in window.menuBar().actions() if a.text() == "&View")
         view.insertAction(view.actions()[0], self.act_undistort)
         view.insertAction(self.act_undistort, self.act_measure)
-        window.estop_button.clicked.connect(self.cancel)
-        window.bridge.workerDied.connect(self.cancel)
+        # An emergency stop or a dead worker ends the sequence with nothing but the stop.
+        window.estop_button.clicked.connect(lambda: self.cancel(return_tip=False))
+        for sc in window.estop_shortcuts:
+            sc.activated.connect(lambda: self.cancel(return_tip=False))
+        window.bridge.workerDied.connect(lambda *_a: self.cancel(return_tip=False))
         self._buttons()
 
     def _action(self, text: str, slot: Any, key: str, tip: str) -> QAction:
@@ -272,11 +275,11 @@ class MeasureMode(QObject):
             self._say(acq.log[-1] if acq.log else "done")
         self._buttons()
 
-    def cancel(self) -> None:
+    def cancel(self, *, return_tip: bool = True) -> None:
         acq = self.acquisition
         if acq is None or not acq.busy:
             return
-        for command in acq.cancel():
+        for command in acq.cancel(return_tip=return_tip):
             self.window.bridge.send(command)
         self.timer.stop()
         self._say(f"Measure: {acq.failure}")
