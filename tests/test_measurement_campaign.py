@@ -15,8 +15,8 @@ import measurement_campaign as mc
 
 def test_reduced_campaign_meets_the_accuracy_target_and_states_honest_uncertainty():
     # The image side (matching, triangulation, propagation) against truth, with the motion error
-    # of the old assumed model: the kinematic one (motion_error) states ~5x more on this robot
-    # and the campaign then fails the target (docs/measurement.md, section 4).
+    # of the old assumed model: the kinematic one (motion_error) states 3-4x more on this robot
+    # and the campaign then misses the coverage target (docs/measurement.md, section 4).
     cases = mc.campaign(per_defect=1, seed=3, max_defects=4, motion="assumed")
     assert len(cases) >= 7  # valid views exist for (nearly) every defect
     s = mc.summary(cases)
