@@ -170,3 +170,18 @@ def test_the_console_keeps_ticking_while_a_slow_planner_runs(qtbot):
     timer.stop()
     assert dock.plan is real and "waypoints" in dock.status.text()
     assert len(outcomes) == 1 and outcomes[0].request == 2  # the superseded one never arrives
+
+
+def test_one_planner_serves_two_jobs_each_with_its_own_cancel_flag():
+    planner = Planner(open_engine(), MODEL, margin_mm=1.0)
+    # The kept job starts first, so a flag shared through the planner would end up the
+    # cancelled one's (set last) and stop both.
+    second = PlanningJob(planner, TARGET, START, budget_s=30.0, seed=3)
+    first = PlanningJob(planner, TARGET, START, budget_s=30.0, seed=3)
+    first.cancel()  # only the first is withdrawn (it may have finished already: then a plan)
+    a, b = first.wait(WAIT_S), second.wait(WAIT_S)
+    assert a is not None and (a.plan is not None or a.refusal.startswith("planning cancelled"))
+    direct = planner.plan(TARGET, START, budget_s=30.0, seed=3)
+    assert b is not None and b.plan is not None, b.refusal  # never cancelled by the first's flag
+    for x, y in zip(b.plan.waypoints, direct.waypoints, strict=True):
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)

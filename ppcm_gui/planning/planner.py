@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -106,7 +107,9 @@ class Planner:
         self.kmax = 0.95 * np.asarray(model.kappa_max, dtype=float)
         self.bmax = 0.95 * np.asarray(model.bend_max, dtype=float)
         self.nh = np.array([sec.disk_length for sec in model.sections])
-        self._cancelled: Callable[[], bool] | None = None
+        self._local = (
+            threading.local()
+        )  # the cancel flag per calling thread (one Planner may serve several jobs)
         self._solve_count = math.ceil(float(self.s_max.max()) / SOLVE_SPACING_MM) + 1
 
     # ------------------------------------------------------------------ public
@@ -125,7 +128,7 @@ class Planner:
         ``cancelled`` is polled between search rounds and candidate paths (a background job's
         cancel flag, ``planning/job.py``): when it turns true, PlanCancelled is raised."""
         t0 = time.perf_counter()
-        self._cancelled = cancelled
+        self._local.cancelled = cancelled
         start = np.asarray(start, dtype=float)
         if start.shape != (3, 3) or not np.all(np.isfinite(start)):
             raise ValueError(f"start = {start!r}: expected a finite (3, 3) configuration")
@@ -173,7 +176,8 @@ class Planner:
         )
 
     def _check_cancel(self) -> None:
-        if self._cancelled is not None and self._cancelled():
+        cancelled: Callable[[], bool] | None = getattr(self._local, "cancelled", None)
+        if cancelled is not None and cancelled():
             raise PlanCancelled("planning cancelled: superseded by a newer request")
 
     def clearances(
