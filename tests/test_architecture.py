@@ -32,10 +32,8 @@ MAX_LINES = 500
 #: Temporary exceptions, each with its owner (issue 11); an entry must leave the list as soon
 #: as its file is split (the next test checks that).
 TOO_LONG_FOR_NOW = {
-    # r11core's own, not split in time (issue 11, reported): the control loop (step 4), the
-    # push-pull sequencer and the two console-side mapping modules
-    "ppcm_gui/control/worker.py",
-    "ppcm_gui/control/grippers.py",
+    # r11core's own, not split in time (issue 11, reported): the two console-side mapping
+    # modules (c11)
     "ppcm_gui/console/modes.py",
     "ppcm_gui/console/teleop.py",
 }

@@ -6,8 +6,9 @@ first checks that motion is allowed (no latched safe stop, no calibration, calib
 handler runs on the loop thread at the start of a tick; a ``ValueError``/``TypeError`` it
 raises becomes the snapshot message ``"<Command> refused: why"``.
 
-The handlers are methods of :class:`CommandHandlers`, a mixin of ``ControlWorker`` (they act
-on the worker's controller, actuator, calibration and goal state).
+The handlers are methods of :class:`CommandHandlers`, a mixin of ``ControlWorker``: they act
+on the worker's controller, actuator and calibration, and on its rooms (the goal planner, the
+safety supervisor) and lifecycle phase.
 """
 
 from __future__ import annotations
@@ -17,14 +18,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ppcm_gui.control.lifecycle import Phase
 from ppcm_gui.core import commands as cmd
 from ppcm_gui.core.config import ConfigError
 from ppcm_gui.core.snapshot import SafeStopCause
 
 if TYPE_CHECKING:
     from ppcm_gui.control.worker import ControlWorker
-
-ACK_WINDOW_S = 1.0  # after AcknowledgeSafeStop the cause must clear within this time
 
 #: Commands that move the robot: refused unless motion is allowed, and they end a go-to.
 MOTION: frozenset[type] = frozenset(
@@ -40,7 +40,7 @@ class CommandHandlers:
             raise ValueError(f"section = {c.section!r}: allowed 0, 1, 2")
         cdot = np.zeros((3, 3))
         cdot[c.section] = (c.kappa_dot, c.phi_dot, 0.0)
-        self._set_velocity(cdot, c.section, c.s_dot, now)
+        self.planner.set_velocity(cdot, c.section, c.s_dot, now)
 
     def _on_configuration_velocity(
         self: ControlWorker, c: cmd.SetConfigurationVelocity, now: float
@@ -54,34 +54,32 @@ class CommandHandlers:
                 f"s_dot on sections {list(pushing)}: one section pushes/pulls at a time"
             )
         k = int(pushing[0]) if pushing.size else None
-        self._set_velocity(cdot, k, float(cdot[k, 2]) if k is not None else 0.0, now)
+        self.planner.set_velocity(cdot, k, float(cdot[k, 2]) if k is not None else 0.0, now)
 
     def _on_stop_motion(self: ControlWorker, c: cmd.StopMotion, now: float) -> None:
         self.controller.stop()
         self.actuator.request(None, 0.0)
-        self._velocity_t = None
-        self._goal_lengths = None
+        self.planner.cancel()
 
     def _on_emergency_stop(self: ControlWorker, c: cmd.EmergencyStop, now: float) -> None:
         self._latch(SafeStopCause.EMERGENCY_STOP, c.reason, now)
 
     def _on_acknowledge(self: ControlWorker, c: cmd.AcknowledgeSafeStop, now: float) -> None:
-        if self._safe_stop is not None:  # the only place a clear is sent from
-            self._station.clear_faults()
-            self._clear_sent_t = now
-            self._ack_deadline = now + ACK_WINDOW_S
+        self.supervisor.acknowledge(now)
 
     def _on_start_calibration(self: ControlWorker, c: cmd.StartCalibration, now: float) -> None:
-        if self._safe_stop is not None:
+        if self.supervisor.safe_stop is not None:
             raise ValueError("safe stop latched; acknowledge first")
+        if self.phase is Phase.FINALIZED:
+            raise ValueError("the control loop has shut down")
         self.controller.stop()
         self.actuator.request(None, 0.0)
         self._calibration.start(now, c.section_lengths_mm)
-        self._calibrating = True
-        self._moved = True  # grippers open, tendons moving: a link loss latches at once
+        self._enter(Phase.CALIBRATING)
+        self.supervisor.moved = True  # grippers open, tendons moving: a link loss latches at once
 
     def _on_cancel_calibration(self: ControlWorker, c: cmd.CancelCalibration, now: float) -> None:
-        if self._calibrating:
+        if self.phase is Phase.CALIBRATING:
             self._calibration.cancel()
 
     def _on_straighten(self: ControlWorker, c: cmd.Straighten, now: float) -> None:
@@ -93,11 +91,10 @@ class CommandHandlers:
         goal = np.asarray(c.configuration, dtype=float)
         self.controller.set_goal(goal)
         m = self.model
-        self._goal_lengths = np.clip(goal[:, 2], m.s_min, m.s_max)
-        self._goal_section = None
+        self.planner.go_to(np.clip(goal[:, 2], m.s_min, m.s_max))
 
     def _on_set_grippers(self: ControlWorker, c: cmd.SetGrippers, now: float) -> None:
-        self._set_grippers(c.closed)
+        self.planner.set_grippers(c.closed, self._motion_refusal(), self._last_fb)
 
     def _on_update_params(self: ControlWorker, c: cmd.UpdateControlParams, now: float) -> None:
         try:
@@ -119,8 +116,8 @@ class CommandHandlers:
     def _on_shutdown(self: ControlWorker, c: cmd.Shutdown, now: float) -> None:
         self.controller.stop()
         self.actuator.request(None, 0.0)
-        self._hold_station()
-        self._shutdown_requested = True
+        self.output.hold()
+        self._finalize()
 
 
 Handler = Callable[[Any, Any, float], None]
