@@ -28,6 +28,8 @@ QT_FREE = [
     "measurement",
     "planning",
 ]
+#: checked by mypy --strict with every error reported (the others: see pyproject.toml)
+STRICT = ["core", "control"]
 MAX_LINES = 500
 #: Temporary exceptions, each with its owner (issue 11); an entry must leave the list as soon
 #: as its file is split (the next test checks that).
@@ -104,17 +106,19 @@ def _mypy(cwd: Path, *paths: str) -> subprocess.CompletedProcess[str]:
 
 
 def test_mypy_passes_over_the_qt_free_packages():
-    """core is --strict; the packages still listed in pyproject's not-yet-strict override are
-    analysed (their imports must resolve) but their own errors are not reported yet."""
+    """core and control are --strict; the packages still listed in pyproject's not-yet-strict
+    override are analysed (their imports must resolve) but their own errors are not reported
+    yet."""
     result = _mypy(ROOT, *(f"ppcm_gui/{p}" for p in QT_FREE))
     assert result.returncode == 0, result.stdout + result.stderr
 
 
-def test_a_type_error_in_core_fails_mypy(package_copy):
-    bad = package_copy / "ppcm_gui" / "core" / "_bad.py"
+@pytest.mark.parametrize("package", STRICT)
+def test_a_type_error_in_a_strict_package_fails_mypy(package_copy, package):
+    bad = package_copy / "ppcm_gui" / package / "_bad.py"
     bad.write_text("def f(x):\n    return x\n\n\nn: int = 'one'\n")
     try:
-        result = _mypy(package_copy, "ppcm_gui/core")
+        result = _mypy(package_copy, f"ppcm_gui/{package}")
     finally:
         bad.unlink()
     assert result.returncode != 0
@@ -165,3 +169,19 @@ def test_every_internal_import_resolves_even_inside_functions():
                     if name.startswith("ppcm_gui") and importlib.util.find_spec(name) is None:
                         missing.append(f"{path.relative_to(ROOT)}:{node.lineno} {name}")
     assert not missing, missing
+
+
+def test_no_strict_package_hides_in_the_not_yet_strict_override():
+    import tomllib
+
+    mypy = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["mypy"]
+    hidden = [
+        module
+        for override in mypy.get("overrides", [])
+        if override.get("ignore_errors")
+        for module in override["module"]
+        for package in STRICT
+        if module.startswith(f"ppcm_gui.{package}")
+    ]
+    # the one documented exception: m14's clearance guard (see pyproject.toml)
+    assert hidden == ["ppcm_gui.control.clearance_guard"], hidden

@@ -14,6 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from ppcm_gui.control.telemetry import columns, read_telemetry
 from ppcm_gui.core.config import load_config
 from ppcm_gui.core.snapshot import (
     CalibrationState,
@@ -27,7 +28,7 @@ from ppcm_gui.core.station import GripperState, StationFault
 from ppcm_gui.inspection.capture import (
     CaptureError,
     CaptureWriter,
-    TelemetryRecorder,
+    SnapshotTelemetryRecorder,
     sidecar_from_snapshot,
     to_jsonable,
 )
@@ -182,7 +183,7 @@ def test_sidecar_section_values_match_the_arc_definition(kappa, phi, s):
 
 
 def test_telemetry_is_published_only_when_stopped(tmp_path):
-    rec = TelemetryRecorder(tmp_path)
+    rec = SnapshotTelemetryRecorder(tmp_path)
     k = 5
     samples = SimpleNamespace(
         t=123456.0 + np.arange(k) * 0.002,  # perf_counter-sized times keep their resolution
@@ -195,12 +196,16 @@ def test_telemetry_is_published_only_when_stopped(tmp_path):
     assert not rec.path.exists()
     path = rec.stop()
     assert path == rec.path and path.exists() and rec.stop() == path
-    table = np.loadtxt(path, delimiter=",", skiprows=1)
-    assert table.shape == (2 * k, 1 + 9 + 3 + 3)
-    np.testing.assert_allclose(table[:k, 1:10], samples.tension_n)
-    np.testing.assert_allclose(np.diff(table[:k, 0]), 0.002, rtol=1e-3)
-    header = path.read_text().splitlines()[0].split(",")
-    assert header == TelemetryRecorder.HEADER
+    # the one telemetry format (control/telemetry.py), read by its one reader
+    data = read_telemetry(path)
+    assert list(data) == columns() == SnapshotTelemetryRecorder.HEADER
+    assert len(data["t_s"]) == 2 * k
+    tension = np.column_stack([data[f"tension_{i}_n"] for i in range(1, 10)])
+    np.testing.assert_allclose(tension[:k], samples.tension_n)
+    np.testing.assert_allclose(np.diff(data["t_s"][:k]), 0.002, rtol=1e-3)
+    np.testing.assert_allclose(data["proximal_kappa_meas"], 0.01)
+    np.testing.assert_allclose(data["distal_kappa_cmd"], 0.02)
+    assert np.isnan(data["middle_s_meas"]).all() and np.isnan(data["ballscrew_mm"]).all()
 
 
 def _samples(k: int, t0: float = 0.0) -> SimpleNamespace:
@@ -228,7 +233,7 @@ def disk_with_room(limit: int):
 
 
 def test_telemetry_on_a_full_disk_stops_cleanly_and_keeps_every_complete_row(tmp_path):
-    rec = TelemetryRecorder(tmp_path, write=disk_with_room(5000))
+    rec = SnapshotTelemetryRecorder(tmp_path, write=disk_with_room(5000))
     results = [rec.write_samples(_samples(10, 100.0 + i)) for i in range(40)]
     assert results[0] is True and results[-1] is False  # no exception into the caller
     assert not rec.recording and "No space left on device" in rec.failure
@@ -238,11 +243,11 @@ def test_telemetry_on_a_full_disk_stops_cleanly_and_keeps_every_complete_row(tmp
     text = rec.path.read_text()
     assert text.endswith("\n")  # the torn last row was cut off
     rows = text.splitlines()[1:]
-    assert len(rows) == rec.rows > 0 and all(len(r.split(",")) == 16 for r in rows)
+    assert len(rows) == rec.rows > 0 and all(len(r.split(",")) == len(columns()) for r in rows)
     assert rec.write_samples(_samples(3)) is False
 
 
 def test_telemetry_that_cannot_write_its_header_leaves_nothing(tmp_path):
     with pytest.raises(CaptureError, match=r"cannot be written: .*No space left"):
-        TelemetryRecorder(tmp_path, write=disk_with_room(0))
+        SnapshotTelemetryRecorder(tmp_path, write=disk_with_room(0))
     assert list(tmp_path.iterdir()) == []

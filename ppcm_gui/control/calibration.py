@@ -150,6 +150,10 @@ def load_result(path: Path | str, sections: SectionsConfig | None = None) -> Cal
     return result
 
 
+def _s_min(sections: SectionsConfig) -> tuple[float, float, float]:
+    return (sections.proximal.s_min_mm, sections.middle.s_min_mm, sections.distal.s_min_mm)
+
+
 def check_lengths(lengths: Any, sections: SectionsConfig) -> tuple[float, float, float]:
     """Validate measured section lengths against each section's [s_min, s_max]."""
     try:
@@ -234,7 +238,8 @@ class Calibration:
         self._progress = 0.0
         self._message = "not calibrated since power-up"
         self._result: CalibrationResult | None = None
-        self._lengths = tuple(s.s_min_mm for s in sections)
+        self._lengths = _s_min(sections)
+        self._t_last: float | None = None
         self._reset(0.0)
 
     # --- operator side ---------------------------------------------------------------------
@@ -243,7 +248,7 @@ class Calibration:
     ) -> None:
         """(Re)start; ``section_lengths_mm`` measured by the operator, default s_min of each."""
         if section_lengths_mm is None:
-            self._lengths = tuple(s.s_min_mm for s in self._sections)
+            self._lengths = _s_min(self._sections)
         else:
             self._lengths = check_lengths(section_lengths_mm, self._sections)
         self._reset(now)
@@ -317,7 +322,7 @@ class Calibration:
     def _reset(self, now: float) -> None:
         self._phase = _Phase.RELAX
         self._t_start = now
-        self._t_last: float | None = None
+        self._t_last = None
         self._steady_since: float | None = None
         self._relax_from: np.ndarray | None = None
         self._wind_from: np.ndarray | None = None

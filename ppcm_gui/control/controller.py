@@ -18,7 +18,7 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -43,7 +43,7 @@ SECTION_NAMES, _TWO_PI = ("proximal", "middle", "distal"), 2 * math.pi
 _PHI_RATE_CEILING = 4 * math.pi  # rad/s: plane turn rate allowed for a straight section
 
 
-def config_to_dict(config: Config) -> dict:
+def config_to_dict(config: Config) -> dict[str, Any]:
     """The nested dict ``config_from_dict`` accepts (tuples as lists, derived names dropped)."""
 
     def conv(value: Any) -> Any:
@@ -57,7 +57,7 @@ def config_to_dict(config: Config) -> dict:
             return [conv(v) for v in value]
         return value
 
-    return conv(config)
+    return cast(dict[str, Any], conv(config))
 
 
 def with_control_changes(config: Config, changes: Mapping[str, Any]) -> Config:
@@ -262,8 +262,9 @@ class Controller:
         """Geometric tendon lengths inside the manipulator from odometry, stretch removed."""
         if self._offset is None:
             raise RuntimeError("controller not calibrated: no odometry offset")
-        stretch = 1.0 + np.maximum(tensions_n, 0.0) / self._ea
-        return (positions_mm + self._offset) * stretch - self._drive
+        stretch: np.ndarray = 1.0 + np.maximum(tensions_n, 0.0) / self._ea
+        lengths: np.ndarray = (positions_mm + self._offset) * stretch - self._drive
+        return lengths
 
     def measure(self, positions_mm: np.ndarray, tensions_n: np.ndarray) -> np.ndarray:
         """Update the measured configuration (decoupled forward map; the last good one while
@@ -320,7 +321,7 @@ class Controller:
         # the guard horizon (pushing a tendon does nothing and loses the length estimate):
         # paying out v for H lowers the tension by at most EA v H / free length (the path can
         # only help). Below the threshold no pay-out at all; winding in is always allowed.
-        free = positions + self._offset
+        free: np.ndarray = positions + self._offset
         allowed = (
             np.maximum(tensions - cc.slack_threshold_n, 0.0) * free / (self._ea * _SLACK_HORIZON_S)
         )
@@ -437,7 +438,7 @@ class Controller:
         alpha = dt * wc / (1 + dt * wc)
         self._t_rate += alpha * ((tensions - self._t_prev) / dt - self._t_rate)
         self._t_prev = tensions.copy()
-        free = positions + self._offset
+        free: np.ndarray = positions + self._offset
         return -gain * free * self._t_rate / (self._ea * stretch)
 
     def _compensate(self, dt: float, tensions: np.ndarray) -> np.ndarray:

@@ -138,6 +138,15 @@ class ActuatorOutput:
     notice: str | None = None  # set once: a normal stop or refusal worth telling the operator
 
 
+Closed = tuple[bool, bool, bool, bool]  # a, b, c, d commanded closed?
+Feedback = tuple[GripperState, ...]  # a, b, c, d as the station reports them
+
+
+def union_closed(now: Closed, new: Closed) -> Closed:
+    """Closed in either: what to close first on the way from one state to another."""
+    return (now[0] or new[0], now[1] or new[1], now[2] or new[2], now[3] or new[3])
+
+
 def manual_command(closed: tuple[bool, ...], area: int) -> tuple[bool, bool, bool, bool]:
     """A manual gripper command as four booleans, if allowed with d in ``area``: a Table I row
     with d closed, or d open with a, b, c closed; else :class:`InvalidGripperState` says why."""

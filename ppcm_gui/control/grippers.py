@@ -23,6 +23,8 @@ from ppcm_gui.control.gripper_states import (
     RELEASE_PATTERN,
     ActuatorOutput,
     ActuatorState,
+    Closed,
+    Feedback,
     InvalidGripperState,
     _describe,
     area_of,
@@ -31,6 +33,7 @@ from ppcm_gui.control.gripper_states import (
     physical_tube_status,
     stroke_range,
     tube_status,
+    union_closed,
 )
 from ppcm_gui.core import table_i
 from ppcm_gui.core.config import SECTION_NAMES, DriveConfig, SectionsConfig
@@ -48,10 +51,6 @@ STILL_TICKS = 2  # ... for this many consecutive steps before the jaws close
 # 25 ms) plus a period at the slowest rate: positioning d predicts where the carriage is from
 # what was commanded over that long, so a late reading does not make it overshoot and hunt.
 FEEDBACK_LAG_S = 0.025 + 1.0 / 250.0
-
-
-def _step_text(direction: float) -> str:
-    return "pushing" if direction > 0 else "pulling"
 
 
 class BackboneActuator:
@@ -120,7 +119,7 @@ class BackboneActuator:
         self._in_flight: collections.deque[tuple[float, float]] = collections.deque()
         self._pending_notice: str | None = None
         self._manual: tuple[bool, bool, bool, bool] | None = None  # operator's held state
-        self._last_notice_key: tuple | None = None
+        self._last_notice_key: tuple[object, ...] | None = None
         self._tubes = (_F, _F, _F)
 
     # --- operator side ---------------------------------------------------------------------
@@ -154,7 +153,7 @@ class BackboneActuator:
         cmd = manual_command(closed, area_of(ballscrew_mm, self._drive))
         # Close before opening: first the union of what is closed now and in the target (valid
         # whenever both are, as an area has one non-all-closed row), then, confirmed, the target.
-        self._cmd = tuple(now_c or new_c for now_c, new_c in zip(self._cmd, cmd, strict=True))
+        self._cmd = union_closed(self._cmd, cmd)
         self._t0 = None  # the wait for the union starts on the next step
         if cmd == ALL_CLOSED:
             self._manual, self._text = None, ""
@@ -202,16 +201,17 @@ class BackboneActuator:
         flight.append((now, self._v_cmd * dt))
         while flight and now - flight[0][0] > FEEDBACK_LAG_S:
             flight.popleft()
-        st = self._state
+        st: ActuatorState | None = self._state
         if st is not ActuatorState.IDLE and st is not ActuatorState.FAULT:
-            problem = self._check_inputs(grippers, pos, pressure_mpa)
+            where = self._text or self._state.value
+            problem = input_fault(self._drive, grippers, pos, pressure_mpa, where)
             if problem:
                 self._fault(problem)
                 st = None  # hold this tick; FAULT is handled from the next one
 
         if st is ActuatorState.IDLE:
             if self._manual is not None:
-                self._step_manual(now, grippers, area, pressure_mpa)
+                self._step_manual(now, grippers, area, pressure_mpa, self._manual)
             if self._state is ActuatorState.IDLE and self._req_section is not None:
                 self._start(now, pos, section_lengths_mm, pressure_mpa)
         elif st is ActuatorState.FAULT:
@@ -265,7 +265,7 @@ class BackboneActuator:
         )
 
     # --- internals -------------------------------------------------------------------------
-    def _enter(self, state: ActuatorState, cmd: tuple, text: str, now: float | None) -> None:
+    def _enter(self, state: ActuatorState, cmd: Closed, text: str, now: float | None) -> None:
         self._state, self._cmd, self._text, self._t0 = state, cmd, text, now
         self._manual = None  # any transition ends a manual hold
 
@@ -297,18 +297,20 @@ class BackboneActuator:
         self._section = None
         self._pending_fault = reason
 
-    def _notice(self, key: tuple, text: str) -> None:
+    def _notice(self, key: tuple[object, ...], text: str) -> None:
         """Tell the operator once per held request, not every tick the request is repeated."""
         if key != self._last_notice_key:
             self._last_notice_key = key
             self._pending_notice = text
 
-    def _step_manual(self, now: float, grippers: tuple, area: int, pressure: float) -> None:
+    def _step_manual(
+        self, now: float, grippers: Feedback, area: int, pressure: float, manual: Closed
+    ) -> None:
         """Apply a pending manual state once its close-first stage is confirmed; keep it valid."""
         if self._t0 is None:
             self._t0 = now
-        if self._cmd != self._manual and self._confirmed(grippers, now):
-            self._cmd, self._text = self._manual, "manual grippers"
+        if self._cmd != manual and self._confirmed(grippers, now):
+            self._cmd, self._text = manual, "manual grippers"
         if self._state is not ActuatorState.IDLE:  # the close-first stage timed out
             return
         cmd = self._cmd
@@ -320,10 +322,7 @@ class BackboneActuator:
         elif cmd[3] and (cmd[0], cmd[1], cmd[2]) not in _VALID_IN_AREA.get(area, ()):
             self._fault(f"manual {_describe(*cmd[:3], area)} is no longer a Table I state")
 
-    def _check_inputs(self, grippers: tuple, pos: float, pressure: float) -> str | None:
-        return input_fault(self._drive, grippers, pos, pressure, self._text or self._state.value)
-
-    def _confirmed(self, grippers: tuple, now: float) -> bool:
+    def _confirmed(self, grippers: Feedback, now: float) -> bool:
         """True when every gripper reports what is commanded; faults on the wait's timeout."""
         cmd = self._cmd
         ok = True
@@ -345,7 +344,7 @@ class BackboneActuator:
             )
         return False
 
-    def _holding(self, grippers: tuple) -> bool:
+    def _holding(self, grippers: Feedback) -> bool:
         """While the ballscrew moves every jaw must stay as confirmed; else fault at once."""
         cmd = self._cmd
         for i in range(4):
@@ -425,7 +424,7 @@ class BackboneActuator:
         verb = "re-grip: moving d back in" if regrip else "moving d to"
         self._enter(ActuatorState.MOVING_D, _D_OPEN, f"{verb} area {AREA_NAMES[k + 1]}", now)
 
-    def _move_d(self, now: float, grippers: tuple, pos: float) -> float:
+    def _move_d(self, now: float, grippers: Feedback, pos: float) -> float:
         if not self._holding(grippers):
             return 0.0
         k = self._req_section
@@ -464,7 +463,7 @@ class BackboneActuator:
         return self._ramp(speed if err > 0 else -speed)
 
     def _drive_velocity(
-        self, now: float, grippers: tuple, pos: float, area: int, lengths: np.ndarray
+        self, now: float, grippers: Feedback, pos: float, area: int, lengths: np.ndarray
     ) -> float:
         k = self._section
         assert k is not None
@@ -484,7 +483,7 @@ class BackboneActuator:
             return self._stop(now, "end of stroke: closing all")
         if (v > 0) is not self._drive_dir:  # format the text only when it changes
             self._drive_dir = v > 0
-            self._text = f"{_step_text(v)} the {SECTION_NAMES[k]} section"
+            self._text = f"{'pushing' if v > 0 else 'pulling'} the {SECTION_NAMES[k]} section"
         # Brake on the nearer end so the stop lands short of it (by the end zone) instead of
         # overshooting; on a reversal the ramp first brakes the motion already under way, which
         # this same curve kept slow enough for its own end.

@@ -26,6 +26,7 @@ import math
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -39,6 +40,7 @@ TENDONS_THROUGH: tuple[int, int, int] = (9, 6, 3)
 #: Tendons (0-based) anchored at the tip of each section; they alone shape it.
 ANCHORED: tuple[tuple[int, int, int], ...] = ((6, 7, 8), (3, 4, 5), (0, 1, 2))
 _COLUMNS = ("kappa", "phi", "s")
+Row = tuple[float, float, float]  # one section of C: kappa, phi, s
 _TWO_PI = 2.0 * math.pi
 #: A section counts as straight when its bending vector is below this many ulps of its tendon
 #: lengths: there the bending plane is numerical noise and phi comes from the hint.
@@ -180,7 +182,7 @@ class ManipulatorModel:
 
     # ----------------------------------------------------------------------------- validation
 
-    def _rows(self, C: object) -> list[list[float]]:
+    def _rows(self, C: object) -> list[Row]:
         """C as nested floats after shape, finiteness and feasibility checks."""
         try:
             arr = np.asarray(C, dtype=float)
@@ -191,7 +193,7 @@ class ManipulatorModel:
                 f"C has shape {arr.shape}, expected (3, 3): rows proximal/middle/distal, "
                 "columns kappa [1/mm], phi [rad], s [mm]"
             )
-        rows = arr.tolist()
+        rows = cast(list[Row], arr.tolist())  # shape (3, 3) checked above: 3 rows of 3 floats
         for k, (kappa, phi, s) in enumerate(rows):
             name = SECTION_NAMES[k]
             for col, value in zip(_COLUMNS, (kappa, phi, s), strict=True):
@@ -224,7 +226,7 @@ class ManipulatorModel:
             raise ValueError(f"{what} = {values!r}: not numeric ({exc})") from None
         if arr.shape != (length,):
             raise ValueError(f"{what} has shape {arr.shape}, expected ({length},)")
-        out = arr.tolist()
+        out = cast(list[float], arr.tolist())  # shape (length,) checked above
         for i, value in enumerate(out):
             if not math.isfinite(value):
                 raise ValueError(f"{what}[{i}] = {value!r}: must be finite")
@@ -392,7 +394,8 @@ class ManipulatorModel:
 
     def tip_pose(self, C: object) -> np.ndarray:
         """(4, 4) tip frame in the port frame; z = tip tangent = camera viewing direction."""
-        return self.section_frames(C)[N_SECTIONS]
+        tip: np.ndarray = self.section_frames(C)[N_SECTIONS]
+        return tip
 
     def disk_frames(self, C: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per section an (n_k + 1, 4, 4) array of disk-centre frames in the port frame.

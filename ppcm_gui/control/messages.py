@@ -7,6 +7,7 @@ tuple position.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -79,3 +80,12 @@ class Bye:
 
 
 ToConsole = Ready | Snapshots | CallReply | Bye
+
+
+@dataclass
+class ReplySlot:
+    """Console side: where the receiver thread puts a simulator call's :class:`CallReply`."""
+
+    done: threading.Event
+    value: Any = None  # whatever the allow-listed StationNode method returned
+    error: BaseException | None = None

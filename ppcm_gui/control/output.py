@@ -11,7 +11,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ppcm_gui.control.grippers import ALL_CLOSED
+from ppcm_gui.control.gripper_states import ALL_CLOSED
 from ppcm_gui.core.station import DriveStation
 
 NO_MOTION = np.zeros(9)  # shared, never written: what "stopped" sends

@@ -15,7 +15,8 @@ import numpy as np
 
 from ppcm_gui.control.clearance_guard import ClearanceGuard
 from ppcm_gui.control.controller import Controller
-from ppcm_gui.control.grippers import ALL_CLOSED, ActuatorState, BackboneActuator
+from ppcm_gui.control.gripper_states import ALL_CLOSED, ActuatorState
+from ppcm_gui.control.grippers import BackboneActuator
 from ppcm_gui.core import commands as cmd
 from ppcm_gui.core.station import StationFeedback
 

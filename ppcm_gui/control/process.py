@@ -43,10 +43,12 @@ from ppcm_gui.control.messages import (
     Bye,
     CallReply,
     Ready,
+    ReplySlot,
     SendCommand,
     SimulatorCall,
     Snapshots,
     StopRequest,
+    ToChild,
 )
 from ppcm_gui.core.commands import Command
 from ppcm_gui.core.config import Config
@@ -56,8 +58,10 @@ from ppcm_gui.core.station import SIMULATOR_CALLS
 
 if TYPE_CHECKING:
     from ppcm_gui.control.startup import StationSpec
+    from ppcm_gui.control.worker import ControlWorker
 
 log = logging.getLogger(__name__)
+
 
 SNAPSHOT_QUEUE = 256  # as the worker's own queue: ~5 s at 50 Hz
 STARTUP_TIMEOUT_S = 60.0  # spawn + imports + opening the bus; seconds on a loaded 2-core box
@@ -123,11 +127,11 @@ class WorkerProcess:
         self._process: multiprocessing.process.BaseProcess | None = None
         self._cmd_w: Connection | None = None
         self._evt_r: Connection | None = None
-        self._outbox: queue.SimpleQueue = queue.SimpleQueue()
+        self._outbox: queue.SimpleQueue[ToChild | None] = queue.SimpleQueue()  # None: wake, end
         self._snaps: collections.deque[Snapshot] = collections.deque(maxlen=SNAPSHOT_QUEUE)
         self._lock = threading.Lock()
         self._latest: Snapshot | None = None
-        self._replies: dict[int, list] = {}
+        self._replies: dict[int, ReplySlot] = {}
         self._call_ids = itertools.count(1)
         self._ready = threading.Event()
         self._gone = threading.Event()  # the child's event pipe reached EOF (or it said bye)
@@ -243,13 +247,13 @@ class WorkerProcess:
         if not self.is_alive():
             raise WorkerProcessError(f"control process is not running ({self.exit_reason})")
         call_id = next(self._call_ids)
-        slot: list = [threading.Event(), None, None]
+        slot = ReplySlot(threading.Event())
         with self._lock:
             self._replies[call_id] = slot
         self._outbox.put(SimulatorCall(call_id, name, args, kwargs))
         try:
             deadline = time.monotonic() + timeout
-            while not slot[0].wait(0.05):
+            while not slot.done.wait(0.05):
                 if self._gone.is_set():
                     raise WorkerProcessError(f"control process ended: {self.exit_reason}")
                 if time.monotonic() > deadline:
@@ -257,9 +261,9 @@ class WorkerProcess:
         finally:
             with self._lock:
                 self._replies.pop(call_id, None)
-        if slot[2] is not None:
-            raise slot[2]
-        return slot[1]
+        if slot.error is not None:
+            raise slot.error
+        return slot.value
 
     # --- internals -----------------------------------------------------------------------
 
@@ -276,8 +280,8 @@ class WorkerProcess:
                     with self._lock:
                         slot = self._replies.get(msg.call_id)
                     if slot is not None:
-                        slot[1], slot[2] = msg.value, msg.error
-                        slot[0].set()
+                        slot.value, slot.error = msg.value, msg.error
+                        slot.done.set()
                 elif isinstance(msg, Ready):
                     self._startup = msg
                     self._ready.set()
@@ -443,7 +447,7 @@ def _raise_priority(increment: int) -> None:
 
 
 def _pump(
-    worker, simulator, parent_pid: int, cmd_r: Connection, evt_w: Connection
+    worker: ControlWorker, simulator: Any, parent_pid: int, cmd_r: Connection, evt_w: Connection
 ) -> tuple[str, float]:
     """Commands in, snapshots out, until a stop request, parent death or the loop's end.
 
@@ -473,7 +477,7 @@ def _pump(
             return "control loop ended", 2.0
 
 
-def _forward(worker, evt_w: Connection) -> None:
+def _forward(worker: ControlWorker, evt_w: Connection) -> None:
     snaps = worker.drain_snapshots()
     if snaps:
         evt_w.send(Snapshots(snaps))

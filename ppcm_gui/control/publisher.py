@@ -20,7 +20,8 @@ import numpy as np
 
 from ppcm_gui.control.clearance_guard import ClearanceGuard
 from ppcm_gui.control.controller import Controller, ControlOutput
-from ppcm_gui.control.grippers import BackboneActuator, area_of, physical_tube_status
+from ppcm_gui.control.gripper_states import area_of, physical_tube_status
+from ppcm_gui.control.grippers import BackboneActuator
 from ppcm_gui.control.scheduler import LoopScheduler
 from ppcm_gui.core.snapshot import (
     CalibrationView,

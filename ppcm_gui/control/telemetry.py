@@ -1,32 +1,42 @@
-"""Control-rate telemetry: a CSV recorder fed from the control loop, and a curvature plot.
+"""Control-rate telemetry: the one CSV format, its one writer, and a curvature plot.
+
+One format, :func:`columns`: a row per control tick. Two producers fill it:
+:class:`TelemetryRecorder` here, fed every tick from the control loop (headless runs and the
+in-process console; every column), and the console's recorder
+(``inspection/capture.SnapshotTelemetryRecorder``), which sees the loop only through snapshots
+and fills the columns their samples carry (time, tensions, measured and commanded curvature;
+the others are ``nan`` or empty). :func:`read_telemetry` reads both. One writer,
+:class:`TelemetryFile`: whole batches in unbuffered writes; after a failed write (a full disk)
+the torn tail is cut so every complete row stays readable.
 
 The loop calls :meth:`TelemetryRecorder.put` once per tick; it only formats nothing and enqueues
 (bounded, never blocking: a stalled disk drops rows and counts them instead of stalling the
-robot). A writer thread turns records into CSV lines, written in whole batches; a failed
-write (a full disk) cuts the torn tail off, stops recording and sets ``failure`` instead of
-killing the thread, so every complete row stays readable. Simulator ground truth is sampled
-in ``put`` through a caller-supplied function, so it is time-aligned with the measurement.
+robot). A writer thread turns records into CSV lines; a failed write stops recording and sets
+``failure`` instead of killing the thread. Simulator ground truth is sampled in ``put``
+through a caller-supplied function, so it is time-aligned with the measurement.
 """
 
 from __future__ import annotations
 
 import contextlib
 import csv
+import errno
 import io
 import os
 import queue
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from ppcm_gui.control.worker import TickRecord
+from ppcm_gui.control.publisher import TickRecord
 from ppcm_gui.core.config import SECTION_NAMES
+from ppcm_gui.core.snapshot import Samples
 
 _QUEUE_ROWS = 20000  # 40 s at 500 Hz of disk stall before rows are dropped
 _BATCH_ROWS = 500  # rows per write
-_STOP = object()
+_Item = tuple[TickRecord, np.ndarray | None, str]  # one tick, its ground truth, the phase
 
 
 def columns() -> list[str]:
@@ -45,6 +55,78 @@ def columns() -> list[str]:
     return cols
 
 
+class TelemetryFile:
+    """The one telemetry writer: a CSV file that only ever holds complete rows.
+
+    ``write`` (``os.write`` by default) is injectable: tests fake a full disk with it.
+    ``exclusive`` creates a new file (never overwrites), else an existing one is truncated.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        *,
+        exclusive: bool = False,
+        write: Callable[[int, memoryview], int] = os.write,
+    ) -> None:
+        self.path = path
+        self._write = write
+        self.good = 0  # bytes of complete rows in the file
+        self._landed = 0  # bytes of the current batch written so far
+        mode = os.O_EXCL if exclusive else os.O_TRUNC
+        self.fd: int | None = os.open(path, os.O_WRONLY | os.O_CREAT | mode, 0o644)
+
+    def append(self, data: bytes) -> None:
+        """Write all of ``data``; raises ``OSError`` (then see :meth:`keep_complete_rows`)."""
+        assert self.fd is not None, "telemetry file already closed"
+        view = memoryview(data)
+        self._landed = 0
+        while self._landed < len(data):
+            n = self._write(self.fd, view[self._landed :])
+            if n <= 0:
+                raise OSError(errno.ENOSPC, "short write", str(self.path))
+            self._landed += n
+        self.good += len(data)
+
+    def keep_complete_rows(self, data: bytes) -> int:
+        """After ``append(data)`` failed: cut the file after the last complete row that reached
+        it; returns how many rows of ``data`` were kept (needs no disk space)."""
+        landed = data[: self._landed]
+        whole = landed.rfind(b"\n") + 1
+        self.good += whole
+        if self.fd is not None:
+            with contextlib.suppress(OSError):
+                os.ftruncate(self.fd, self.good)
+        return landed[:whole].count(b"\n")
+
+    def close(self) -> str:
+        """fsync and close (idempotent); returns why the flush failed, "" if it did not."""
+        fd, self.fd = self.fd, None
+        if fd is None:
+            return ""
+        try:
+            os.fsync(fd)
+        except OSError as exc:  # delayed allocation: ENOSPC can surface only here
+            _cut_after_last_newline(fd)
+            return f"telemetry {self.path}: flush to disk failed: {exc}"
+        finally:
+            os.close(fd)
+        return ""
+
+
+def _cut_after_last_newline(fd: int) -> None:
+    """Truncate a text file after its last complete line (best effort)."""
+    with contextlib.suppress(OSError):
+        size = os.fstat(fd).st_size
+        start = max(0, size - 65536)
+        tail = os.pread(fd, size - start, start)
+        os.ftruncate(fd, start + tail.rfind(b"\n") + 1 if b"\n" in tail else start)
+
+
+def header_bytes() -> bytes:
+    return _csv([columns()])
+
+
 class TelemetryRecorder:
     """Write one CSV row per control tick from a background thread."""
 
@@ -58,20 +140,17 @@ class TelemetryRecorder:
         """``write`` (``os.write`` by default) is injectable: tests fake a full disk with it."""
         self.path = Path(path)
         self._truth = truth
-        self._queue: queue.Queue = queue.Queue(maxsize=_QUEUE_ROWS)
+        self._queue: queue.Queue[_Item | None] = queue.Queue(maxsize=_QUEUE_ROWS)  # None: stop
         self.phase = ""  # set by the script runner; read once per tick
         self.dropped = 0
         self.written = 0
         self.truth_errors = 0
         self.failure = ""  # why recording stopped early, "" while all is well
-        self._write = write
-        self._good = 0  # bytes of complete rows in the file
-        self._landed = 0  # bytes of the current batch written so far
-        self._fd: int | None = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self._file = TelemetryFile(self.path, write=write)
         try:
-            self._append(_csv([columns()]))
+            self._file.append(header_bytes())
         except OSError:
-            self._close_fd()
+            self._file.close()
             raise
         self._thread = threading.Thread(target=self._run, name="ppcm-telemetry", daemon=True)
         self._thread.start()
@@ -98,8 +177,8 @@ class TelemetryRecorder:
                     batch.append(self._queue.get_nowait())
                 except queue.Empty:
                     break
-            stop = any(item is _STOP for item in batch)
-            rows = [item for item in batch if item is not _STOP]
+            stop = any(item is None for item in batch)
+            rows = [item for item in batch if item is not None]
             if not rows:
                 continue
             if self.failure:
@@ -107,62 +186,36 @@ class TelemetryRecorder:
                 continue
             data = _csv(_row(*item) for item in rows)
             try:
-                self._append(data)
+                self._file.append(data)
                 self.written += len(rows)
             except OSError as exc:
-                # keep the batch's complete rows that reached the disk, cut the torn one
-                landed = data[: self._landed]
-                whole = landed.rfind(b"\n") + 1
-                kept = landed[:whole].count(b"\n")
-                self._good += whole
+                kept = self._file.keep_complete_rows(data)  # the torn row is cut off
                 self.written += kept
                 self.dropped += len(rows) - kept
                 self.failure = (
                     f"telemetry {self.path}: write failed after {self.written} rows, recording "
                     f"stopped (complete rows kept): {exc}"
                 )
-                with contextlib.suppress(OSError):
-                    os.ftruncate(self._fd, self._good)  # needs no space
-
-    def _append(self, data: bytes) -> None:
-        """Write all of ``data``; on failure ``_landed`` says how much of it reached the file."""
-        view = memoryview(data)
-        self._landed = 0
-        while self._landed < len(data):
-            n = self._write(self._fd, view[self._landed :])
-            if n <= 0:
-                raise OSError(f"short write to {self.path}")
-            self._landed += n
-        self._good += len(data)
 
     def close(self, timeout: float = 10.0) -> None:
         """Write everything queued, then fsync and close the file (idempotent, never raises
         for a full disk: see ``failure``)."""
-        if self._fd is None:
+        if self._file.fd is None:
             return
-        self._queue.put(_STOP)
+        self._queue.put(None)
         self._thread.join(timeout)
-        try:
-            os.fsync(self._fd)
-        except OSError as exc:
-            self.failure = self.failure or f"telemetry {self.path}: flush to disk failed: {exc}"
-        self._close_fd()
-
-    def _close_fd(self) -> None:
-        fd, self._fd = self._fd, None
-        if fd is not None:
-            os.close(fd)
+        self.failure = self.failure or self._file.close()
 
 
-def _csv(rows) -> bytes:
+def _csv(rows: Iterable[Sequence[object]]) -> bytes:
     out = io.StringIO()
     csv.writer(out).writerows(rows)
     return out.getvalue().encode("utf-8")
 
 
-def _row(rec: TickRecord, truth: np.ndarray | None, phase: str) -> list:
+def _row(rec: TickRecord, truth: np.ndarray | None, phase: str) -> list[object]:
     true = truth if truth is not None and truth.shape == (3, 3) else np.full((3, 3), np.nan)
-    row: list = [f"{rec.t:.6f}", phase]
+    row: list[object] = [f"{rec.t:.6f}", phase]
     for k in range(3):
         for c in (rec.commanded, rec.measured, true):
             row += [f"{c[k, 0]:.7g}", f"{c[k, 1]:.6g}", f"{c[k, 2]:.6g}"]
@@ -174,6 +227,31 @@ def _row(rec: TickRecord, truth: np.ndarray | None, phase: str) -> list:
     row += [f"{rec.period_s * 1e3:.4f}", f"{rec.compute_s * 1e6:.1f}"]
     row += [f"{rec.clearance_mm:.4g}", f"{rec.guard_scale:.3g}"]  # metal14
     return row
+
+
+def samples_rows(samples: Samples, phase: str = "") -> bytes:
+    """Rows of the one format from a snapshot's per-tick samples (the console's view of the
+    loop): time, tensions, measured and commanded curvature; ``nan`` (numbers) or empty (text)
+    for the columns a snapshot does not carry per tick."""
+    t = np.asarray(samples.t, dtype=float)
+    k = len(t)
+    tension = np.asarray(samples.tension_n, dtype=float).reshape(k, 9)
+    kappa = np.asarray(samples.kappa, dtype=float).reshape(k, 3)
+    kappa_cmd = np.asarray(samples.kappa_cmd, dtype=float).reshape(k, 3)
+    rows = []
+    for i in range(k):
+        row: list[object] = [f"{t[i]:.6f}", phase]
+        for j in range(3):
+            row += [f"{kappa_cmd[i, j]:.7g}", "nan", "nan", f"{kappa[i, j]:.7g}"]
+            row += ["nan"] * 5  # phi, s measured; kappa, phi, s true
+        row += [f"{x:.4g}" for x in tension[i]]
+        row += _UNKNOWN_TAIL
+        rows.append(row)
+    return _csv(rows)
+
+
+# after the tensions: positions, velocities, grippers, ballscrew .. guard_scale (see columns())
+_UNKNOWN_TAIL = ["nan"] * 18 + [""] * 4 + ["nan", "nan", "", "nan", "nan", "nan", "nan", "nan"]
 
 
 def read_telemetry(path: str | Path) -> dict[str, np.ndarray]:

@@ -27,8 +27,9 @@ import numpy as np
 from ppcm_gui.control.calibration import Calibration
 from ppcm_gui.control.clearance_guard import ClearanceGuard
 from ppcm_gui.control.controller import Controller, ControlOutput
-from ppcm_gui.control.dispatch import HANDLERS, MOTION, CommandHandlers
-from ppcm_gui.control.grippers import ALL_CLOSED, BackboneActuator
+from ppcm_gui.control.dispatch import HANDLERS, MOTION
+from ppcm_gui.control.gripper_states import ALL_CLOSED
+from ppcm_gui.control.grippers import BackboneActuator
 from ppcm_gui.control.kinematics import ManipulatorModel
 from ppcm_gui.control.lifecycle import Phase, check_transition
 from ppcm_gui.control.output import StationOutput
@@ -60,7 +61,7 @@ __all__ = [
 _SPIN_S = SPIN_S  # the benchmarks' bare loop uses the same spin margin
 
 
-class ControlWorker(CommandHandlers):
+class ControlWorker:
     """Runs the controller at the control rate in its own thread; see module docstring."""
 
     def __init__(

@@ -10,9 +10,7 @@ from __future__ import annotations
 import contextlib
 import datetime as _dt
 import enum
-import errno
 import functools
-import io
 import json
 import math
 import os
@@ -27,7 +25,9 @@ from typing import Any
 import cv2
 import numpy as np
 
+from ppcm_gui.control import telemetry
 from ppcm_gui.core.config import SECTION_NAMES
+from ppcm_gui.core.snapshot import Samples
 
 SIDECAR_VERSION = 1
 
@@ -249,29 +249,25 @@ def sidecar_from_snapshot(snapshot: Any, **extra: Any) -> dict[str, Any]:
     return meta
 
 
-class TelemetryRecorder:
-    """Control-rate samples to CSV; the ``.part`` file becomes ``.csv`` only on a clean stop.
+class SnapshotTelemetryRecorder:
+    """The console's telemetry: the snapshots' per-tick samples, in the one format.
 
-    Each batch of rows goes to disk in one unbuffered write, and only whole batches count as
-    written. When a write fails (a full disk), the torn tail is cut off, the file with every
-    complete row is published, recording stops and ``failure`` says why: ``write_samples``
-    returns False instead of raising into the caller's (GUI) tick. ``write`` is injectable so
-    tests can fake a full disk.
+    Same columns and writer as the control loop's recorder (``control/telemetry.py``); it
+    fills those the snapshots carry (time, tensions, measured and commanded curvature). The
+    ``.part`` file becomes ``.csv`` only on a clean stop. When a write fails (a full disk), the
+    torn tail is cut off, the file with every complete row is published, recording stops and
+    ``failure`` says why: ``write_samples`` returns False instead of raising into the caller's
+    (GUI) tick. ``write`` is injectable so tests can fake a full disk.
     """
 
-    HEADER = (
-        ["t_s"]
-        + [f"tension_{i}_n" for i in range(1, 10)]
-        + [f"kappa_{n}_per_mm" for n in SECTION_NAMES]
-        + [f"kappa_cmd_{n}_per_mm" for n in SECTION_NAMES]
-    )
+    HEADER = telemetry.columns()
 
     def __init__(
         self,
         directory: Path | str,
         prefix: str = "telemetry",
         *,
-        write: Callable[[int, bytes | memoryview], int] = os.write,
+        write: Callable[[int, memoryview], int] = os.write,
     ) -> None:
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
@@ -284,79 +280,48 @@ class TelemetryRecorder:
             if not self.path.exists() and not self._part.exists():
                 break
             n += 1
-        self._write = write
-        self._fd: int | None = os.open(self._part, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-        self._good = 0  # bytes of complete rows in the file
+        self._file: telemetry.TelemetryFile | None = telemetry.TelemetryFile(
+            self._part, exclusive=True, write=write
+        )
         self.rows = 0
         self.failure = ""  # why recording stopped early (or the file is not what it should be)
         try:
-            self._append((",".join(self.HEADER) + "\n").encode("ascii"))
+            self._file.append(telemetry.header_bytes())
         except OSError as exc:
-            os.close(self._fd)
-            self._fd = None
+            self._file.close()
+            self._file = None
             with contextlib.suppress(OSError):
                 self._part.unlink()
             raise CaptureError(f"telemetry {self._part}: cannot be written: {exc}") from exc
 
-    def write_samples(self, samples: Any) -> bool:
+    def write_samples(self, samples: Samples) -> bool:
         """Append one batch of rows; False once recording has stopped (see ``failure``)."""
-        if self._fd is None:
+        if self._file is None:
             return False
-        k = len(samples.t)
-        if k == 0:
+        if len(samples.t) == 0:
             return True
-        table = np.column_stack(
-            (
-                np.asarray(samples.t, dtype=float),
-                np.asarray(samples.tension_n, dtype=float).reshape(k, 9),
-                np.asarray(samples.kappa, dtype=float).reshape(k, 3),
-                np.asarray(samples.kappa_cmd, dtype=float).reshape(k, 3),
-            )
-        )
-        text = io.StringIO()
-        # time with microseconds (perf_counter values are large), the rest 6 significant digits
-        np.savetxt(text, table, fmt=["%.6f"] + ["%.6g"] * 15, delimiter=",")
+        data = telemetry.samples_rows(samples)
         try:
-            self._append(text.getvalue().encode("ascii"))
+            self._file.append(data)
         except OSError as exc:
-            self._stop_after_failure(f"write failed after {self.rows} rows: {exc}")
+            self.rows += self._file.keep_complete_rows(data)
+            self.failure = (
+                f"telemetry recording stopped: write failed after {self.rows} rows: {exc}"
+            )
+            self._finish()
             return False
-        self.rows += k
+        self.rows += len(samples.t)
         return True
-
-    def _append(self, data: bytes) -> None:
-        assert self._fd is not None
-        view = memoryview(data)
-        done = 0
-        while done < len(data):
-            n = self._write(self._fd, view[done:])
-            if n <= 0:
-                raise OSError(errno.ENOSPC, "short write", str(self._part))
-            done += n
-        self._good += len(data)
-
-    def _stop_after_failure(self, reason: str) -> None:
-        self.failure = f"telemetry recording stopped: {reason}"
-        assert self._fd is not None
-        with contextlib.suppress(OSError):
-            os.ftruncate(self._fd, self._good)  # drop the torn last row; needs no space
-        self._finish()
 
     @property
     def recording(self) -> bool:
-        return self._fd is not None
+        return self._file is not None
 
     def _finish(self) -> None:
         """fsync, close and publish; failures are reported in ``failure``, never raised."""
-        fd, self._fd = self._fd, None
-        assert fd is not None
-        try:
-            os.fsync(fd)
-        except OSError as exc:  # delayed allocation: ENOSPC can surface only here
-            self.failure = self.failure or f"telemetry {self._part}: flush to disk failed: {exc}"
-            _cut_after_last_newline(fd)
-        finally:
-            os.close(fd)
+        file, self._file = self._file, None
+        assert file is not None
+        self.failure = self.failure or file.close()
         if self.path.exists():  # pragma: no cover - someone raced us
             raise CaptureError(f"telemetry {self.path} appeared while recording")
         try:
@@ -369,15 +334,6 @@ class TelemetryRecorder:
 
     def stop(self) -> Path:
         """Flush, fsync and publish the CSV (idempotent); never raises for a full disk."""
-        if self._fd is not None:
+        if self._file is not None:
             self._finish()
         return self.path
-
-
-def _cut_after_last_newline(fd: int) -> None:
-    """Truncate a text file after its last complete line (best effort)."""
-    with contextlib.suppress(OSError):
-        size = os.fstat(fd).st_size
-        start = max(0, size - 65536)
-        tail = os.pread(fd, size - start, start)
-        os.ftruncate(fd, start + tail.rfind(b"\n") + 1 if b"\n" in tail else start)

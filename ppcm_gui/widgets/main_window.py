@@ -36,7 +36,7 @@ from ppcm_gui.console.presenter import JoystickView, TickView, WindowPresenter
 from ppcm_gui.control.kinematics import ManipulatorModel
 from ppcm_gui.core.commands import AcknowledgeSafeStop, CancelCalibration, EmergencyStop
 from ppcm_gui.inspection import InspectionError, SessionStore
-from ppcm_gui.inspection.capture import TelemetryRecorder
+from ppcm_gui.inspection.capture import SnapshotTelemetryRecorder
 from ppcm_gui.widgets import theme
 from ppcm_gui.widgets.arcs import ArcViews, ShapeFn
 from ppcm_gui.widgets.bridge import WorkerBridge
@@ -94,7 +94,7 @@ class MainWindow(
         # Captures are named from the camera service's scene: the one the sim tool turns.
         self.captures = CaptureService(self.capture_dir, scene=lambda: camera.scene)
         self.presenter = WindowPresenter(config.control.rate_hz)
-        self.recorder: TelemetryRecorder | None = None
+        self.recorder: SnapshotTelemetryRecorder | None = None
         self.last_capture = None
         self.tick_seconds = 0.0
         self.last_paint_latency_s = math.nan

@@ -19,7 +19,7 @@ from ppcm_gui.console.capture_service import CaptureContext
 from ppcm_gui.core import paths
 from ppcm_gui.core.commands import StartCalibration, Straighten
 from ppcm_gui.inspection import InspectionError, goto_saved_view
-from ppcm_gui.inspection.capture import CaptureError, TelemetryRecorder
+from ppcm_gui.inspection.capture import CaptureError, SnapshotTelemetryRecorder
 from ppcm_gui.inspection.report_job import ReportJob
 from ppcm_gui.widgets.inspection import annotate_capture
 
@@ -110,7 +110,7 @@ class WindowOperations:
     def set_recording(self, on: bool) -> None:
         if on and self.recorder is None:
             try:
-                self.recorder = TelemetryRecorder(self.capture_dir / "telemetry")
+                self.recorder = SnapshotTelemetryRecorder(self.capture_dir / "telemetry")
             except OSError as exc:
                 self.act_record.setChecked(False)
                 QMessageBox.warning(self, "Recording failed", str(exc))
