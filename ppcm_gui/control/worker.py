@@ -59,6 +59,10 @@ __all__ = [
     "TickRecord",
 ]
 _SPIN_S = SPIN_S  # the benchmarks' bare loop uses the same spin margin
+# the phases as module constants: on the 500 Hz path, ``Phase.X`` costs an enum class lookup
+# (~0.3 us on CPython 3.11) per test, a global ~0.05 us
+_UNCONFIGURED, _INACTIVE, _ACTIVE = Phase.UNCONFIGURED, Phase.INACTIVE, Phase.ACTIVE
+_CALIBRATING, _SAFE_HOLD, _FINALIZED = Phase.CALIBRATING, Phase.SAFE_HOLD, Phase.FINALIZED
 
 
 class ControlWorker:
@@ -237,7 +241,7 @@ class ControlWorker:
         sched = self.scheduler
         period = sched.period if self._last_tick is None else now - self._last_tick
         self._last_tick = now
-        if self.phase is Phase.UNCONFIGURED:
+        if self.phase is _UNCONFIGURED:
             self.supervisor.t_start = now
             self._enter(self._settled())
         try:
@@ -247,8 +251,8 @@ class ControlWorker:
             if fb is not None and self._want_nominal_calibration:
                 self.controller.calibrate(fb.tendon_position_mm)  # station starts calibrated
                 self._want_nominal_calibration = False
-                if self.phase is Phase.INACTIVE:
-                    self._enter(Phase.ACTIVE)
+                if self.phase is _INACTIVE:
+                    self._enter(_ACTIVE)
             if fb is not None:
                 self._last_fb = fb  # commands see this tick's feedback (grippers, ballscrew)
             self._process_commands(now)
@@ -278,7 +282,7 @@ class ControlWorker:
         health = self._station.health()
         self._last_fb, self._last_health = fb, health
         sup = self.supervisor
-        if self.phase is Phase.FINALIZED:
+        if self.phase is _FINALIZED:
             self.output.hold()
             return
         if fb is None:
@@ -295,9 +299,9 @@ class ControlWorker:
             )
         sup.startup_watchdog(now, fb)
         sup.startup_hold = False
-        if self.phase is not Phase.SAFE_HOLD:
-            sup.check_causes(now, fb, health, calibrating=self.phase is Phase.CALIBRATING)
-        if self.phase is Phase.SAFE_HOLD:
+        if self.phase is not _SAFE_HOLD:
+            sup.check_causes(now, fb, health, calibrating=self.phase is _CALIBRATING)
+        if self.phase is _SAFE_HOLD:
             sup.during_safe_stop(now, fb, health)
             return
         if sup.startup_hold:
@@ -306,10 +310,10 @@ class ControlWorker:
         if sup.feedback_stale(now, fb):
             return
         dt = min(max(period, 0.2 * sched.period), 5.0 * sched.period)
-        if self.phase is Phase.CALIBRATING:
+        if self.phase is _CALIBRATING:
             self._calibration_tick(now, fb)
             return
-        if self.phase is not Phase.ACTIVE:  # not calibrated: hold
+        if self.phase is not _ACTIVE:  # not calibrated: hold
             self.output.hold()
             return
         self.planner.tick(now)
