@@ -401,9 +401,11 @@ class TestFakeWindow:
         w.act_record.trigger()
         assert w.recorder is None
         (path,) = (fake_console.window.capture_dir / "telemetry").glob("*.csv")
-        table = np.loadtxt(path, delimiter=",", skiprows=1)
-        dt = np.diff(table[:, 0])
-        assert table.shape[1] == 16 and np.median(dt) == pytest.approx(1 / 500, rel=0.05)
+        from ppcm_gui.control.telemetry import columns, read_telemetry
+
+        data = read_telemetry(path)  # the one telemetry format (w11)
+        dt = np.diff(data["t_s"])
+        assert list(data) == columns() and np.median(dt) == pytest.approx(1 / 500, rel=0.05)
 
     def test_telemetry_on_a_full_disk_stops_recording_and_says_so(self, fake_console, qtbot):
         import errno
@@ -416,7 +418,7 @@ class TestFakeWindow:
         def full(fd, data):
             raise OSError(errno.ENOSPC, "No space left on device")
 
-        rec._write = full  # the disk fills while recording
+        rec._file._write = full  # the disk fills while recording (w11: the one writer's)
         qtbot.waitUntil(lambda: w.recorder is None, timeout=WAIT_MS)
         assert not w.act_record.isChecked()
         msg = w.statusBar().currentMessage()
