@@ -91,12 +91,12 @@ class SafetySupervisor:
         self._planner.cancel()
         self._actuator.request(None, 0.0)
         self._actuator.abort(f"{cause.value}: {detail}")
-        self._on_latch()
         self._output.hold()
         try:  # also for a station fault: the station holds already, and so the console says
             self._station.emergency_stop()
         except Exception as exc:  # pragma: no cover - driver raising on send
             self._say(f"emergency stop frame failed: {exc}")
+        self._on_latch()  # the worker's phase (and calibration) last: the robot is held first
 
     def acknowledge(self, now: float) -> None:
         """The operator's acknowledge: the only place a clear is sent from."""
