@@ -29,16 +29,12 @@ QT_FREE = [
     "planning",
 ]
 #: checked by mypy --strict with every error reported (the others: see pyproject.toml)
-STRICT = ["core", "control"]
+STRICT = ["core", "control", "console", "inspection", "survey", "planning", "devices"]
 MAX_LINES = 500
 #: Temporary exceptions, each with its owner (issue 11); an entry must leave the list as soon
 #: as its file is split (the next test checks that).
-TOO_LONG_FOR_NOW = {
-    # r11core's own, not split in time (issue 11, reported): the two console-side mapping
-    # modules (c11)
-    "ppcm_gui/console/modes.py",
-    "ppcm_gui/console/teleop.py",
-}
+# none left: worker.py and grippers.py (w11), modes.py and teleop.py (c11) were split
+TOO_LONG_FOR_NOW: set[str] = set()
 
 
 def _lint_imports(cwd: Path) -> subprocess.CompletedProcess[str]:
@@ -106,14 +102,14 @@ def _mypy(cwd: Path, *paths: str) -> subprocess.CompletedProcess[str]:
 
 
 def test_mypy_passes_over_the_qt_free_packages():
-    """core and control are --strict; the packages still listed in pyproject's not-yet-strict
-    override are analysed (their imports must resolve) but their own errors are not reported
-    yet."""
+    """core, control, console, inspection, survey, planning and devices outside devices/sim
+    are --strict; the packages still listed in pyproject's not-yet-strict override are analysed
+    (their imports must resolve) but their own errors are not reported yet."""
     result = _mypy(ROOT, *(f"ppcm_gui/{p}" for p in QT_FREE))
     assert result.returncode == 0, result.stdout + result.stderr
 
 
-@pytest.mark.parametrize("package", STRICT)
+@pytest.mark.parametrize("package", ["core", "control", "console", "devices"])
 def test_a_type_error_in_a_strict_package_fails_mypy(package_copy, package):
     bad = package_copy / "ppcm_gui" / package / "_bad.py"
     bad.write_text("def f(x):\n    return x\n\n\nn: int = 'one'\n")
@@ -183,5 +179,5 @@ def test_no_strict_package_hides_in_the_not_yet_strict_override():
         for package in STRICT
         if module.startswith(f"ppcm_gui.{package}")
     ]
-    # the one documented exception: m14's clearance guard (see pyproject.toml)
-    assert hidden == ["ppcm_gui.control.clearance_guard"], hidden
+    # the documented exceptions: m14's clearance guard and the simulator (see pyproject.toml)
+    assert hidden == ["ppcm_gui.control.clearance_guard", "ppcm_gui.devices.sim.*"], hidden

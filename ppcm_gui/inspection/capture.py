@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -28,6 +28,10 @@ import numpy as np
 from ppcm_gui.control import telemetry
 from ppcm_gui.core.config import SECTION_NAMES
 from ppcm_gui.core.snapshot import Samples
+
+if TYPE_CHECKING:
+    from ppcm_gui.control.kinematics import ManipulatorModel
+    from ppcm_gui.core.snapshot import Samples, Snapshot
 
 SIDECAR_VERSION = 1
 
@@ -181,13 +185,13 @@ def to_jsonable(value: Any) -> Any:
 
 
 @functools.cache
-def _model():
+def _model() -> ManipulatorModel:
     from ppcm_gui.control.kinematics import ManipulatorModel
 
     return ManipulatorModel()
 
 
-def sidecar_from_snapshot(snapshot: Any, **extra: Any) -> dict[str, Any]:
+def sidecar_from_snapshot(snapshot: Snapshot, **extra: Any) -> dict[str, Any]:
     """What an inspection report needs next to the image: where the robot was and how it was."""
     c = np.asarray(snapshot.configuration, dtype=float)
     bends = _model().bend_angles(c)  # kappa (s - n h): only the arcs between the disks bend
