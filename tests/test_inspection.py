@@ -21,6 +21,7 @@ from fakes import kill_when_ready
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from ppcm_gui.core.atomic import write_atomic
 from ppcm_gui.core.commands import GoToConfiguration
 from ppcm_gui.core.config import load_config
 from ppcm_gui.core.snapshot import (
@@ -53,7 +54,6 @@ from ppcm_gui.inspection import (
     saved_configuration,
     write_observation,
 )
-from ppcm_gui.inspection.capture import write_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = load_config(use_user_file=False)
@@ -267,7 +267,7 @@ def test_write_atomic_sigkill_keeps_old_content(tmp_path):
         """
         import os, sys, time
         from pathlib import Path
-        from ppcm_gui.inspection.capture import write_atomic
+        from ppcm_gui.core.atomic import write_atomic
         def fsync(fd):
             print("ready", flush=True)
             time.sleep(60)

@@ -18,7 +18,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ppcm_gui.inspection.capture import write_atomic
+from ppcm_gui.core.atomic import write_atomic
 from ppcm_gui.inspection.fields import InspectionError
 from ppcm_gui.inspection.model import CaptureRecord, Mark, Observation
 from ppcm_gui.inspection.naming import blade_label, classification_label

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ppcm_gui.inspection.capture import to_jsonable, write_atomic
+from ppcm_gui.core.atomic import write_atomic
+from ppcm_gui.inspection.capture import to_jsonable
 from ppcm_gui.inspection.fields import (
     InspectionError,
     bounded_list,

@@ -33,7 +33,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ppcm_gui.inspection.capture import CaptureError, fsync_dir
+from ppcm_gui.core.atomic import fsync_dir
+from ppcm_gui.inspection.capture import CaptureError
 from ppcm_gui.inspection.naming import AutoLocation
 from ppcm_gui.inspection.session import Session
 

@@ -13,12 +13,12 @@ import json
 import math
 import os
 import re
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ppcm_gui.core.atomic import write_atomic
 from ppcm_gui.core.camera_model import FisheyeCamera
 from ppcm_gui.measurement.calibration import Board, CalibrationResult
 
@@ -60,16 +60,7 @@ def save(directory: str | os.PathLike[str], result: CalibrationResult) -> Path:
     path = calibration_path(directory, result.camera_name, result.serial)
     path.parent.mkdir(parents=True, exist_ok=True)
     data = json.dumps(to_json(result), indent=2, allow_nan=False)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomic(path, data.encode("utf-8"))
     return path
 
 

@@ -11,13 +11,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 
+from ppcm_gui.core.atomic import write_atomic
 from ppcm_gui.core.camera_model import FisheyeCamera
 from ppcm_gui.measurement.measure import PointSet
 from ppcm_gui.measurement.stereo import StereoPair
@@ -31,19 +31,6 @@ class PairFileError(ValueError):
     """A stereo-pair file that cannot be used; the message names the file and the reason."""
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def save_pair(directory: str | os.PathLike[str], stem: str, pair: StereoPair) -> Path:
     """``<stem>_A.png``, ``<stem>_B.png`` and ``<stem>.pair.json``; returns the JSON path."""
     d = Path(directory)
@@ -54,7 +41,7 @@ def save_pair(directory: str | os.PathLike[str], stem: str, pair: StereoPair) ->
         if not ok:
             raise OSError(f"could not encode view {tag} as PNG")
         names[tag] = f"{stem}_{tag}.png"
-        _atomic_write(d / names[tag], buf.tobytes())
+        write_atomic(d / names[tag], buf.tobytes())
     meta = {
         "kind": PAIR_KIND,
         "schema_version": PAIR_SCHEMA,
@@ -67,7 +54,7 @@ def save_pair(directory: str | os.PathLike[str], stem: str, pair: StereoPair) ->
         "noise_dn": pair.noise_dn,
     }
     path = d / f"{stem}.pair.json"
-    _atomic_write(path, json.dumps(meta, indent=1, allow_nan=False).encode())
+    write_atomic(path, json.dumps(meta, indent=1, allow_nan=False).encode())
     return path
 
 

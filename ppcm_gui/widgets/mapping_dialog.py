@@ -37,7 +37,7 @@ from ppcm_gui.console.mapping import (
     parse_mapping,
     user_mapping_dir,
 )
-from ppcm_gui.inspection.capture import write_atomic
+from ppcm_gui.core.atomic import write_atomic
 
 CAPTURE_TIMEOUT_S = 6.0
 POLL_MS = 20

@@ -13,7 +13,7 @@ import cv2
 from PySide6.QtCore import QBuffer, QByteArray, QIODevice, QMarginsF, QUrl
 from PySide6.QtGui import QImage, QPageLayout, QPageSize, QPdfWriter, QTextDocument
 
-from ppcm_gui.inspection.capture import write_atomic
+from ppcm_gui.core.atomic import write_atomic
 from ppcm_gui.inspection.report import (
     Progress,
     ReportItem,
