@@ -18,12 +18,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ppcm_gui.core.atomic import write_atomic
 from ppcm_gui.inspection import storage
 from ppcm_gui.inspection.capture import (
     CaptureError,
     CaptureWriter,
     sidecar_from_snapshot,
-    write_atomic,
 )
 from ppcm_gui.inspection.fields import InspectionError, check_blade, now_iso
 from ppcm_gui.inspection.model import CaptureRecord, Observation, PlanPoint, SessionInfo
