@@ -93,6 +93,9 @@ class ArcViews(QWidget):
         """metal14: colour each section's measured arc by its clearance (``ClearanceView``):
         its own colour when clear, orange inside the margin, red at the stop gap; mark the
         closest point. None (no engine model) restores the section colours."""
+        if view is None and getattr(self, "_shown_none", False):
+            return  # nothing to redo every tick when there is no engine model
+        self._shown_none = view is None
         if view is None:
             colours = [theme.SECTION_COLOURS[s] for s in range(3)]
         else:
