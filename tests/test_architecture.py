@@ -29,7 +29,16 @@ QT_FREE = [
     "planning",
 ]
 #: checked by mypy --strict with every error reported (the others: see pyproject.toml)
-STRICT = ["core", "control", "console", "inspection", "survey", "planning", "devices"]
+STRICT = [
+    "core",
+    "control",
+    "console",
+    "inspection",
+    "survey",
+    "planning",
+    "measurement",
+    "devices",
+]
 MAX_LINES = 500
 #: Temporary exceptions, each with its owner (issue 11); an entry must leave the list as soon
 #: as its file is split (the next test checks that).
