@@ -227,3 +227,48 @@ def test_elastic_model_without_scene_or_gravity_has_no_external_terms():
     assert not model.external.active
     e, g, h = model.external.evaluate(np.full(6, 0.01), GEOM.s_min_mm)
     assert e == 0.0 and not g.any() and not h.any()
+
+
+@settings(max_examples=25, deadline=None)
+@given(u_vectors, fractions)
+def test_closed_form_chain_matches_the_complex_step_reference(u, frac):
+    """frames.SegmentChain (the hot path) against backbone.Backbone (complex step)."""
+    from ppcm_gui.devices.sim.frames import SegmentChain
+
+    s = lengths(frac)
+    chain = SegmentChain(BB)
+    p_ref, j_ref = BB.points_and_jacobian(u, s)
+    st = chain.state(u, s)
+    np.testing.assert_allclose(chain.points(st), p_ref, atol=1e-9)
+    np.testing.assert_allclose(chain.disk_points(st), p_ref[BB.disk_index], atol=1e-9)
+    np.testing.assert_allclose(chain.jacobian(st, np.arange(BB.size)), j_ref, atol=1e-8)
+    # the path lengths are the straight robot's z
+    straight = chain.points(chain.state(np.zeros(6), s, jacobian=False))
+    np.testing.assert_allclose(chain.path_lengths(s), straight[:, 2], atol=1e-9)
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 10_000), fractions, st.integers(2, 12))
+def test_broad_phase_energy_equals_the_brute_force_penalty(seed, frac, moves):
+    """Along a random walk of shapes (the broad phase keeps its references between calls)
+    the penalty energy equals the one summed over every sample and object, and the gradient
+    matches finite differences of the energy."""
+    from ppcm_gui.engine.clearance import contact_arrays
+
+    rng = np.random.default_rng(seed)
+    s = lengths(frac)
+    ext = ExternalLoads(GEOM, np.zeros(3), np.zeros(3), WALL_SCENE, stiffness_n_per_mm=200.0)
+    u = _pressed_u(rng)
+    for _ in range(moves):
+        u = u + rng.normal(0.0, 5e-4, 6)
+        s = np.clip(s + rng.normal(0.0, 0.3, 3), GEOM.s_min_mm, GEOM.s_max_mm)
+        ca = contact_arrays(WALL_SCENE, BB.points(u, s), ext.radius)
+        pen = np.minimum(ca.gap_mm, 0.0)
+        brute = 0.5 * ext.k * float(pen @ pen)
+        assert ext.energy(u, s) == pytest.approx(brute, rel=1e-9, abs=1e-12)
+    _, grad, _ = ext.evaluate(u, s)
+    h = 1e-7
+    fd = np.array(
+        [(ext.energy(u + h * e, s) - ext.energy(u - h * e, s)) / (2 * h) for e in np.eye(6)]
+    )
+    np.testing.assert_allclose(grad, fd, rtol=1e-4, atol=1e-6 * max(1.0, np.abs(fd).max()))

@@ -8,8 +8,8 @@ enter the plant's energy minimum as
     E_c = k/2 sum_(i, object) max(0, r - d_i)^2             (d_i: distance to that object)
 
 with exact gradients ``J_j^T`` (m_j g) and ``k (d - r) J_i^T n_i`` (``n_i`` the unit gradient of
-the distance, ``J`` the complex-step Jacobian of the points), and the Gauss-Newton Hessian
-``k J_i^T n_i n_i^T J_i`` of the penalty (gravity's Hessian is left out: it is small and the
+the distance, ``J`` the closed-form Jacobian of the points, ``frames.py``), and the Gauss-Newton
+Hessian ``k J_i^T n_i n_i^T J_i`` of the penalty (gravity's Hessian is left out: it is small and the
 line search absorbs it). A stiff penalty, not a hard constraint: at contact force F the tube
 sinks F/k into the metal; the stiffness is the scene's ``sim.contact_stiffness_n_per_mm``.
 """
@@ -22,10 +22,22 @@ from typing import Any
 import numpy as np
 
 from ppcm_gui.devices.sim.backbone import Backbone
+from ppcm_gui.devices.sim.frames import ChainState, SegmentChain
 from ppcm_gui.devices.sim.geometry import N_SECTIONS, PlantGeometry
-from ppcm_gui.engine.clearance import KINDS, Nearest, contact_arrays, nearest
+from ppcm_gui.engine.clearance import (
+    KINDS,
+    ContactArrays,
+    Nearest,
+    contact_arrays,
+    nearest,
+)
 
 _AXIAL_FD_MM = 1e-4  # central difference of the contact energy in the section lengths
+# broad phase: exact per-sample gaps up to the cut-off at each sample's reference state.
+# _PAD_MM covers the casing distance not being exactly 1-Lipschitz where its port-bore pieces
+# meet (a sample counts as a candidate _PAD_MM before the bound says it could touch).
+_REF_CUTOFF_MM = 6.0
+_PAD_MM = 0.05
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,7 +69,15 @@ class SimContact:
 
 
 class ExternalLoads:
-    """Gravity and scene contact as energy terms of the curvature vector u at lengths s."""
+    """Gravity and scene contact as energy terms of the curvature vector u at lengths s.
+
+    The samples and Jacobians come from ``frames.SegmentChain`` (closed form). A broad phase
+    keeps the contact query to the samples that can touch: every sample's exact gap (capped at
+    ``_REF_CUTOFF_MM``) is stored at a reference shape, and between references each sample can
+    have moved at most ``sigma_i Theta + sum |ds|`` (``sigma_i`` its path length from the base,
+    ``Theta`` the bound on the change of the tangent's rotation, see :meth:`_moved_bound`), so
+    a sample whose reference gap exceeds that bound cannot touch and contributes exactly 0.
+    """
 
     def __init__(
         self,
@@ -70,6 +90,7 @@ class ExternalLoads:
         stiffness_n_per_mm: float = 200.0,
     ) -> None:
         self.backbone = Backbone(geom)
+        self.chain = SegmentChain(self.backbone)
         bb = self.backbone
         self.mass = np.asarray(disk_mass_kg, dtype=float)[bb.disk_section]  # (D,)
         self.gravity = np.asarray(gravity_m_s2, dtype=float).reshape(3)
@@ -78,30 +99,120 @@ class ExternalLoads:
         self.k = float(stiffness_n_per_mm)
         self._weight = self.mass[:, None] * self.gravity[None, :]  # (D, 3) force [N]
         self._has_gravity = bool(np.any(self.gravity != 0.0))
+        self._n_seg = geom.n_segments.astype(float)
+        self._geom = geom
+        # broad phase: per-sample reference state (u, s) and exact gap there (capped)
+        self._ref_u = np.zeros((0, 2 * N_SECTIONS))
+        self._ref_s = np.zeros((0, N_SECTIONS))
+        self._ref_gap: np.ndarray | None = None
+        self._rows = np.arange(self.backbone.size)
+        self._sec = self.backbone.section_of_point
+        self.refreshes = 0  # samples whose exact gap was computed (for the benchmarks)
 
     @property
     def active(self) -> bool:
         return self._has_gravity or self.scene is not None
 
+    def points(self, u: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """(N, 3) backbone samples (closed form; ``backbone.Backbone.points`` is the reference)."""
+        return self.chain.points(self.chain.state(u, s, jacobian=False))
+
     def energy(self, u: np.ndarray, s: np.ndarray) -> float:
         if not self.active:
             return 0.0
-        p = self.backbone.points(u, s)
-        return self._gravity_energy(p) + self._contact_energy(p)
+        st = self.chain.state(u, s, jacobian=False)
+        return self._gravity_energy(st) + self._contact_energy(u, s, st)
 
     def gravity_energy(self, u: np.ndarray, s: np.ndarray) -> float:
-        return self._gravity_energy(self.backbone.points(u, s)) if self._has_gravity else 0.0
-
-    def _gravity_energy(self, p: np.ndarray) -> float:
         if not self._has_gravity:
             return 0.0
-        return -float(np.sum(self._weight * p[self.backbone.disk_index]))
+        return self._gravity_energy(self.chain.state(u, s, jacobian=False))
 
-    def _contact_energy(self, p: np.ndarray) -> float:
-        if self.scene is None:
+    def _gravity_energy(self, st: ChainState) -> float:
+        if not self._has_gravity:
             return 0.0
-        ca = contact_arrays(self.scene, p, self.radius)
-        pen = np.minimum(ca.gap_mm, 0.0)
+        return -float(np.sum(self._weight * self.chain.disk_points(st)))
+
+    # -- broad phase --------------------------------------------------------------------------
+    def _moved_bound(self, u: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """(N,) upper bound on how far each sample moved since its reference state.
+
+        The tangent at a sample is R e_z, R the product of the rotations exp(t [w_k]x) of the
+        sections before it (t the bent arc so far); exp is 1-Lipschitz on skew matrices
+        (Duhamel) and products add their changes, so section k changes the tangent beyond its
+        base by at most Theta_k = n_k (a_k |du_k| + |u_k| |da_k|). Integrating the tangent along
+        the path (beyond section k's base: sigma_i - sigma_k; pieces longer by at most
+        sum |ds_k| in all) bounds the sample's displacement.
+        """
+        u_ref, s_ref = self._ref_u, self._ref_s  # (N, 6), (N, 3)
+        du = u[None, :] - u_ref
+        dnorm = np.hypot(du[:, 0::2], du[:, 1::2])  # (N, 3)
+        unorm = np.maximum(
+            np.hypot(u[0::2], u[1::2])[None, :], np.hypot(u_ref[:, 0::2], u_ref[:, 1::2])
+        )
+        s_hi = np.maximum(s[None, :], s_ref)
+        a = self._geom.arc_lengths(s)[None, :]
+        a_ref = self._geom.arc_lengths(s_ref)
+        theta = self._n_seg * (np.maximum(a, a_ref) * dnorm + unorm * np.abs(a - a_ref))
+        sigma = self.chain.path_lengths(s_hi)
+        base = np.cumsum(s_hi, axis=1) - s_hi
+        beyond = np.maximum(sigma[:, None] - base, 0.0)  # (N, 3)
+        stretch = np.cumsum(np.abs(s[None, :] - s_ref), axis=1)[self._rows, self._sec]
+        return np.einsum("ij,ij->i", beyond, theta) + stretch
+
+    def _contact_arrays(
+        self, u: np.ndarray, s: np.ndarray, st: ChainState, *, with_normals: bool = False
+    ) -> tuple[np.ndarray, ContactArrays] | None:
+        """(sample indices, arrays) of the penetrating (sample, object) pairs; None if none.
+
+        Every sample keeps a reference state with its exact gap there (capped at
+        ``_REF_CUTOFF_MM``); a sample is a candidate when its motion bound since then could
+        have closed that gap. Candidates get their exact gaps now (one query out to the
+        cut-off, which also yields the penetrating pairs) and this state as their new
+        reference, so a sample that only passed near metal stops being one.
+        """
+        if self.scene is None:
+            return None
+        u = np.asarray(u, dtype=float)
+        s = np.asarray(s, dtype=float)
+        if self._ref_gap is None:
+            n = self.backbone.size
+            self._ref_u = np.tile(u, (n, 1))
+            self._ref_s = np.tile(s, (n, 1))
+            self._ref_gap = np.full(n, -1.0)  # everything is a candidate once
+        cand = np.flatnonzero(self._ref_gap - self._moved_bound(u, s) < _PAD_MM)
+        if cand.size == 0:
+            return None
+        pc = self.chain.points(st, cand)
+        near = contact_arrays(
+            self.scene, pc, self.radius + _REF_CUTOFF_MM, with_normals=with_normals
+        )
+        gap = near.gap_mm + _REF_CUTOFF_MM  # gaps of the tube itself
+        lowest = np.full(cand.size, _REF_CUTOFF_MM)
+        np.minimum.at(lowest, near.point_index, gap)
+        self._ref_u[cand] = u
+        self._ref_s[cand] = s
+        self._ref_gap[cand] = lowest
+        self.refreshes += cand.size
+        hit = np.flatnonzero(gap < 0.0)
+        if hit.size == 0:
+            return None
+        ca = ContactArrays(
+            point_index=near.point_index[hit],
+            kind=near.kind[hit],
+            stage=near.stage[hit],
+            blade=near.blade[hit],
+            gap_mm=gap[hit],
+            surface_point=near.surface_point[hit],
+            normal=None if near.normal is None else near.normal[hit],
+        )
+        return cand[ca.point_index], ca
+
+    def _contact_energy(self, u: np.ndarray, s: np.ndarray, st: ChainState) -> float:
+        hit = self._contact_arrays(u, s, st)
+        if hit is None:
+            return 0.0
+        pen = np.minimum(hit[1].gap_mm, 0.0)
         return 0.5 * self.k * float(pen @ pen)
 
     def evaluate(self, u: np.ndarray, s: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
@@ -109,22 +220,24 @@ class ExternalLoads:
         n6 = 2 * N_SECTIONS
         if not self.active:
             return 0.0, np.zeros(n6), np.zeros((n6, n6))
-        p, J = self.backbone.points_and_jacobian(u, s)
-        energy = self._gravity_energy(p)
+        st = self.chain.state(u, s)
+        energy = self._gravity_energy(st)
         grad = np.zeros(n6)
         hess = np.zeros((n6, n6))
         if self._has_gravity:
-            grad -= np.einsum("dj,djl->l", self._weight, J[self.backbone.disk_index])
-        if self.scene is not None:
-            ca = contact_arrays(self.scene, p, self.radius, with_normals=True)
+            jd = self.chain.jacobian(st, self.backbone.disk_index)
+            grad -= np.einsum("dj,djl->l", self._weight, jd)
+        found = self._contact_arrays(u, s, st, with_normals=True)
+        if found is not None:
+            idx, ca = found
             hit = ca.gap_mm < 0.0
-            if hit.any():
-                gap = ca.gap_mm[hit]
-                assert ca.normal is not None
-                jn = np.einsum("kj,kjl->kl", ca.normal[hit], J[ca.point_index[hit]])  # (K, 6)
-                energy += 0.5 * self.k * float(gap @ gap)
-                grad += self.k * (gap @ jn)
-                hess += self.k * (jn.T @ jn)
+            gap = ca.gap_mm[hit]
+            assert ca.normal is not None
+            J = self.chain.jacobian(st, idx[hit])
+            jn = np.einsum("kj,kjl->kl", ca.normal[hit], J)  # (K, 6)
+            energy += 0.5 * self.k * float(gap @ gap)
+            grad += self.k * (gap @ jn)
+            hess += self.k * (jn.T @ jn)
         return energy, grad, hess
 
     def contact_axial_forces(self, u: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -133,14 +246,16 @@ class ExternalLoads:
         out = np.zeros(N_SECTIONS)
         if self.scene is None:
             return out
+        u = np.asarray(u, dtype=float)
         s = np.asarray(s, dtype=float)
-        if self._contact_energy(self.backbone.points(u, s)) == 0.0:
+        state = self.chain.state
+        if self._contact_energy(u, s, state(u, s, jacobian=False)) == 0.0:
             return out
         for k in range(N_SECTIONS):
             ds = np.zeros(N_SECTIONS)
             ds[k] = _AXIAL_FD_MM
-            e_p = self._contact_energy(self.backbone.points(u, s + ds))
-            e_m = self._contact_energy(self.backbone.points(u, s - ds))
+            e_p = self._contact_energy(u, s + ds, state(u, s + ds, jacobian=False))
+            e_m = self._contact_energy(u, s - ds, state(u, s - ds, jacobian=False))
             out[k] = (e_p - e_m) / (2.0 * _AXIAL_FD_MM)
         return out
 
@@ -148,7 +263,7 @@ class ExternalLoads:
         """Every penetrating (sample, object) pair, deepest first."""
         if self.scene is None:
             return []
-        p = self.backbone.points(u, s)
+        p = self.points(u, s)
         ca = contact_arrays(self.scene, p, self.radius)
         sec = self.backbone.section_of_point
         out = []
@@ -175,4 +290,4 @@ class ExternalLoads:
         """The true minimum clearance of the tube to the scene (None without a scene)."""
         if self.scene is None:
             return None
-        return nearest(self.scene, self.backbone.points(u, s), self.radius)
+        return nearest(self.scene, self.points(u, s), self.radius)

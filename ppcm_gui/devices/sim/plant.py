@@ -259,7 +259,7 @@ class Plant(FaultInjection):
 
     def sim_backbone_points(self) -> np.ndarray:
         """(N, 3) the true backbone samples (base frame) the contact model uses."""
-        return self.model.external.backbone.points(self._u, self._s)
+        return self.model.external.points(self._u, self._s)
 
     def sim_contacts(self) -> list[SimContact]:
         """Every contact of the true shape with the scene: where, object, depth, force."""
