@@ -130,3 +130,105 @@ def test_point_gaps_and_nearest_match_brute_force(seed, which):
     # normals are unit where the gap is under the cut-off
     inside = pg.gap_mm < 20.0
     np.testing.assert_allclose(np.linalg.norm(pg.normal[inside], axis=1), 1.0, atol=1e-6)
+
+
+def _brute_blade_distances(model, pe: np.ndarray) -> np.ndarray:
+    """(N, B) surface distance of every point to every blade plate, no pruning at all."""
+    b = model.blades
+    rel = pe[:, None, :] - b.center[None, :, :]
+    a = np.clip(np.einsum("nbj,bj->nb", rel, b.span_dir), -b.half_span, b.half_span)
+    c = np.clip(np.einsum("nbj,bj->nb", rel, b.chord_dir), -b.half_chord, b.half_chord)
+    off = rel - a[..., None] * b.span_dir - c[..., None] * b.chord_dir
+    return np.linalg.norm(off, axis=2) - b.half_thickness
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.integers(0, 10_000),
+    st.integers(1, 90),
+    st.floats(0.0, 70.0),
+    st.floats(-180.0, 180.0),
+    st.floats(0.0, 30.0),
+)
+def test_angular_windows_never_drop_a_blade_within_the_cut_off(seed, count, stagger, clock, cut):
+    """blade_pairs' per-point angular windows against every (point, blade) distance on a
+    random row, points all round the axis (also near it), any cut-off; clearance() and
+    nearest() (growing cut-offs) find the brute-force minimum."""
+    rng = np.random.default_rng(seed)
+    data = {
+        "name": "row",
+        "engine": {
+            "casing_radius_mm": 120.0,
+            "hub_radius_mm": 20.0,
+            "hub_start_mm": -50.0,
+            "hub_end_mm": 50.0,
+        },
+        "port": {"axial_mm": 0.0, "angle_deg": 0.0, "tilt_deg": 0.0, "diameter_mm": 10.0},
+        "stage": [
+            {
+                "name": "R",
+                "kind": "rotor" if seed % 2 else "stator",
+                "axial_mm": 0.0,
+                "blade_count": count,
+                "hub_radius_mm": 25.0,
+                "tip_radius_mm": 100.0,
+                "chord_mm": 20.0,
+                "stagger_deg": stagger,
+                "thickness_mm": 1.0,
+                "clocking_deg": clock,
+            }
+        ],
+    }
+    model = engine_from_dict(data)
+    n = 40
+    rho = rng.uniform(0.0, 119.0, n)
+    ang = rng.uniform(-math.pi, math.pi, n)
+    pe = np.stack([rng.uniform(-25, 25, n), rho * np.cos(ang), rho * np.sin(ang)], axis=1)
+    brute = _brute_blade_distances(model, pe)
+    _, _, rh = surface_distances(model, pe)
+    ip, ik, d, _ = blade_pairs(model, pe, rh, cut)
+    found = np.full(brute.shape, np.inf)
+    found[ip, ik] = d
+    np.testing.assert_allclose(found[ip, ik], brute[ip, ik], atol=1e-9)
+    within = brute <= cut
+    assert np.all(np.isfinite(found[within]))  # every pair within the cut-off is there
+    d_cas, d_hub, _ = surface_distances(model, pe)
+    best = min(float(d_cas.min()), float(d_hub.min()), float(brute.min()))
+    pts = model.to_base(pe)
+    assert nearest(model, pts, 4.0).gap_mm == pytest.approx(best - 4.0, abs=1e-9)
+    from ppcm_gui.engine.clearance import clearance
+
+    assert clearance(model, pts, 4.0) == pytest.approx(best - 4.0, abs=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.sampled_from(["compressor", "turbine"]))
+def test_casing_normals_are_the_gradient_of_the_casing_distance(seed, which):
+    """Closed-form casing normals (annulus, port bore, port wall) against central differences
+    of surface_distances, for points around the port and in the annulus."""
+    from ppcm_gui.engine.clearance import _casing_normals
+
+    model = COMPRESSOR if which == "compressor" else TURBINE
+    rng = np.random.default_rng(seed)
+    n = 60
+    base = np.stack(
+        [rng.uniform(-12, 12, n), rng.uniform(-12, 12, n), rng.uniform(-30, 400, n)], axis=1
+    )
+    pe = model.to_engine(base)
+    _, _, rho = surface_distances(model, pe)
+    normals = _casing_normals(model, pe, rho)
+    h = 1e-6
+    for i in range(n):
+        fd = np.array(
+            [
+                (
+                    surface_distances(model, pe[i : i + 1] + h * e)[0][0]
+                    - surface_distances(model, pe[i : i + 1] - h * e)[0][0]
+                )
+                / (2 * h)
+                for e in np.eye(3)
+            ]
+        )
+        if abs(np.linalg.norm(fd) - 1.0) > 1e-3:
+            continue  # on a seam between pieces: no gradient to compare with
+        np.testing.assert_allclose(normals[i], fd / np.linalg.norm(fd), atol=1e-5)

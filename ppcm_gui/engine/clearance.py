@@ -112,12 +112,18 @@ def surface_distances(
     return d_cas, d_hub, rho
 
 
-def blade_pairs(model: EngineModel, pe: np.ndarray, rho: np.ndarray, cutoff: float):
+def blade_pairs(
+    model: EngineModel, pe: np.ndarray, rho: np.ndarray, cutoff: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Candidate (point, blade) pairs whose bounding test passes, with exact distances.
 
     A stage is tested only for points in its axial slab / radial band widened by ``cutoff``
-    (distances above it cannot matter to the caller). Returns point indices, flat blade
-    indices, surface distances and the nearest mid-plane points (engine frame).
+    (distances above it cannot matter to the caller), and each such point only against the
+    blades in its angular window: a plate point lies within ``alpha = atan(c |sin g| / r_hub)``
+    of its blade's angle about the engine axis, and a point at radius ``rho`` within ``D`` of it
+    within ``asin(D / rho)`` more, so blades outside ``alpha + asin(D / rho)`` are farther than
+    the cut-off. Returns point indices, flat blade indices, surface distances and the nearest
+    mid-plane points (engine frame).
     """
     b = model.blades
     out_p, out_k, out_d, out_q = [], [], [], []
@@ -130,18 +136,36 @@ def blade_pairs(model: EngineModel, pe: np.ndarray, rho: np.ndarray, cutoff: flo
         idx = np.flatnonzero(sel)
         if idx.size == 0:
             continue
-        sl = model.stage_slice(si)
-        rel = pe[idx, None, :] - b.center[None, sl, :]  # (M, n, 3)
-        a = np.clip(np.einsum("mnj,nj->mn", rel, b.span_dir[sl]), -b.half_span[sl], b.half_span[sl])
-        c = np.clip(
-            np.einsum("mnj,nj->mn", rel, b.chord_dir[sl]), -b.half_chord[sl], b.half_chord[sl]
-        )
-        off = rel - a[..., None] * b.span_dir[None, sl] - c[..., None] * b.chord_dir[None, sl]
-        dist = np.sqrt(np.einsum("mnj,mnj->mn", off, off)) - b.half_thickness[sl]
-        out_p.append(np.repeat(idx, dist.shape[1]))
-        out_k.append(np.tile(np.arange(sl.start, sl.stop), idx.size))
-        out_d.append(dist.ravel())
-        out_q.append((pe[idx, None, :] - off).reshape(-1, 3))
+        n = st.blade_count
+        start = model.stage_slice(si).start
+        reach = cutoff + 0.5 * st.thickness_mm  # distance to the mid-plane that can matter
+        rp = rho[idx]
+        sin_g = abs(math.sin(math.radians(st.stagger_deg)))
+        alpha = math.atan2(0.5 * st.chord_mm * sin_g, st.hub_radius_mm)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(rp > reach, reach / np.where(rp > 0, rp, 1.0), 2.0)
+        width = np.where(ratio < 1.0, alpha + np.arcsin(np.minimum(ratio, 1.0)), math.pi)
+        pitch = 2.0 * math.pi / n
+        theta = np.arctan2(pe[idx, 2], pe[idx, 1]) - math.radians(st.clocking_deg)
+        lo = np.ceil((theta - width) / pitch - 1e-9).astype(np.int64)
+        hi = np.floor((theta + width) / pitch + 1e-9).astype(np.int64)
+        count = np.clip(hi - lo + 1, 0, n)
+        total = int(count.sum())
+        if total == 0:
+            continue
+        first = np.cumsum(count) - count
+        pts = np.repeat(idx, count)
+        k = start + (np.repeat(lo - first, count) + np.arange(total)) % n
+        rel = pe[pts] - b.center[k]
+        sd, cd = b.span_dir[k], b.chord_dir[k]
+        a = np.clip(np.einsum("kj,kj->k", rel, sd), -b.half_span[k], b.half_span[k])
+        c = np.clip(np.einsum("kj,kj->k", rel, cd), -b.half_chord[k], b.half_chord[k])
+        off = rel - a[:, None] * sd - c[:, None] * cd
+        dist = np.sqrt(np.einsum("kj,kj->k", off, off)) - b.half_thickness[k]
+        out_p.append(pts)
+        out_k.append(k)
+        out_d.append(dist)
+        out_q.append(pe[pts] - off)
     if not out_p:
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty, np.zeros(0), np.zeros((0, 3))
@@ -153,13 +177,28 @@ def blade_pairs(model: EngineModel, pe: np.ndarray, rho: np.ndarray, cutoff: flo
     )
 
 
+def nearest_blade_pairs(
+    model: EngineModel, pe: np.ndarray, rho: np.ndarray, bound: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Pairs that include the nearest blade of the whole set whenever it is within ``bound``:
+    growing cut-offs (1, 4, 16, ... mm) so the angular windows stay small; stops at the first
+    cut-off that the nearest pair found lies within."""
+    cut = 1.0
+    while True:
+        cut = min(cut, bound)
+        found = blade_pairs(model, pe, rho, max(cut, 0.0))
+        if cut >= bound or (found[2].size and float(found[2].min()) <= cut):
+            return found
+        cut *= 4.0
+
+
 def clearance(model: EngineModel, points: np.ndarray, radius_mm: float) -> float:
     """Minimum gap (mm) between spheres of ``radius_mm`` at ``points`` (base frame) and the
     blades, casing and hub; negative = contact (interpenetration depth)."""
     pe = model.to_engine(check_points(points, radius_mm))
     d_cas, d_hub, rho = surface_distances(model, pe)
     best = float(min(d_cas.min(), d_hub.min()))
-    _, _, d, _ = blade_pairs(model, pe, rho, max(best, 0.0))
+    _, _, d, _ = nearest_blade_pairs(model, pe, rho, max(best, 0.0))
     if d.size:
         best = min(best, float(d.min()))
     return best - radius_mm
@@ -175,7 +214,7 @@ def nearest(model: EngineModel, points: np.ndarray, radius_mm: float) -> Nearest
         best, i, kind = float(d_cas[i_c]), i_c, "casing"
     else:
         best, i, kind = float(d_hub[i_h]), i_h, "hub"
-    ip, ik, d, q = blade_pairs(model, pe, rho, max(best, 0.0))
+    ip, ik, d, q = nearest_blade_pairs(model, pe, rho, max(best, 0.0))
     if d.size and float(d.min()) < best:
         j = int(np.argmin(d))
         k = int(ik[j])
@@ -200,6 +239,24 @@ def _casing_point(model: EngineModel, pe: np.ndarray, rho: float) -> np.ndarray:
     return q
 
 
+def _casing_points(model: EngineModel, pe: np.ndarray, rho: np.ndarray) -> np.ndarray:
+    """(K, 3) nearest casing points of engine-frame points (vectorised ``_casing_point``)."""
+    q = pe.copy()
+    scale = np.where(rho > 1e-9, model.casing_radius_mm / np.where(rho > 1e-9, rho, 1.0), 1.0)
+    q[:, 1:] *= scale[:, None]
+    return q
+
+
+def _hub_points(model: EngineModel, pe: np.ndarray) -> np.ndarray:
+    """(K, 3) nearest hub points of engine-frame points (vectorised ``_hub_point``)."""
+    q = pe.copy()
+    q[:, 0] = np.clip(q[:, 0], *model.hub_extent_mm)
+    rho = np.hypot(q[:, 1], q[:, 2])
+    scale = np.where(rho > 1e-9, model.hub_radius_mm / np.where(rho > 1e-9, rho, 1.0), 1.0)
+    q[:, 1:] *= scale[:, None]
+    return q
+
+
 def _hub_point(model: EngineModel, pe: np.ndarray) -> np.ndarray:
     q = pe.copy()
     q[0] = np.clip(q[0], *model.hub_extent_mm)
@@ -210,30 +267,47 @@ def _hub_point(model: EngineModel, pe: np.ndarray) -> np.ndarray:
 
 
 def _casing_normals(model: EngineModel, pe: np.ndarray, rho: np.ndarray) -> np.ndarray:
-    """Gradient of the casing distance (engine frame): -e_rho in the annulus, numerical
-    (central differences) at the port rim, bore and outer wall where the distance is a
-    piecewise blend."""
+    """Gradient of the casing distance (engine frame), closed form in each piece of
+    ``surface_distances``: -e_rho on the casing, minus the unit radial from the port axis in the
+    bore and where the port wall is nearer; central differences only just below the hole (the
+    rim, where the distance goes through the projected point)."""
     n = np.zeros_like(pe)
     safe = np.where(rho > 1e-9, rho, 1.0)
     n[:, 1] = -pe[:, 1] / safe
     n[:, 2] = -pe[:, 2] / safe
-    d0, _, _ = surface_distances(model, pe)
-    plain = np.isclose(d0, model.casing_radius_mm - rho, rtol=0.0, atol=1e-12) & (
-        rho <= model.casing_radius_mm
-    )
-    odd = np.flatnonzero(~plain)
-    if odd.size:
-        h = _NORMAL_FD_MM
-        for j in range(3):
-            dp = pe[odd].copy()
-            dm = pe[odd].copy()
-            dp[:, j] += h
-            dm[:, j] -= h
-            n[odd, j] = (surface_distances(model, dp)[0] - surface_distances(model, dm)[0]) / (
-                2 * h
-            )
-        norm = np.linalg.norm(n[odd], axis=1, keepdims=True)
-        n[odd] /= np.where(norm > 0, norm, 1.0)
+    if len(pe) == 0:
+        return n
+    rc = model.casing_radius_mm
+    half_d = 0.5 * model.port.diameter_mm
+    z = model._R[:, 2]
+    rel = pe - model._t
+    radial = rel - (rel @ z)[:, None] * z
+    r_axis = np.linalg.norm(radial, axis=1)
+    outside = rho > rc
+    port_piece = outside & ((r_axis < half_d) | (rho - rc > r_axis - half_d))
+    if port_piece.any():
+        r = r_axis[port_piece, None]
+        fallback = np.array([1.0, 0.0, 0.0])
+        n[port_piece] = np.where(
+            r > 1e-12, -radial[port_piece] / np.where(r > 1e-12, r, 1.0), fallback
+        )
+    inside = ~outside
+    if inside.any():
+        q = pe[inside].copy()
+        q[:, 1:] *= (rc / safe[inside])[:, None]
+        below = np.flatnonzero(inside)[model.in_port_hole(q)]
+        if below.size:
+            h = _NORMAL_FD_MM
+            for j in range(3):
+                dp = pe[below].copy()
+                dm = pe[below].copy()
+                dp[:, j] += h
+                dm[:, j] -= h
+                n[below, j] = (
+                    surface_distances(model, dp)[0] - surface_distances(model, dm)[0]
+                ) / (2 * h)
+            norm = np.linalg.norm(n[below], axis=1, keepdims=True)
+            n[below] /= np.where(norm > 0, norm, 1.0)
     return n
 
 
@@ -282,8 +356,8 @@ def contact_arrays(
     ip, ik, d, q = blade_pairs(model, pe, rho, radius_mm)
     hit = np.flatnonzero(d < radius_mm)
     ip, ik, d, q = ip[hit], ik[hit], d[hit], q[hit]
-    q_cas = np.array([_casing_point(model, pe[i], rho[i]) for i in cas]).reshape(-1, 3)
-    q_hub = np.array([_hub_point(model, pe[i]) for i in hub]).reshape(-1, 3)
+    q_cas = _casing_points(model, pe[cas], rho[cas])
+    q_hub = _hub_points(model, pe[hub])
     normal = None
     if with_normals:
         off = pe[ip] - q
