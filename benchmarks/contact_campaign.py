@@ -3,34 +3,42 @@ commandable speed, the real control worker (with its clearance guard) in lock-st
 simulator's plant over the CAN codec (``LockstepSimulator``); the plant's ground truth decides.
 
 Scene: a wide radial port (the robot's whole length inside the engine) with a staggered blade
-row in front of it along the engine axis, so every section can bend into the row. Each approach
-starts from where the previous one left the robot, bends a random section at the maximum
-curvature rate (``control.kappa_rate_max_per_mm_s``) in a random plane facing the row until the
-guard has stopped it (or a time-out), then retreats at the same speed (moving away is always
-allowed) to a random gap 1-6 mm beyond the margin (or a straight section). Reported:
-penetrations (target 0), the closest true gap, how many approaches reached the guard's margin,
-and the cost.
+row in front of it along the engine axis, so every section can bend into the row. Every
+approach runs on a fresh simulator and worker (next seed; a latched safe stop is counted by
+cause, and one stuck state cannot swallow the rest of the run, as it did when approaches
+chained from the last one's pose): a random section turns its plane to a random angle facing
+the row while another pre-bends at a random rate, then it bends at the maximum curvature rate
+(``control.kappa_rate_max_per_mm_s``) until the guard has stopped it (or its curvature
+limit). Reported: penetrations (target 0), the closest true gap, the true gap at which the
+guard stopped each approach, how many approaches reached the guard's margin, the
+shape-estimation error of the console inside the margin (estimated minus true clearance: what
+the stop gap has to cover) and the cost.
 
-    .venv/bin/python benchmarks/contact_campaign.py [approaches] [seed]
+    .venv/bin/python benchmarks/contact_campaign.py [approaches] [seed] [stop_gap_mm] [out.json]
+
+(``out.json``: the raw per-approach figures, so runs in parallel processes can be pooled with
+``benchmarks/contact_campaign.py --pool a.json b.json ...``.)
 """
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ppcm_gui.control.clearance_guard import ClearanceGuard
 from ppcm_gui.control.worker import ControlWorker
-from ppcm_gui.core.commands import SetSectionVelocity, StopMotion
+from ppcm_gui.core.commands import SetConfigurationVelocity, SetSectionVelocity, StopMotion
 from ppcm_gui.core.config import load_config
 from ppcm_gui.devices.sim.lockstep import LockstepSimulator
+from ppcm_gui.engine.clearance import clearance
 
 SCENE_TOML = """
 name = "campaign-row"
@@ -70,6 +78,10 @@ class CampaignResult:
     penetrations: int = 0  # ticks with a true contact (target 0)
     closest_gap_mm: float = math.inf  # smallest true gap (plant ground truth) over the run
     gaps: list[float] = field(default_factory=list)  # closest true gap per approach
+    stop_gaps: list[float] = field(default_factory=list)  # true gap when the guard stopped
+    est_errors: list[float] = field(default_factory=list)  # estimated - true gap near metal
+    safe_stops: dict[str, int] = field(default_factory=dict)  # latched causes (restarted)
+    restarts: int = 0
     sim_seconds: float = 0.0
     wall_seconds: float = 0.0
     ticks: int = 0
@@ -78,25 +90,38 @@ class CampaignResult:
 class Campaign:
     """The worker, its guard and the plant on one virtual clock."""
 
-    def __init__(self, seed: int = 0) -> None:
+    def __init__(self, seed: int = 0, stop_gap_mm: float | None = None) -> None:
         fd, path = tempfile.mkstemp(suffix=".toml", prefix="ppcm-campaign-")
         with os.fdopen(fd, "w") as f:
             f.write(SCENE_TOML)
         self._path = path
+        guard: dict[str, object] = {"engine_model": path}
+        if stop_gap_mm is not None:
+            guard["stop_gap_mm"] = stop_gap_mm
         self.config = load_config(
-            use_user_file=False,
-            overrides={"sim": {"scene": path}, "guard": {"engine_model": path}},
+            use_user_file=False, overrides={"sim": {"scene": path}, "guard": guard}
         )
-        self.sim = LockstepSimulator(self.config, seed=seed)
-        self.worker = ControlWorker(
-            self.config, self.sim.station, backend="lock-step campaign", clock=self.sim.clock
-        )
-        assert isinstance(self.worker.guard, ClearanceGuard) and self.worker.guard.active
+        self.seed = seed
         self.rng = np.random.default_rng(seed)
         self.result = CampaignResult()
         self.kappa_rate = self.config.control.kappa_rate_max_per_mm_s
         self.margin = self.config.guard.margin_mm
         self.progress = False
+        self._start(seed)
+
+    def _start(self, seed: int) -> None:
+        """A fresh simulator and worker on a new virtual clock, linked up and calibrated."""
+        self.sim = LockstepSimulator(self.config, seed=seed)
+        self.worker = ControlWorker(
+            self.config, self.sim.station, backend="lock-step campaign", clock=self.sim.clock
+        )
+        assert isinstance(self.worker.guard, ClearanceGuard) and self.worker.guard.active
+        self.settle(0.2)  # link up, nominal calibration
+
+    def restart(self) -> None:
+        self.sim.close()
+        self.result.restarts += 1
+        self._start(self.seed + 1000 * self.result.restarts)
 
     def close(self) -> None:
         self.sim.close()
@@ -109,11 +134,22 @@ class Campaign:
         self.sim.respond()
         self.sim.clock.advance(PERIOD_S)
         self.result.ticks += 1
-        near = self.sim.plant.sim_clearance()
-        gap = near.gap_mm if near is not None else math.inf
+        plant = self.sim.plant
+        # exact ground truth wherever it can matter: the broad phase's lower bound of the true
+        # gap (never above it) rules out the rest of the ticks
+        gap = plant.sim_clearance_bound()
+        if gap < self.margin + 1.0:
+            near = plant.sim_clearance()
+            gap = near.gap_mm if near is not None else math.inf
         if gap < 0.0:
             self.result.penetrations += 1
         self.result.closest_gap_mm = min(self.result.closest_gap_mm, gap)
+        guard = self.worker.guard
+        if gap < self.margin and self.result.ticks % POLL_TICKS == 0:
+            # the guard's view: the console's estimated (measured) shape against the model
+            shape = guard.points(self.worker.controller.measured)
+            est = clearance(guard.engine, shape, guard.radius)
+            self.result.est_errors.append(est - gap)
         return gap
 
     def settle(self, seconds: float) -> None:
@@ -133,52 +169,69 @@ class Campaign:
         return lowest
 
     def approach(self) -> float:
-        """One randomized approach toward the row and the retreat; its closest true gap."""
-        stop = self.worker.safe_stop
-        if stop is not None:  # a latched stop refuses motion: the rest would not be approaches
-            raise RuntimeError(f"safe stop latched ({stop.cause.value}: {stop.detail})")
+        """One randomized approach toward the row from a fresh, straight robot; its closest
+        true gap. While the chosen section's plane turns to a random angle within +-0.5 rad of
+        facing the row (+x of the base frame), one other section pre-bends at a random rate in
+        its own plane; then the section bends at the maximum curvature rate until the guard has
+        held it for 100 ms (or the section reaches its curvature limit)."""
+        self._restart_if_stopped()
         section = int(self.rng.choice([0, 1, 2], p=[0.3, 0.3, 0.4]))
-        # bend plane facing the row (+x of the base frame), +-60 deg
-        phi_target = float(self.rng.uniform(-math.pi / 3, math.pi / 3))
-        meas = self.worker.controller.measured
-        # turn the (nearly straight) section's plane first: free while kappa ~ 0
-        dphi = (phi_target - meas[section, 1] + math.pi) % (2 * math.pi) - math.pi
-        if meas[section, 0] < 2e-3 and abs(dphi) > 0.05:
-            self.drive(section, 0.0, math.copysign(0.7, dphi), lambda g: True)
+        other = int(self.rng.choice([k for k in range(3) if k != section]))
+        phi_target = float(self.rng.uniform(-0.5, 0.5))
+        phi_rate = math.radians(self.config.control.phi_rate_max_deg_s)
+        polls = max(1, round(abs(phi_target) / phi_rate / (POLL_TICKS * PERIOD_S)))
+        cdot = np.zeros((3, 3))
+        cdot[section, 1] = math.copysign(
+            abs(phi_target) / (polls * POLL_TICKS * PERIOD_S), phi_target
+        )
+        cdot[other, 0] = float(self.rng.uniform(0.0, 1.0)) * self.kappa_rate
+        for _ in range(polls):
+            self.worker.send(SetConfigurationVelocity(tuple(map(tuple, cdot))))
+            for _ in range(POLL_TICKS):
+                self.tick()
+        self.worker.send(StopMotion())
         guard = self.worker.guard
         stopped = [0]
-
         kappa_max = self.config.sections[section].kappa_max_per_mm
+        stop_gap = [math.nan]
 
         def done(gap: float) -> bool:
-            # the guard has held (or all but held) motion for 10 polls (100 ms), or the
-            # section reached its curvature limit without meeting the row
             stopped[0] = stopped[0] + 1 if guard.scale < 0.05 else 0
+            if stopped[0] == 1 and math.isnan(stop_gap[0]):
+                near = self.sim.plant.sim_clearance()
+                stop_gap[0] = near.gap_mm if near is not None else math.inf
             at_limit = self.worker.controller.commanded[section, 0] >= 0.97 * kappa_max
             return stopped[0] >= 10 or at_limit
 
         gap = self.drive(section, self.kappa_rate, 0.0, done)
         self.settle(0.05)
-        gap = min(gap, self.result.closest_gap_mm)
-        # back off to a random gap beyond the margin (the next approach starts from there)
-        clear_to = self.margin + float(self.rng.uniform(1.0, 6.0))
+        if not math.isnan(stop_gap[0]):
+            self.result.stop_gaps.append(stop_gap[0])
+        return min(gap, self.result.closest_gap_mm)
 
-        def backed_off(_gap: float) -> bool:
-            view = guard.view()
-            kappa = self.worker.controller.measured[section, 0]
-            return kappa < 2e-3 or (view is not None and view.gap_mm > clear_to)
-
-        self.drive(section, -self.kappa_rate, 0.0, backed_off)
-        self.settle(0.05)
-        return gap
+    def _restart_if_stopped(self) -> None:
+        """A latched safe stop refuses motion: count its cause, start afresh."""
+        stop = self.worker.safe_stop
+        if stop is None:
+            return
+        key = f"{stop.cause.value}: {stop.detail}"
+        self.result.safe_stops[key] = self.result.safe_stops.get(key, 0) + 1
+        if self.progress:
+            print(f"safe stop latched ({key}); restarting the simulator", flush=True)
+        self.restart()
 
     def run(self, approaches: int) -> CampaignResult:
         t0 = time.perf_counter()
-        self.settle(0.2)  # link up, nominal calibration
         for i in range(approaches):
+            if i:
+                self.restart()  # every approach on a fresh simulator and worker
             before = self.result.closest_gap_mm
             self.result.closest_gap_mm = math.inf
             gap = self.approach()
+            if self.worker.safe_stop is not None:  # latched during it: not a valid approach
+                self.result.closest_gap_mm = min(before, self.result.closest_gap_mm)
+                self._restart_if_stopped()
+                continue
             self.result.gaps.append(self.result.closest_gap_mm)
             self.result.closest_gap_mm = min(before, self.result.closest_gap_mm)
             self.result.approaches += 1
@@ -196,24 +249,74 @@ class Campaign:
         return self.result
 
 
+def _pool(paths: list[str]) -> None:
+    rows = [json.loads(Path(p).read_text()) for p in paths]
+    r = CampaignResult()
+    for d in rows:
+        for key in ("approaches", "reached_margin", "penetrations", "restarts", "ticks"):
+            setattr(r, key, getattr(r, key) + d[key])
+        for key in ("gaps", "stop_gaps", "est_errors"):
+            getattr(r, key).extend(d[key])
+        for cause, count in d["safe_stops"].items():
+            r.safe_stops[cause] = r.safe_stops.get(cause, 0) + count
+        r.wall_seconds = max(r.wall_seconds, d["wall_seconds"])
+    r.closest_gap_mm = min(d["closest_gap_mm"] for d in rows)
+    r.sim_seconds = r.ticks * PERIOD_S
+    print(f"pooled {len(rows)} runs: {', '.join(paths)}")
+    _report(r, rows[0]["margin"], rows[0]["stop_gap"])
+
+
 def main() -> None:
+    if len(sys.argv) > 1 and sys.argv[1] == "--pool":
+        _pool(sys.argv[2:])
+        return
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 200
     seed = int(sys.argv[2]) if len(sys.argv) > 2 else 0
-    camp = Campaign(seed)
+    stop_gap = float(sys.argv[3]) if len(sys.argv) > 3 else None
+    out = sys.argv[4] if len(sys.argv) > 4 else None
+    print(f"load average at the start: {os.getloadavg()}")
+    camp = Campaign(seed, stop_gap)
     camp.progress = True
     try:
         r = camp.run(n)
     finally:
         camp.close()
-    gaps = np.array(r.gaps)
     print(f"load average at the end: {os.getloadavg()}")
-    print(f"approaches {r.approaches}, reached the {camp.margin} mm margin: {r.reached_margin}")
+    if out is not None:
+        data = {**asdict(r), "margin": camp.margin, "stop_gap": camp.config.guard.stop_gap_mm}
+        tmp = Path(out + ".tmp")
+        tmp.write_text(json.dumps(data))
+        tmp.replace(out)
+    _report(r, camp.margin, camp.config.guard.stop_gap_mm)
+
+
+def _report(r: CampaignResult, margin: float, stop_gap_mm: float) -> None:
+    gaps = np.array(r.gaps)
+    stops = np.array(r.stop_gaps)
+    err = np.array(r.est_errors)
+    print(
+        f"guard: margin {margin} mm, stop gap {stop_gap_mm} mm; "
+        f"restarts {r.restarts}; latched safe stops {r.safe_stops or 'none'}"
+    )
+    print(f"approaches {r.approaches}, reached the {margin} mm margin: {r.reached_margin}")
     print(f"penetrating ticks (plant ground truth): {r.penetrations}")
     print(f"closest true gap: {r.closest_gap_mm:.3f} mm")
     print(
-        f"per-approach closest gap: median {np.median(gaps):.3f} mm, "
-        f"p5 {np.percentile(gaps, 5):.3f} mm, max {gaps.max():.3f} mm"
+        f"per-approach closest gap: min {gaps.min():.3f}, p5 {np.percentile(gaps, 5):.3f}, "
+        f"median {np.median(gaps):.3f}, max {gaps.max():.3f} mm"
     )
+    if stops.size:
+        print(
+            f"true gap when the guard stopped ({stops.size} approaches): min {stops.min():.3f}, "
+            f"p5 {np.percentile(stops, 5):.3f}, median {np.median(stops):.3f}, "
+            f"max {stops.max():.3f} mm"
+        )
+    if err.size:
+        print(
+            f"estimated - true clearance inside the margin ({err.size} "
+            f"samples): max {err.max():.3f}, p99 {np.percentile(err, 99):.3f}, median "
+            f"{np.median(err):.3f}, min {err.min():.3f} mm"
+        )
     print(
         f"{r.ticks} ticks = {r.sim_seconds:.1f} s simulated in {r.wall_seconds:.1f} s wall "
         f"({1e3 * r.wall_seconds / max(r.ticks, 1):.2f} ms per tick, worker + plant + truth)"

@@ -272,3 +272,20 @@ def test_broad_phase_energy_equals_the_brute_force_penalty(seed, frac, moves):
         [(ext.energy(u + h * e, s) - ext.energy(u - h * e, s)) / (2 * h) for e in np.eye(6)]
     )
     np.testing.assert_allclose(grad, fd, rtol=1e-4, atol=1e-6 * max(1.0, np.abs(fd).max()))
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 10_000), fractions, st.integers(1, 10))
+def test_clearance_lower_bound_never_exceeds_the_true_clearance(seed, frac, moves):
+    rng = np.random.default_rng(seed)
+    s = lengths(frac)
+    ext = ExternalLoads(GEOM, np.zeros(3), np.zeros(3), WALL_SCENE, stiffness_n_per_mm=200.0)
+    u = _pressed_u(rng) * 0.5
+    ext.energy(u, s)
+    for _ in range(moves):
+        u = u + rng.normal(0.0, 5e-4, 6)
+        s = np.clip(s + rng.normal(0.0, 0.3, 3), GEOM.s_min_mm, GEOM.s_max_mm)
+        true = WALL_SCENE.clearance(BB.points(u, s), ext.radius)
+        assert ext.clearance_lower_bound(u, s) <= true + 1e-9
+        if rng.random() < 0.5:
+            ext.energy(u, s)  # the broad phase moves some references on

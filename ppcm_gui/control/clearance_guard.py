@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -36,6 +37,20 @@ REACH_MM = 10.0  # points this far beyond the margin are tracked too: 1 m/s for 
 _FD_STEP = np.array([1e-6, 1e-5, 1e-3])  # kappa [1/mm], phi [rad], s [mm]
 
 
+class _Controller(Protocol):
+    """What the guard needs of ``control.controller.Controller``."""
+
+    def hold(self) -> None: ...
+    def stop(self) -> None: ...
+    def set_velocity(self, cdot: np.ndarray, /) -> object: ...
+
+
+class _Actuator(Protocol):
+    """What the guard needs of ``control.grippers.BackboneActuator``."""
+
+    def request(self, section: int | None, s_dot: float, /) -> None: ...
+
+
 @dataclass
 class _Evaluation:
     configuration: np.ndarray  # (3, 3) where the gaps were computed
@@ -44,7 +59,7 @@ class _Evaluation:
     jac: np.ndarray  # (K, 3, 9) d point / d C
     section: np.ndarray  # (K,) section of each tracked point
     view_gap: float
-    view: tuple  # (point, surface point, object name)
+    view: tuple[tuple[float, ...], tuple[float, ...], str]  # point, surface point, object
     section_gap: tuple[float, float, float]
 
 
@@ -142,14 +157,16 @@ class ClearanceGuard:
         d = np.asarray(C, dtype=float) - ev.configuration
         d[:, 1] = (d[:, 1] + math.pi) % (2 * math.pi) - math.pi
         moved = ev.jac @ d.ravel()  # (K, 3)
-        return ev.gap + np.einsum("kj,kj->k", ev.normal, moved)
+        gaps: np.ndarray = ev.gap + np.einsum("kj,kj->k", ev.normal, moved)
+        return gaps
 
     def approach_rates(self, cdot: np.ndarray) -> np.ndarray:
         """(K,) approach speed of each tracked point under Cdot [mm/s]; > 0 = toward metal."""
         ev = self._eval
         assert ev is not None
         vel = ev.jac @ np.asarray(cdot, dtype=float).ravel()
-        return -np.einsum("kj,kj->k", ev.normal, vel)
+        rates: np.ndarray = -np.einsum("kj,kj->k", ev.normal, vel)
+        return rates
 
     def allowed_rate(self, gap: np.ndarray) -> np.ndarray:
         frac = np.clip((gap - self.stop_gap) / (self.margin - self.stop_gap), 0.0, None)
@@ -171,8 +188,8 @@ class ClearanceGuard:
         self,
         measured: np.ndarray,
         commanded: np.ndarray,
-        controller,
-        actuator,
+        controller: _Controller,
+        actuator: _Actuator,
         *,
         operating: bool = True,
     ) -> str:
@@ -224,8 +241,8 @@ class ClearanceGuard:
         point, surface, name = ev.view
         return ClearanceView(
             gap_mm=ev.view_gap,
-            point=point,
-            surface_point=surface,
+            point=(point[0], point[1], point[2]),
+            surface_point=(surface[0], surface[1], surface[2]),
             object=name,
             section_gap_mm=ev.section_gap,
             scale=self.scale,

@@ -119,11 +119,12 @@ def blade_pairs(
 
     A stage is tested only for points in its axial slab / radial band widened by ``cutoff``
     (distances above it cannot matter to the caller), and each such point only against the
-    blades in its angular window: a plate point lies within ``alpha = atan(c |sin g| / r_hub)``
-    of its blade's angle about the engine axis, and a point at radius ``rho`` within ``D`` of it
-    within ``asin(D / rho)`` more, so blades outside ``alpha + asin(D / rho)`` are farther than
-    the cut-off. Returns point indices, flat blade indices, surface distances and the nearest
-    mid-plane points (engine frame).
+    blades in its angular window: a plate point at radius r lies within ``atan(c |sin g| / r)``
+    of its blade's angle about the engine axis (c the half chord, g the stagger), a point at
+    radius ``rho`` within ``D`` of it only reaches plate points at r >= rho - D, and it lies
+    within ``asin(D / rho)`` of their angle, so blades outside ``atan(c |sin g| / max(r_hub,
+    rho - D)) + asin(D / rho)`` are farther than the cut-off. Returns point indices, flat
+    blade indices, surface distances and the nearest mid-plane points (engine frame).
     """
     b = model.blades
     out_p, out_k, out_d, out_q = [], [], [], []
@@ -140,8 +141,9 @@ def blade_pairs(
         start = model.stage_slice(si).start
         reach = cutoff + 0.5 * st.thickness_mm  # distance to the mid-plane that can matter
         rp = rho[idx]
-        sin_g = abs(math.sin(math.radians(st.stagger_deg)))
-        alpha = math.atan2(0.5 * st.chord_mm * sin_g, st.hub_radius_mm)
+        sweep = 0.5 * st.chord_mm * abs(math.sin(math.radians(st.stagger_deg)))
+        # plate points that can be within reach sit at radius >= max(r_hub, rho - reach)
+        alpha = np.arctan2(sweep, np.maximum(st.hub_radius_mm, rp - reach))
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.where(rp > reach, reach / np.where(rp > 0, rp, 1.0), 2.0)
         width = np.where(ratio < 1.0, alpha + np.arcsin(np.minimum(ratio, 1.0)), math.pi)

@@ -38,7 +38,7 @@ _STAGE_KEYS = {
 GAP_STATEMENT_TOL_MM = 0.05
 
 
-def number(table: dict, key: str, where: str, lo: float, hi: float) -> float:
+def number(table: dict[str, Any], key: str, where: str, lo: float, hi: float) -> float:
     if key not in table:
         raise EngineError(f"{where}.{key}: missing key")
     v = table[key]
@@ -49,7 +49,7 @@ def number(table: dict, key: str, where: str, lo: float, hi: float) -> float:
     return float(v)
 
 
-def integer(table: dict, key: str, where: str, lo: int, hi: int) -> int:
+def integer(table: dict[str, Any], key: str, where: str, lo: int, hi: int) -> int:
     if key not in table:
         raise EngineError(f"{where}.{key}: missing key")
     v = table[key]
@@ -60,16 +60,16 @@ def integer(table: dict, key: str, where: str, lo: int, hi: int) -> int:
     return v
 
 
-def choice(table: dict, key: str, where: str, allowed: tuple[str, ...]) -> str:
+def choice(table: dict[str, Any], key: str, where: str, allowed: tuple[str, ...]) -> str:
     if key not in table:
         raise EngineError(f"{where}.{key}: missing key")
     v = table[key]
     if v not in allowed:
         raise EngineError(f"{where}.{key} = {v!r}: expected one of {', '.join(allowed)}")
-    return v
+    return str(v)
 
 
-def no_unknown(t: dict, where: str, allowed: set[str] | frozenset[str]) -> None:
+def no_unknown(t: dict[str, Any], where: str, allowed: set[str] | frozenset[str]) -> None:
     unknown = sorted(set(t) - set(allowed))
     if unknown:
         raise EngineError(
@@ -78,7 +78,7 @@ def no_unknown(t: dict, where: str, allowed: set[str] | frozenset[str]) -> None:
         )
 
 
-def _table(data: dict, key: str, allowed: set[str]) -> dict:
+def _table(data: dict[str, Any], key: str, allowed: set[str]) -> dict[str, Any]:
     t = data.get(key)
     if not isinstance(t, dict):
         raise EngineError(f"{key}: missing or not a table (got {t!r})")
@@ -108,7 +108,9 @@ def read_toml(
         raise EngineError(f"{p}: cannot be read: {exc}") from exc
 
 
-def engine_kwargs(data: dict[str, Any], extra_tables: frozenset[str] = frozenset()) -> dict:
+def engine_kwargs(
+    data: dict[str, Any], extra_tables: frozenset[str] = frozenset()
+) -> dict[str, Any]:
     """Validated keyword arguments of :class:`EngineModel` from a nested dict."""
     no_unknown(data, "<top level>", _TOP_KEYS | extra_tables)
     name = data.get("name", "engine")

@@ -173,7 +173,9 @@ class EngineModel:
         return T
 
     def _build_blades(self) -> BladeArrays:
-        cols: dict[str, list] = {k: [] for k in ("st", "ix", "c", "u", "v", "hs", "hc", "ht")}
+        cols: dict[str, list[np.ndarray]] = {
+            k: [] for k in ("st", "ix", "c", "u", "v", "hs", "hc", "ht")
+        }
         ex = np.array([1.0, 0.0, 0.0])
         for si, st in enumerate(self.stages):
             n = st.blade_count
@@ -232,28 +234,33 @@ class EngineModel:
             raise ValueError(
                 f"blade = {blade}: out of range for stage {stage}, allowed [0, {n - 1}]"
             )
-        return self._stage_slices[stage].start + blade
+        return int(self._stage_slices[stage].start) + blade
 
     # ----------------------------------------------------------------- frames
 
     def to_engine(self, points: np.ndarray) -> np.ndarray:
-        return np.asarray(points, dtype=float) @ self._R.T + self._t
+        out: np.ndarray = np.asarray(points, dtype=float) @ self._R.T + self._t
+        return out
 
     def to_base(self, points_e: np.ndarray) -> np.ndarray:
-        return (np.asarray(points_e, dtype=float) - self._t) @ self._R
+        out: np.ndarray = (np.asarray(points_e, dtype=float) - self._t) @ self._R
+        return out
 
     def direction_to_base(self, vectors_e: np.ndarray) -> np.ndarray:
-        return np.asarray(vectors_e, dtype=float) @ self._R
+        out: np.ndarray = np.asarray(vectors_e, dtype=float) @ self._R
+        return out
 
     @property
     def engine_axis(self) -> np.ndarray:
         """Unit engine axis (aft) in the base frame."""
-        return self._R.T @ np.array([1.0, 0.0, 0.0])
+        out: np.ndarray = self._R.T @ np.array([1.0, 0.0, 0.0])
+        return out
 
     @property
     def up(self) -> np.ndarray:
         """Unit engine "up" (+Y_E, circumferential angle 0) in the base frame; gravity is -up."""
-        return self._R.T @ np.array([0.0, 1.0, 0.0])
+        out: np.ndarray = self._R.T @ np.array([0.0, 1.0, 0.0])
+        return out
 
     def blade_point(self, stage: int, blade: int, span: float, chord: float) -> np.ndarray:
         """Base-frame point at fractional (span 0 hub..1 tip, chord 0 LE..1 TE) on a blade."""
@@ -301,4 +308,5 @@ class EngineModel:
         along = rel @ z
         r2 = np.einsum("...j,...j->...", rel, rel) - along * along
         d = self.port.diameter_mm
-        return (r2 < 0.25 * d * d) & (np.abs(along) < d)
+        inside: np.ndarray = (r2 < 0.25 * d * d) & (np.abs(along) < d)
+        return inside

@@ -67,7 +67,9 @@ class Backbone:
         # gather: flat index into the padded (3, nmax, mmax + 2) local points + 3 tips
         per = mmax + 2  # a segment's start + its M = mmax + 1 arc points
         block = self._nmax * per + 1  # one section: padded segments, then its tip
-        gather, disk, section = [], [], []
+        gather: list[int] = []
+        disk: list[int] = []
+        section: list[int] = []
         for k in range(N_SECTIONS):
             first = len(gather)
             for j in range(self.n[k]):
@@ -88,7 +90,8 @@ class Backbone:
 
     def points(self, u: np.ndarray, s: np.ndarray) -> np.ndarray:
         """(N, 3) sample points at curvature u (6,) and section lengths s (3,)."""
-        return self._chain(np.asarray(u, dtype=float)[None, :], s)[0]
+        out: np.ndarray = self._chain(np.asarray(u, dtype=float)[None, :], s)[0]
+        return out
 
     def points_and_jacobian(self, u: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, 3) points and (N, 3, 6) exact Jacobian d point / d u (complex step)."""

@@ -16,6 +16,7 @@ sinks F/k into the metal; the stiffness is the scene's ``sim.contact_stiffness_n
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -158,7 +159,8 @@ class ExternalLoads:
         base = np.cumsum(s_hi, axis=1) - s_hi
         beyond = np.maximum(sigma[:, None] - base, 0.0)  # (N, 3)
         stretch = np.cumsum(np.abs(s[None, :] - s_ref), axis=1)[self._rows, self._sec]
-        return np.einsum("ij,ij->i", beyond, theta) + stretch
+        bound: np.ndarray = np.einsum("ij,ij->i", beyond, theta) + stretch
+        return bound
 
     def _contact_arrays(
         self, u: np.ndarray, s: np.ndarray, st: ChainState, *, with_normals: bool = False
@@ -285,6 +287,15 @@ class ExternalLoads:
             )
         out.sort(key=lambda c: -c.depth_mm)
         return out
+
+    def clearance_lower_bound(self, u: np.ndarray, s: np.ndarray) -> float:
+        """A lower bound of the true clearance from the broad phase's per-sample references
+        (at most ``_REF_CUTOFF_MM``; inf before the first contact query or without a scene)."""
+        if self.scene is None or self._ref_gap is None:
+            return math.inf
+        u = np.asarray(u, dtype=float)
+        s = np.asarray(s, dtype=float)
+        return float(np.min(self._ref_gap - self._moved_bound(u, s)))
 
     def clearance(self, u: np.ndarray, s: np.ndarray) -> Nearest | None:
         """The true minimum clearance of the tube to the scene (None without a scene)."""

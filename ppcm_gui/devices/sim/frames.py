@@ -226,12 +226,13 @@ class SegmentChain:
         rows = np.arange(len(k))
         a = self.bb.geom.arc_lengths(s)[rows, k]
         before = (np.cumsum(s, axis=1) - s)[rows, k]
-        return (
+        out: np.ndarray = (
             before
             + self._path_whole * (self.h + a)
             + self._path_half * 0.5 * self.h
             + self._path_arc * a
         )
+        return out
 
     def state(self, u: np.ndarray, s: np.ndarray, *, jacobian: bool = True) -> ChainState:
         """Segment frames at curvature u (6,) and section lengths s (3,); with ``jacobian``
@@ -306,7 +307,8 @@ class SegmentChain:
 
     def disk_points(self, st: ChainState) -> np.ndarray:
         """(D, 3) the disk centres (``backbone.disk_index`` order)."""
-        return st.nodes[self.disk_nodes]
+        out: np.ndarray = st.nodes[self.disk_nodes]
+        return out
 
     def points(self, st: ChainState, idx: np.ndarray | None = None) -> np.ndarray:
         """(K, 3) the samples ``idx`` (all when None)."""

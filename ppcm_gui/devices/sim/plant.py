@@ -269,6 +269,10 @@ class Plant(FaultInjection):
         """True minimum clearance of the tube to the scene, closest point and object."""
         return self.model.external.clearance(self._u, self._s)
 
+    def sim_clearance_bound(self) -> float:
+        """A cheap lower bound of :meth:`sim_clearance`'s gap (the contact broad phase's)."""
+        return self.model.external.clearance_lower_bound(self._u, self._s)
+
     # -- internals --------------------------------------------------------------------------
     def _pressure_ok(self) -> bool:
         return self._pressure >= self.config.drive.min_hold_pressure_mpa
