@@ -70,13 +70,9 @@ def main() -> None:
         print(
             f"  guard.evaluate median {median_us(lambda g=guard, c=C: g.evaluate(c), 100):7.1f} us"
         )
-    # plant step: tendons moving in the turbine scene (gravity on), and pressed on a plate
-    for label, scene in (("turbine, gravity, free", Scene.load("turbine")),):
-        plant = Plant(cfg, scene=scene)
-        vel = np.zeros(9)
-        vel[[6, 8]] = -2.0
-        us = median_us(lambda p=plant, v=vel: p.step(0.002, v, 0.0, (True,) * 4), 300)
-        print(f"plant step ({label}): median {us:.0f} us ({us / base:.0f}x solve)")
+    # plant step, interleaved step by step so the load hits all alike: the free plant (no scene,
+    # no gravity: elastic energy only) is the baseline; the turbine scene with gravity and the
+    # contact broad phase, tendons moving; and pressed on a plate (contact + gravity)
     wall = {
         "name": "wall",
         "engine": {
@@ -102,17 +98,35 @@ def main() -> None:
             }
         ],
     }
-    plant = Plant(cfg, scene=Scene.from_dict(wall))
-    vel = np.zeros(9)
-    vel[[6, 8]] = -4.0
+    free_cfg = load_config(use_user_file=False, overrides={"sim": {"gravity_m_s2": 0.0}})
+    plants = {
+        "free (no scene, no gravity)": Plant(free_cfg),
+        "turbine, gravity + contact": Plant(cfg, scene=Scene.load("turbine")),
+        "pressed on a plate": Plant(cfg, scene=Scene.from_dict(wall)),
+    }
+    moving = np.zeros(9)
+    moving[[6, 8]] = -2.0
+    pressing = np.zeros(9)
+    pressing[[6, 8]] = -4.0
+    vel = {name: (pressing if "plate" in name else moving) for name in plants}
     for _ in range(200):
-        plant.step(0.002, vel, 0.0, (True,) * 4)
-    assert plant.sim_contacts(), "expected contact with the plate"
-    us = median_us(lambda: plant.step(0.002, vel, 0.0, (True,) * 4), 300)
-    print(
-        f"plant step (pressed on a plate, gravity, {len(plant.sim_contacts())} contacts): "
-        f"median {us:.0f} us ({us / base:.0f}x solve)"
-    )
+        plants["pressed on a plate"].step(0.002, pressing, 0.0, (True,) * 4)
+    assert plants["pressed on a plate"].sim_contacts(), "expected contact with the plate"
+    times: dict[str, list[float]] = {name: [] for name in plants}
+    for _ in range(400):
+        for name, plant in plants.items():
+            t0 = time.perf_counter()
+            plant.step(0.002, vel[name], 0.0, (True,) * 4)
+            times[name].append(time.perf_counter() - t0)
+    free_us = 1e6 * float(np.median(times["free (no scene, no gravity)"]))
+    for name, ts in times.items():
+        us = 1e6 * float(np.median(ts))
+        print(
+            f"plant step ({name}): median {us:.0f} us ({us / free_us:.2f}x the free plant, "
+            f"{us / base:.0f}x solve)"
+        )
+    plate = plants["pressed on a plate"]
+    print(f"  plate: {len(plate.sim_contacts())} contacts at the end")
     print(f"load average at the end {os.getloadavg()}")
 
 

@@ -6,13 +6,13 @@ Scene: a wide radial port (the robot's whole length inside the engine) with a st
 row in front of it along the engine axis, so every section can bend into the row. Every
 approach runs on a fresh simulator and worker (next seed; a latched safe stop is counted by
 cause, and one stuck state cannot swallow the rest of the run, as it did when approaches
-chained from the last one's pose): a random section turns its plane to a random angle facing
-the row while another pre-bends at a random rate, then it bends at the maximum curvature rate
-(``control.kappa_rate_max_per_mm_s``) until the guard has stopped it (or its curvature
-limit). Reported: penetrations (target 0), the closest true gap, the true gap at which the
-guard stopped each approach, how many approaches reached the guard's margin, the
-shape-estimation error of the console inside the margin (estimated minus true clearance: what
-the stop gap has to cover) and the cost.
+chained from the last one's pose) and a row drawn anew (position, stagger, rotor or stator,
+clocking): a random section bends toward it at the maximum curvature rate
+(``control.kappa_rate_max_per_mm_s``), another at a random fraction of it, until the guard has
+stopped them (or the section's curvature limit). Reported: penetrations (target 0), the
+closest true gap, the true gap at which the guard stopped each approach, how many approaches
+reached the guard's margin, the shape-estimation error of the console inside the margin
+(estimated minus true clearance: what the stop gap has to cover) and the cost.
 
     .venv/bin/python benchmarks/contact_campaign.py [approaches] [seed] [stop_gap_mm] [out.json]
 
@@ -69,6 +69,7 @@ thickness_mm = 1.0
 
 PERIOD_S = 0.002
 POLL_TICKS = 5  # the operator's command is refreshed every 10 ms (the input poller)
+SETTLE_S = 0.1  # after start-up: link up and nominal calibration
 
 
 @dataclass
@@ -90,7 +91,9 @@ class CampaignResult:
 class Campaign:
     """The worker, its guard and the plant on one virtual clock."""
 
-    def __init__(self, seed: int = 0, stop_gap_mm: float | None = None) -> None:
+    def __init__(
+        self, seed: int = 0, stop_gap_mm: float | None = None, *, fixed_row: bool = False
+    ) -> None:
         fd, path = tempfile.mkstemp(suffix=".toml", prefix="ppcm-campaign-")
         with os.fdopen(fd, "w") as f:
             f.write(SCENE_TOML)
@@ -102,6 +105,7 @@ class Campaign:
             use_user_file=False, overrides={"sim": {"scene": path}, "guard": guard}
         )
         self.seed = seed
+        self._fixed_row = fixed_row  # keep SCENE_TOML as it is (the reduced test's row)
         self.rng = np.random.default_rng(seed)
         self.result = CampaignResult()
         self.kappa_rate = self.config.control.kappa_rate_max_per_mm_s
@@ -109,14 +113,31 @@ class Campaign:
         self.progress = False
         self._start(seed)
 
+    def _row(self) -> None:
+        """Draw the row anew (written to the scene file both the plant and the guard load):
+        axial position (straight robot 6.3-7.8 mm clear), stagger 25-50 deg, rotor or stator,
+        clocking within one pitch."""
+        if self._fixed_row:
+            return
+        text = (
+            SCENE_TOML.replace("axial_mm = 25.0", f"axial_mm = {self.rng.uniform(18.5, 20.0):.3f}")
+            .replace("stagger_deg = 40.0", f"stagger_deg = {self.rng.uniform(25.0, 50.0):.2f}")
+            .replace('kind = "rotor"', f'kind = "{self.rng.choice(["rotor", "stator"])}"')
+        )
+        text += f"clocking_deg = {self.rng.uniform(0.0, 3.0):.3f}\n"
+        tmp = Path(self._path + ".tmp")
+        tmp.write_text(text)
+        tmp.replace(self._path)
+
     def _start(self, seed: int) -> None:
         """A fresh simulator and worker on a new virtual clock, linked up and calibrated."""
+        self._row()
         self.sim = LockstepSimulator(self.config, seed=seed)
         self.worker = ControlWorker(
             self.config, self.sim.station, backend="lock-step campaign", clock=self.sim.clock
         )
         assert isinstance(self.worker.guard, ClearanceGuard) and self.worker.guard.active
-        self.settle(0.2)  # link up, nominal calibration
+        self.settle(SETTLE_S)  # link up, nominal calibration
 
     def restart(self) -> None:
         self.sim.close()
@@ -169,45 +190,37 @@ class Campaign:
         return lowest
 
     def approach(self) -> float:
-        """One randomized approach toward the row from a fresh, straight robot; its closest
-        true gap. While the chosen section's plane turns to a random angle within +-0.5 rad of
-        facing the row (+x of the base frame), one other section pre-bends at a random rate in
-        its own plane; then the section bends at the maximum curvature rate until the guard has
-        held it for 100 ms (or the section reaches its curvature limit)."""
+        """One randomized approach toward the row from a fresh, straight robot (the row itself
+        drawn anew: see ``_row``); its closest true gap. A random section bends toward the row
+        at the maximum curvature rate while another bends the same way at a random fraction of
+        it, until the guard has held the motion for 50 ms (or the section's curvature limit)."""
         self._restart_if_stopped()
         section = int(self.rng.choice([0, 1, 2], p=[0.3, 0.3, 0.4]))
         other = int(self.rng.choice([k for k in range(3) if k != section]))
-        phi_target = float(self.rng.uniform(-0.5, 0.5))
-        phi_rate = math.radians(self.config.control.phi_rate_max_deg_s)
-        polls = max(1, round(abs(phi_target) / phi_rate / (POLL_TICKS * PERIOD_S)))
         cdot = np.zeros((3, 3))
-        cdot[section, 1] = math.copysign(
-            abs(phi_target) / (polls * POLL_TICKS * PERIOD_S), phi_target
-        )
-        cdot[other, 0] = float(self.rng.uniform(0.0, 1.0)) * self.kappa_rate
-        for _ in range(polls):
-            self.worker.send(SetConfigurationVelocity(tuple(map(tuple, cdot))))
-            for _ in range(POLL_TICKS):
-                self.tick()
-        self.worker.send(StopMotion())
+        cdot[section, 0] = self.kappa_rate
+        cdot[other, 0] = float(self.rng.uniform(0.0, 0.5)) * self.kappa_rate
+        command = SetConfigurationVelocity(tuple(tuple(float(x) for x in row) for row in cdot))
         guard = self.worker.guard
-        stopped = [0]
+        stopped = 0
         kappa_max = self.config.sections[section].kappa_max_per_mm
-        stop_gap = [math.nan]
-
-        def done(gap: float) -> bool:
-            stopped[0] = stopped[0] + 1 if guard.scale < 0.05 else 0
-            if stopped[0] == 1 and math.isnan(stop_gap[0]):
+        stop_gap = math.nan
+        lowest = math.inf
+        for _ in range(250):  # at most 2.5 s
+            self.worker.send(command)
+            for _ in range(POLL_TICKS):
+                lowest = min(lowest, self.tick())
+            stopped = stopped + 1 if guard.scale < 0.05 else 0
+            if stopped == 1 and math.isnan(stop_gap):
                 near = self.sim.plant.sim_clearance()
-                stop_gap[0] = near.gap_mm if near is not None else math.inf
-            at_limit = self.worker.controller.commanded[section, 0] >= 0.97 * kappa_max
-            return stopped[0] >= 10 or at_limit
-
-        gap = self.drive(section, self.kappa_rate, 0.0, done)
+                stop_gap = near.gap_mm if near is not None else math.inf
+            if stopped >= 5 or self.worker.controller.commanded[section, 0] >= 0.97 * kappa_max:
+                break
+        self.worker.send(StopMotion())
         self.settle(0.05)
-        if not math.isnan(stop_gap[0]):
-            self.result.stop_gaps.append(stop_gap[0])
-        return min(gap, self.result.closest_gap_mm)
+        if not math.isnan(stop_gap):
+            self.result.stop_gaps.append(stop_gap)
+        return min(lowest, self.result.closest_gap_mm)
 
     def _restart_if_stopped(self) -> None:
         """A latched safe stop refuses motion: count its cause, start afresh."""

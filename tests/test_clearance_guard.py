@@ -95,7 +95,7 @@ def test_guard_settings_are_validated():
 
 
 def test_reduced_stop_before_contact_campaign_never_penetrates():
-    camp = contact_campaign.Campaign(seed=2)
+    camp = contact_campaign.Campaign(seed=2, fixed_row=True)
     try:
         result = camp.run(1)
     finally:

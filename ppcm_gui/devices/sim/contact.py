@@ -186,9 +186,7 @@ class ExternalLoads:
         if cand.size == 0:
             return None
         pc = self.chain.points(st, cand)
-        near = contact_arrays(
-            self.scene, pc, self.radius + _REF_CUTOFF_MM, with_normals=with_normals
-        )
+        near = contact_arrays(self.scene, pc, self.radius + _REF_CUTOFF_MM)
         gap = near.gap_mm + _REF_CUTOFF_MM  # gaps of the tube itself
         lowest = np.full(cand.size, _REF_CUTOFF_MM)
         np.minimum.at(lowest, near.point_index, gap)
@@ -199,6 +197,10 @@ class ExternalLoads:
         hit = np.flatnonzero(gap < 0.0)
         if hit.size == 0:
             return None
+        if with_normals:  # only the touching samples need the gap's direction
+            touching = np.unique(near.point_index[hit])
+            ca = contact_arrays(self.scene, pc[touching], self.radius, with_normals=True)
+            return cand[touching[ca.point_index]], ca
         ca = ContactArrays(
             point_index=near.point_index[hit],
             kind=near.kind[hit],
