@@ -115,12 +115,12 @@ class Campaign:
 
     def _row(self) -> None:
         """Draw the row anew (written to the scene file both the plant and the guard load):
-        axial position (straight robot 6.3-7.8 mm clear), stagger 25-50 deg, rotor or stator,
+        axial position (straight robot 4.8-6.3 mm clear), stagger 25-50 deg, rotor or stator,
         clocking within one pitch."""
         if self._fixed_row:
             return
         text = (
-            SCENE_TOML.replace("axial_mm = 25.0", f"axial_mm = {self.rng.uniform(18.5, 20.0):.3f}")
+            SCENE_TOML.replace("axial_mm = 25.0", f"axial_mm = {self.rng.uniform(17.0, 18.5):.3f}")
             .replace("stagger_deg = 40.0", f"stagger_deg = {self.rng.uniform(25.0, 50.0):.2f}")
             .replace('kind = "rotor"', f'kind = "{self.rng.choice(["rotor", "stator"])}"')
         )
@@ -138,6 +138,13 @@ class Campaign:
         )
         assert isinstance(self.worker.guard, ClearanceGuard) and self.worker.guard.active
         self.settle(SETTLE_S)  # link up, nominal calibration
+
+    def save(self, out: str) -> None:
+        data = {**asdict(self.result), "margin": self.margin}
+        data["stop_gap"] = self.config.guard.stop_gap_mm
+        tmp = Path(out + ".tmp")
+        tmp.write_text(json.dumps(data))
+        tmp.replace(out)
 
     def restart(self) -> None:
         self.sim.close()
@@ -233,7 +240,9 @@ class Campaign:
             print(f"safe stop latched ({key}); restarting the simulator", flush=True)
         self.restart()
 
-    def run(self, approaches: int) -> CampaignResult:
+    def run(self, approaches: int, out: str | None = None) -> CampaignResult:
+        """``out``: the raw figures are written there (temp file + rename) after every
+        approach, so a run cut short still leaves its data."""
         t0 = time.perf_counter()
         for i in range(approaches):
             if i:
@@ -250,6 +259,10 @@ class Campaign:
             self.result.approaches += 1
             if gap < self.margin:
                 self.result.reached_margin += 1
+            if out is not None:
+                self.result.wall_seconds = time.perf_counter() - t0
+                self.result.sim_seconds = self.result.ticks * PERIOD_S
+                self.save(out)
             if self.progress:
                 print(
                     f"approach {i + 1}: closest true gap {self.result.gaps[-1]:.3f} mm, "
@@ -291,15 +304,10 @@ def main() -> None:
     camp = Campaign(seed, stop_gap)
     camp.progress = True
     try:
-        r = camp.run(n)
+        r = camp.run(n, out)
     finally:
         camp.close()
     print(f"load average at the end: {os.getloadavg()}")
-    if out is not None:
-        data = {**asdict(r), "margin": camp.margin, "stop_gap": camp.config.guard.stop_gap_mm}
-        tmp = Path(out + ".tmp")
-        tmp.write_text(json.dumps(data))
-        tmp.replace(out)
     _report(r, camp.margin, camp.config.guard.stop_gap_mm)
 
 
