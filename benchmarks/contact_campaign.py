@@ -35,7 +35,7 @@ import numpy as np
 
 from ppcm_gui.control.clearance_guard import ClearanceGuard
 from ppcm_gui.control.worker import ControlWorker
-from ppcm_gui.core.commands import SetConfigurationVelocity, SetSectionVelocity, StopMotion
+from ppcm_gui.core.commands import SetConfigurationVelocity, StopMotion
 from ppcm_gui.core.config import load_config
 from ppcm_gui.devices.sim.lockstep import LockstepSimulator
 from ppcm_gui.engine.clearance import clearance
@@ -183,18 +183,6 @@ class Campaign:
     def settle(self, seconds: float) -> None:
         for _ in range(round(seconds / PERIOD_S)):
             self.tick()
-
-    def drive(self, section: int, kappa_dot: float, phi_dot: float, until) -> float:
-        """Hold a section velocity (refreshed at 100 Hz) until ``until(gap)``; min gap seen."""
-        lowest = math.inf
-        for _ in range(250):  # at most 2.5 s
-            self.worker.send(SetSectionVelocity(section, kappa_dot=kappa_dot, phi_dot=phi_dot))
-            for _ in range(POLL_TICKS):
-                lowest = min(lowest, self.tick())
-            if until(lowest):
-                break
-        self.worker.send(StopMotion())
-        return lowest
 
     def approach(self) -> float:
         """One randomized approach toward the row from a fresh, straight robot (the row itself
