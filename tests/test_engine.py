@@ -206,7 +206,7 @@ def test_angular_windows_never_drop_a_blade_within_the_cut_off(seed, count, stag
 def test_casing_normals_are_the_gradient_of_the_casing_distance(seed, which):
     """Closed-form casing normals (annulus, port bore, port wall) against central differences
     of surface_distances, for points around the port and in the annulus."""
-    from ppcm_gui.engine.clearance import _casing_normals
+    from ppcm_gui.engine.surfaces import _casing_normals
 
     model = COMPRESSOR if which == "compressor" else TURBINE
     rng = np.random.default_rng(seed)

@@ -16,9 +16,17 @@ from typing import NamedTuple
 import numpy as np
 
 from ppcm_gui.engine.model import EngineModel
+from ppcm_gui.engine.surfaces import (
+    _casing_normals,
+    _casing_point,
+    _casing_points,
+    _hub_normals,
+    _hub_point,
+    _hub_points,
+)
+from ppcm_gui.engine.surfaces import surface_distances as surface_distances
 
 KINDS = ("blade", "casing", "hub")
-_NORMAL_FD_MM = 1e-6  # central difference for the casing normal at the port rim and wall
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,54 +70,6 @@ def check_points(points: np.ndarray, radius_mm: float) -> np.ndarray:
     if not (math.isfinite(radius_mm) and 0 <= radius_mm <= 100):
         raise ValueError(f"radius_mm = {radius_mm!r}: out of range, allowed [0, 100]")
     return p
-
-
-def surface_distances(
-    model: EngineModel, pe: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Signed distance of engine-frame points to the casing (with its port bore) and hub.
-
-    Returns (casing distance, hub distance, radius rho). The port is a bore of the port
-    diameter along the port axis: inside it the casing distance is the distance to the
-    bore wall, just below it the distance to the hole's rim.
-    """
-    rho = np.hypot(pe[:, 1], pe[:, 2])
-    rc = model.casing_radius_mm
-    half_d = 0.5 * model.port.diameter_mm
-    R, t = model._R, model._t
-    z = R[:, 2]
-    rel = pe - t
-    along = rel @ z
-    r_axis = np.linalg.norm(rel - along[:, None] * z, axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        q = pe.copy()
-        scale = np.where(rho > 1e-9, rc / rho, 1.0)
-        q[:, 1:] *= scale[:, None]
-    below = (rho <= rc) & model.in_port_hole(q)
-    d_cas = rc - rho
-    if below.any():
-        rel_q = q[below] - t
-        r_axis_q = np.linalg.norm(rel_q - (rel_q @ z)[:, None] * z, axis=1)
-        d_cas[below] = np.hypot(rc - rho[below], half_d - r_axis_q)
-    outside = rho > rc
-    if outside.any():
-        bore = outside & (r_axis < half_d)
-        d_cas = np.where(bore, half_d - r_axis, d_cas)
-        wall = outside & ~bore
-        d_cas = np.where(wall, -np.minimum(rho - rc, r_axis - half_d), d_cas)
-    h0, h1 = model.hub_extent_mm
-    rh = model.hub_radius_mm
-    if rh <= 0:
-        return d_cas, np.full_like(rho, np.inf), rho
-    x = pe[:, 0]
-    radial = rho - rh
-    axial = np.maximum(h0 - x, x - h1)  # > 0 beyond the hub's ends
-    d_hub = np.where(
-        axial <= 0,
-        radial,
-        np.where(radial <= 0, axial, np.hypot(np.maximum(radial, 0.0), axial)),
-    )
-    return d_cas, d_hub, rho
 
 
 def blade_pairs(
@@ -232,103 +192,6 @@ def nearest(model: EngineModel, points: np.ndarray, radius_mm: float) -> Nearest
         )
     q_e = _casing_point(model, pe[i], rho[i]) if kind == "casing" else _hub_point(model, pe[i])
     return Nearest(best - radius_mm, i, p[i].copy(), model.to_base(q_e), kind, None, None)
-
-
-def _casing_point(model: EngineModel, pe: np.ndarray, rho: float) -> np.ndarray:
-    q = pe.copy()
-    if rho > 1e-9:
-        q[1:] *= model.casing_radius_mm / rho
-    return q
-
-
-def _casing_points(model: EngineModel, pe: np.ndarray, rho: np.ndarray) -> np.ndarray:
-    """(K, 3) nearest casing points of engine-frame points (vectorised ``_casing_point``)."""
-    q = pe.copy()
-    scale = np.where(rho > 1e-9, model.casing_radius_mm / np.where(rho > 1e-9, rho, 1.0), 1.0)
-    q[:, 1:] *= scale[:, None]
-    return q
-
-
-def _hub_points(model: EngineModel, pe: np.ndarray) -> np.ndarray:
-    """(K, 3) nearest hub points of engine-frame points (vectorised ``_hub_point``)."""
-    q = pe.copy()
-    q[:, 0] = np.clip(q[:, 0], *model.hub_extent_mm)
-    rho = np.hypot(q[:, 1], q[:, 2])
-    scale = np.where(rho > 1e-9, model.hub_radius_mm / np.where(rho > 1e-9, rho, 1.0), 1.0)
-    q[:, 1:] *= scale[:, None]
-    return q
-
-
-def _hub_point(model: EngineModel, pe: np.ndarray) -> np.ndarray:
-    q = pe.copy()
-    q[0] = np.clip(q[0], *model.hub_extent_mm)
-    rho = math.hypot(q[1], q[2])
-    if rho > 1e-9:
-        q[1:] *= model.hub_radius_mm / rho
-    return q
-
-
-def _casing_normals(model: EngineModel, pe: np.ndarray, rho: np.ndarray) -> np.ndarray:
-    """Gradient of the casing distance (engine frame), closed form in each piece of
-    ``surface_distances``: -e_rho on the casing, minus the unit radial from the port axis in the
-    bore and where the port wall is nearer; central differences only just below the hole (the
-    rim, where the distance goes through the projected point)."""
-    n = np.zeros_like(pe)
-    safe = np.where(rho > 1e-9, rho, 1.0)
-    n[:, 1] = -pe[:, 1] / safe
-    n[:, 2] = -pe[:, 2] / safe
-    if len(pe) == 0:
-        return n
-    rc = model.casing_radius_mm
-    half_d = 0.5 * model.port.diameter_mm
-    z = model._R[:, 2]
-    rel = pe - model._t
-    radial = rel - (rel @ z)[:, None] * z
-    r_axis = np.linalg.norm(radial, axis=1)
-    outside = rho > rc
-    port_piece = outside & ((r_axis < half_d) | (rho - rc > r_axis - half_d))
-    if port_piece.any():
-        r = r_axis[port_piece, None]
-        fallback = np.array([1.0, 0.0, 0.0])
-        n[port_piece] = np.where(
-            r > 1e-12, -radial[port_piece] / np.where(r > 1e-12, r, 1.0), fallback
-        )
-    inside = ~outside
-    if inside.any():
-        q = pe[inside].copy()
-        q[:, 1:] *= (rc / safe[inside])[:, None]
-        below = np.flatnonzero(inside)[model.in_port_hole(q)]
-        if below.size:
-            h = _NORMAL_FD_MM
-            for j in range(3):
-                dp = pe[below].copy()
-                dm = pe[below].copy()
-                dp[:, j] += h
-                dm[:, j] -= h
-                n[below, j] = (
-                    surface_distances(model, dp)[0] - surface_distances(model, dm)[0]
-                ) / (2 * h)
-            norm = np.linalg.norm(n[below], axis=1, keepdims=True)
-            n[below] /= np.where(norm > 0, norm, 1.0)
-    return n
-
-
-def _hub_normals(model: EngineModel, pe: np.ndarray, rho: np.ndarray) -> np.ndarray:
-    h0, h1 = model.hub_extent_mm
-    safe = np.where(rho > 1e-9, rho, 1.0)
-    e_rho = np.stack([np.zeros_like(rho), pe[:, 1] / safe, pe[:, 2] / safe], axis=1)
-    x = pe[:, 0]
-    radial = np.maximum(rho - model.hub_radius_mm, 0.0)
-    axial = np.maximum(h0 - x, x - h1)
-    sx = np.where(x > h1, 1.0, -1.0)
-    n = e_rho.copy()
-    beyond = axial > 0
-    comb = radial[beyond, None] * e_rho[beyond] + (axial[beyond] * sx[beyond])[:, None] * np.array(
-        [1.0, 0.0, 0.0]
-    )
-    norm = np.linalg.norm(comb, axis=1, keepdims=True)
-    n[beyond] = comb / np.where(norm > 0, norm, 1.0)
-    return n
 
 
 class ContactArrays(NamedTuple):
