@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import errno
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import can
 
@@ -78,12 +80,18 @@ def _bus(interface: str, channel: str, bitrate: int) -> can.BusABC:
         raise StationOpenError(explain_bus_error(exc, interface, channel, bitrate)) from exc
 
 
+class RunningSimulator(Protocol):
+    """What the handle needs of the simulator it started: the node or the station process."""
+
+    def stop(self) -> None: ...
+
+
 @dataclass
 class StationHandle:
     """What ``open_station`` returns; ``close()`` releases everything in the right order."""
 
     station: CanDriveStation
-    simulator: object | None  # the StationNode, or None on hardware
+    simulator: RunningSimulator | None  # StationNode / station process, None on hardware
     description: str
     _buses: list[can.BusABC] = field(default_factory=list, repr=False)
     _closed: bool = field(default=False, repr=False)
@@ -98,7 +106,7 @@ class StationHandle:
         finally:
             try:
                 if self.simulator is not None:
-                    self.simulator.stop()  # type: ignore[attr-defined]
+                    self.simulator.stop()
             finally:
                 for bus in self._buses:
                     bus.shutdown()
@@ -145,7 +153,8 @@ def open_station(
         )
     simulate = iface == "virtual" if embedded_simulator is None else embedded_simulator
     if simulate and sim_process and iface == "virtual":
-        return SIMULATOR.load("process")(
+        open_process: Callable[..., StationHandle] = SIMULATOR.load("process")
+        return open_process(
             config,
             seed=seed,
             sim_calibrated=sim_calibrated,

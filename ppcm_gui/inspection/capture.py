@@ -17,17 +17,21 @@ import json
 import math
 import os
 import re
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 
+from ppcm_gui.core.atomic import fsync_dir, write_atomic
 from ppcm_gui.core.config import SECTION_NAMES
+
+if TYPE_CHECKING:
+    from ppcm_gui.control.kinematics import ManipulatorModel
+    from ppcm_gui.core.snapshot import Samples, Snapshot
 
 SIDECAR_VERSION = 1
 
@@ -41,35 +45,6 @@ class Capture:
     number: int
     image_path: Path
     sidecar_path: Path
-
-
-def fsync_dir(directory: Path) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:  # pragma: no cover - platforms without directory fds
-        return
-    try:
-        os.fsync(fd)
-    except OSError:  # pragma: no cover
-        pass
-    finally:
-        os.close(fd)
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via temp file + fsync + ``os.replace`` in the same directory."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-    fsync_dir(path.parent)
 
 
 def encode_png(image: np.ndarray) -> bytes:
@@ -181,13 +156,13 @@ def to_jsonable(value: Any) -> Any:
 
 
 @functools.cache
-def _model():
+def _model() -> ManipulatorModel:
     from ppcm_gui.control.kinematics import ManipulatorModel
 
     return ManipulatorModel()
 
 
-def sidecar_from_snapshot(snapshot: Any, **extra: Any) -> dict[str, Any]:
+def sidecar_from_snapshot(snapshot: Snapshot, **extra: Any) -> dict[str, Any]:
     """What an inspection report needs next to the image: where the robot was and how it was."""
     c = np.asarray(snapshot.configuration, dtype=float)
     bends = _model().bend_angles(c)  # kappa (s - n h): only the arcs between the disks bend
@@ -298,7 +273,7 @@ class TelemetryRecorder:
                 self._part.unlink()
             raise CaptureError(f"telemetry {self._part}: cannot be written: {exc}") from exc
 
-    def write_samples(self, samples: Any) -> bool:
+    def write_samples(self, samples: Samples) -> bool:
         """Append one batch of rows; False once recording has stopped (see ``failure``)."""
         if self._fd is None:
             return False

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ppcm_gui.inspection.capture import to_jsonable, write_atomic
+from ppcm_gui.core.atomic import write_atomic
+from ppcm_gui.inspection.capture import to_jsonable
 from ppcm_gui.inspection.fields import (
     InspectionError,
     bounded_list,
@@ -66,7 +67,7 @@ def json_depth(data: Any, limit: int) -> int:
     depth = 0
     while level and depth <= limit:
         depth += 1
-        nxt: list = []
+        nxt: list[Any] = []
         for node in level:
             values = node.values() if isinstance(node, dict) else node
             nxt += [v for v in values if isinstance(v, dict | list)]

@@ -33,7 +33,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ppcm_gui.inspection.capture import CaptureError, fsync_dir
+from ppcm_gui.core.atomic import fsync_dir
+from ppcm_gui.inspection.capture import CaptureError
 from ppcm_gui.inspection.naming import AutoLocation
 from ppcm_gui.inspection.session import Session
 
@@ -101,7 +102,7 @@ class VideoRecorder:
         self.number = self._next_number()
         self._part = self.directory / f".{stem}_{self.number:04d}.part{EXTENSION}"
         self._writer = writer_factory(
-            str(self._part), cv2.VideoWriter_fourcc(*FOURCC), self.fps, self.size
+            str(self._part), cv2.VideoWriter.fourcc(*FOURCC), self.fps, self.size
         )
         if not self._writer.isOpened():
             with contextlib.suppress(FileNotFoundError):

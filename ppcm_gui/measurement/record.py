@@ -11,12 +11,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
+from ppcm_gui.core.atomic import write_atomic
 from ppcm_gui.core.camera_model import FisheyeCamera
 from ppcm_gui.measurement.measure import PointSet
 from ppcm_gui.measurement.stereo import StereoPair
@@ -30,20 +31,7 @@ class PairFileError(ValueError):
     """A stereo-pair file that cannot be used; the message names the file and the reason."""
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def save_pair(directory: str | os.PathLike, stem: str, pair: StereoPair) -> Path:
+def save_pair(directory: str | os.PathLike[str], stem: str, pair: StereoPair) -> Path:
     """``<stem>_A.png``, ``<stem>_B.png`` and ``<stem>.pair.json``; returns the JSON path."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
@@ -53,7 +41,7 @@ def save_pair(directory: str | os.PathLike, stem: str, pair: StereoPair) -> Path
         if not ok:
             raise OSError(f"could not encode view {tag} as PNG")
         names[tag] = f"{stem}_{tag}.png"
-        _atomic_write(d / names[tag], buf.tobytes())
+        write_atomic(d / names[tag], buf.tobytes())
     meta = {
         "kind": PAIR_KIND,
         "schema_version": PAIR_SCHEMA,
@@ -66,11 +54,11 @@ def save_pair(directory: str | os.PathLike, stem: str, pair: StereoPair) -> Path
         "noise_dn": pair.noise_dn,
     }
     path = d / f"{stem}.pair.json"
-    _atomic_write(path, json.dumps(meta, indent=1, allow_nan=False).encode())
+    write_atomic(path, json.dumps(meta, indent=1, allow_nan=False).encode())
     return path
 
 
-def _matrix(d: dict, key: str, shape: tuple[int, int], path: Path) -> np.ndarray:
+def _matrix(d: dict[str, Any], key: str, shape: tuple[int, int], path: Path) -> np.ndarray:
     try:
         m = np.array(d[key], dtype=float)
     except (KeyError, TypeError, ValueError) as exc:
@@ -80,7 +68,7 @@ def _matrix(d: dict, key: str, shape: tuple[int, int], path: Path) -> np.ndarray
     return m
 
 
-def load_pair(path: str | os.PathLike) -> StereoPair:
+def load_pair(path: str | os.PathLike[str]) -> StereoPair:
     p = Path(path)
     try:
         d = json.loads(p.read_text(encoding="utf-8"))
@@ -118,7 +106,7 @@ def load_pair(path: str | os.PathLike) -> StereoPair:
     )  # fmt: skip
 
 
-def sidecar_entry(pair_file: str, points: PointSet, results: list[MeasuredValue]) -> dict:
+def sidecar_entry(pair_file: str, points: PointSet, results: list[MeasuredValue]) -> dict[str, Any]:
     """The ``measurement`` entry of a capture sidecar (millimetres, with +/- and flags)."""
     return {
         "pair": pair_file,
@@ -130,7 +118,7 @@ def sidecar_entry(pair_file: str, points: PointSet, results: list[MeasuredValue]
     }
 
 
-def result_lines(sidecar: dict | None) -> list[str]:
+def result_lines(sidecar: dict[str, Any] | None) -> list[str]:
     """The sidecar's measurement results as text lines for the report and the annotation view:
     ``length 2.41 ± 0.15 mm (accuracy index 6 %)``, unreliable ones with their advice."""
     entry = (sidecar or {}).get("measurement")

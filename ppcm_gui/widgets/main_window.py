@@ -33,6 +33,7 @@ from ppcm_gui.console.camera_service import CameraService, scene_of
 from ppcm_gui.console.capture_service import CaptureService
 from ppcm_gui.console.input_hub import InputDevice, InputHub, sdl_joystick
 from ppcm_gui.console.presenter import JoystickView, TickView, WindowPresenter
+from ppcm_gui.console.rates import RateLimits
 from ppcm_gui.control.kinematics import ManipulatorModel
 from ppcm_gui.core.commands import AcknowledgeSafeStop, CancelCalibration, EmergencyStop
 from ppcm_gui.inspection import InspectionError, SessionStore
@@ -47,12 +48,13 @@ from ppcm_gui.widgets.control_loss import ControlLoss, ControlLossBanner
 from ppcm_gui.widgets.endoscope import EndoscopeView
 from ppcm_gui.widgets.grippers import GrippersPanel
 from ppcm_gui.widgets.inspection import InspectionDock
+from ppcm_gui.widgets.measure_mode import install_measure
 from ppcm_gui.widgets.pad import TeleopPad
 from ppcm_gui.widgets.scrolling import scrolling
 from ppcm_gui.widgets.sections import SectionsPanel
 from ppcm_gui.widgets.status import SafeStopBanner, StatusFields
 from ppcm_gui.widgets.survey import install_survey
-from ppcm_gui.widgets.teleop import HeldActions, RateLimits, TeleopDriver
+from ppcm_gui.widgets.teleop import HeldActions, TeleopDriver
 from ppcm_gui.widgets.tensions import TensionPlots
 from ppcm_gui.widgets.view3d_dock import View3DDock
 from ppcm_gui.widgets.window_inputs import WindowInputs
@@ -173,7 +175,7 @@ class MainWindow(
         self.joystickAction.connect(self._joystick_action)  # queued into the GUI thread
         self.keys = HeldActions("keyboard")
         self.teleop = TeleopDriver(
-            self.bridge.send, RateLimits.from_config(config), self, hub=self.hub
+            self.bridge.send, RateLimits.from_control(config.control), self, hub=self.hub
         )
         self.teleop.add_device(self.keys)
         self.teleop.add_device(self.pad.input)
@@ -193,6 +195,7 @@ class MainWindow(
         self.bridge.messagesArrived.connect(self._messages)
         self.bridge.workerDied.connect(self._worker_died)
         self.survey = install_survey(self)  # turning tool, blade counter, survey (issue 15)
+        self.measure = install_measure(self)  # s16: measure mode, undistortion (issue 16)
         self.control_loss = ControlLoss(
             self.control_loss_banner, [self.tensions, self.sections, self.grippers, self.arcs]
         )
@@ -280,7 +283,7 @@ class MainWindow(
             o = view.overlay
             self.video.show_state(o.section, o.configuration, o.tip_pose, mode=o.mode)
         cam = view.camera
-        self.video.show_frame(cam.frame, cam.age_s, cam.description)
+        self.video.show_frame(self.measure.live_frame(cam.frame), cam.age_s, cam.description)
         self.status.paint(self.status.camera, view.camera_status)
 
     @property

@@ -25,19 +25,19 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
+from ppcm_gui.console.input_capture import InputCapture
 from ppcm_gui.console.input_hub import InputState
-from ppcm_gui.console.teleop import (
+from ppcm_gui.console.mapping import (
     AXIS_ROLES,
     BUTTON_ACTIONS,
     AxisMapping,
-    InputCapture,
     Mapping,
     MappingError,
     mapping_to_toml,
     parse_mapping,
     user_mapping_dir,
 )
-from ppcm_gui.inspection.capture import write_atomic
+from ppcm_gui.core.atomic import write_atomic
 
 CAPTURE_TIMEOUT_S = 6.0
 POLL_MS = 20
