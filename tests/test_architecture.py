@@ -188,5 +188,5 @@ def test_no_strict_package_hides_in_the_not_yet_strict_override():
         for package in STRICT
         if module.startswith(f"ppcm_gui.{package}")
     ]
-    # the documented exceptions: m14's clearance guard and the simulator (see pyproject.toml)
-    assert hidden == ["ppcm_gui.control.clearance_guard", "ppcm_gui.devices.sim.*"], hidden
+    # the one documented exception: the simulator (see pyproject.toml)
+    assert hidden == ["ppcm_gui.devices.sim.*"], hidden
