@@ -9,12 +9,9 @@ stamp from an injected clock, so it is tested without threads.
 
 from __future__ import annotations
 
-import contextlib
 import enum
 import json
 import math
-import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -23,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from ppcm_gui.core.atomic import write_atomic
 from ppcm_gui.core.config import SECTION_NAMES, ControlConfig, SectionsConfig
 from ppcm_gui.core.snapshot import CalibrationState
 from ppcm_gui.core.station import N_TENDONS
@@ -120,18 +118,7 @@ class CalibrationResult:
 
 def save_result(result: CalibrationResult, path: Path | str) -> None:
     """Write atomically (temp file in the same directory + os.replace): never a half file."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(result.to_json())
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    write_atomic(Path(path), result.to_json().encode("utf-8"))
 
 
 def load_result(path: Path | str, sections: SectionsConfig | None = None) -> CalibrationResult:
