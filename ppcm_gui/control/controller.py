@@ -232,8 +232,9 @@ class Controller:
         """Geometric tendon lengths inside the manipulator from odometry, stretch removed."""
         if self._offset is None:
             raise RuntimeError("controller not calibrated: no odometry offset")
-        stretch = 1.0 + np.maximum(tensions_n, 0.0) / self._ea
-        return (positions_mm + self._offset) * stretch - self._drive
+        stretch: np.ndarray = 1.0 + np.maximum(tensions_n, 0.0) / self._ea
+        lengths: np.ndarray = (positions_mm + self._offset) * stretch - self._drive
+        return lengths
 
     def measure(self, positions_mm: np.ndarray, tensions_n: np.ndarray) -> np.ndarray:
         """Update the measured configuration (decoupled forward map; the last good one while
@@ -411,7 +412,7 @@ class Controller:
         alpha = dt * wc / (1 + dt * wc)
         self._t_rate += alpha * ((tensions - self._t_prev) / dt - self._t_rate)
         self._t_prev = tensions.copy()
-        free = positions + self._offset
+        free: np.ndarray = positions + self._offset
         return -gain * free * self._t_rate / (self._ea * stretch)
 
     def _compensate(self, dt: float, tensions: np.ndarray) -> np.ndarray:
