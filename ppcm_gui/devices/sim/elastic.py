@@ -88,14 +88,16 @@ class ElasticModel:
         u3 = u.reshape(N_SECTIONS, 2)
         _, s0, _, _ = self._sinc(u3)
         m = 1.0 - self.geom.pitch_radius_mm * (self.geom.hole_dirs @ u3.T)
-        return self._straight + (self._w * m) @ s0
+        paths: np.ndarray = self._straight + (self._w * m) @ s0
+        return paths
 
     def tensions(self, u: np.ndarray) -> np.ndarray:
         """True tendon tensions [N]: EA * stretch / free length, zero when slack or broken."""
         cached_u, ext = self._cache
         if cached_u is not u:  # the solver's last evaluation is usually at this very u
             ext = self.paths(u) - self.free
-        return self._ka * np.maximum(ext, 0.0)
+        tensions: np.ndarray = self._ka * np.maximum(ext, 0.0)
+        return tensions
 
     def gravity_energy(self, u: np.ndarray) -> float:
         """Potential of the disk-lumped section masses [N mm] (``contact.ExternalLoads``)."""
@@ -163,7 +165,7 @@ class ElasticModel:
         m = 1.0 - self.geom.pitch_radius_mm * (self.geom.hole_dirs @ u3.T)
         t = self.tensions(u)
         dpath_ds = self._mask * m * (s0 + 2.0 * q * s1)[None, :]
-        forces = 0.5 * self.ei * np.einsum("ij,ij->i", u3, u3) + t @ dpath_ds
+        forces: np.ndarray = 0.5 * self.ei * np.einsum("ij,ij->i", u3, u3) + t @ dpath_ds
         if self.external.scene is not None:  # the metal pushes back along the sections
             forces = forces + self.external.contact_axial_forces(u, self.s)
         return forces

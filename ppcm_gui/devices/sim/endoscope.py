@@ -241,7 +241,8 @@ class EndoscopeRenderer:
             raise ValueError(
                 f"pixel ({ix}, {iy}): out of range, allowed [0, {self._w}) x [0, {self._h})"
             )
-        return self._rays[iy * self._w + ix].astype(np.float64)
+        ray: np.ndarray = self._rays[iy * self._w + ix].astype(np.float64)
+        return ray
 
     @property
     def internal_size(self) -> tuple[int, int]:
@@ -256,7 +257,9 @@ class EndoscopeRenderer:
         m = m @ self.scene.T_base_engine
         return m[:3, :3], m[:3, 3]
 
-    def _shade(self, ids: np.ndarray, r_ce: np.ndarray, t_ce: np.ndarray, labels: bool = False):
+    def _shade(
+        self, ids: np.ndarray, r_ce: np.ndarray, t_ce: np.ndarray, labels: bool = False
+    ) -> tuple[np.ndarray, ...]:
         """Per-pixel depth (optical axis, mm; FAR = nothing), surface (display-encoded
         uint8 BGR albedo + gloss) and linear irradiance (LED falloff, lighting, vignetting).
         With ``labels``: only (pixel indices, blade indices) of the blade pixels.
@@ -313,12 +316,12 @@ class EndoscopeRenderer:
                 sel, tb, cos_b, mx, my = (x[ok] for x in (sel, tb, cos_b, mx, my))
             depth_t[sel] = tb
             cos_i[sel] = cos_b
-            mapx = np.full(h * w, -8.0, dtype=np.float32)
-            mapy = np.full(h * w, -8.0, dtype=np.float32)
+            mapx: np.ndarray = np.full(h * w, -8.0, dtype=np.float32)
+            mapy: np.ndarray = np.full(h * w, -8.0, dtype=np.float32)
             mapx[sel] = mx
             mapy[sel] = my
             mapx, mapy = mapx.reshape(h, w), mapy.reshape(h, w)
-            mask = np.zeros(h * w, dtype=np.uint8)
+            mask: np.ndarray = np.zeros(h * w, dtype=np.uint8)
             mask[sel] = 1
             mask = mask.reshape(h, w)
             m1, m2 = cv2.convertMaps(mapx, mapy, cv2.CV_16SC2)

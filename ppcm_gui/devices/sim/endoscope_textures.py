@@ -36,7 +36,8 @@ def cylinder_noise(seed: int) -> np.ndarray:
     streak = _periodic_blur(n, 1.0, 12.0)
     blob = _periodic_blur(n, 40.0, 40.0)
     out = 1.0 + 0.10 * streak / (streak.std() + 1e-6) + 0.18 * blob / (blob.std() + 1e-6)
-    return np.clip(out, 0.4, 1.6).astype(np.float32)
+    noise: np.ndarray = np.clip(out, 0.4, 1.6).astype(np.float32)
+    return noise
 
 
 def build_atlas(scene: Scene, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -95,7 +96,7 @@ def blade_texture(
     streak = cv2.GaussianBlur(
         rng.normal(0.0, 1.0, size=(hh, ww)).astype(np.float32), (0, 0), sigmaX=7.0, sigmaY=0.6
     )
-    streak /= streak.std() + 1e-6
+    streak = streak / (streak.std() + 1e-6)  # not /=: cv2's MatLike may be an int array
     grain = cv2.GaussianBlur(
         rng.normal(0.0, 1.0, size=(hh, ww)).astype(np.float32), (0, 0), sigmaX=0.6
     )

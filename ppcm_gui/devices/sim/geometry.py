@@ -69,9 +69,10 @@ class PlantGeometry:
 
     def arc_lengths(self, s: np.ndarray) -> np.ndarray:
         """Arc length of one gap per section, a = (s - n h) / n."""
-        return (
+        a: np.ndarray = (
             np.asarray(s, dtype=float) - self.n_segments * self.disk_height_mm
         ) / self.n_segments
+        return a
 
 
 def sinc_q(q: float) -> tuple[float, float, float]:
@@ -96,7 +97,8 @@ def tendon_paths(geom: PlantGeometry, u: np.ndarray, s: np.ndarray) -> np.ndarra
     sinc = np.array([sinc_q(float(a[k] ** 2 * (u[k] @ u[k]) / 4.0))[0] for k in range(3)])
     factor = 1.0 - geom.pitch_radius_mm * (geom.hole_dirs @ u.T)  # (9, 3)
     per_section = geom.n_segments * (geom.disk_height_mm + a * sinc * factor)
-    return np.sum(np.where(geom.crosses, per_section, 0.0), axis=1)
+    paths: np.ndarray = np.sum(np.where(geom.crosses, per_section, 0.0), axis=1)
+    return paths
 
 
 def _translate_z(dz: float) -> np.ndarray:
@@ -196,7 +198,7 @@ def hole_points(geom: PlantGeometry, u: np.ndarray, s: np.ndarray, tendon: int) 
             1.0,
         ]
     )
-    points = []
+    points: list[np.ndarray] = []
     for k, section in enumerate(segment_frames(geom, u, s)):
         if not geom.crosses[tendon, k]:
             break

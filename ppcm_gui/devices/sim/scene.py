@@ -90,7 +90,7 @@ class Scene(EngineModel):
         seed: int = 0,
         finish: str = FINISHES[0],
         defect_count: int = 0,
-        explicit_defects: list[dict] | None = None,
+        explicit_defects: list[dict[str, Any]] | None = None,
         description: str = "",
         gravity_m_s2: float = 0.0,
         contact_stiffness_n_per_mm: float = DEFAULT_CONTACT_STIFFNESS_N_PER_MM,
@@ -156,7 +156,7 @@ class Scene(EngineModel):
 
     # ----------------------------------------------------------------- defects
 
-    def _make_defects(self, count: int, explicit: list[dict]) -> tuple[Defect, ...]:
+    def _make_defects(self, count: int, explicit: list[dict[str, Any]]) -> tuple[Defect, ...]:
         out: list[Defect] = []
         for i, d in enumerate(explicit):
             w = f"defect[{i}]"
@@ -195,7 +195,9 @@ class Scene(EngineModel):
             out.append(self._defect(len(out), kind, si, bi, span, chord, size))
         return tuple(out)
 
-    def _defect(self, i: int, kind: str, si: int, bi: int, span, chord, size) -> Defect:
+    def _defect(
+        self, i: int, kind: str, si: int, bi: int, span: float, chord: float, size: float
+    ) -> Defect:
         pos = self.blade_point(si, bi, float(span), float(chord))
         pos.setflags(write=False)
         return Defect(i, kind, si, bi, float(span), float(chord), float(size), pos)
@@ -256,11 +258,16 @@ class Scene(EngineModel):
     def _points(self, points: np.ndarray, radius_mm: float) -> np.ndarray:
         return self.to_engine(check_points(points, radius_mm))
 
-    def _surface_distances(self, pe: np.ndarray):
+    def _surface_distances(self, pe: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return surface_distances(self, pe)
 
-    def _blade_pairs(self, pe: np.ndarray, rho: np.ndarray, cutoff: float):
-        return blade_pairs(self, pe, rho, cutoff)
+    def _blade_pairs(
+        self, pe: np.ndarray, rho: np.ndarray, cutoff: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Point indices, flat blade indices, distances, nearest mid-plane points (engine)."""
+        pairs: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+        pairs = blade_pairs(self, pe, rho, cutoff)  # engine/clearance is not yet annotated
+        return pairs
 
     def contacts(self, points: np.ndarray, radius_mm: float) -> list[Contact]:
         """Every (point, object) pair closer than ``radius_mm``, most penetrating first."""

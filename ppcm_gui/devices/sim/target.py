@@ -77,13 +77,16 @@ class BoardRenderer:
             u, v = np.meshgrid(np.arange(x0, x1, dtype=float), np.arange(y0, y1, dtype=float))
             rays = self._big.unproject(np.stack([u, v], -1)).reshape(-1, 3)
             big[y0:y1, x0:x1] = self._board(t, rays).reshape(y1 - y0, x1 - x0)
-        img = cv2.resize(big, self.camera.size, interpolation=cv2.INTER_AREA) * self._falloff
+        img: np.ndarray = (
+            cv2.resize(big, self.camera.size, interpolation=cv2.INTER_AREA) * self._falloff
+        )
         if self.blur_sigma_px > 0:
             img = cv2.GaussianBlur(img, (0, 0), self.blur_sigma_px)
         if self.noise_sigma > 0:
             rng = np.random.default_rng(seed)
             img = img + rng.normal(0.0, self.noise_sigma, img.shape).astype(np.float32)
-        return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+        grey: np.ndarray = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+        return grey
 
     def _board(self, t: np.ndarray, rays: np.ndarray) -> np.ndarray:
         r, p0 = t[:3, :3], t[:3, 3]
