@@ -11,7 +11,8 @@ import contextlib
 import math
 import threading
 from collections import Counter
-from typing import Any
+from collections.abc import Iterable
+from typing import Any, TypeVar
 from typing import Protocol as TypingProtocol
 
 import can
@@ -21,6 +22,7 @@ from ppcm_gui.core import table_i
 from ppcm_gui.core.config import Config
 from ppcm_gui.core.station import GripperState, StationFault, StationState
 from ppcm_gui.devices import secoc
+from ppcm_gui.devices.bus_load import BusLoadMeter
 from ppcm_gui.devices.protocol import (
     CONSOLE_TO_STATION,
     GRIPPER_CMD_SIGNALS,
@@ -40,6 +42,7 @@ ESTOP_PERSIST_S = 0.02
 INVALID_BURST = 5  # rejected commands within INVALID_WINDOW_S -> COMMAND_INVALID
 INVALID_WINDOW_S = 0.1
 ALL_CLOSED = (True, True, True, True)
+_T = TypeVar("_T")
 # Faults the station detects itself: each holds the robot at once (latched until cleared).
 HOLD_ON = (
     StationFault.PRESSURE_LOW
@@ -63,11 +66,17 @@ class PlantLike(TypingProtocol):
     ) -> None: ...
     def read_tendon_positions(self) -> np.ndarray: ...
     def read_tensions(self) -> np.ndarray: ...
-    def read_grippers(self) -> tuple[GripperState, GripperState, GripperState, GripperState]: ...
+    def read_grippers(self) -> tuple[GripperState, ...]: ...
     def read_ballscrew_position(self) -> float: ...
     def read_pressure(self) -> float: ...
     def faults(self) -> StationFault: ...
     def hold(self) -> None: ...
+
+
+def four(values: Iterable[_T]) -> tuple[_T, _T, _T, _T]:
+    """Grippers a-d as a 4-tuple (the plant and the frame give them as a sequence)."""
+    a, b, c, d = values  # ValueError on any other count
+    return a, b, c, d
 
 
 def table_i_allows(closed: tuple[bool, bool, bool, bool], d_area: int) -> bool:
@@ -109,7 +118,7 @@ class FirmwareCommands:
     _plant_lock: threading.RLock
     _lock: threading.Lock
     _fw: threading.RLock
-    _meter: Any
+    _meter: BusLoadMeter
     _rx: int
     _rejects: Counter[str]
     _reject_times: list[float]
@@ -122,7 +131,7 @@ class FirmwareCommands:
     _console_hb: float | None
     _watchdog_s: float
     _key: bytes
-    _grip: tuple[bool, ...]
+    _grip: tuple[bool, bool, bool, bool]
     _vel: np.ndarray
     _vel_t: list[float]
     _ballscrew_v: float
@@ -194,8 +203,8 @@ class FirmwareCommands:
             return
         if self._state != StationState.READY:
             return
-        closed = tuple(bool(values[n]) for n in GRIPPER_CMD_SIGNALS)
-        if table_i_allows(closed, self._area(self._ballscrew_pos)):  # position of the last period  # type: ignore[arg-type]
+        closed = four(bool(values[n]) for n in GRIPPER_CMD_SIGNALS)
+        if table_i_allows(closed, self._area(self._ballscrew_pos)):  # position of the last period
             self._grip = closed
             self._flags &= ~StationFault.INVALID_GRIPPER_COMBINATION
         else:

@@ -59,6 +59,7 @@ from ppcm_gui.devices.sim.station_firmware import (
     FirmwareCommands,
     PlantLike,
     _LockedPlant,
+    four,
     table_i_allows,
 )
 
@@ -154,7 +155,7 @@ class StationNode(FirmwareCommands):
         self._ballscrew_t = -math.inf
         with self._plant_lock:
             grippers = plant.read_grippers()
-        self._grip = tuple(g != GripperState.OPEN for g in grippers)
+        self._grip = four(g != GripperState.OPEN for g in grippers)
         with self._plant_lock:
             self._ballscrew_pos = float(plant.read_ballscrew_position())
         self._plant_faults = StationFault.NONE
@@ -208,11 +209,11 @@ class StationNode(FirmwareCommands):
     def inject_plant_fault(self, fault: Any, tendon: int | None = None, **params: Any) -> None:
         """Thread-safe pass-through of ``plant.inject``."""
         with self._plant_lock:
-            self._plant.inject(fault, tendon, **params)  # type: ignore[attr-defined]
+            self._plant.inject(fault, tendon, **params)
 
     def clear_plant_fault(self, fault: Any, tendon: int | None = None) -> None:
         with self._plant_lock:
-            self._plant.clear_fault(fault, tendon)  # type: ignore[attr-defined]
+            self._plant.clear_fault(fault, tendon)
 
     def inject_frame_loss(self, percent: float) -> None:
         """Drop this fraction of transmitted frames (seeded, reproducible)."""
@@ -237,21 +238,26 @@ class StationNode(FirmwareCommands):
             return getattr(self._plant, name)()
 
     def sim_configuration(self) -> np.ndarray:
-        return self._forward("sim_configuration")
+        value: np.ndarray = self._forward("sim_configuration")
+        return value
 
     def sim_tensions(self) -> np.ndarray:
-        return self._forward("sim_tensions")
+        value: np.ndarray = self._forward("sim_tensions")
+        return value
 
     def sim_section_lengths(self) -> np.ndarray:
-        return self._forward("sim_section_lengths")
+        value: np.ndarray = self._forward("sim_section_lengths")
+        return value
 
     def sim_free_lengths(self) -> np.ndarray:
-        return self._forward("sim_free_lengths")
+        value: np.ndarray = self._forward("sim_free_lengths")
+        return value
 
     def sim_energy(self) -> float:
-        return self._forward("sim_energy")
+        energy: float = self._forward("sim_energy")
+        return energy
 
-    def sim_contacts(self) -> list:
+    def sim_contacts(self) -> list[dict[str, Any]]:
         """Every true contact with the scene (``Plant.sim_contacts``), as plain dicts."""
         return [c.as_dict() for c in self._forward("sim_contacts")]
 
@@ -369,7 +375,7 @@ class StationNode(FirmwareCommands):
             fb = FeedbackSample(
                 tendon_position_mm=np.asarray(self._plant.read_tendon_positions(), dtype=float),
                 tendon_tension_n=np.asarray(self._plant.read_tensions(), dtype=float),
-                grippers=tuple(self._plant.read_grippers()),  # type: ignore[arg-type]
+                grippers=four(self._plant.read_grippers()),
                 ballscrew_position_mm=float(self._plant.read_ballscrew_position()),
                 pressure_mpa=float(self._plant.read_pressure()),
             )
