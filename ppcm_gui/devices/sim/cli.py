@@ -12,11 +12,15 @@ import signal
 import sys
 import threading
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import can
 
 from ppcm_gui import __version__
 from ppcm_gui.core.config import ConfigError, load_config
+
+if TYPE_CHECKING:  # imported in main(), once the config has loaded
+    from ppcm_gui.devices.sim.station_node import StationNode
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -35,16 +39,16 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def status_line(node: object) -> str:
+def status_line(node: StationNode) -> str:
     """One line: station mode, faults, traffic and rejects."""
-    state, faults = node.sim_state()  # type: ignore[attr-defined]
-    stats = node.sim_stats()  # type: ignore[attr-defined]
-    rejects = sum(node.sim_rejects().values())  # type: ignore[attr-defined]
+    state, faults = node.sim_state()
+    stats = node.sim_stats()
+    rejects = sum(node.sim_rejects().values())
     fault_text = (faults.name or str(int(faults))) if faults else "none"
     return (
         f"{state.name:<9} faults={fault_text:<24} "
-        f"{node.sim_frames_per_second():6.0f} frames/s "  # type: ignore[attr-defined]
-        f"load {node.sim_bus_load_percent():5.1f} % "  # type: ignore[attr-defined]
+        f"{node.sim_frames_per_second():6.0f} frames/s "
+        f"load {node.sim_bus_load_percent():5.1f} % "
         f"tx {stats['tx_frames']} rx {stats['rx_frames']} rejects {rejects} "
         f"overruns {stats['overruns']}"
     )

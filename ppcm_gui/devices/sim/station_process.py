@@ -29,16 +29,21 @@ import tempfile
 import threading
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from ppcm_gui.core.config import Config
 from ppcm_gui.core.pipes import picklable, send_quiet
 from ppcm_gui.core.station import SIMULATOR_CALLS, StationFault, StationState
+
+if TYPE_CHECKING:
+    import can
+
+    from ppcm_gui.devices.factory import StationHandle
 
 log = logging.getLogger(__name__)
 
@@ -65,7 +70,7 @@ class Call:
 
     seq: int
     name: str
-    args: tuple = ()
+    args: tuple[Any, ...] = ()
     kwargs: dict[str, Any] = field(default_factory=dict)
 
 
@@ -157,7 +162,7 @@ class StationProcess:
         """Why the child ended unasked (``None`` while it runs or after a clean close)."""
         return self._failure
 
-    def open_bus(self, **kwargs: Any):
+    def open_bus(self, **kwargs: Any) -> can.BusABC:
         """A new python-can bus on this station's wire (the caller shuts it down)."""
         import can
 
@@ -274,40 +279,40 @@ class StationProcess:
         self.call("inject_bus_off", duration_s)
 
     def sim_configuration(self) -> np.ndarray:
-        return self.call("sim_configuration")
+        return cast("np.ndarray", self.call("sim_configuration"))
 
     def sim_tensions(self) -> np.ndarray:
-        return self.call("sim_tensions")
+        return cast("np.ndarray", self.call("sim_tensions"))
 
     def sim_section_lengths(self) -> np.ndarray:
-        return self.call("sim_section_lengths")
+        return cast("np.ndarray", self.call("sim_section_lengths"))
 
     def sim_free_lengths(self) -> np.ndarray:
-        return self.call("sim_free_lengths")
+        return cast("np.ndarray", self.call("sim_free_lengths"))
 
     def sim_energy(self) -> float:
-        return self.call("sim_energy")
+        return cast("float", self.call("sim_energy"))
 
-    def sim_contacts(self) -> list:  # metal14: true contacts with the scene, plain dicts
-        return self.call("sim_contacts")
+    def sim_contacts(self) -> list[dict[str, Any]]:  # metal14: true contacts, plain dicts
+        return cast("list[dict[str, Any]]", self.call("sim_contacts"))
 
     def sim_clearance(self) -> Any:  # metal14: true minimum clearance (None: no scene)
         return self.call("sim_clearance")
 
     def sim_state(self) -> tuple[StationState, StationFault]:
-        return self.call("sim_state")
+        return cast("tuple[StationState, StationFault]", self.call("sim_state"))
 
     def sim_rejects(self) -> dict[str, int]:
-        return self.call("sim_rejects")
+        return cast("dict[str, int]", self.call("sim_rejects"))
 
     def sim_stats(self) -> dict[str, float]:
-        return self.call("sim_stats")
+        return cast("dict[str, float]", self.call("sim_stats"))
 
     def sim_frames_per_second(self) -> float:
-        return self.call("sim_frames_per_second")
+        return cast("float", self.call("sim_frames_per_second"))
 
     def sim_bus_load_percent(self) -> float:
-        return self.call("sim_bus_load_percent")
+        return cast("float", self.call("sim_bus_load_percent"))
 
 
 def start_station_process(
@@ -375,7 +380,7 @@ def open_station_process(
     sim_rate_hz: float = 500.0,
     bitrate: int | None = None,
     notifier: bool = True,
-):
+) -> StationHandle:
     """Like ``factory.open_station`` for the simulator, with the station in its own process.
 
     Returns a ``factory.StationHandle`` whose ``simulator`` is the :class:`StationProcess`;
@@ -470,7 +475,7 @@ def _serve(node: Any, parent_pid: int, conn: Connection) -> None:
 
 
 @contextlib.contextmanager
-def _children_allowed():
+def _children_allowed() -> Iterator[None]:
     """Let a daemonic process (the console's control process is one) start the station.
 
     multiprocessing refuses children to daemonic processes because they would be orphaned
@@ -478,6 +483,7 @@ def _children_allowed():
     re-parenting), so that reason does not hold here. Only the flag is lifted, for the
     duration of ``start()``.
     """
+    # BaseProcess._config is private, so typeshed does not declare it
     config = multiprocessing.current_process()._config  # type: ignore[attr-defined]
     daemonic = config.get("daemon")
     if daemonic:
