@@ -28,15 +28,22 @@ QT_FREE = [
     "measurement",
     "planning",
 ]
+#: checked by mypy --strict with every error reported (the others: see pyproject.toml)
+STRICT = [
+    "core",
+    "control",
+    "console",
+    "inspection",
+    "survey",
+    "planning",
+    "measurement",
+    "devices",
+]
 MAX_LINES = 500
 #: Temporary exceptions, each with its owner (issue 11); an entry must leave the list as soon
 #: as its file is split (the next test checks that).
-TOO_LONG_FOR_NOW = {
-    # r11core's own, not split in time (issue 11, reported): the control loop (step 4) and the
-    # push-pull sequencer
-    "ppcm_gui/control/worker.py",
-    "ppcm_gui/control/grippers.py",
-}
+# none left: worker.py and grippers.py (w11), modes.py and teleop.py (c11) were split
+TOO_LONG_FOR_NOW: set[str] = set()
 
 
 def _lint_imports(cwd: Path) -> subprocess.CompletedProcess[str]:
@@ -104,15 +111,15 @@ def _mypy(cwd: Path, *paths: str) -> subprocess.CompletedProcess[str]:
 
 
 def test_mypy_passes_over_the_qt_free_packages():
-    """core, console, inspection, survey, planning and devices outside devices/sim are
-    --strict; the packages still listed in pyproject's not-yet-strict override are analysed
+    """core, control, console, inspection, survey, planning and devices outside devices/sim
+    are --strict; the packages still listed in pyproject's not-yet-strict override are analysed
     (their imports must resolve) but their own errors are not reported yet."""
     result = _mypy(ROOT, *(f"ppcm_gui/{p}" for p in QT_FREE))
     assert result.returncode == 0, result.stdout + result.stderr
 
 
-@pytest.mark.parametrize("package", ["core", "console", "devices"])  # c11: console, devices
-def test_a_type_error_in_core_fails_mypy(package_copy, package):
+@pytest.mark.parametrize("package", ["core", "control", "console", "devices"])
+def test_a_type_error_in_a_strict_package_fails_mypy(package_copy, package):
     bad = package_copy / "ppcm_gui" / package / "_bad.py"
     bad.write_text("def f(x):\n    return x\n\n\nn: int = 'one'\n")
     try:
@@ -167,3 +174,19 @@ def test_every_internal_import_resolves_even_inside_functions():
                     if name.startswith("ppcm_gui") and importlib.util.find_spec(name) is None:
                         missing.append(f"{path.relative_to(ROOT)}:{node.lineno} {name}")
     assert not missing, missing
+
+
+def test_no_strict_package_hides_in_the_not_yet_strict_override():
+    import tomllib
+
+    mypy = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["mypy"]
+    hidden = [
+        module
+        for override in mypy.get("overrides", [])
+        if override.get("ignore_errors")
+        for module in override["module"]
+        for package in STRICT
+        if module.startswith(f"ppcm_gui.{package}")
+    ]
+    # the documented exceptions: m14's clearance guard and the simulator (see pyproject.toml)
+    assert hidden == ["ppcm_gui.control.clearance_guard", "ppcm_gui.devices.sim.*"], hidden

@@ -16,9 +16,17 @@ from typing import NamedTuple
 import numpy as np
 
 from ppcm_gui.engine.model import EngineModel
+from ppcm_gui.engine.surfaces import (
+    _casing_normals,
+    _casing_point,
+    _casing_points,
+    _hub_normals,
+    _hub_point,
+    _hub_points,
+)
+from ppcm_gui.engine.surfaces import surface_distances as surface_distances
 
 KINDS = ("blade", "casing", "hub")
-_NORMAL_FD_MM = 1e-6  # central difference for the casing normal at the port rim and wall
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,60 +72,19 @@ def check_points(points: np.ndarray, radius_mm: float) -> np.ndarray:
     return p
 
 
-def surface_distances(
-    model: EngineModel, pe: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Signed distance of engine-frame points to the casing (with its port bore) and hub.
-
-    Returns (casing distance, hub distance, radius rho). The port is a bore of the port
-    diameter along the port axis: inside it the casing distance is the distance to the
-    bore wall, just below it the distance to the hole's rim.
-    """
-    rho = np.hypot(pe[:, 1], pe[:, 2])
-    rc = model.casing_radius_mm
-    half_d = 0.5 * model.port.diameter_mm
-    R, t = model._R, model._t
-    z = R[:, 2]
-    rel = pe - t
-    along = rel @ z
-    r_axis = np.linalg.norm(rel - along[:, None] * z, axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        q = pe.copy()
-        scale = np.where(rho > 1e-9, rc / rho, 1.0)
-        q[:, 1:] *= scale[:, None]
-    below = (rho <= rc) & model.in_port_hole(q)
-    d_cas = rc - rho
-    if below.any():
-        rel_q = q[below] - t
-        r_axis_q = np.linalg.norm(rel_q - (rel_q @ z)[:, None] * z, axis=1)
-        d_cas[below] = np.hypot(rc - rho[below], half_d - r_axis_q)
-    outside = rho > rc
-    if outside.any():
-        bore = outside & (r_axis < half_d)
-        d_cas = np.where(bore, half_d - r_axis, d_cas)
-        wall = outside & ~bore
-        d_cas = np.where(wall, -np.minimum(rho - rc, r_axis - half_d), d_cas)
-    h0, h1 = model.hub_extent_mm
-    rh = model.hub_radius_mm
-    if rh <= 0:
-        return d_cas, np.full_like(rho, np.inf), rho
-    x = pe[:, 0]
-    radial = rho - rh
-    axial = np.maximum(h0 - x, x - h1)  # > 0 beyond the hub's ends
-    d_hub = np.where(
-        axial <= 0,
-        radial,
-        np.where(radial <= 0, axial, np.hypot(np.maximum(radial, 0.0), axial)),
-    )
-    return d_cas, d_hub, rho
-
-
-def blade_pairs(model: EngineModel, pe: np.ndarray, rho: np.ndarray, cutoff: float):
+def blade_pairs(
+    model: EngineModel, pe: np.ndarray, rho: np.ndarray, cutoff: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Candidate (point, blade) pairs whose bounding test passes, with exact distances.
 
     A stage is tested only for points in its axial slab / radial band widened by ``cutoff``
-    (distances above it cannot matter to the caller). Returns point indices, flat blade
-    indices, surface distances and the nearest mid-plane points (engine frame).
+    (distances above it cannot matter to the caller), and each such point only against the
+    blades in its angular window: a plate point at radius r lies within ``atan(c |sin g| / r)``
+    of its blade's angle about the engine axis (c the half chord, g the stagger), a point at
+    radius ``rho`` within ``D`` of it only reaches plate points at r >= rho - D, and it lies
+    within ``asin(D / rho)`` of their angle, so blades outside ``atan(c |sin g| / max(r_hub,
+    rho - D)) + asin(D / rho)`` are farther than the cut-off. Returns point indices, flat
+    blade indices, surface distances and the nearest mid-plane points (engine frame).
     """
     b = model.blades
     out_p, out_k, out_d, out_q = [], [], [], []
@@ -130,18 +97,37 @@ def blade_pairs(model: EngineModel, pe: np.ndarray, rho: np.ndarray, cutoff: flo
         idx = np.flatnonzero(sel)
         if idx.size == 0:
             continue
-        sl = model.stage_slice(si)
-        rel = pe[idx, None, :] - b.center[None, sl, :]  # (M, n, 3)
-        a = np.clip(np.einsum("mnj,nj->mn", rel, b.span_dir[sl]), -b.half_span[sl], b.half_span[sl])
-        c = np.clip(
-            np.einsum("mnj,nj->mn", rel, b.chord_dir[sl]), -b.half_chord[sl], b.half_chord[sl]
-        )
-        off = rel - a[..., None] * b.span_dir[None, sl] - c[..., None] * b.chord_dir[None, sl]
-        dist = np.sqrt(np.einsum("mnj,mnj->mn", off, off)) - b.half_thickness[sl]
-        out_p.append(np.repeat(idx, dist.shape[1]))
-        out_k.append(np.tile(np.arange(sl.start, sl.stop), idx.size))
-        out_d.append(dist.ravel())
-        out_q.append((pe[idx, None, :] - off).reshape(-1, 3))
+        n = st.blade_count
+        start = model.stage_slice(si).start
+        reach = cutoff + 0.5 * st.thickness_mm  # distance to the mid-plane that can matter
+        rp = rho[idx]
+        sweep = 0.5 * st.chord_mm * abs(math.sin(math.radians(st.stagger_deg)))
+        # plate points that can be within reach sit at radius >= max(r_hub, rho - reach)
+        alpha = np.arctan2(sweep, np.maximum(st.hub_radius_mm, rp - reach))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(rp > reach, reach / np.where(rp > 0, rp, 1.0), 2.0)
+        width = np.where(ratio < 1.0, alpha + np.arcsin(np.minimum(ratio, 1.0)), math.pi)
+        pitch = 2.0 * math.pi / n
+        theta = np.arctan2(pe[idx, 2], pe[idx, 1]) - math.radians(st.clocking_deg)
+        lo = np.ceil((theta - width) / pitch - 1e-9).astype(np.int64)
+        hi = np.floor((theta + width) / pitch + 1e-9).astype(np.int64)
+        count = np.clip(hi - lo + 1, 0, n)
+        total = int(count.sum())
+        if total == 0:
+            continue
+        first = np.cumsum(count) - count
+        pts = np.repeat(idx, count)
+        k = start + (np.repeat(lo - first, count) + np.arange(total)) % n
+        rel = pe[pts] - b.center[k]
+        sd, cd = b.span_dir[k], b.chord_dir[k]
+        a = np.clip(np.einsum("kj,kj->k", rel, sd), -b.half_span[k], b.half_span[k])
+        c = np.clip(np.einsum("kj,kj->k", rel, cd), -b.half_chord[k], b.half_chord[k])
+        off = rel - a[:, None] * sd - c[:, None] * cd
+        dist = np.sqrt(np.einsum("kj,kj->k", off, off)) - b.half_thickness[k]
+        out_p.append(pts)
+        out_k.append(k)
+        out_d.append(dist)
+        out_q.append(pe[pts] - off)
     if not out_p:
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty, np.zeros(0), np.zeros((0, 3))
@@ -153,13 +139,28 @@ def blade_pairs(model: EngineModel, pe: np.ndarray, rho: np.ndarray, cutoff: flo
     )
 
 
+def nearest_blade_pairs(
+    model: EngineModel, pe: np.ndarray, rho: np.ndarray, bound: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Pairs that include the nearest blade of the whole set whenever it is within ``bound``:
+    growing cut-offs (1, 4, 16, ... mm) so the angular windows stay small; stops at the first
+    cut-off that the nearest pair found lies within."""
+    cut = 1.0
+    while True:
+        cut = min(cut, bound)
+        found = blade_pairs(model, pe, rho, max(cut, 0.0))
+        if cut >= bound or (found[2].size and float(found[2].min()) <= cut):
+            return found
+        cut *= 4.0
+
+
 def clearance(model: EngineModel, points: np.ndarray, radius_mm: float) -> float:
     """Minimum gap (mm) between spheres of ``radius_mm`` at ``points`` (base frame) and the
     blades, casing and hub; negative = contact (interpenetration depth)."""
     pe = model.to_engine(check_points(points, radius_mm))
     d_cas, d_hub, rho = surface_distances(model, pe)
     best = float(min(d_cas.min(), d_hub.min()))
-    _, _, d, _ = blade_pairs(model, pe, rho, max(best, 0.0))
+    _, _, d, _ = nearest_blade_pairs(model, pe, rho, max(best, 0.0))
     if d.size:
         best = min(best, float(d.min()))
     return best - radius_mm
@@ -175,7 +176,7 @@ def nearest(model: EngineModel, points: np.ndarray, radius_mm: float) -> Nearest
         best, i, kind = float(d_cas[i_c]), i_c, "casing"
     else:
         best, i, kind = float(d_hub[i_h]), i_h, "hub"
-    ip, ik, d, q = blade_pairs(model, pe, rho, max(best, 0.0))
+    ip, ik, d, q = nearest_blade_pairs(model, pe, rho, max(best, 0.0))
     if d.size and float(d.min()) < best:
         j = int(np.argmin(d))
         k = int(ik[j])
@@ -191,68 +192,6 @@ def nearest(model: EngineModel, points: np.ndarray, radius_mm: float) -> Nearest
         )
     q_e = _casing_point(model, pe[i], rho[i]) if kind == "casing" else _hub_point(model, pe[i])
     return Nearest(best - radius_mm, i, p[i].copy(), model.to_base(q_e), kind, None, None)
-
-
-def _casing_point(model: EngineModel, pe: np.ndarray, rho: float) -> np.ndarray:
-    q = pe.copy()
-    if rho > 1e-9:
-        q[1:] *= model.casing_radius_mm / rho
-    return q
-
-
-def _hub_point(model: EngineModel, pe: np.ndarray) -> np.ndarray:
-    q = pe.copy()
-    q[0] = np.clip(q[0], *model.hub_extent_mm)
-    rho = math.hypot(q[1], q[2])
-    if rho > 1e-9:
-        q[1:] *= model.hub_radius_mm / rho
-    return q
-
-
-def _casing_normals(model: EngineModel, pe: np.ndarray, rho: np.ndarray) -> np.ndarray:
-    """Gradient of the casing distance (engine frame): -e_rho in the annulus, numerical
-    (central differences) at the port rim, bore and outer wall where the distance is a
-    piecewise blend."""
-    n = np.zeros_like(pe)
-    safe = np.where(rho > 1e-9, rho, 1.0)
-    n[:, 1] = -pe[:, 1] / safe
-    n[:, 2] = -pe[:, 2] / safe
-    d0, _, _ = surface_distances(model, pe)
-    plain = np.isclose(d0, model.casing_radius_mm - rho, rtol=0.0, atol=1e-12) & (
-        rho <= model.casing_radius_mm
-    )
-    odd = np.flatnonzero(~plain)
-    if odd.size:
-        h = _NORMAL_FD_MM
-        for j in range(3):
-            dp = pe[odd].copy()
-            dm = pe[odd].copy()
-            dp[:, j] += h
-            dm[:, j] -= h
-            n[odd, j] = (surface_distances(model, dp)[0] - surface_distances(model, dm)[0]) / (
-                2 * h
-            )
-        norm = np.linalg.norm(n[odd], axis=1, keepdims=True)
-        n[odd] /= np.where(norm > 0, norm, 1.0)
-    return n
-
-
-def _hub_normals(model: EngineModel, pe: np.ndarray, rho: np.ndarray) -> np.ndarray:
-    h0, h1 = model.hub_extent_mm
-    safe = np.where(rho > 1e-9, rho, 1.0)
-    e_rho = np.stack([np.zeros_like(rho), pe[:, 1] / safe, pe[:, 2] / safe], axis=1)
-    x = pe[:, 0]
-    radial = np.maximum(rho - model.hub_radius_mm, 0.0)
-    axial = np.maximum(h0 - x, x - h1)
-    sx = np.where(x > h1, 1.0, -1.0)
-    n = e_rho.copy()
-    beyond = axial > 0
-    comb = radial[beyond, None] * e_rho[beyond] + (axial[beyond] * sx[beyond])[:, None] * np.array(
-        [1.0, 0.0, 0.0]
-    )
-    norm = np.linalg.norm(comb, axis=1, keepdims=True)
-    n[beyond] = comb / np.where(norm > 0, norm, 1.0)
-    return n
 
 
 class ContactArrays(NamedTuple):
@@ -282,8 +221,8 @@ def contact_arrays(
     ip, ik, d, q = blade_pairs(model, pe, rho, radius_mm)
     hit = np.flatnonzero(d < radius_mm)
     ip, ik, d, q = ip[hit], ik[hit], d[hit], q[hit]
-    q_cas = np.array([_casing_point(model, pe[i], rho[i]) for i in cas]).reshape(-1, 3)
-    q_hub = np.array([_hub_point(model, pe[i]) for i in hub]).reshape(-1, 3)
+    q_cas = _casing_points(model, pe[cas], rho[cas])
+    q_hub = _hub_points(model, pe[hub])
     normal = None
     if with_normals:
         off = pe[ip] - q
