@@ -265,9 +265,7 @@ class Scene(EngineModel):
         self, pe: np.ndarray, rho: np.ndarray, cutoff: float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Point indices, flat blade indices, distances, nearest mid-plane points (engine)."""
-        pairs: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
-        pairs = blade_pairs(self, pe, rho, cutoff)  # engine/clearance is not yet annotated
-        return pairs
+        return blade_pairs(self, pe, rho, cutoff)
 
     def contacts(self, points: np.ndarray, radius_mm: float) -> list[Contact]:
         """Every (point, object) pair closer than ``radius_mm``, most penetrating first."""
