@@ -37,6 +37,7 @@ STRICT = [
     "survey",
     "planning",
     "measurement",
+    "engine",
     "devices",
 ]
 MAX_LINES = 500
@@ -111,14 +112,12 @@ def _mypy(cwd: Path, *paths: str) -> subprocess.CompletedProcess[str]:
 
 
 def test_mypy_passes_over_the_qt_free_packages():
-    """core, control, console, inspection, survey, planning and devices outside devices/sim
-    are --strict; the packages still listed in pyproject's not-yet-strict override are analysed
-    (their imports must resolve) but their own errors are not reported yet."""
+    """Every Qt-free package is --strict, the simulator (devices/sim) included."""
     result = _mypy(ROOT, *(f"ppcm_gui/{p}" for p in QT_FREE))
     assert result.returncode == 0, result.stdout + result.stderr
 
 
-@pytest.mark.parametrize("package", ["core", "control", "console", "devices"])
+@pytest.mark.parametrize("package", ["core", "control", "console", "devices", "devices/sim"])
 def test_a_type_error_in_a_strict_package_fails_mypy(package_copy, package):
     bad = package_copy / "ppcm_gui" / package / "_bad.py"
     bad.write_text("def f(x):\n    return x\n\n\nn: int = 'one'\n")
@@ -188,5 +187,4 @@ def test_no_strict_package_hides_in_the_not_yet_strict_override():
         for package in STRICT
         if module.startswith(f"ppcm_gui.{package}")
     ]
-    # the one documented exception: the simulator (see pyproject.toml)
-    assert hidden == ["ppcm_gui.devices.sim.*"], hidden
+    assert hidden == [], hidden  # every package is strict since issue 11

@@ -122,10 +122,9 @@ def arc_transform(u: np.ndarray, length: float) -> np.ndarray:
     e_phi = np.array([u[0], u[1], 0.0]) / kappa
     axis = np.array([-e_phi[1], e_phi[0], 0.0])
     k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    t[:3, :3] = np.eye(3) + math.sin(theta) * k + (1.0 - math.cos(theta)) * (k @ k)
-    t[:3, 3] = (1.0 - math.cos(theta)) / kappa * e_phi + math.sin(theta) / kappa * np.array(
-        [0.0, 0.0, 1.0]
-    )
+    versine = 2.0 * math.sin(0.5 * theta) ** 2  # 1 - cos(theta) without its cancellation
+    t[:3, :3] = np.eye(3) + math.sin(theta) * k + versine * (k @ k)
+    t[:3, 3] = versine / kappa * e_phi + math.sin(theta) / kappa * np.array([0.0, 0.0, 1.0])
     return t
 
 

@@ -24,7 +24,12 @@ from ppcm_gui.devices.sim.contact import ExternalLoads, SimContact
 from ppcm_gui.devices.sim.elastic import ElasticModel
 from ppcm_gui.devices.sim.geometry import N_SECTIONS, N_TENDONS, PlantGeometry
 from ppcm_gui.devices.sim.plant_faults import STUCK_SAMPLES, FaultInjection, PlantFault, _finite
-from ppcm_gui.devices.sim.pneumatics import VALID_COMBINATIONS, Grippers, is_valid_combination
+from ppcm_gui.devices.sim.pneumatics import (
+    VALID_COMBINATIONS,
+    Grippers,
+    four,
+    is_valid_combination,
+)
 from ppcm_gui.engine.clearance import Nearest
 
 __all__ = [
@@ -161,7 +166,7 @@ class Plant(FaultInjection):
         if self._held:
             vel, bs, grip = np.zeros(N_TENDONS), 0.0, (True, True, True, True)
         else:
-            grip = tuple(bool(x) for x in gripper_cmd)
+            grip = four(bool(x) for x in gripper_cmd)
         if not self._grippers.request(grip, self.d_area()):
             faults |= _INVALID
         if bs != 0.0 and self._d_on_fixed_tube():
@@ -251,31 +256,37 @@ class Plant(FaultInjection):
 
     def sim_free_lengths(self) -> np.ndarray:
         """Unstretched tendon lengths drum -> anchor [mm] (odometry + hidden offset). (9,)"""
-        return self._offset + self._motor_pos
+        lengths: np.ndarray = self._offset + self._motor_pos
+        return lengths
 
     def sim_energy(self) -> float:
         """Elastic (+ gravity + contact) energy of the current state [N mm]."""
-        return self.model.energy(self._u)
+        energy: float = self.model.energy(self._u)
+        return energy
 
     def sim_backbone_points(self) -> np.ndarray:
         """(N, 3) the true backbone samples (base frame) the contact model uses."""
-        return self.model.external.points(self._u, self._s)
+        points: np.ndarray = self.model.external.points(self._u, self._s)
+        return points
 
     def sim_contacts(self) -> list[SimContact]:
         """Every contact of the true shape with the scene: where, object, depth, force."""
-        return self.model.external.contacts(self._u, self._s)
+        contacts: list[SimContact] = self.model.external.contacts(self._u, self._s)
+        return contacts
 
     def sim_clearance(self) -> Nearest | None:
         """True minimum clearance of the tube to the scene, closest point and object."""
-        return self.model.external.clearance(self._u, self._s)
+        nearest: Nearest | None = self.model.external.clearance(self._u, self._s)
+        return nearest
 
     def sim_clearance_bound(self) -> float:
         """A cheap lower bound of :meth:`sim_clearance`'s gap (the contact broad phase's)."""
-        return self.model.external.clearance_lower_bound(self._u, self._s)
+        bound: float = self.model.external.clearance_lower_bound(self._u, self._s)
+        return bound
 
     # -- internals --------------------------------------------------------------------------
     def _pressure_ok(self) -> bool:
-        return self._pressure >= self.config.drive.min_hold_pressure_mpa
+        return bool(self._pressure >= self.config.drive.min_hold_pressure_mpa)
 
     def _sync_model(self) -> None:
         self.model.set_state(self._s, self._offset + self._motor_pos, ~self._broken)

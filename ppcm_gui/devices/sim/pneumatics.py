@@ -2,11 +2,23 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+from typing import TypeVar
+
 import numpy as np
 
 from ppcm_gui.core import table_i
 from ppcm_gui.core.config import Config
 from ppcm_gui.core.station import GripperState
+
+_T = TypeVar("_T")
+
+
+def four(values: Iterable[_T]) -> tuple[_T, _T, _T, _T]:
+    """Grippers a-d as a 4-tuple (the plant and the frame give them as a sequence)."""
+    a, b, c, d = values  # ValueError on any other count
+    return a, b, c, d
+
 
 # Table I: gripper a, b, c closed? -> areas of gripper d allowed while d is closed. Derived from
 # the one definition in devices/table_i.py (shared with the station and the console).

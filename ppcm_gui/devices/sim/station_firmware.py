@@ -11,8 +11,7 @@ import contextlib
 import math
 import threading
 from collections import Counter
-from collections.abc import Iterable
-from typing import Any, TypeVar
+from typing import Any
 from typing import Protocol as TypingProtocol
 
 import can
@@ -35,6 +34,7 @@ from ppcm_gui.devices.protocol import (
     ProtocolError,
     clear_auth_payload,
 )
+from ppcm_gui.devices.sim.pneumatics import four
 
 # An emergency stop's cause persists while its frames keep coming (a held button resends at
 # 50 Hz or more): a clear within this long after the last EmergencyStop frame is refused.
@@ -42,7 +42,6 @@ ESTOP_PERSIST_S = 0.02
 INVALID_BURST = 5  # rejected commands within INVALID_WINDOW_S -> COMMAND_INVALID
 INVALID_WINDOW_S = 0.1
 ALL_CLOSED = (True, True, True, True)
-_T = TypeVar("_T")
 # Faults the station detects itself: each holds the robot at once (latched until cleared).
 HOLD_ON = (
     StationFault.PRESSURE_LOW
@@ -71,12 +70,6 @@ class PlantLike(TypingProtocol):
     def read_pressure(self) -> float: ...
     def faults(self) -> StationFault: ...
     def hold(self) -> None: ...
-
-
-def four(values: Iterable[_T]) -> tuple[_T, _T, _T, _T]:
-    """Grippers a-d as a 4-tuple (the plant and the frame give them as a sequence)."""
-    a, b, c, d = values  # ValueError on any other count
-    return a, b, c, d
 
 
 def table_i_allows(closed: tuple[bool, bool, bool, bool], d_area: int) -> bool:

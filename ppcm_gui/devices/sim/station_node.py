@@ -50,6 +50,7 @@ from ppcm_gui.devices.protocol import (
     encode_feedback,
     heartbeat_values,
 )
+from ppcm_gui.devices.sim.pneumatics import four
 from ppcm_gui.devices.sim.station_firmware import (
     ALL_CLOSED,
     ESTOP_PERSIST_S,
@@ -59,7 +60,6 @@ from ppcm_gui.devices.sim.station_firmware import (
     FirmwareCommands,
     PlantLike,
     _LockedPlant,
-    four,
     table_i_allows,
 )
 
