@@ -54,13 +54,22 @@ class PointSet:
         n = self.n
         size = 6 + 4 * n
         out = {k: np.zeros((size, size)) for k in ("motion", "marking", "matching")}
-        out["motion"][:6, :6] = self.pair.motion_cov
+        out["motion"][:6, :6] = self.pair.motion_cov * self.motion_inflation()
         ia = np.arange(6, 6 + 2 * n)
         out["marking"][ia, ia] = self.mark_px**2
         for i, m in enumerate(self.matches):
             j = 6 + 2 * n + 2 * i
             out["matching"][j : j + 2, j : j + 2] = m.cov_px
         return out
+
+    def motion_inflation(self) -> float:
+        """Factor (>= 1) on the motion covariance from the matches' distances off the epipolar
+        curve of the measured poses: those distances *are* the baseline error seen in the
+        image. When they are larger than the motion model predicts (mean squared normalised
+        distance above 1), the model under-states this pair's motion error and the covariance
+        is scaled up by that ratio (Birge ratio); it is never scaled down (two or three marks
+        are too few to shrink a 6-D covariance)."""
+        return motion_inflation(self.matches, self.mark_px)
 
     def points_cam(self, theta: np.ndarray | None = None) -> np.ndarray:
         """Triangulated points (n, 3) in the camera-A frame."""
@@ -78,7 +87,8 @@ class PointSet:
         """1-sigma position error of each point (n,), all sources (first order)."""
         total = self._total()
         _, cov, _ = propagate(lambda th: self.points_cam(th).reshape(-1), self.theta(), total)
-        sd: np.ndarray = np.sqrt(np.trace(cov.reshape(self.n, 3, self.n, 3), axis1=1, axis2=3))
+        blocks = cov.reshape(self.n, 3, self.n, 3)
+        sd: np.ndarray = np.sqrt(np.einsum("iaia->i", blocks))
         return sd
 
     def _total(self) -> np.ndarray:
@@ -132,6 +142,17 @@ class PointSet:
         if len(idx) < 3:
             raise ValueError(f"area of {len(idx)} points: need >= 3")
         return self.evaluate("area", lambda p: polygon_area(p[idx]), idx, unit="mm²")
+
+
+def motion_inflation(matches: list[Match], mark_px: float = MARK_PX) -> float:
+    """max(1, mean((offset / sigma)^2)) over the found matches, sigma^2 the predicted motion
+    displacement across the curve plus the localisation in A and B (see PointSet)."""
+    z2 = [
+        m.offset_px**2 / (m.band_sigma_px**2 + 0.5 * float(np.trace(m.cov_px)) + mark_px**2)
+        for m in matches
+        if m.found and np.isfinite(m.band_sigma_px)
+    ]
+    return max(1.0, float(np.mean(z2))) if z2 else 1.0
 
 
 def plane_fit(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -6,8 +6,11 @@ commanded camera pose ``pose_b`` and view B is taken. A marked pixel in A is a r
 at depths ``depth_range_mm`` project into B on a curve (the fisheye bends epipolar lines). The
 search compares a patch around the mark with patches along that curve (normalised
 cross-correlation, one ``cv2.remap`` for all candidates), then refines in 2-D around the best
-(``cv2.matchTemplate`` + parabola fits: sub-pixel, and it tolerates the small off-curve shift a
-motion error causes). Rays are triangulated by the midpoint method in the camera-A frame.
+(``cv2.matchTemplate`` + parabola fits: sub-pixel). The curve is computed from the *measured*
+poses, so a motion error moves the true match off it: the search covers a band around the
+curve whose half-width is ``BAND_K`` sigma of the motion error's predicted image displacement
+across the curve at each candidate depth (``band_sigma_px``), capped at ``BAND_MAX_PX``.
+Rays are triangulated by the midpoint method in the camera-A frame.
 """
 
 from __future__ import annotations
@@ -20,9 +23,11 @@ import numpy as np
 from ppcm_gui.core.camera_model import FisheyeCamera, pose_inverse, rotation_vector_matrix
 
 PATCH = 21  # px, odd
-REFINE = 8  # px either side of the coarse best for the 2-D refinement
 FLOOR_PX = 0.7  # matching floor per axis: appearance change between the views (docs/measurement.md)
 AMBIGUOUS = 0.9  # second-best NCC above this fraction of the best (far from it): ambiguous
+BAND_K = 3.0  # band half-width in sigma of the motion's displacement across the curve
+BAND_SLACK_PX = 1.5  # plus the matcher's own localisation error
+BAND_MAX_PX = 25.0  # cap: a wider band only finds more wrong places (the model is then wrong)
 
 
 def gray32(img: np.ndarray) -> np.ndarray:
@@ -63,6 +68,8 @@ class Match:
     cov_px: np.ndarray  # 2x2 localisation covariance (px^2)
     ambiguous: bool
     found: bool
+    offset_px: float = 0.0  # distance of the match from the epipolar curve of the measured poses
+    band_sigma_px: float = float("nan")  # predicted 1-sigma of that distance (motion error)
 
     @property
     def ok(self) -> bool:
@@ -129,6 +136,17 @@ def epipolar_curve(
     margin: int = PATCH,
 ) -> np.ndarray:
     """Pixels in B (m, 2) of the A-ray's points over the depth range, about ``step_px`` apart."""
+    return epipolar_samples(pair, uv_a, depth_range_mm, step_px, margin)[0]
+
+
+def epipolar_samples(
+    pair: StereoPair,
+    uv_a: np.ndarray,
+    depth_range_mm: tuple[float, float],
+    step_px: float = 0.7,
+    margin: int = PATCH,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(pixels in B (m, 2), ray depths in A (m,)) of the epipolar curve, ``step_px`` apart."""
     cam = pair.camera
     rel = pair.relative
     d = cam.unproject(np.asarray(uv_a, float)[None])[0]
@@ -140,11 +158,73 @@ def epipolar_curve(
     inside = (uv[:, 0] >= m) & (uv[:, 1] >= m) & (uv[:, 0] < cam.width - m)
     inside &= uv[:, 1] < cam.height - m
     uv = uv[inside]
+    depth = t[front][inside]
     if len(uv) < 2:
-        return uv
+        return uv, depth
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(uv, axis=0), axis=1))])
     s = np.arange(0.0, arc[-1], step_px)
-    return np.stack([np.interp(s, arc, uv[:, 0]), np.interp(s, arc, uv[:, 1])], 1)
+    out = np.stack([np.interp(s, arc, uv[:, 0]), np.interp(s, arc, uv[:, 1])], 1)
+    return out, np.interp(s, arc, depth)
+
+
+def _cross(v: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) cross-product matrices [v]x."""
+    z = np.zeros(len(v))
+    return np.stack(
+        [
+            np.stack([z, -v[:, 2], v[:, 1]], 1),
+            np.stack([v[:, 2], z, -v[:, 0]], 1),
+            np.stack([-v[:, 1], v[:, 0], z], 1),
+        ],
+        1,
+    )
+
+
+def motion_pixel_jacobian(camera: FisheyeCamera, rel: np.ndarray, x_a: np.ndarray) -> np.ndarray:
+    """d(pixel in B)/d(motion error) (N, 2, 6) of points ``x_a`` (N, 3, camera-A frame).
+
+    The motion error is ``perturbed_relative``'s: B = (exp(dr) R, t + dt), so
+    x_b = R^T exp(-dr) (x_a - t - dt) and, to first order, dx_b = -R^T dt + R^T [x_a - t]x dr.
+    """
+    r, t = rel[:3, :3], rel[:3, 3]
+    v = np.atleast_2d(np.asarray(x_a, float)) - t
+    xb = v @ r
+    dxb = np.concatenate(
+        [np.broadcast_to(-r.T, (len(v), 3, 3)), np.einsum("ij,njk->nik", r.T, _cross(v))], 2
+    )
+    jac: np.ndarray = np.einsum("nij,njk->nik", camera.project_jacobian(xb), dxb)
+    return jac
+
+
+def band_sigma_px(
+    pair: StereoPair, uv_a: np.ndarray, curve: np.ndarray, depth: np.ndarray
+) -> np.ndarray:
+    """1-sigma displacement of the true match across the curve (m,) at each sample: the
+    motion covariance projected through ``motion_pixel_jacobian`` onto the curve's normal."""
+    if len(curve) < 2:
+        return np.zeros(len(curve))
+    d = pair.camera.unproject(np.asarray(uv_a, float)[None])[0]
+    jac = motion_pixel_jacobian(pair.camera, pair.relative, depth[:, None] * d)
+    tangent = np.gradient(curve, axis=0)
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], 1)
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True) + 1e-12
+    jn = np.einsum("ni,nij->nj", normal, jac)
+    var = np.einsum("nj,jk,nk->n", jn, np.asarray(pair.motion_cov, float), jn)
+    sig: np.ndarray = np.sqrt(np.maximum(var, 0.0))
+    return sig
+
+
+def reversed_motion_cov(rel: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """The motion covariance of the reversed pair (A in the camera-B frame), first order:
+    (R, t)^-1 perturbed is (exp(dr') R^T, -R^T t + dt') with dr' = -R^T dr,
+    dt' = -R^T dt - R^T [t]x dr."""
+    r, t = rel[:3, :3], rel[:3, 3]
+    a = np.zeros((6, 6))
+    a[:3, :3] = -r.T
+    a[:3, 3:] = -r.T @ _cross(t[None])[0]
+    a[3:, 3:] = -r.T
+    out: np.ndarray = a @ np.asarray(cov, float) @ a.T
+    return out
 
 
 def find_match(
@@ -178,10 +258,10 @@ def find_match(
 
 
 def _reverse(pair: StereoPair) -> StereoPair:
+    cov = reversed_motion_cov(pair.relative, pair.motion_cov)
     return StereoPair(
-        pair.image_b, pair.image_a, pair.pose_b, pair.pose_a, pair.camera, pair.motion_cov,
-        pair.noise_dn,
-    )  # fmt: skip
+        pair.image_b, pair.image_a, pair.pose_b, pair.pose_a, pair.camera, cov, pair.noise_dn
+    )
 
 
 def _reverse_range(pair: StereoPair, m: Match) -> tuple[float, float]:
@@ -196,36 +276,41 @@ def _search(
     depth_range_mm: tuple[float, float],
     size: int,
 ) -> Match:
+    """Best NCC in the band around the epipolar curve, sub-pixel by parabola fits.
+
+    One ``cv2.matchTemplate`` over B (FFT), restricted to the band mask. Ambiguous when
+    another separate peak (a local maximum more than 3 px away) in the band reaches
+    ``AMBIGUOUS`` of the best; not found when the best sits on the band's edge without being
+    a peak of its own (the true match is farther off the curve than the band allows).
+    """
     bad = Match(np.full(2, np.nan), 0.0, np.eye(2) * 1e6, True, False)
-    curve = epipolar_curve(pair, uv_a, depth_range_mm, margin=size)
+    curve, depth = epipolar_samples(pair, uv_a, depth_range_mm, margin=size)
     if len(curve) < 3:
         return bad
     tmpl = _patches(ga, uv_a[None], size)[0]
     if tmpl.std() < 1e-3:
         return bad
-    score = _ncc(tmpl, _patches(gb, curve, size))
-    k = int(np.argmax(score))
-    # Ambiguity: another local maximum (a separate lobe, not the flank of the best) nearly
-    # as good as the best.
-    inner = score[1:-1]
-    peaks = np.flatnonzero((inner >= score[:-2]) & (inner >= score[2:])) + 1
-    far = peaks[np.linalg.norm(curve[peaks] - curve[k], axis=1) > 3.0]
-    ambiguous = bool(far.size) and float(score[far].max()) > AMBIGUOUS * score[k]
-    # 2-D refinement around the coarse best; a motion error moves the match off the curve,
-    # so a peak on the window's border moves the window (a few steps at most).
-    half = size // 2 + REFINE
-    centre = curve[k]
-    for _ in range(4):
-        region = _patches(gb, centre[None], 2 * half + 1)[0]
-        res = cv2.matchTemplate(region, tmpl, cv2.TM_CCOEFF_NORMED)
-        py, px = np.unravel_index(int(np.argmax(res)), res.shape)
-        if 0 < px < res.shape[1] - 1 and 0 < py < res.shape[0] - 1:
-            break
-        centre = centre + np.array([px - REFINE, py - REFINE], dtype=float)
-    else:
-        return Match(centre, float(res.max()), np.eye(2) * 1e6, True, False)
-    curve = curve.copy()
-    curve[k] = centre
+    sig = band_sigma_px(pair, uv_a, curve, depth)
+    half_w = np.clip(BAND_K * sig + BAND_SLACK_PX, BAND_SLACK_PX, BAND_MAX_PX)
+    res = cv2.matchTemplate(gb, tmpl, cv2.TM_CCOEFF_NORMED)
+    h = size // 2
+    mask = np.zeros(res.shape, np.uint8)
+    for (u, v), w in zip(curve, half_w, strict=True):
+        cv2.circle(mask, (round(u) - h, round(v) - h), int(np.ceil(w)), 1, -1)
+    mask[[0, -1], :] = 0
+    mask[:, [0, -1]] = 0
+    inband = np.where(mask > 0, res, -np.inf)
+    py, px = np.unravel_index(int(np.argmax(inband)), res.shape)
+    best = float(res[py, px])
+    if not np.isfinite(best):
+        return bad
+    peak = res >= cv2.dilate(res, np.ones((3, 3), np.uint8))
+    centre_px = np.array([px + h, py + h], dtype=float)
+    if not peak[py, px]:  # climbing out of the band: the match is outside it
+        return Match(centre_px, best, np.eye(2) * 1e6, True, False)
+    ys, xs = np.nonzero(peak & (mask > 0))
+    far = np.hypot(xs - px, ys - py) > 3.0
+    ambiguous = bool(far.any()) and float(res[ys[far], xs[far]].max()) > AMBIGUOUS * best
 
     def vertex(m1: float, c0: float, p1: float) -> float:
         den = m1 - 2 * c0 + p1
@@ -233,9 +318,11 @@ def _search(
 
     dx = vertex(res[py, px - 1], res[py, px], res[py, px + 1])
     dy = vertex(res[py - 1, px], res[py, px], res[py + 1, px])
-    uv_b = curve[k] + np.array([px - REFINE + dx, py - REFINE + dy])
+    uv_b = centre_px + np.array([dx, dy])
+    k = int(np.argmin(np.linalg.norm(curve - uv_b, axis=1)))
+    offset = float(np.linalg.norm(curve[k] - uv_b))
     cov = _localisation_cov(pair, tmpl, gb, uv_b)
-    return Match(uv_b, float(res[py, px]), cov, ambiguous, True)
+    return Match(uv_b, best, cov, ambiguous, True, offset, float(sig[k]))
 
 
 def _localisation_cov(
