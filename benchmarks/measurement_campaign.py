@@ -239,6 +239,12 @@ def summary(cases: list[Case]) -> dict[str, float]:
         "inside_pm_reliable_pct": 100.0
         * float(np.mean([c.inside for c in cases if c.reliable] or [np.nan])),
         "median_pm_mm": float(np.median([2 * c.sigma_mm for c in cases])),
+        # A refused match (ambiguous, outside the band, failed left-right check) is reported to
+        # the inspector as "not found", not as a size: these two say how often and how honest
+        # the sizes that were given are.
+        "matched_pct": 100.0 * float(np.mean([c.found for c in cases])),
+        "inside_pm_matched_pct": 100.0
+        * float(np.mean([c.inside for c in cases if c.found] or [np.nan])),
         "first_view_reliable_pct": 100.0
         * float(np.mean([c.attempt == 1 and c.reliable for c in cases])),
     }
@@ -263,6 +269,7 @@ def main() -> None:
             f"baseline {c.baseline_mm:3.1f}: true {c.true_mm:5.2f} measured {c.measured_mm:5.2f} "
             f"± {2 * c.sigma_mm:4.2f} mm  err {c.error_mm:+5.2f}"
             f"{'' if c.inside else '  OUTSIDE'}{'' if c.reliable else '  unreliable'}"
+            f"{'' if c.found else '  (no match)'}"
             f"{f'  (attempt {c.attempt})' if c.attempt > 1 else ''}"
         )
     print({k: round(v, 3) for k, v in summary(cases).items()})
