@@ -164,3 +164,28 @@ def test_a_match_outside_a_narrow_band_is_not_returned_as_found():
     pair, uv_a, want, _ = _offset_pair(0.3, cov)
     m = find_match(pair, uv_a)
     assert not m.ok or np.linalg.norm(m.uv_b - want) < 1.5
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(4.0, 14.0), st.floats(1.5, 5.0), st.floats(0.0, math.pi))
+def test_separate_lobes_against_the_two_gaussian_valley(dist, width, angle):
+    """Two equal Gaussian lobes ``dist`` apart: separate exactly when the sum's value midway
+    (the valley of two equal lobes, analytic) is below AMBIGUOUS of the peak value."""
+    from ppcm_gui.measurement.stereo import AMBIGUOUS, _separate
+
+    yy, xx = np.mgrid[0:64, 0:64].astype(float)
+    a = np.array([32.0, 32.0])
+    b = np.rint(a + dist * np.array([math.cos(angle), math.sin(angle)]))
+    dist = float(np.linalg.norm(b - a))
+
+    def g(c: np.ndarray) -> np.ndarray:
+        return np.exp(-((xx - c[0]) ** 2 + (yy - c[1]) ** 2) / (2 * width**2))
+
+    res = (g(a) + g(b)).astype(np.float32)
+    peak = 1.0 + math.exp(-(dist**2) / (2 * width**2))
+    mid = 2.0 * math.exp(-(dist**2) / (8 * width**2))
+    margin = abs(mid - AMBIGUOUS * peak)
+    if margin < 0.03:  # too close to call on a pixel grid
+        return
+    got = _separate(res, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])))
+    assert got == (mid < AMBIGUOUS * peak)

@@ -279,9 +279,10 @@ def _search(
     """Best NCC in the band around the epipolar curve, sub-pixel by parabola fits.
 
     One ``cv2.matchTemplate`` over B (FFT), restricted to the band mask. Ambiguous when
-    another separate peak (a local maximum more than 3 px away) in the band reaches
-    ``AMBIGUOUS`` of the best; not found when the best sits on the band's edge without being
-    a peak of its own (the true match is farther off the curve than the band allows).
+    another separate peak (a local maximum more than 3 px away with a dip between, see
+    ``_separate``) in the band reaches ``AMBIGUOUS`` of the best; not found when the best sits
+    on the band's edge without being a peak of its own (the true match is farther off the
+    curve than the band allows).
     """
     bad = Match(np.full(2, np.nan), 0.0, np.eye(2) * 1e6, True, False)
     curve, depth = epipolar_samples(pair, uv_a, depth_range_mm, margin=size)
@@ -309,8 +310,11 @@ def _search(
     if not peak[py, px]:  # climbing out of the band: the match is outside it
         return Match(centre_px, best, np.eye(2) * 1e6, True, False)
     ys, xs = np.nonzero(peak & (mask > 0))
-    far = np.hypot(xs - px, ys - py) > 3.0
-    ambiguous = bool(far.any()) and float(res[ys[far], xs[far]].max()) > AMBIGUOUS * best
+    rival = (np.hypot(xs - px, ys - py) > 3.0) & (res[ys, xs] > AMBIGUOUS * best)
+    ambiguous = any(
+        np.hypot(x - px, y - py) > h or _separate(res, (int(px), int(py)), (int(x), int(y)))
+        for x, y in zip(xs[rival], ys[rival], strict=True)
+    )
 
     def vertex(m1: float, c0: float, p1: float) -> float:
         den = m1 - 2 * c0 + p1
@@ -323,6 +327,18 @@ def _search(
     offset = float(np.linalg.norm(curve[k] - uv_b))
     cov = _localisation_cov(pair, tmpl, gb, uv_b)
     return Match(uv_b, best, cov, ambiguous, True, offset, float(sig[k]))
+
+
+def _separate(res: np.ndarray, a: tuple[int, int], b: tuple[int, int]) -> bool:
+    """Whether a rival peak ``b`` within half a patch of the best ``a`` is a separate lobe:
+    the NCC dips on the straight line between them by more than ``1 - AMBIGUOUS`` of ``b``'s
+    value. Local maxima along one short ridge are one lobe: their spread is in the match
+    covariance (gradients across the ridge only), not an ambiguity. Rivals farther than half
+    a patch are always separate (a long streak is an ambiguity)."""
+    n = int(np.ceil(np.hypot(b[0] - a[0], b[1] - a[1]))) + 1
+    xs = np.rint(np.linspace(a[0], b[0], n)).astype(int)
+    ys = np.rint(np.linspace(a[1], b[1], n)).astype(int)
+    return bool(res[ys, xs].min() < AMBIGUOUS * res[b[1], b[0]])
 
 
 def _localisation_cov(
