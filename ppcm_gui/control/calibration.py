@@ -9,12 +9,9 @@ stamp from an injected clock, so it is tested without threads.
 
 from __future__ import annotations
 
-import contextlib
 import enum
 import json
 import math
-import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -23,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from ppcm_gui.core.atomic import write_atomic
 from ppcm_gui.core.config import SECTION_NAMES, ControlConfig, SectionsConfig
 from ppcm_gui.core.snapshot import CalibrationState
 from ppcm_gui.core.station import N_TENDONS
@@ -120,18 +118,7 @@ class CalibrationResult:
 
 def save_result(result: CalibrationResult, path: Path | str) -> None:
     """Write atomically (temp file in the same directory + os.replace): never a half file."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(result.to_json())
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    write_atomic(Path(path), result.to_json().encode("utf-8"))
 
 
 def load_result(path: Path | str, sections: SectionsConfig | None = None) -> CalibrationResult:
@@ -148,6 +135,10 @@ def load_result(path: Path | str, sections: SectionsConfig | None = None) -> Cal
     except ValueError as exc:
         raise CalibrationFileError(f"{path}: {exc}") from exc
     return result
+
+
+def _s_min(sections: SectionsConfig) -> tuple[float, float, float]:
+    return (sections.proximal.s_min_mm, sections.middle.s_min_mm, sections.distal.s_min_mm)
 
 
 def check_lengths(lengths: Any, sections: SectionsConfig) -> tuple[float, float, float]:
@@ -234,7 +225,8 @@ class Calibration:
         self._progress = 0.0
         self._message = "not calibrated since power-up"
         self._result: CalibrationResult | None = None
-        self._lengths = tuple(s.s_min_mm for s in sections)
+        self._lengths = _s_min(sections)
+        self._t_last: float | None = None
         self._reset(0.0)
 
     # --- operator side ---------------------------------------------------------------------
@@ -243,7 +235,7 @@ class Calibration:
     ) -> None:
         """(Re)start; ``section_lengths_mm`` measured by the operator, default s_min of each."""
         if section_lengths_mm is None:
-            self._lengths = tuple(s.s_min_mm for s in self._sections)
+            self._lengths = _s_min(self._sections)
         else:
             self._lengths = check_lengths(section_lengths_mm, self._sections)
         self._reset(now)
@@ -317,7 +309,7 @@ class Calibration:
     def _reset(self, now: float) -> None:
         self._phase = _Phase.RELAX
         self._t_start = now
-        self._t_last: float | None = None
+        self._t_last = None
         self._steady_since: float | None = None
         self._relax_from: np.ndarray | None = None
         self._wind_from: np.ndarray | None = None

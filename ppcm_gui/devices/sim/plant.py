@@ -259,7 +259,7 @@ class Plant(FaultInjection):
 
     def sim_backbone_points(self) -> np.ndarray:
         """(N, 3) the true backbone samples (base frame) the contact model uses."""
-        return self.model.external.backbone.points(self._u, self._s)
+        return self.model.external.points(self._u, self._s)
 
     def sim_contacts(self) -> list[SimContact]:
         """Every contact of the true shape with the scene: where, object, depth, force."""
@@ -268,6 +268,10 @@ class Plant(FaultInjection):
     def sim_clearance(self) -> Nearest | None:
         """True minimum clearance of the tube to the scene, closest point and object."""
         return self.model.external.clearance(self._u, self._s)
+
+    def sim_clearance_bound(self) -> float:
+        """A cheap lower bound of :meth:`sim_clearance`'s gap (the contact broad phase's)."""
+        return self.model.external.clearance_lower_bound(self._u, self._s)
 
     # -- internals --------------------------------------------------------------------------
     def _pressure_ok(self) -> bool:
