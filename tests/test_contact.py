@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from ppcm_gui.core.config import load_config
@@ -129,9 +129,14 @@ def test_penalty_gradient_matches_finite_differences(seed, frac):
     energy, grad, hess = ext.evaluate(u, s)
     assert energy == pytest.approx(ext.energy(u, s), rel=1e-12, abs=1e-12)
     h = 1e-7
-    fd = np.array(
-        [(ext.energy(u + h * e, s) - ext.energy(u - h * e, s)) / (2 * h) for e in np.eye(6)]
-    )
+    e0 = ext.energy(u, s)
+    fwd = np.array([(ext.energy(u + h * e, s) - e0) / h for e in np.eye(6)])
+    bwd = np.array([(e0 - ext.energy(u - h * e, s)) / h for e in np.eye(6)])
+    # a contact switch (the closest face of an object changes) is a kink of the energy: the
+    # one-sided slopes differ by far more than the curvature over h explains; skip such points
+    scale = max(1.0, np.abs(fwd).max(), np.abs(bwd).max())
+    assume(np.all(np.abs(fwd - bwd) <= 1e-3 * scale))
+    fd = 0.5 * (fwd + bwd)
     np.testing.assert_allclose(grad, fd, rtol=1e-4, atol=1e-6 * max(1.0, np.abs(fd).max()))
     eig = np.linalg.eigvalsh(hess)
     assert eig.min() >= -1e-12 * max(1.0, eig.max())  # Gauss-Newton: positive semidefinite
