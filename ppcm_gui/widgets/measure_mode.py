@@ -46,6 +46,7 @@ from ppcm_gui.measurement.measure import PointSet
 from ppcm_gui.measurement.motion_error import TendonErrorModel
 from ppcm_gui.measurement.uncertainty import MeasuredValue
 from ppcm_gui.widgets.measure import KINDS, NEED, MarkCanvas, compute
+from ppcm_gui.widgets.scrolling import scrolling
 
 TICK_MS = 20
 
@@ -101,7 +102,7 @@ class MeasureMode(QObject):
         self.panel = MeasurePanel()
         self.dock = QDockWidget("Measure", window)
         self.dock.setObjectName("dock_measure")
-        self.dock.setWidget(self.panel)
+        self.dock.setWidget(scrolling(self.panel, "measure"))  # fits a 1366x768 screen
         window.addDockWidget(Qt.DockWidgetArea.RightDockWidgetArea, self.dock)
         window.tabifyDockWidget(window.docks["arcs"], self.dock)
         window.docks["arcs"].raise_()
