@@ -359,14 +359,9 @@ class CanDriveStation:
         data = msg.data
         self._meter.add(len(data), now)
         try:
-            decoded = self._proto.decode(
-                msg.arbitration_id,
-                data,
-                accept=STATION_TO_CONSOLE,
-                is_extended=msg.is_extended_id,
-                is_remote=msg.is_remote_frame,
+            decoded = self._proto.decode_received(
+                msg, self._supervisor, now, accept=STATION_TO_CONSOLE
             )
-            self._supervisor.check(decoded.frame_id, decoded.counter, now)
         except ProtocolError as exc:
             with self._lock:
                 self._rx_frames += 1

@@ -17,7 +17,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import cantools
 
@@ -321,6 +321,22 @@ class Protocol:
             values[name] = r * scale + offset
         start, mask = self._counter_field[frame_id]
         return Decoded(frame_id, (word >> start) & mask, values)
+
+    def decode_received(
+        self, msg: Any, supervisor: CounterSupervisor, now: float, *, accept: frozenset[int]
+    ) -> Decoded:
+        """A received ``can.Message``: validated and decoded (:meth:`decode`), then its alive
+        counter checked against ``supervisor`` at its reception stamp ``now``. Raises
+        :class:`ProtocolError` with the reason; both ends of the bus receive through this."""
+        decoded = self.decode(
+            msg.arbitration_id,
+            msg.data,
+            accept=accept,
+            is_extended=msg.is_extended_id,
+            is_remote=msg.is_remote_frame,
+        )
+        supervisor.check(decoded.frame_id, decoded.counter, now)
+        return decoded
 
     def decode_reference(
         self,

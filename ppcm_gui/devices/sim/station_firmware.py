@@ -145,14 +145,7 @@ class FirmwareCommands:
         with self._lock:
             self._rx += 1
         try:
-            d = self._proto.decode(
-                msg.arbitration_id,
-                data,
-                accept=CONSOLE_TO_STATION,
-                is_extended=msg.is_extended_id,
-                is_remote=msg.is_remote_frame,
-            )
-            self._supervisor.check(d.frame_id, d.counter, now)
+            d = self._proto.decode_received(msg, self._supervisor, now, accept=CONSOLE_TO_STATION)
         except ProtocolError as exc:
             with self._fw:
                 self._reject(exc.reason.value, now)
