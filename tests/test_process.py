@@ -96,7 +96,9 @@ def test_commands_round_trip_and_measured_shape_matches_ground_truth(proc):
     while time.monotonic() < t_end:  # dead-man refresh, as the GUI does at 25 Hz
         proc.send(cmd.SetSectionVelocity(2, kappa_dot=rate))
         time.sleep(0.04)
-        if float(proc.latest_snapshot().configuration[2, 0]) > k0 + 0.003:
+        # well past the asserted 0.003: the estimate's noise (~1e-4 /mm) must not decide it
+        # (with the compliance feed-forward nothing keeps moving after the stop)
+        if float(proc.latest_snapshot().configuration[2, 0]) > k0 + 0.004:
             break
     proc.send(cmd.StopMotion())
     time.sleep(0.5)
