@@ -306,8 +306,9 @@ def test_short_real_time_headless_run(tmp_path):
     # how far it bends in 1 s of wall time depends on the host (ride-through pauses on a busy
     # one); that the robot does what was commanded does not
     k_cmd, k_true = data["distal_kappa_cmd"], data["distal_kappa_true"]
-    assert k_cmd[-1] > 0.001
-    assert k_true[-1] == pytest.approx(k_cmd[-1], abs=0.0005)
+    assert k_cmd[-1] > 0.0003  # it bent (0.00095 /mm of the nominal 0.006 with two hogs)
+    # ... and the plant is where the command says, within 15 % (0.5e-3 /mm at most)
+    assert abs(k_true[-1] - k_cmd[-1]) <= min(0.0005, 0.15 * k_cmd[-1] + 2e-4)
     assert np.nanmax(np.abs(data["distal_kappa_meas"] - data["distal_kappa_true"])) < 0.002
     assert png.exists() and png.stat().st_size > 1000
 
