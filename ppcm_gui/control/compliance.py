@@ -76,7 +76,8 @@ class ComplianceFeedforward:
         stretch: np.ndarray,
     ) -> np.ndarray:
         """(9,) motor velocity [mm/s, positive pays out] for the commanded step's stretch."""
-        if self.gain == 0.0:
+        if self.gain == 0.0 or np.array_equal(old[:, :2], new[:, :2]):
+            # off, or no bend commanded this tick (idle, push-pull only): no tension to add
             return np.zeros(jac.shape[0])
         t_rate = self.tension_rate(dt, old, new, self.curvature_jacobian(jac, point))
         result: np.ndarray = -self.gain * free_mm * t_rate / (self._ea * stretch)
