@@ -15,6 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ppcm_gui.engine.contact_small import SMALL_MAX, small_contact_arrays
 from ppcm_gui.engine.model import EngineModel
 from ppcm_gui.engine.surfaces import (
     _casing_normals,
@@ -214,7 +215,17 @@ def contact_arrays(
     ``with_normals`` adds the unit gradient of each distance (base frame): the direction in
     which the gap grows, used by the simulator's contact penalty.
     """
-    pe = model.to_engine(check_points(points, radius_mm))
+    p = check_points(points, radius_mm)
+    if len(p) <= SMALL_MAX:
+        return _small(model, p, radius_mm, with_normals)
+    return vector_contact_arrays(model, p, radius_mm, with_normals)
+
+
+def vector_contact_arrays(
+    model: EngineModel, p: np.ndarray, radius_mm: float, with_normals: bool
+) -> ContactArrays:
+    """``contact_arrays`` of checked points, vectorised (any number of points)."""
+    pe = model.to_engine(p)
     d_cas, d_hub, rho = surface_distances(model, pe)
     cas = np.flatnonzero(d_cas < radius_mm)
     hub = np.flatnonzero(d_hub < radius_mm)
@@ -249,6 +260,51 @@ def contact_arrays(
         blade=np.concatenate([minus, b.index[ik]]),
         gap_mm=np.concatenate([d_cas[cas], d_hub[hub], d]) - radius_mm,
         surface_point=model.to_base(np.concatenate([q_cas, q_hub, q])),
+        normal=normal,
+    )
+
+
+def _small(
+    model: EngineModel, p: np.ndarray, radius_mm: float, with_normals: bool
+) -> ContactArrays:
+    """``contact_arrays`` of a handful of points by the scalar path (``contact_small``)."""
+    pts, kind, blade, gap, surf, normals, fd = small_contact_arrays(
+        model, p, radius_mm, with_normals
+    )
+    k = len(pts)
+    if k == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return ContactArrays(
+            empty,
+            empty,
+            empty,
+            empty,
+            np.zeros(0),
+            np.zeros((0, 3)),
+            np.zeros((0, 3)) if with_normals else None,
+        )
+    b = model.blades
+    ik = np.array(blade, dtype=np.int64)
+    on_blade = ik >= 0
+    stage = np.full(k, -1, dtype=np.int64)
+    index = np.full(k, -1, dtype=np.int64)
+    stage[on_blade] = b.stage[ik[on_blade]]
+    index[on_blade] = b.index[ik[on_blade]]
+    normal = None
+    if normals is not None:
+        n_e = np.array(normals)
+        if fd:  # just below the port hole's rim: the vectorised central differences
+            rows = np.array([pts[j] for j in fd])
+            pe = model.to_engine(p[rows])
+            n_e[fd] = _casing_normals(model, pe, np.hypot(pe[:, 1], pe[:, 2]))
+        normal = model.direction_to_base(n_e)
+    return ContactArrays(
+        point_index=np.array(pts, dtype=np.int64),
+        kind=np.array(kind, dtype=np.int64),
+        stage=stage,
+        blade=index,
+        gap_mm=np.array(gap),
+        surface_point=model.to_base(np.array(surf)),
         normal=normal,
     )
 

@@ -39,6 +39,12 @@ _AXIAL_FD_MM = 1e-4  # central difference of the contact energy in the section l
 # meet (a sample counts as a candidate _PAD_MM before the bound says it could touch).
 _REF_CUTOFF_MM = 6.0
 _PAD_MM = 0.05
+# with mixed reference lengths (after push-pull), this many calls at unchanged lengths
+# trigger one exact query of every sample, which brings the bound back to its fast path
+_REBASE_AFTER = 25
+
+# (sample indices, arrays) of the penetrating (sample, object) pairs, with normals; None if none
+_Found = tuple[np.ndarray, ContactArrays] | None
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,6 +73,14 @@ class SimContact:
             "point": [float(x) for x in self.point],
             "surface_point": [float(x) for x in self.surface_point],
         }
+
+
+def _penalty(k: float, found: _Found) -> float:
+    """k/2 sum of the squared penetrations of the pairs found."""
+    if found is None:
+        return 0.0
+    pen = np.minimum(found[1].gap_mm, 0.0)
+    return 0.5 * k * float(pen @ pen)
 
 
 class ExternalLoads:
@@ -109,6 +123,15 @@ class ExternalLoads:
         self._rows = np.arange(self.backbone.size)
         self._sec = self.backbone.section_of_point
         self.refreshes = 0  # samples whose exact gap was computed (for the benchmarks)
+        # the bound's fast path: while every reference has the same section lengths (no
+        # push-pull since the last full refresh) it is sum_k W_ik |u_k - u_ref,ik|
+        self._ref_s_common: np.ndarray | None = None
+        self._weights: np.ndarray | None = None  # (N, 3) W at _ref_s_common
+        self._last_s = np.zeros(N_SECTIONS)
+        self._steady = 0  # calls at unchanged lengths while the references are mixed
+        # the last (u, s) whose energy was computed: its frames and penetrating pairs, so the
+        # gradient at an accepted line-search point costs no second query
+        self._memo: tuple[bytes, ChainState, _Found] | None = None
 
     @property
     def active(self) -> bool:
@@ -121,8 +144,12 @@ class ExternalLoads:
     def energy(self, u: np.ndarray, s: np.ndarray) -> float:
         if not self.active:
             return 0.0
+        u = np.asarray(u, dtype=float)
+        s = np.asarray(s, dtype=float)
         st = self.chain.state(u, s, jacobian=False)
-        return self._gravity_energy(st) + self._contact_energy(u, s, st)
+        found = self._contact_arrays(u, s, st)
+        self._memo = (u.tobytes() + s.tobytes(), st, found)
+        return self._gravity_energy(st) + _penalty(self.k, found)
 
     def gravity_energy(self, u: np.ndarray, s: np.ndarray) -> float:
         if not self._has_gravity:
@@ -136,6 +163,24 @@ class ExternalLoads:
 
     # -- broad phase --------------------------------------------------------------------------
     def _moved_bound(self, u: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """(N,) upper bound on how far each sample moved since its reference state: the
+        general bound below, or, while every reference has the current lengths s, its value
+        there, ``sum_k W_ik |u_k - u_ref,ik|`` with the per-sample weights
+        ``W_ik = (sigma_i - sigma_k)+ n_k a_k`` kept between calls."""
+        common = self._ref_s_common
+        if common is None or not np.array_equal(common, s):
+            return self._moved_bound_general(u, s)
+        if self._weights is None:
+            sigma = self.chain.path_lengths(s)
+            base = np.cumsum(s) - s
+            a = self._geom.arc_lengths(s)
+            self._weights = np.maximum(sigma[:, None] - base[None, :], 0.0) * (self._n_seg * a)
+        du = u[None, :] - self._ref_u
+        dnorm = np.hypot(du[:, 0::2], du[:, 1::2])
+        bound: np.ndarray = np.einsum("ij,ij->i", self._weights, dnorm)
+        return bound
+
+    def _moved_bound_general(self, u: np.ndarray, s: np.ndarray) -> np.ndarray:
         """(N,) upper bound on how far each sample moved since its reference state.
 
         The tangent at a sample is R e_z, R the product of the rotations exp(t [w_k]x) of the
@@ -162,31 +207,35 @@ class ExternalLoads:
         bound: np.ndarray = np.einsum("ij,ij->i", beyond, theta) + stretch
         return bound
 
-    def _contact_arrays(
-        self, u: np.ndarray, s: np.ndarray, st: ChainState, *, with_normals: bool = False
-    ) -> tuple[np.ndarray, ContactArrays] | None:
-        """(sample indices, arrays) of the penetrating (sample, object) pairs; None if none.
+    def _contact_arrays(self, u: np.ndarray, s: np.ndarray, st: ChainState) -> _Found:
+        """(sample indices, arrays with normals) of the penetrating (sample, object) pairs;
+        None if none.
 
         Every sample keeps a reference state with its exact gap there (capped at
         ``_REF_CUTOFF_MM``); a sample is a candidate when its motion bound since then could
         have closed that gap. Candidates get their exact gaps now (one query out to the
-        cut-off, which also yields the penetrating pairs) and this state as their new
-        reference, so a sample that only passed near metal stops being one.
+        cut-off, which also yields the penetrating pairs and their normals) and this state as
+        their new reference, so a sample that only passed near metal stops being one.
         """
         if self.scene is None:
             return None
-        u = np.asarray(u, dtype=float)
-        s = np.asarray(s, dtype=float)
+        n = self.backbone.size
         if self._ref_gap is None:
-            n = self.backbone.size
             self._ref_u = np.tile(u, (n, 1))
             self._ref_s = np.tile(s, (n, 1))
             self._ref_gap = np.full(n, -1.0)  # everything is a candidate once
+            self._ref_s_common, self._weights = s.copy(), None
+        if self._ref_s_common is None:  # mixed lengths: rebase once they stay put a while
+            same = np.array_equal(s, self._last_s)
+            self._steady = self._steady + 1 if same else 0
+            self._last_s = s.copy()
+            if self._steady >= _REBASE_AFTER:
+                self._ref_gap[:] = -1.0
         cand = np.flatnonzero(self._ref_gap - self._moved_bound(u, s) < _PAD_MM)
         if cand.size == 0:
             return None
         pc = self.chain.points(st, cand)
-        near = contact_arrays(self.scene, pc, self.radius + _REF_CUTOFF_MM)
+        near = contact_arrays(self.scene, pc, self.radius + _REF_CUTOFF_MM, with_normals=True)
         gap = near.gap_mm + _REF_CUTOFF_MM  # gaps of the tube itself
         lowest = np.full(cand.size, _REF_CUTOFF_MM)
         np.minimum.at(lowest, near.point_index, gap)
@@ -194,13 +243,17 @@ class ExternalLoads:
         self._ref_s[cand] = s
         self._ref_gap[cand] = lowest
         self.refreshes += cand.size
+        if cand.size == n:  # every reference at these lengths: the bound's fast path
+            if self._ref_s_common is None or not np.array_equal(self._ref_s_common, s):
+                self._ref_s_common, self._weights = s.copy(), None
+            self._steady = 0
+        elif self._ref_s_common is not None and not np.array_equal(self._ref_s_common, s):
+            self._ref_s_common, self._weights = None, None
+            self._last_s = s.copy()
         hit = np.flatnonzero(gap < 0.0)
         if hit.size == 0:
             return None
-        if with_normals:  # only the touching samples need the gap's direction
-            touching = np.unique(near.point_index[hit])
-            ca = contact_arrays(self.scene, pc[touching], self.radius, with_normals=True)
-            return cand[touching[ca.point_index]], ca
+        assert near.normal is not None
         ca = ContactArrays(
             point_index=near.point_index[hit],
             kind=near.kind[hit],
@@ -208,37 +261,40 @@ class ExternalLoads:
             blade=near.blade[hit],
             gap_mm=gap[hit],
             surface_point=near.surface_point[hit],
-            normal=None if near.normal is None else near.normal[hit],
+            normal=near.normal[hit],
         )
         return cand[ca.point_index], ca
 
     def _contact_energy(self, u: np.ndarray, s: np.ndarray, st: ChainState) -> float:
-        hit = self._contact_arrays(u, s, st)
-        if hit is None:
-            return 0.0
-        pen = np.minimum(hit[1].gap_mm, 0.0)
-        return 0.5 * self.k * float(pen @ pen)
+        return _penalty(self.k, self._contact_arrays(u, s, st))
 
     def evaluate(self, u: np.ndarray, s: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """(energy, gradient (6,), Gauss-Newton Hessian (6, 6)) of gravity + contact."""
         n6 = 2 * N_SECTIONS
         if not self.active:
             return 0.0, np.zeros(n6), np.zeros((n6, n6))
-        st = self.chain.state(u, s)
+        u = np.asarray(u, dtype=float)
+        s = np.asarray(s, dtype=float)
+        memo = self._memo
+        if memo is not None and memo[0] == u.tobytes() + s.tobytes():
+            _, st, found = memo  # the line search's accepted trial: same frames, same pairs
+            self.chain.add_jacobian(st)
+        else:
+            st = self.chain.state(u, s)
+            found = self._contact_arrays(u, s, st)
+            self._memo = (u.tobytes() + s.tobytes(), st, found)
         energy = self._gravity_energy(st)
         grad = np.zeros(n6)
         hess = np.zeros((n6, n6))
         if self._has_gravity:
             jd = self.chain.jacobian(st, self.backbone.disk_index)
             grad -= np.einsum("dj,djl->l", self._weight, jd)
-        found = self._contact_arrays(u, s, st, with_normals=True)
         if found is not None:
             idx, ca = found
-            hit = ca.gap_mm < 0.0
-            gap = ca.gap_mm[hit]
+            gap = ca.gap_mm
             assert ca.normal is not None
-            J = self.chain.jacobian(st, idx[hit])
-            jn = np.einsum("kj,kjl->kl", ca.normal[hit], J)  # (K, 6)
+            J = self.chain.jacobian(st, idx)
+            jn = np.einsum("kj,kjl->kl", ca.normal, J)  # (K, 6)
             energy += 0.5 * self.k * float(gap @ gap)
             grad += self.k * (gap @ jn)
             hess += self.k * (jn.T @ jn)

@@ -110,6 +110,12 @@ class ChainState:
     nodes: np.ndarray  # (G + 3, 3) segment starts, then the three section tips (world)
     t_cum: np.ndarray | None = None  # (G + 1, 6, 3) prefix sums of V_m + [e_m]x W_m
     w_cum: np.ndarray | None = None  # (G + 1, 6, 3) prefix sums of W_m
+    # what ``add_jacobian`` reuses from the frames: per-section S, C, S', C', D of q = a^2 |u|^2,
+    # [w]x, [w]x^2 and the arc end in its start frame
+    sc: list[tuple[float, float, float, float, float]] | None = None
+    wx: np.ndarray | None = None
+    wx2: np.ndarray | None = None
+    p_end: np.ndarray | None = None
 
 
 def _arc_local(
@@ -259,7 +265,7 @@ class SegmentChain:
         )
         # one segment: half disk, arc, half disk; its starts in the section's base frame
         sc = [_scalars(q) for q in (kk * a * a).tolist()]
-        p_end, dp_end = _arc_end(u3, a, sc, derivative=jacobian)
+        p_end, _ = _arc_end(u3, a, sc, derivative=False)
         step = p_end + rot_loc[:, 1, :, 2] * h2
         step[:, 2] += h2
         steps = (rot_loc[:, : self.nmax] @ step[:, None, :, None])[..., 0]
@@ -281,9 +287,22 @@ class SegmentChain:
         nodes[: self.g] = pb[ks] + (rbk @ org_loc[ks, js][:, :, None])[..., 0]
         nodes[self.g :] = pb + (rb @ org_end[:, :, None])[..., 0]
         start = nodes[: self.g] + rw[:, :, 2] * h2  # arc starts
-        st = ChainState(u3, a, rw, start, nodes)
-        if not jacobian:
-            return st
+        st = ChainState(u3, a, rw, start, nodes, sc=sc, wx=wx, wx2=wx2, p_end=p_end)
+        if jacobian:
+            self.add_jacobian(st)
+        return st
+
+    def add_jacobian(self, st: ChainState) -> None:
+        """Fill in the Jacobian prefix sums of a state made with ``jacobian=False`` (the
+        contact model evaluates the energy at a trial shape first, and the gradient there only
+        if the line search accepts it)."""
+        if st.t_cum is not None:
+            return
+        sc, wx, wx2, p_end = st.sc, st.wx, st.wx2, st.p_end
+        assert sc is not None and wx is not None and wx2 is not None and p_end is not None
+        a, rw, start = st.a, st.rot, st.start
+        ks = self.seg_sec
+        _, dp_end = _arc_end(st.u3, a, sc, derivative=True)
         assert dp_end is not None
         # the arc's rotation Jacobian J_l(phi) dphi/du, phi = a w: columns a J_l e_y, -a J_l e_x
         c_a = np.array([x[1] for x in sc])
@@ -303,7 +322,6 @@ class SegmentChain:
         cum = np.zeros((2, self.g + 1, 2 * N_SECTIONS, 3))
         np.cumsum(contrib, axis=1, out=cum[:, 1:])
         st.t_cum, st.w_cum = cum[0], cum[1]
-        return st
 
     def disk_points(self, st: ChainState) -> np.ndarray:
         """(D, 3) the disk centres (``backbone.disk_index`` order)."""

@@ -1,0 +1,115 @@
+"""Plant step with contact and gravity (issue 14 target: < 0.5 ms median), fast paths on and off.
+
+Interleaved step by step in one process so the load hits every plant alike: the free plant (no
+scene, no gravity: elastic energy only) is the baseline; the turbine scene (gravity + contact
+broad phase, a tube running close to the port bore) with tendons moving; pressed on a plate
+(contact + gravity every step). Each scene runs twice: with the fast paths of
+``devices/sim/contact.py`` (memo of the line search's trial, one query per candidate set, the
+bound's per-sample weights) and with them off (the previous formulation, ``_Reference``).
+Say the load with every figure:
+
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_plant_contact.py [--steps 400]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+from ppcm_gui.core.config import load_config
+from ppcm_gui.devices.sim.contact import ExternalLoads
+from ppcm_gui.devices.sim.plant import Plant
+from ppcm_gui.devices.sim.scene import Scene
+
+PLATE = {
+    "name": "wall",
+    "engine": {
+        "casing_radius_mm": 200.0,
+        "hub_radius_mm": 0.0,
+        "hub_start_mm": 0.0,
+        "hub_end_mm": 0.0,
+    },
+    "port": {"axial_mm": 0.0, "angle_deg": 0.0, "tilt_deg": 0.0, "diameter_mm": 10.0},
+    "sim": {"gravity_m_s2": 9.81},
+    "stage": [
+        {
+            "name": "W",
+            "kind": "rotor",
+            "axial_mm": 0.0,
+            "blade_count": 1,
+            "hub_radius_mm": 60.0,
+            "tip_radius_mm": 190.0,
+            "chord_mm": 60.0,
+            "stagger_deg": 0.0,
+            "thickness_mm": 1.0,
+            "clocking_deg": 5.0,
+        }
+    ],
+}
+
+
+class _Reference(ExternalLoads):
+    """The fast paths off: every call its own frames and query, the general bound."""
+
+    def evaluate(self, u: np.ndarray, s: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        self._memo = None
+        return super().evaluate(u, s)
+
+    def _moved_bound(self, u: np.ndarray, s: np.ndarray) -> np.ndarray:
+        return self._moved_bound_general(u, s)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=400)
+    args = parser.parse_args()
+    print(f"load average at the start {os.getloadavg()}")
+    cfg = load_config(use_user_file=False)
+    free_cfg = load_config(use_user_file=False, overrides={"sim": {"gravity_m_s2": 0.0}})
+    plants = {"free": Plant(free_cfg)}
+    for name, scene in (("turbine", "turbine"), ("plate", None)):
+        for variant in ("fast", "reference"):
+            plant = Plant(cfg, scene=Scene.load(scene) if scene else Scene.from_dict(PLATE))
+            if variant == "reference":
+                plant.model.external.__class__ = _Reference
+            plants[f"{name} {variant}"] = plant
+    moving = np.zeros(9)
+    moving[[6, 8]] = -2.0
+    pressing = np.zeros(9)
+    pressing[[6, 8]] = -4.0
+    vel = {name: (pressing if "plate" in name else moving) for name in plants}
+    for name in ("plate fast", "plate reference"):
+        for _ in range(200):
+            plants[name].step(0.002, pressing, 0.0, (True,) * 4)
+        assert plants[name].sim_contacts(), "expected contact with the plate"
+    times: dict[str, list[float]] = {name: [] for name in plants}
+    for _ in range(args.steps):
+        for name, plant in plants.items():
+            t0 = time.perf_counter()
+            plant.step(0.002, vel[name], 0.0, (True,) * 4)
+            times[name].append(time.perf_counter() - t0)
+    med = {name: 1e6 * float(np.median(ts)) for name, ts in times.items()}
+    for name, us in med.items():
+        ref = name.replace("fast", "reference")
+        vs = f", {med[ref] / us:.2f}x faster than the reference" if "fast" in name else ""
+        print(f"plant step {name:18s}: median {us:6.0f} us ({us / med['free']:.2f}x free{vs})")
+    diff = np.abs(
+        plants["turbine fast"].sim_curvature_vectors()
+        - plants["turbine reference"].sim_curvature_vectors()
+    ).max()
+    diff_p = np.abs(
+        plants["plate fast"].sim_curvature_vectors()
+        - plants["plate reference"].sim_curvature_vectors()
+    ).max()
+    print(
+        f"fast vs reference, largest curvature difference: turbine {diff:.1e}, plate {diff_p:.1e}"
+    )
+    print(f"plate: {len(plants['plate fast'].sim_contacts())} contacts at the end")
+    print(f"load average at the end {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
