@@ -232,3 +232,47 @@ def test_casing_normals_are_the_gradient_of_the_casing_distance(seed, which):
         if abs(np.linalg.norm(fd) - 1.0) > 1e-3:
             continue  # on a seam between pieces: no gradient to compare with
         np.testing.assert_allclose(normals[i], fd / np.linalg.norm(fd), atol=1e-5)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.sampled_from(["compressor", "turbine"]))
+def test_rim_normals_are_the_gradient_of_the_casing_distance_below_the_hole(seed, which):
+    """Just below the port hole the casing distance runs through the point's projection on
+    the casing; ``rim_normals`` (closed form) against normalised central differences."""
+    from ppcm_gui.engine.surfaces import _casing_normals, rim_normals
+
+    model = COMPRESSOR if which == "compressor" else TURBINE
+    rng = np.random.default_rng(seed)
+    n = 400
+    s0 = model.port.standoff_mm  # the port's casing crossing along the port axis
+    d = model.port.diameter_mm
+    base = np.stack(
+        [rng.uniform(-d, d, n), rng.uniform(-d, d, n), s0 + rng.uniform(-d, 2 * d, n)], axis=1
+    )
+    pe = model.to_engine(base)
+    _, _, rho = surface_distances(model, pe)
+    q = pe.copy()
+    q[:, 1:] *= (model.casing_radius_mm / rho)[:, None]
+    below = (rho <= model.casing_radius_mm) & model.in_port_hole(q)
+    assert below.sum() >= 10
+    pe, rho = pe[below], rho[below]
+    normals = rim_normals(model, pe, rho)
+    np.testing.assert_allclose(_casing_normals(model, pe, rho), normals)
+    h = 1e-6
+    checked = 0
+    for i in range(len(pe)):
+        fd = np.array(
+            [
+                (
+                    surface_distances(model, pe[i : i + 1] + h * e)[0][0]
+                    - surface_distances(model, pe[i : i + 1] - h * e)[0][0]
+                )
+                / (2 * h)
+                for e in np.eye(3)
+            ]
+        )
+        if np.linalg.norm(fd) < 1e-3:
+            continue
+        np.testing.assert_allclose(normals[i], fd / np.linalg.norm(fd), atol=1e-5)
+        checked += 1
+    assert checked >= 10

@@ -268,9 +268,7 @@ def _small(
     model: EngineModel, p: np.ndarray, radius_mm: float, with_normals: bool
 ) -> ContactArrays:
     """``contact_arrays`` of a handful of points by the scalar path (``contact_small``)."""
-    pts, kind, blade, gap, surf, normals, fd = small_contact_arrays(
-        model, p, radius_mm, with_normals
-    )
+    pts, kind, blade, gap, surf, normals = small_contact_arrays(model, p, radius_mm, with_normals)
     k = len(pts)
     if k == 0:
         empty = np.zeros(0, dtype=np.int64)
@@ -292,12 +290,7 @@ def _small(
     index[on_blade] = b.index[ik[on_blade]]
     normal = None
     if normals is not None:
-        n_e = np.array(normals)
-        if fd:  # just below the port hole's rim: the vectorised central differences
-            rows = np.array([pts[j] for j in fd])
-            pe = model.to_engine(p[rows])
-            n_e[fd] = _casing_normals(model, pe, np.hypot(pe[:, 1], pe[:, 2]))
-        normal = model.direction_to_base(n_e)
+        normal = model.direction_to_base(np.array(normals))
     return ContactArrays(
         point_index=np.array(pts, dtype=np.int64),
         kind=np.array(kind, dtype=np.int64),

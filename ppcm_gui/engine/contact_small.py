@@ -4,8 +4,7 @@ The simulator's contact broad phase queries only the few backbone samples that c
 (usually 1-20); the vectorised query costs ~25 numpy calls per row and surface however few the
 points, so for a handful of points plain float arithmetic is several times faster. The same
 formulas as ``surfaces.surface_distances`` / ``clearance.blade_pairs`` and the normals, in the
-same pair order; the one piece left to the vectorised code is the casing normal just below the
-port hole's rim (central differences). ``tests/test_contact_small.py`` checks it against the
+same pair order. ``tests/test_contact_small.py`` checks it against the
 vectorised query.
 """
 
@@ -132,7 +131,7 @@ def _axis_offset(tb: _Tables, p: Vec) -> Vec:
 
 
 def _casing(tb: _Tables, p: Vec, rho: float) -> tuple[float, bool]:
-    """(casing distance, whether the normal needs central differences: below the hole)."""
+    """(casing distance, whether the point is just below the port hole: the rim piece)."""
     rc, half_d = tb.rc, tb.half_d
     if rho > rc:
         off = _axis_offset(tb, p)
@@ -170,6 +169,31 @@ def _casing_normal(tb: _Tables, p: Vec, rho: float) -> Vec:
                 return (-off[0] / r_axis, -off[1] / r_axis, -off[2] / r_axis)
             return (1.0, 0.0, 0.0)
     return (0.0, -p[1] / safe, -p[2] / safe)
+
+
+def _rim_normal(tb: _Tables, p: Vec, rho: float) -> Vec:
+    """``surfaces.rim_normals`` of one point (just below the port hole)."""
+    rc = tb.rc
+    safe = rho if rho > 1e-9 else 1.0
+    e_y, e_z = p[1] / safe, p[2] / safe
+    scale = rc / safe
+    off = _axis_offset(tb, (p[0], p[1] * scale, p[2] * scale))
+    r = math.sqrt(_dot(off, off))
+    if r <= 1e-12:
+        return (0.0, -e_y, -e_z)
+    o = (off[0] / r, off[1] / r, off[2] / r)
+    along_e = o[1] * e_y + o[2] * e_z
+    a = rc - rho
+    b = tb.half_d - r
+    n = (
+        -b * o[0],
+        -b * scale * (o[1] - along_e * e_y) - a * e_y,
+        -b * scale * (o[2] - along_e * e_z) - a * e_z,
+    )
+    norm = math.sqrt(_dot(n, n))
+    if norm <= 1e-12:
+        return (0.0, -e_y, -e_z)
+    return (n[0] / norm, n[1] / norm, n[2] / norm)
 
 
 def _hub_normal(tb: _Tables, p: Vec, rho: float) -> Vec:
@@ -223,11 +247,10 @@ def _blade_pairs(
 
 def small_contact_arrays(
     model: EngineModel, p: np.ndarray, radius_mm: float, with_normals: bool
-) -> tuple[list[int], list[int], list[int], list[float], list[Vec], list[Vec] | None, list[int]]:
+) -> tuple[list[int], list[int], list[int], list[float], list[Vec], list[Vec] | None]:
     """Scalar ``contact_arrays`` of checked base-frame points ``p`` (few): per pair the point,
     kind (0 blade, 1 casing, 2 hub), flat blade index (-1), gap, surface point and normal
-    (engine frame), and the points whose casing normal needs the vectorised central
-    differences (their normal is left as None)."""
+    (engine frame)."""
     tb = tables(model)
     R, t = tb.R, tb.t
     pe: list[Vec] = []
@@ -242,7 +265,6 @@ def small_contact_arrays(
     rho = [math.hypot(q[1], q[2]) for q in pe]
     pts, kind, blade, gap, surf = [], [], [], [], []
     normals: list[Vec] | None = [] if with_normals else None
-    fd = []
     hubs = []
     for i, (q, r) in enumerate(zip(pe, rho, strict=True)):
         d, below = _casing(tb, q, r)
@@ -254,9 +276,7 @@ def small_contact_arrays(
             gap.append(d - radius_mm)
             surf.append((q[0], q[1] * scale, q[2] * scale))
             if normals is not None:
-                if below:
-                    fd.append(len(normals))
-                normals.append(_casing_normal(tb, q, r))
+                normals.append(_rim_normal(tb, q, r) if below else _casing_normal(tb, q, r))
         d = _hub(tb, q, r)
         if d < radius_mm:
             hubs.append((i, d))
@@ -288,4 +308,4 @@ def small_contact_arrays(
                 normals.append((off[0] / norm, off[1] / norm, off[2] / norm))
             else:
                 normals.append(_vec(model.blades.normal[k]))
-    return pts, kind, blade, gap, surf, normals, fd
+    return pts, kind, blade, gap, surf, normals

@@ -9,8 +9,6 @@ import numpy as np
 
 from ppcm_gui.engine.model import EngineModel
 
-_NORMAL_FD_MM = 1e-6  # central difference for the casing normal just below the port rim
-
 
 def surface_distances(
     model: EngineModel, pe: np.ndarray
@@ -97,8 +95,8 @@ def _hub_point(model: EngineModel, pe: np.ndarray) -> np.ndarray:
 def _casing_normals(model: EngineModel, pe: np.ndarray, rho: np.ndarray) -> np.ndarray:
     """Gradient of the casing distance (engine frame), closed form in each piece of
     ``surface_distances``: -e_rho on the casing, minus the unit radial from the port axis in the
-    bore and where the port wall is nearer; central differences only just below the hole (the
-    rim, where the distance goes through the projected point)."""
+    bore and where the port wall is nearer; just below the hole (the rim, where the distance
+    goes through the projected point) ``rim_normals``."""
     n = np.zeros_like(pe)
     safe = np.where(rho > 1e-9, rho, 1.0)
     n[:, 1] = -pe[:, 1] / safe
@@ -125,18 +123,47 @@ def _casing_normals(model: EngineModel, pe: np.ndarray, rho: np.ndarray) -> np.n
         q[:, 1:] *= (rc / safe[inside])[:, None]
         below = np.flatnonzero(inside)[model.in_port_hole(q)]
         if below.size:
-            h = _NORMAL_FD_MM
-            for j in range(3):
-                dp = pe[below].copy()
-                dm = pe[below].copy()
-                dp[:, j] += h
-                dm[:, j] -= h
-                n[below, j] = (
-                    surface_distances(model, dp)[0] - surface_distances(model, dm)[0]
-                ) / (2 * h)
-            norm = np.linalg.norm(n[below], axis=1, keepdims=True)
-            n[below] /= np.where(norm > 0, norm, 1.0)
+            n[below] = rim_normals(model, pe[below], rho[below])
     return n
+
+
+def rim_normals(model: EngineModel, pe: np.ndarray, rho: np.ndarray) -> np.ndarray:
+    """Unit gradient of the casing distance just below the port hole (engine frame).
+
+    There the distance is ``d = hypot(A, B)``, ``A = rc - rho``, ``B = half_d - r(q)``, with
+    ``q = (x, rc y / rho, rc z / rho)`` the point's radial projection on the casing and ``r``
+    its distance from the port axis: ``grad d ~ A grad A + B grad B``, ``grad A = -e_rho``,
+    ``grad B = -(dq/dp)^T o``, ``o`` the unit offset of q from the axis, and ``dq/dp`` keeps x
+    and scales the (y, z) part across e_rho by rc / rho. Where that vanishes (on the rim
+    circle, or q on the axis) the annulus' -e_rho stands in."""
+    rc = model.casing_radius_mm
+    half_d = 0.5 * model.port.diameter_mm
+    z = model._R[:, 2]
+    safe = np.where(rho > 1e-9, rho, 1.0)
+    e_y, e_z = pe[:, 1] / safe, pe[:, 2] / safe
+    q = pe.copy()
+    q[:, 1:] *= (rc / safe)[:, None]
+    rel = q - model._t
+    off = rel - (rel @ z)[:, None] * z
+    r = np.sqrt(np.einsum("ij,ij->i", off, off))
+    o = off / np.where(r > 1e-12, r, 1.0)[:, None]
+    along_e = o[:, 1] * e_y + o[:, 2] * e_z
+    scale = rc / safe
+    g_b = np.empty_like(pe)  # grad B
+    g_b[:, 0] = -o[:, 0]
+    g_b[:, 1] = -scale * (o[:, 1] - along_e * e_y)
+    g_b[:, 2] = -scale * (o[:, 2] - along_e * e_z)
+    a = rc - rho
+    b = half_d - r
+    n = b[:, None] * g_b
+    n[:, 1] -= a * e_y
+    n[:, 2] -= a * e_z
+    norm = np.sqrt(np.einsum("ij,ij->i", n, n))
+    ok = (norm > 1e-12) & (r > 1e-12)
+    out = np.zeros_like(pe)
+    out[:, 1], out[:, 2] = -e_y, -e_z
+    out[ok] = n[ok] / norm[ok, None]
+    return out
 
 
 def _hub_normals(model: EngineModel, pe: np.ndarray, rho: np.ndarray) -> np.ndarray:
