@@ -6,7 +6,8 @@ broad phase, a tube running close to the port bore) with tendons moving; pressed
 (contact + gravity every step). Each scene runs twice: with the fast paths of
 ``devices/sim/contact.py`` (memo of the line search's trial, one query per candidate set, the
 bound's per-sample weights) and with them off (the previous formulation, ``_Reference``).
-Say the load with every figure:
+The thread CPU time (a mean: the clock ticks coarsely) is less sensitive to the load than
+the wall time, not immune to it. Say the load with every figure:
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_plant_contact.py [--steps 400]
 """
@@ -86,16 +87,23 @@ def main() -> None:
             plants[name].step(0.002, pressing, 0.0, (True,) * 4)
         assert plants[name].sim_contacts(), "expected contact with the plate"
     times: dict[str, list[float]] = {name: [] for name in plants}
+    cpu: dict[str, list[float]] = {name: [] for name in plants}
     for _ in range(args.steps):
         for name, plant in plants.items():
+            c0 = time.thread_time()
             t0 = time.perf_counter()
             plant.step(0.002, vel[name], 0.0, (True,) * 4)
             times[name].append(time.perf_counter() - t0)
+            cpu[name].append(time.thread_time() - c0)
     med = {name: 1e6 * float(np.median(ts)) for name, ts in times.items()}
+    med_cpu = {name: 1e6 * float(np.mean(ts)) for name, ts in cpu.items()}
     for name, us in med.items():
         ref = name.replace("fast", "reference")
         vs = f", {med[ref] / us:.2f}x faster than the reference" if "fast" in name else ""
-        print(f"plant step {name:18s}: median {us:6.0f} us ({us / med['free']:.2f}x free{vs})")
+        print(
+            f"plant step {name:18s}: median {us:6.0f} us ({us / med['free']:.2f}x free{vs}); "
+            f"mean thread CPU {med_cpu[name]:6.0f} us"
+        )
     diff = np.abs(
         plants["turbine fast"].sim_curvature_vectors()
         - plants["turbine reference"].sim_curvature_vectors()

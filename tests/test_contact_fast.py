@@ -145,3 +145,42 @@ def test_plant_trajectories_equal_those_with_the_fast_paths_off():
             np.testing.assert_allclose(fast.sim_tensions(), ref.sim_tensions(), atol=1e-8)
             assert fast.faults() == ref.faults()
     assert ref.sim_contacts() or fast.model.external.refreshes > 0
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.floats(-0.03, 0.03), min_size=6, max_size=6).map(np.array),
+    fractions,
+    st.lists(st.integers(0, 10_000), min_size=1, max_size=8),
+)
+def test_few_sample_points_and_jacobians_equal_the_vectorised_rows(u, frac, picks):
+    """The scalar arc path for a few samples (the contact candidates) against the rows of the
+    all-samples evaluation (the vectorised arc path)."""
+    ext = _loads(WALL_SCENE)
+    chain = ext.chain
+    s = lengths(frac)
+    state = chain.state(u, s)
+    idx = np.array(picks) % ext.backbone.size
+    every = chain.points(state)
+    np.testing.assert_allclose(chain.points(state, idx), every[idx], rtol=0, atol=1e-12)
+    full = chain.jacobian(state, np.arange(ext.backbone.size))
+    np.testing.assert_allclose(chain.jacobian(state, idx), full[idx], rtol=0, atol=1e-11)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.floats(-0.03, 0.03), min_size=6, max_size=6).map(np.array),
+    fractions,
+    st.lists(st.floats(-10.0, 10.0), min_size=3, max_size=3).map(np.array),
+)
+def test_gravity_gradient_by_statics_equals_the_sum_of_disk_jacobians(u, frac, g):
+    """The statics form (per-arc forces and moments) against J_j^T m_j g summed over disks."""
+    ext = ExternalLoads(GEOM, MASSES, g)
+    chain = ext.chain
+    state = chain.state(u, lengths(frac))
+    jd = chain.jacobian(state, ext.backbone.disk_index)
+    summed = np.einsum("dj,djl->l", ext.mass[:, None] * g[None, :], jd)
+    statics = chain.gravity_gradient(state, ext.mass, g)
+    np.testing.assert_allclose(
+        statics, summed, rtol=1e-10, atol=1e-10 * max(1.0, np.abs(summed).max())
+    )

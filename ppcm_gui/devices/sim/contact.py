@@ -278,17 +278,15 @@ class ExternalLoads:
         memo = self._memo
         if memo is not None and memo[0] == u.tobytes() + s.tobytes():
             _, st, found = memo  # the line search's accepted trial: same frames, same pairs
-            self.chain.add_jacobian(st)
         else:
-            st = self.chain.state(u, s)
+            st = self.chain.state(u, s, jacobian=False)
             found = self._contact_arrays(u, s, st)
             self._memo = (u.tobytes() + s.tobytes(), st, found)
         energy = self._gravity_energy(st)
         grad = np.zeros(n6)
         hess = np.zeros((n6, n6))
         if self._has_gravity:
-            jd = self.chain.jacobian(st, self.backbone.disk_index)
-            grad -= np.einsum("dj,djl->l", self._weight, jd)
+            grad -= self.chain.gravity_gradient(st, self.mass, self.gravity)
         if found is not None:
             idx, ca = found
             gap = ca.gap_mm

@@ -113,6 +113,8 @@ class ChainState:
     # what ``add_jacobian`` reuses from the frames: per-section S, C, S', C', D of q = a^2 |u|^2,
     # [w]x, [w]x^2 and the arc end in its start frame
     sc: list[tuple[float, float, float, float, float]] | None = None
+    tr: np.ndarray | None = None  # (G, 3, 2) per arc: V_m + [e_m]x W_m (own section's columns)
+    om: np.ndarray | None = None  # (G, 3, 2) per arc: W_m
     wx: np.ndarray | None = None
     wx2: np.ndarray | None = None
     p_end: np.ndarray | None = None
@@ -140,6 +142,35 @@ def _arc_local(
     dp[:, 2, 0] = tz * ux
     dp[:, 2, 1] = tz * uy
     return p, dp
+
+
+_FEW = 8  # up to this many arc points go through the scalar _arc_local_few
+
+
+def _arc_local_few(
+    u3: np.ndarray, t: np.ndarray, k: np.ndarray, *, derivative: bool = False
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """``_arc_local`` for a few points in scalar math (a dozen numpy calls saved)."""
+    u = u3.tolist()
+    rows, drows = [], []
+    for tt, kk in zip(t.tolist(), k.tolist(), strict=True):
+        ux, uy = u[kk]
+        s, c, ds, dc, _ = _scalars((ux * ux + uy * uy) * tt * tt)
+        t2c = tt * tt * c
+        rows.append((t2c * ux, t2c * uy, tt * s))
+        if derivative:
+            cross = 2.0 * tt**4 * dc
+            tz = 2.0 * tt**3 * ds
+            drows.append(
+                (
+                    (t2c + cross * ux * ux, cross * ux * uy),
+                    (cross * ux * uy, t2c + cross * uy * uy),
+                    (tz * ux, tz * uy),
+                )
+            )
+    return np.array(rows).reshape(-1, 3), (
+        np.array(drows).reshape(-1, 3, 2) if derivative else None
+    )
 
 
 def _arc_end(
@@ -221,6 +252,11 @@ class SegmentChain:
         self._rows = np.arange(self.g)[:, None]
         self._sec = np.arange(N_SECTIONS)
         self._n_idx = np.array(self.n)
+        # statics of the disk loads: which disks lie beyond each arc, and per-section sums
+        self._disk_beyond = (
+            self.prefix[backbone.disk_index][None, :] > np.arange(self.g)[:, None]
+        ).astype(float)
+        self._arc_sum = (self.seg_sec[None, :] == np.arange(N_SECTIONS)[:, None]).astype(float)
 
     def path_lengths(self, s: np.ndarray) -> np.ndarray:
         """(N,) length of the backbone path from the base to every sample at lengths s (3,),
@@ -292,12 +328,23 @@ class SegmentChain:
             self.add_jacobian(st)
         return st
 
-    def add_jacobian(self, st: ChainState) -> None:
-        """Fill in the Jacobian prefix sums of a state made with ``jacobian=False`` (the
-        contact model evaluates the energy at a trial shape first, and the gradient there only
-        if the line search accepts it)."""
-        if st.t_cum is not None:
-            return
+    def add_jacobian(self, st: ChainState, *, prefix: bool = True) -> None:
+        """Fill in the per-arc Jacobians (and with ``prefix`` their prefix sums, which
+        :meth:`jacobian` needs) of a state made with ``jacobian=False``: the contact model
+        evaluates the energy at a trial shape first, and the gradient there only if the line
+        search accepts it; gravity needs only the per-arc part (:meth:`gravity_gradient`)."""
+        if st.tr is None:
+            self._arc_jacobians(st)
+        if prefix and st.t_cum is None:
+            assert st.tr is not None and st.om is not None
+            contrib = np.zeros((2, self.g, 2 * N_SECTIONS, 3))
+            contrib[0, self._rows, self._cols] = np.swapaxes(st.tr, 1, 2)
+            contrib[1, self._rows, self._cols] = np.swapaxes(st.om, 1, 2)
+            cum = np.zeros((2, self.g + 1, 2 * N_SECTIONS, 3))
+            np.cumsum(contrib, axis=1, out=cum[:, 1:])
+            st.t_cum, st.w_cum = cum[0], cum[1]
+
+    def _arc_jacobians(self, st: ChainState) -> None:
         sc, wx, wx2, p_end = st.sc, st.wx, st.wx2, st.p_end
         assert sc is not None and wx is not None and wx2 is not None and p_end is not None
         a, rw, start = st.a, st.rot, st.start
@@ -311,17 +358,29 @@ class SegmentChain:
         w_loc = np.empty((N_SECTIONS, 3, 2))
         w_loc[:, :, 0] = a[:, None] * j_l[:, :, 1]
         w_loc[:, :, 1] = -a[:, None] * j_l[:, :, 0]
-        # per-arc translation and rotation Jacobians in the world, and their prefix sums
+        # per-arc translation and rotation Jacobians in the world
         end = start + (rw @ p_end[ks][:, :, None])[..., 0]  # arc ends
         v = rw @ dp_end[ks]  # (G, 3, 2)
-        om = rw @ w_loc[ks]  # (G, 3, 2)
-        tr = v + _cross_cols(end, om)
-        contrib = np.zeros((2, self.g, 2 * N_SECTIONS, 3))
-        contrib[0, self._rows, self._cols] = np.swapaxes(tr, 1, 2)
-        contrib[1, self._rows, self._cols] = np.swapaxes(om, 1, 2)
-        cum = np.zeros((2, self.g + 1, 2 * N_SECTIONS, 3))
-        np.cumsum(contrib, axis=1, out=cum[:, 1:])
-        st.t_cum, st.w_cum = cum[0], cum[1]
+        st.om = rw @ w_loc[ks]  # (G, 3, 2)
+        st.tr = v + _cross_cols(end, st.om)
+
+    def gravity_gradient(self, st: ChainState, mass: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """(6,) d/du of sum_j m_j g . p_j over the disk centres, by statics: arc m carries the
+        force F_m = (sum of m_j beyond it) g and the moment M_m = (sum of m_j p_j beyond it) x g
+        about the origin, so the derivative along its columns is tr_m^T F_m + W_m^T M_m
+        (``tr_m = V_m + [e_m]x W_m``; the same as summing the disks' Jacobians, tested)."""
+        self.add_jacobian(st, prefix=False)
+        assert st.tr is not None and st.om is not None
+        beyond = self._disk_beyond  # (G, D): disk j lies beyond arc m
+        f = (beyond @ mass)[:, None] * g[None, :]  # (G, 3)
+        mp = beyond @ (mass[:, None] * self.disk_points(st))  # (G, 3)
+        mom = np.empty_like(mp)
+        mom[:, 0] = mp[:, 1] * g[2] - mp[:, 2] * g[1]
+        mom[:, 1] = mp[:, 2] * g[0] - mp[:, 0] * g[2]
+        mom[:, 2] = mp[:, 0] * g[1] - mp[:, 1] * g[0]
+        per_arc = np.einsum("gic,gi->gc", st.tr, f) + np.einsum("gic,gi->gc", st.om, mom)
+        out: np.ndarray = (self._arc_sum @ per_arc).reshape(2 * N_SECTIONS)
+        return out
 
     def disk_points(self, st: ChainState) -> np.ndarray:
         """(D, 3) the disk centres (``backbone.disk_index`` order)."""
@@ -339,12 +398,14 @@ class SegmentChain:
         if on_arc.size:
             g = self.arc_seg[idx[on_arc]]
             k = self.seg_sec[g]
-            p, _ = _arc_local(st.u3, st.a[k] * self.arc_frac[idx[on_arc]], k)
+            local = _arc_local_few if on_arc.size <= _FEW else _arc_local
+            p, _ = local(st.u3, st.a[k] * self.arc_frac[idx[on_arc]], k)
             out[on_arc] = st.start[g] + (st.rot[g] @ p[:, :, None])[..., 0]
         return out
 
     def jacobian(self, st: ChainState, idx: np.ndarray) -> np.ndarray:
-        """(K, 3, 6) d point / d u of the samples ``idx`` (``st`` from ``state(jacobian=True)``)."""
+        """(K, 3, 6) d point / d u of the samples ``idx``."""
+        self.add_jacobian(st)
         assert st.t_cum is not None and st.w_cum is not None
         idx = np.asarray(idx, dtype=np.int64)
         c = self.prefix[idx]
@@ -354,7 +415,8 @@ class SegmentChain:
         if inside.size:  # a point on an arc also moves with that arc's own shape
             g = self.arc_seg[idx[inside]]
             k = self.seg_sec[g]
-            _, loc = _arc_local(st.u3, st.a[k] * self.arc_frac[idx[inside]], k, derivative=True)
+            local = _arc_local_few if inside.size <= _FEW else _arc_local
+            _, loc = local(st.u3, st.a[k] * self.arc_frac[idx[inside]], k, derivative=True)
             assert loc is not None
             d = st.rot[g] @ loc  # (M, 3, 2)
             jt[inside[:, None], self._cols[g]] += np.swapaxes(d, 1, 2)
