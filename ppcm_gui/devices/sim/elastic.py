@@ -20,6 +20,7 @@ from ppcm_gui.devices.sim.geometry import N_SECTIONS, N_TENDONS, PlantGeometry, 
 
 _DU_MAX = 0.01  # trust region: largest curvature change per Newton iteration [1/mm]
 _DECREMENT_TOL = 1e-10  # Newton decrement [N mm] for convergence: ~30x the energy roundoff
+_ROUNDOFF = 1e-12  # expected decrease, relative to the energy, that is no descent any more
 _FULL_STEP_DONE = 1e-4  # after a full Newton step from a decrement below this, the next is ~0
 _DIAG6 = np.diag_indices(2 * N_SECTIONS)
 
@@ -202,7 +203,12 @@ class ElasticModel:
                         return u, False  # quadratic convergence: skip the confirming evaluation
                     break
                 t *= 0.5
-                if t < 1e-3:  # no descent left at the energy roundoff: treat as converged
+                # no descent left at the energy roundoff: treat as converged. A step that is
+                # still a clear descent direction keeps halving: a Newton step planned
+                # without a contact that it runs into can be ~1e4 times too long, and
+                # stopping there froze the plant against metal with the tendons' gradient
+                # unbalanced (the tube never pressed in; tensions rose to the ceiling)
+                if t < 1e-3 and (t * decrement < _ROUNDOFF * max(1.0, ev.energy) or t < 1e-12):
                     return u, True
         return u, False
 
