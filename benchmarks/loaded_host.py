@@ -61,6 +61,11 @@ class Phase:
     note: str = ""
     fps: list[float] = field(default_factory=list)
     plot_hz: list[float] = field(default_factory=list)
+    camera_fps: list[float] = field(default_factory=list)  # what the camera thread delivered
+    tick_hz: list[float] = field(default_factory=list)  # GUI ticks run per second
+    gui_cpu: list[float] = field(default_factory=list)  # GUI thread CPU, cores
+    proc_cpu: list[float] = field(default_factory=list)  # console process CPU (all threads)
+    child_cpu: dict[str, list[float]] = field(default_factory=dict)  # control / station, cores
     latency_ms: list[float] = field(default_factory=list)
     load: float = 0.0
     loads: list[float] = field(default_factory=list)  # 1-min load average, every ~5 s
@@ -158,10 +163,19 @@ def run_phase(app, config, args, name: str) -> Phase:
     end = time.perf_counter() + args.seconds
     while time.perf_counter() < end:
         f0, p0, t0 = w.video.frames_shown, w.tensions.updates, time.perf_counter()
+        c0, k0, g0, q0 = _camera_frames(w), w.ticks, time.thread_time(), time.process_time()
+        h0 = _children_cpu_s()
         run_for(app, min(5.0, max(0.5, end - time.perf_counter())))
         dt = time.perf_counter() - t0
         out.fps.append((w.video.frames_shown - f0) / dt)
         out.plot_hz.append((w.tensions.updates - p0) / dt)
+        out.camera_fps.append((_camera_frames(w) - c0) / dt)
+        out.tick_hz.append((w.ticks - k0) / dt)
+        out.gui_cpu.append((time.thread_time() - g0) / dt)
+        out.proc_cpu.append((time.process_time() - q0) / dt)
+        for name, cpu_s in _children_cpu_s().items():
+            if name in h0:
+                out.child_cpu.setdefault(name, []).append((cpu_s - h0[name]) / dt)
         out.loads.append(os.getloadavg()[0])
     close_idle()
     timer.stop()
@@ -170,6 +184,45 @@ def run_phase(app, config, args, name: str) -> Phase:
     w.close()
     console.shutdown()
     return out
+
+
+def _children_cpu_s() -> dict[str, float]:
+    """CPU seconds (user + system) of the console's descendant processes, by role.
+
+    The control process is this process's child, the simulator station its child in turn
+    (both "spawn" children, so only their depth tells them apart); the hogs are left out.
+    """
+    out: dict[str, float] = {}
+    tick = os.sysconf("SC_CLK_TCK")
+
+    def children(pid: int | str) -> list[int]:
+        tasks = Path(f"/proc/{pid}/task")
+        return [int(c) for t in tasks.iterdir() for c in (t / "children").read_text().split()]
+
+    def walk(pid: int, depth: int) -> None:
+        cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
+        if b"while True" in cmd:
+            return
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        fields = stat[stat.rindex(")") + 2 :].split()
+        role = {1: "control", 2: "station"}.get(depth, f"depth {depth}")
+        key = role if role not in out else f"{role} {pid}"
+        out[key] = (int(fields[11]) + int(fields[12])) / tick
+        for kid in children(pid):
+            walk(kid, depth + 1)
+
+    try:
+        for kid in children("self"):
+            walk(kid, 1)
+    except OSError:
+        pass  # no /proc (not Linux) or a child that just ended: leave it out
+    return out
+
+
+def _camera_frames(window) -> int:
+    """Frames the console's camera thread has delivered so far (0 with no camera)."""
+    frame = window.camera.latest()
+    return 0 if frame is None else frame.seq
 
 
 def _hogs(n: int) -> list[subprocess.Popen]:
@@ -214,6 +267,18 @@ def report(phases: list[Phase]) -> bool:
     row("overruns", [p.overruns for p in phases], "{:12.0f}")
     row("video frames shown/s, median", [med(p.fps) for p in phases], "{:12.1f}", "(quiet >= 29)")
     row("plot refresh Hz, median", [med(p.plot_hz) for p in phases], "{:12.1f}", "(quiet >= 30)")
+    row("camera delivered fps, median", [med(p.camera_fps) for p in phases], "{:12.1f}")
+    row("GUI ticks/s, median", [med(p.tick_hz) for p in phases], "{:12.1f}")
+    row("GUI thread CPU (cores), median", [med(p.gui_cpu) for p in phases], "{:12.2f}")
+    row("console process CPU, median", [med(p.proc_cpu) for p in phases], "{:12.2f}")
+    for name in sorted({n for p in phases for n in p.child_cpu}):
+        if max(med(p.child_cpu.get(name, [])) for p in phases) < 0.01:
+            continue  # multiprocessing's resource tracker
+        row(
+            f"{name} process CPU, median",
+            [med(p.child_cpu.get(name, [])) for p in phases],
+            "{:12.2f}",
+        )
     row("snapshot-to-paint ms, median", [med(p.latency_ms) for p in phases], "{:12.1f}")
     row("snapshot-to-paint ms, p99", [pct(p.latency_ms, 0.99) for p in phases], "{:12.1f}")
     ok = True

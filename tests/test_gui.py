@@ -101,8 +101,32 @@ def test_up_in_image_rejects_bad_input():
         up_in_image(np.eye(4), (0.0, 0.0, 0.0))
 
 
-@settings(max_examples=50, deadline=None)
+def test_overlay_is_drawn_once_per_change_and_shows_the_new_state(qtbot):
+    """The overlay over the video is cached: a frame repaint reuses the drawn picture, a
+    state change draws it anew and the new text is what appears."""
+    from ppcm_gui.widgets.endoscope import EndoscopeView
+
+    view = EndoscopeView()
+    qtbot.addWidget(view)
+    view.resize(640, 400)
+    view.show()
+    view.show_state(2, None, None, mode="section")
+    first = view.overlay.grab().toImage()
+    cache = view.overlay._cache
+    assert cache is not None
+    view.overlay.repaint()  # what every new frame causes
+    assert view.overlay._cache is cache, "no state change: the drawn overlay is reused"
+    view.show_state(0, None, None, mode="camera")  # another section and mode
+    assert view.overlay._cache is None
+    second = view.overlay.grab().toImage()
+    assert view.overlay._cache is not None and view.overlay._cache is not cache
+    assert second != first, "the new section and mode are drawn"
+    view.show_state(0, None, None, mode="camera")  # the same again: nothing redrawn
+    assert view.overlay._cache is not None
+
+
 @given(b=st.floats(-100, 100), c=st.floats(0.25, 3.0), v=st.floats(0, 255))
+@settings(max_examples=50, deadline=None)
 def test_levels_realise_brightness_and_contrast(b, c, v):
     lo, hi = levels_for(b, c)
     shown = (v - lo) / (hi - lo) * 255.0

@@ -353,6 +353,30 @@ def test_sim_endoscope_camera_renders_the_tip_view(wired, qtbot):
     assert "turbine" in window.camera.description
 
 
+def test_video_poll_shows_each_new_frame_once_between_ticks(wired, qtbot):
+    """The video has its own poll: a new frame is shown without waiting for the GUI tick,
+    a frame already shown is not painted again, and a frozen view keeps its picture."""
+    window, _, _ = wired
+    window.timer.stop()  # no poll, no GUI tick: only the calls below show frames
+    window.set_camera("test:320x180@30")
+    qtbot.waitUntil(lambda: window.camera.latest() is not None, timeout=WAIT_MS)
+    shown = window.video.frames_shown
+    assert window.show_new_frame()
+    first = window.video.current_frame()
+    assert window.video.frames_shown == shown + 1 and first is not None
+    if window.camera.latest().seq == first.seq:
+        assert not window.show_new_frame(), "the same frame is not shown twice"
+        assert window.video.frames_shown == shown + 1
+    qtbot.waitUntil(lambda: window.camera.latest().seq > first.seq, timeout=WAIT_MS)
+    window.video.set_frozen(True)
+    assert not window.show_new_frame() and window.video.current_frame() is first
+    window.video.set_frozen(False)
+    assert window.show_new_frame() and window.video.current_frame().seq > first.seq
+    window.timer.start()  # and the window's poll shows them on its own
+    seen = window.video.frames_shown
+    qtbot.waitUntil(lambda: window.video.frames_shown >= seen + 3, timeout=WAIT_MS)
+
+
 def test_inspection_capture_uses_the_session_naming(wired, qtbot, monkeypatch):
     window, _, _ = wired
     window.set_camera("test:320x180@30")

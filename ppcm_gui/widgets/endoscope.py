@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import QPointF, QRectF, Qt, Signal
-from PySide6.QtGui import QColor, QFont, QImage, QPainter, QPen
+from PySide6.QtGui import QColor, QFont, QImage, QPainter, QPen, QPixmap
 from PySide6.QtWidgets import (
     QGraphicsObject,
     QHBoxLayout,
@@ -117,9 +117,31 @@ class _Overlay(QWidget):
         self.frozen = False
         self.status = ""  # "", "NO SIGNAL", "STALE 1.2 s"
         self.camera = ""
+        self._cache: QPixmap | None = None  # the drawn overlay, redrawn only when it changes
+
+    def invalidate(self) -> None:
+        """Its state changed: draw it anew at the next paint (``update()`` schedules one)."""
+        self._cache = None
+        self.update()
 
     def paintEvent(self, event) -> None:
+        # Every new video frame repaints the view under this transparent layer, so it is
+        # painted ~30 times a second; drawing its text and chips anew each time cost ~0.7 ms,
+        # blitting the cached picture a few microseconds.
+        ratio = self.devicePixelRatioF()
+        size = self.size() * ratio
+        if self._cache is None or self._cache.size() != size:
+            self._cache = QPixmap(size)
+            self._cache.setDevicePixelRatio(ratio)
+            self._cache.fill(Qt.GlobalColor.transparent)
+            cp = QPainter(self._cache)
+            self._draw(cp)
+            cp.end()
         p = QPainter(self)
+        p.drawPixmap(0, 0, self._cache)
+        p.end()
+
+    def _draw(self, p: QPainter) -> None:
         p.setRenderHint(QPainter.RenderHint.Antialiasing)
         font = QFont(self.font())
         font.setPointSizeF(11)
@@ -161,7 +183,6 @@ class _Overlay(QWidget):
                 self.camera,
             )
         self._horizon(p)
-        p.end()
 
     def _chip(
         self, p: QPainter, x: int, y: int, text: str, colour: QColor, filled: bool = False
@@ -314,6 +335,10 @@ class EndoscopeView(QWidget):
         return self._frame
 
     # ----- tick
+    def wants(self, frame: Frame) -> bool:
+        """True if ``show_frame`` would display ``frame`` (new and not frozen): a cheap test."""
+        return not self._frozen and frame.seq != self._shown_seq
+
     def show_frame(self, frame: Frame | None, age_s: float, camera: str) -> bool:
         """Display ``frame`` if it is new and not frozen; returns True if a new frame was shown."""
         self.overlay.camera = camera
@@ -397,7 +422,7 @@ class EndoscopeView(QWidget):
         )
         if state != self._overlay_state:
             self._overlay_state = state
-            o.update()
+            o.invalidate()
 
     def _apply_rotation(self) -> None:
         if self._size is None:

@@ -32,6 +32,7 @@ from PySide6.QtWidgets import (
 from ppcm_gui.console.camera_service import CameraService, scene_of
 from ppcm_gui.console.capture_service import CaptureService
 from ppcm_gui.console.input_hub import InputDevice, InputHub, sdl_joystick
+from ppcm_gui.console.pacing import TickPacer
 from ppcm_gui.console.presenter import JoystickView, TickView, WindowPresenter
 from ppcm_gui.console.rates import RateLimits
 from ppcm_gui.control.kinematics import ManipulatorModel
@@ -62,7 +63,8 @@ from ppcm_gui.widgets.window_menus import WindowMenus, icon
 from ppcm_gui.widgets.window_operations import WindowOperations
 from ppcm_gui.widgets.window_settings import WindowSettings
 
-TICK_MS = 30  # ~33 Hz: plots and video refresh every tick
+TICK_MS = 30  # ~33 Hz: plots, numbers and the camera's health refresh every tick
+POLL_MS = 5  # the window's poll: a new camera frame is shown within ~5 ms of arriving
 
 
 class MainWindow(
@@ -211,10 +213,15 @@ class MainWindow(
         self._session_changed(self.inspection.session)
         if joystick is not None:
             self.hub.start_joystick(joystick)
+        # One precise poll drives the window: each camera frame is shown as it arrives (on
+        # the tick's cadence alone a 30 fps camera and a ~33 Hz tick beat, and every late
+        # tick dropped a frame), and the tick runs on a fixed grid that a late wake-up does
+        # not slow down (console.pacing). An idle poll is a sequence-number compare.
+        self.pacer = TickPacer(TICK_MS / 1000.0)
         self.timer = QTimer(self)
         self.timer.setTimerType(Qt.TimerType.PreciseTimer)
-        self.timer.setInterval(TICK_MS)
-        self.timer.timeout.connect(self.tick)
+        self.timer.setInterval(POLL_MS)
+        self.timer.timeout.connect(self.pump)
         self.timer.start()
 
     def _dock(self, key: str, title: str, widget: QWidget, where, *, scroll: bool = True) -> None:
@@ -285,6 +292,20 @@ class MainWindow(
         cam = view.camera
         self.video.show_frame(self.measure.live_frame(cam.frame), cam.age_s, cam.description)
         self.status.paint(self.status.camera, view.camera_status)
+
+    def pump(self) -> None:
+        """The window's poll: show a new camera frame, and run the GUI tick when it is due."""
+        self.show_new_frame()
+        if self.pacer.due(time.perf_counter()):
+            self.tick()
+
+    def show_new_frame(self) -> bool:
+        """Show the camera's newest frame if the view has not shown it yet (the video poll)."""
+        frame = self.camera.latest()
+        if frame is None or not self.video.wants(frame):
+            return False
+        age_s = time.perf_counter() - frame.t
+        return self.video.show_frame(self.measure.live_frame(frame), age_s, self.camera.description)
 
     @property
     def ticks(self) -> int:

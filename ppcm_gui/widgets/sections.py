@@ -23,6 +23,7 @@ from PySide6.QtWidgets import QFrame, QGridLayout, QHBoxLayout, QLabel, QVBoxLay
 
 from ppcm_gui.core import limits
 from ppcm_gui.widgets import theme
+from ppcm_gui.widgets.plot_speed import BoundedCurve, cache_axes, curve_bounds
 from ppcm_gui.widgets.ring import RingBuffer, peak_decimate
 
 HISTORY_S = 30.0
@@ -247,16 +248,15 @@ class SectionsPanel(QWidget):
         plot.showGrid(x=True, y=True, alpha=0.15)
         plot.setMenuEnabled(False)
         plot.hideButtons()
+        cache_axes(plot)
         plot.setLabel("bottom", "t − now [s]")
         plot.setXRange(-HISTORY_S, 0.0, padding=0)
         self.plot = plot
-        self.curves: list[pg.PlotCurveItem] = []  # bare curves: setData ~8x cheaper than plot()'s
+        self.curves: list[BoundedCurve] = []  # bare curves: setData ~8x cheaper than plot()'s
         for dash in (False, True):
             for s in range(3):
                 style = Qt.PenStyle.DashLine if dash else Qt.PenStyle.SolidLine
-                curve = pg.PlotCurveItem(
-                    pen=pg.mkPen(theme.SECTION_COLOURS[s], width=1, style=style)
-                )
+                curve = BoundedCurve(pen=pg.mkPen(theme.SECTION_COLOURS[s], width=1, style=style))
                 plot.addItem(curve)
                 self.curves.append(curve)
         self.plot_widget.setMinimumHeight(140)
@@ -288,5 +288,6 @@ class SectionsPanel(QWidget):
         if plot and len(self.ring):
             t, v = self.ring.last()
             x, y = peak_decimate(t - t[-1], v, 300)
+            x_bounds, y_bounds = curve_bounds(x, y)
             for i, curve in enumerate(self.curves):
-                curve.setData(x, y[i], skipFiniteCheck=True)
+                curve.set_bounded(x, y[i], x_bounds, y_bounds[i])

@@ -12,6 +12,7 @@ from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QComboBox, QGridLayout, QHBoxLayout, QLabel, QVBoxLayout, QWidget
 
 from ppcm_gui.widgets import theme
+from ppcm_gui.widgets.plot_speed import BoundedCurve, cache_axes, curve_bounds
 from ppcm_gui.widgets.ring import RingBuffer, peak_decimate
 
 WINDOWS_S = (10, 20, 30)
@@ -61,7 +62,7 @@ class TensionPlots(QWidget):
         self.window_s = 20
         self._t0: float | None = None
         self.updates = 0
-        self.curves: list[pg.PlotCurveItem] = [None] * 9  # type: ignore[list-item]
+        self.curves: list[BoundedCurve] = [None] * 9  # type: ignore[list-item]
         self.readouts: list[QLabel] = [None] * 9  # type: ignore[list-item]
         self._states = [""] * 9
         self.plots: list[pg.PlotItem] = []
@@ -98,6 +99,7 @@ class TensionPlots(QWidget):
             plot.setMenuEnabled(False)
             plot.setMouseEnabled(x=False, y=False)
             plot.hideButtons()
+            cache_axes(plot)
             plot.setYRange(0.0, ceiling_n * 1.15, padding=0)
             plot.getAxis("bottom").setLabel("t − now [s]")
             if first is None:
@@ -126,7 +128,7 @@ class TensionPlots(QWidget):
             for t in tendons:
                 # PlotCurveItem, not plot()'s PlotDataItem: setData is ~8x cheaper (25 vs
                 # 200 us, benchmarks/bench_gui.py), and these curves refresh every GUI tick
-                self.curves[t] = pg.PlotCurveItem(
+                self.curves[t] = BoundedCurve(
                     pen=pg.mkPen(theme.tendon_colour(t), width=1), name=f"T{t + 1}"
                 )
                 plot.addItem(self.curves[t])
@@ -171,8 +173,9 @@ class TensionPlots(QWidget):
             t_now = float(self.ring.last(1)[0][0])
             t, v = self.ring.since(t_now - self.window_s)
             x, y = peak_decimate(t - t_now, v, DISPLAY_BINS)
+            x_bounds, y_bounds = curve_bounds(x, y)
             for i, curve in enumerate(self.curves):
-                curve.setData(x, y[i], skipFiniteCheck=True)
+                curve.set_bounded(x, y[i], x_bounds, y_bounds[i])
             self.updates += 1
         if current is not None and numbers:
             for i, label in enumerate(self.readouts):
