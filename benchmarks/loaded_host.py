@@ -201,8 +201,8 @@ def _children_cpu_s() -> dict[str, float]:
 
     def walk(pid: int, depth: int) -> None:
         cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
-        if b"while True" in cmd:
-            return
+        if b"while True" in cmd or b"resource_tracker" in cmd:
+            return  # a hog, or multiprocessing's resource tracker
         stat = Path(f"/proc/{pid}/stat").read_text()
         fields = stat[stat.rindex(")") + 2 :].split()
         role = {1: "control", 2: "station"}.get(depth, f"depth {depth}")
@@ -272,8 +272,6 @@ def report(phases: list[Phase]) -> bool:
     row("GUI thread CPU (cores), median", [med(p.gui_cpu) for p in phases], "{:12.2f}")
     row("console process CPU, median", [med(p.proc_cpu) for p in phases], "{:12.2f}")
     for name in sorted({n for p in phases for n in p.child_cpu}):
-        if max(med(p.child_cpu.get(name, [])) for p in phases) < 0.01:
-            continue  # multiprocessing's resource tracker
         row(
             f"{name} process CPU, median",
             [med(p.child_cpu.get(name, [])) for p in phases],

@@ -111,3 +111,42 @@ def test_a_host_with_headroom_keeps_the_configured_rate():
     # the loop keeps probing: a later window the host cannot hold lowers the rate then
     assert worker._probe_headroom([(0.7 * period, False)] * 200 + [(1.1 * period, True)] * 50)
     assert worker.config.control.rate_hz == FALLBACK_RATE_HZ
+
+
+@pytest.mark.parametrize(
+    ("policy", "spin_s"), [("SCHED_FIFO 50", "SPIN_RT_S"), ("normal", "SPIN_S")]
+)
+def test_the_loop_spins_less_before_each_deadline_when_it_runs_real_time(
+    monkeypatch, policy, spin_s
+):
+    """Under SCHED_FIFO the loop sleeps to SPIN_RT_S before each deadline (the kernel wakes
+    it first, without timer slack); refused, it keeps the longer SPIN_S margin. Virtual time:
+    every sleep advances the clock by what was asked."""
+    from ppcm_gui.control import scheduler as sch
+
+    now = [0.0]
+    sleeps: list[float] = []
+
+    def sleep(s: float) -> None:
+        sleeps.append(s)
+        now[0] += s if s > 0 else 1e-6
+
+    monkeypatch.setattr(sch, "enter_realtime", lambda: RealtimeStatus(policy, True, True))
+    monkeypatch.setattr(sch, "leave_realtime", lambda: None)
+    monkeypatch.setattr(sch.time, "sleep", sleep)
+    loop = sch.LoopScheduler(
+        500.0, realtime=True, clock=lambda: now[0], lower_rate=lambda r: None, say=print
+    )
+    ticks: list[float] = []
+
+    def tick(t: float) -> None:
+        ticks.append(t)
+        now[0] += 0.0002  # 0.2 ms of compute
+        if len(ticks) == 5:
+            loop.stop_event.set()
+
+    loop.run(tick, lambda: None)
+    margin = getattr(sch, spin_s)
+    long_sleeps = [s for s in sleeps if s > 0]
+    assert long_sleeps == pytest.approx([0.002 - 0.0002 - margin] * 4, abs=3e-6)
+    assert all(t2 - t1 == pytest.approx(0.002, abs=2e-5) for t1, t2 in zip(ticks, ticks[1:]))

@@ -33,6 +33,10 @@ PROBE_COMPUTE_SHARE = 1.0
 PROBE_LATE_SHARE = 0.1
 FALLBACK_RATE_HZ = 250.0
 SPIN_S = 0.0003  # sleep until this close to the deadline, then spin
+# Under SCHED_FIFO the kernel wakes the loop thread with no timer slack and ahead of every
+# normal thread, so a shorter spin holds the same jitter; each spun 0.1 ms is CPU the GUI and
+# the simulator on a 2-core host do not get (0.3 ms of 2 ms: 15 % of a core).
+SPIN_RT_S = 0.0001
 _SWITCH_INTERVAL_S = 0.0005  # GIL hand-over interval while the loop runs (default 5 ms)
 
 _switch_lock = threading.Lock()
@@ -137,6 +141,7 @@ class LoopScheduler:
         """Deadline scheduling: next += period; sleep to just before it, then spin."""
         if self._realtime:
             self.rt_status = enter_realtime()
+        spin_s = SPIN_RT_S if self._realtime and self.rt_status.policy != "normal" else SPIN_S
         garbage = GarbageScheduler() if self._realtime else None
         clock = self._clock
         stop = self.stop_event
@@ -146,8 +151,8 @@ class LoopScheduler:
         try:
             while not stop.is_set():
                 remaining = next_t - clock()
-                if remaining > SPIN_S:
-                    time.sleep(remaining - SPIN_S)
+                if remaining > spin_s:
+                    time.sleep(remaining - spin_s)
                 while clock() < next_t:  # brief spin; sleep(0) hands the GIL to other threads
                     time.sleep(0)
                 start = clock()
