@@ -65,3 +65,25 @@ def test_a_cached_axis_still_shows_a_new_range(qapp):
     after = plot.grab().toImage()
     assert before != after, "new tick labels are drawn through the cache"
     plot.close()
+
+
+def test_tension_plot_draws_one_pair_per_pixel_and_keeps_a_one_sample_spike(qapp):
+    from ppcm_gui.widgets.tensions import MIN_BINS, TensionPlots
+
+    w = TensionPlots(rate_hz=500, tension_ref_n=10, ceiling_n=40, slack_n=1)
+    w.resize(1000, 260)
+    w.show()
+    qapp.processEvents()
+    t = np.arange(0.0, 25.0, 0.002)
+    v = np.full((len(t), 9), 10.0)
+    v[len(t) // 2, 3] = 47.5  # one sample over the ceiling, mid-window
+    v[len(t) // 3, 7] = 0.4  # one slack sample
+    w.add_samples(t, v)
+    w.refresh(v[-1], numbers=True)
+    bins = w.display_bins()
+    assert MIN_BINS <= bins <= int(w.plots[0].vb.width())
+    x3, y3 = w.curves[3].getData()
+    assert len(x3) == 2 * bins
+    assert float(np.max(y3)) == 47.5 and float(np.min(w.curves[7].getData()[1])) == 0.4
+    assert x3[0] >= -w.window_s - 1e-9 and x3[-1] == 0.0
+    w.close()

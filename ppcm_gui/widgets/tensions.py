@@ -16,7 +16,8 @@ from ppcm_gui.widgets.plot_speed import BoundedCurve, cache_axes, curve_bounds
 from ppcm_gui.widgets.ring import RingBuffer, peak_decimate
 
 WINDOWS_S = (10, 20, 30)
-DISPLAY_BINS = 400  # min/max pairs per curve: about two points per pixel of a plot
+DISPLAY_BINS = 400  # at most this many min/max pairs per curve
+MIN_BINS = 100
 # Section order on screen (proximal, middle, distal) and the tendons that bend each.
 GROUPS = ((0, (6, 7, 8)), (1, (3, 4, 5)), (2, (0, 1, 2)))
 
@@ -172,7 +173,7 @@ class TensionPlots(QWidget):
         if len(self.ring):
             t_now = float(self.ring.last(1)[0][0])
             t, v = self.ring.since(t_now - self.window_s)
-            x, y = peak_decimate(t - t_now, v, DISPLAY_BINS)
+            x, y = peak_decimate(t - t_now, v, self.display_bins())
             x_bounds, y_bounds = curve_bounds(x, y)
             for i, curve in enumerate(self.curves):
                 curve.set_bounded(x, y[i], x_bounds, y_bounds[i])
@@ -186,6 +187,11 @@ class TensionPlots(QWidget):
                 if state != self._states[i]:
                     self._states[i] = state
                     label.setStyleSheet(_STATE_STYLE[state] + " padding: 1px 4px;")
+
+    def display_bins(self) -> int:
+        """One min/max pair per pixel column of a plot: every extreme drawn, nothing more."""
+        width = int(self.plots[0].vb.width())
+        return min(DISPLAY_BINS, max(MIN_BINS, width))
 
     def states(self) -> list[str]:
         return list(self._states)
