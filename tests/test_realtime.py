@@ -4,6 +4,7 @@ the headroom probe that lowers the rate on a host too slow for it."""
 from __future__ import annotations
 
 import gc
+import itertools
 import os
 import threading
 
@@ -149,4 +150,4 @@ def test_the_loop_spins_less_before_each_deadline_when_it_runs_real_time(
     margin = getattr(sch, spin_s)
     long_sleeps = [s for s in sleeps if s > 0]
     assert long_sleeps == pytest.approx([0.002 - 0.0002 - margin] * 4, abs=3e-6)
-    assert all(t2 - t1 == pytest.approx(0.002, abs=2e-5) for t1, t2 in zip(ticks, ticks[1:]))
+    assert all(t2 - t1 == pytest.approx(0.002, abs=2e-5) for t1, t2 in itertools.pairwise(ticks))
