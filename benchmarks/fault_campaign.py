@@ -6,6 +6,7 @@ case violates its stated outcome. Lock-step on a virtual clock: reaction times a
 control system's, not the host's.
 
     .venv/bin/python benchmarks/fault_campaign.py [--faults a,b] [--modes x,y] [--seed N]
+    .venv/bin/python benchmarks/fault_campaign.py --contact   # contact during each motion mode
 """
 
 from __future__ import annotations
@@ -19,6 +20,25 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from faults.campaign import FAULTS, MODES, Outcome, campaign_config, expected, run_case
+from faults.contact_rows import CONTACT_MODES, run_contact_case
+
+
+def contact_rows(seed: int) -> int:
+    """The "contact during each motion mode" rows (tests/faults/contact_rows.py)."""
+    print(
+        "| mode | guard | lowest true gap mm | deepest mm | touched | peak true tension N | "
+        "guard stopped | safe stop | verdict |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    failed = 0
+    t0 = time.perf_counter()
+    for mode in CONTACT_MODES:
+        for guarded in (True, False):
+            out = run_contact_case(mode, guarded=guarded, seed=seed)
+            failed += not out.ok
+            print(out.row(), flush=True)
+    print(f"\n{2 * len(CONTACT_MODES)} rows, {failed} failed, {time.perf_counter() - t0:.0f} s")
+    return 1 if failed else 0
 
 
 def _names(text: str | None, allowed: dict, what: str) -> list[str]:
@@ -36,7 +56,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--faults", help="comma-separated subset of: " + ", ".join(FAULTS))
     ap.add_argument("--modes", help="comma-separated subset of: " + ", ".join(MODES))
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--contact", action="store_true", help="the contact-during-each-mode rows")
     args = ap.parse_args(argv)
+    if args.contact:
+        return contact_rows(args.seed)
     faults = _names(args.faults, FAULTS, "fault")
     modes = _names(args.modes, MODES, "mode")
     config = campaign_config()

@@ -12,9 +12,10 @@ the straight robot (bending toward phi = 0 meets it) and the edge of a plate 6 m
 - **override** (``ClearanceOverride``, a deliberate touch, logged): the plant resolves the
   contact. Stated: ground truth reports the contact (object = the metal met), the tube never
   sinks more than 0.3 mm (the stiff penalty: stopped, not driven through), and the limit the
-  mode runs into trips a safe stop with its cause: bending and rotating pull the tendons up to
-  the tension ceiling, push-pull stalls the ballscrew against the metal (station fault) or
-  bends the sections under the push up to the ceiling; after it the motors stop and the
+  mode runs into trips a safe stop with its cause: bending pulls the tendons up to the tension
+  ceiling; rotating rests the bent section on the blade with the true tensions below the
+  ceiling (or reaches it); push-pull stalls the ballscrew against the metal (station fault) or
+  bends the sections under the push up to the ceiling. After a stop the motors stop and the
   grippers hold (commands and ground truth).
 
 Modes without motion toward metal (idle) or with the robot straight in the port (calibrating:
@@ -76,18 +77,20 @@ clocking_deg = 0.0
 
 MAX_DEPTH_MM = 0.3  # the stiff penalty (200 N/mm) sinks the tube F/k: 0.3 mm is 60 N on metal
 RUN_S = 8.0  # the mode runs this long at most (virtual time)
-GUARD_HELD_S = 0.3  # guarded rows end once the guard has held the motion this long
+GUARD_WATCH_S = 0.5  # guarded rows are watched this long after the guard first stops them
 PERIOD_S = 0.002
 
 
 @dataclass(frozen=True)
 class Motion:
-    """A mode's motion toward metal: setup commands (run for their seconds, clear of metal)
-    then the command refreshed every 50 ms, and the object it meets."""
+    """A mode's motion toward metal: setup commands (each sent once, then run for its seconds,
+    clear of metal), then the command refreshed every 50 ms, and the object it meets."""
 
     command: cmd.Command
     meets: str  # stage name of the metal
-    limit: tuple[SafeStopCause, ...]  # what may trip when the guard is overridden
+    # what may trip when the guard is overridden; None: resting against the metal without a
+    # stop is right too (the true tensions stay below the ceiling: the supervisor's check)
+    limit: tuple[SafeStopCause | None, ...]
     setup: tuple[tuple[cmd.Command, float], ...] = ()
 
 
@@ -97,14 +100,16 @@ _PUSH_LIMITS = (SafeStopCause.STATION_FAULT, SafeStopCause.TENSION_CEILING)
 
 CONTACT_MODES: dict[str, Motion] = {
     "bending": Motion(MODES["bending"], "ROW", (SafeStopCause.TENSION_CEILING,)),  # type: ignore[arg-type]
-    # the distal bent sideways (phi = +90 deg, along the row) first, then rotated toward it
+    # the distal bent away from the row (phi = 180 deg) first, then rotated round toward it
     "rotating": Motion(
         cmd.SetSectionVelocity(2, phi_dot=-0.6),
         "ROW",
-        (SafeStopCause.TENSION_CEILING,),
+        (SafeStopCause.TENSION_CEILING, None),  # the blocked rotation rests on the blade
         setup=(
-            (cmd.SetSectionVelocity(2, phi_dot=1.0), 0.5 * math.pi),
-            (cmd.SetSectionVelocity(2, kappa_dot=0.005), 1.0),
+            (
+                cmd.GoToConfiguration(((0.0, 0.0, 38.0), (0.0, 0.0, 44.0), (0.004, math.pi, 78.0))),
+                4.5,
+            ),
         ),
     ),
     **{
@@ -120,6 +125,7 @@ class ContactOutcome:
     guarded: bool
     lowest_gap_mm: float = math.inf  # true clearance (plant) over the run
     max_depth_mm: float = 0.0
+    max_tension_n: float = 0.0  # true tendon tension over the run
     touched: set[str] = field(default_factory=set)  # stage names (or "casing"/"hub") touched
     inside_margin: bool = False
     guard_stopped: bool = False
@@ -137,7 +143,8 @@ class ContactOutcome:
         touched = ", ".join(sorted(self.touched)) or "-"
         return (
             f"| {self.mode} | {who} | {self.lowest_gap_mm:.3f} | {self.max_depth_mm:.3f} | "
-            f"{touched} | {'yes' if self.guard_stopped else 'no'} | {stop} | "
+            f"{touched} | {self.max_tension_n:.1f} | {'yes' if self.guard_stopped else 'no'} | "
+            f"{stop} | "
             f"{'ok' if self.ok else 'FAIL: ' + '; '.join(self.problems)} |"
         )
 
@@ -180,19 +187,22 @@ def _drive(rig: Rig, command: cmd.Command, seconds: float, each_tick) -> bool:
 def _run(rig: Rig, motion: Motion, out: ContactOutcome, guarded: bool) -> None:
     worker, plant = rig.worker, rig.sim.plant
     margin = rig.config.guard.margin_mm
-    if not guarded:
-        worker.send(cmd.ClearanceOverride(True, "fault campaign: deliberate touch"))
+    if motion.setup:  # clear of metal; the guard would end a go-to (it sees no operator rate)
+        worker.send(cmd.ClearanceOverride(True, "fault campaign: setup"))
     for command, seconds in motion.setup:
-        _drive(rig, command, seconds, lambda: False)
+        worker.send(command)
+        rig.run(seconds)
+    worker.send(cmd.ClearanceOverride(not guarded, "fault campaign: deliberate touch"))
     if plant.sim_clearance().gap_mm < margin + 1.0:
         out.problems.append("setup ended near metal")
-    held = [0]
+    since_stop = [0]
     stage_names = [s.name for s in plant.scene.stages]
 
     def watch() -> bool:
         near = plant.sim_clearance()
         out.lowest_gap_mm = min(out.lowest_gap_mm, near.gap_mm)
         out.inside_margin |= near.gap_mm < margin
+        out.max_tension_n = max(out.max_tension_n, float(plant.sim_tensions().max()))
         for c in plant.sim_contacts():
             out.max_depth_mm = max(out.max_depth_mm, c.depth_mm)
             out.touched.add(stage_names[c.stage] if c.stage is not None else c.kind)
@@ -200,10 +210,9 @@ def _run(rig: Rig, motion: Motion, out: ContactOutcome, guarded: bool) -> None:
             return True
         if guarded and worker.guard.scale == 0.0:
             out.guard_stopped = True
-            held[0] += 1
-            return held[0] * PERIOD_S >= GUARD_HELD_S
-        held[0] = 0
-        return False
+        if out.guard_stopped and out.inside_margin:  # the operator keeps pushing meanwhile
+            since_stop[0] += 1
+        return since_stop[0] * PERIOD_S >= GUARD_WATCH_S
 
     _drive(rig, motion.command, RUN_S, watch)
     stop = worker.safe_stop
@@ -212,7 +221,7 @@ def _run(rig: Rig, motion: Motion, out: ContactOutcome, guarded: bool) -> None:
     if guarded:
         _judge_guarded(out)
     else:
-        _judge_override(out, motion)
+        _judge_override(out, motion, rig.config.control.tension_ceiling_n)
     if stop is not None:
         _judge_hold(out, rig, stop.t)
 
@@ -228,15 +237,17 @@ def _judge_guarded(out: ContactOutcome) -> None:
         out.problems.append(f"safe stop {out.cause.value}: {out.detail}")
 
 
-def _judge_override(out: ContactOutcome, motion: Motion) -> None:
+def _judge_override(out: ContactOutcome, motion: Motion, ceiling_n: float) -> None:
     if motion.meets not in out.touched:
         out.problems.append(f"no contact with {motion.meets} reported (touched {out.touched})")
     if out.max_depth_mm > MAX_DEPTH_MM:
         out.problems.append(f"sank {out.max_depth_mm:.3f} mm into the metal (> {MAX_DEPTH_MM})")
     if out.cause not in motion.limit:
         got = out.cause.value if out.cause else "no safe stop"
-        want = " or ".join(c.value for c in motion.limit)
+        want = " or ".join(c.value if c else "no stop" for c in motion.limit)
         out.problems.append(f"expected {want}, got {got} {out.detail}")
+    if out.cause is None and out.max_tension_n > ceiling_n:
+        out.problems.append(f"true tension {out.max_tension_n:.1f} N above the ceiling, no stop")
 
 
 def _judge_hold(out: ContactOutcome, rig: Rig, t_stop: float) -> None:
