@@ -63,15 +63,17 @@ class ElasticModel:
     def set_state(self, s: np.ndarray, free: np.ndarray, carrying: np.ndarray) -> None:
         """Section lengths (3,), tendon free lengths (9,) and which tendons carry load (9,)."""
         g = self.geom
-        self.s = np.array(s, dtype=float)  # copies: callers may change theirs in place
-        self.a = g.arc_lengths(self.s)
+        s = np.array(s, dtype=float)  # copies: callers may change theirs in place
+        if not (hasattr(self, "s") and np.array_equal(s, self.s)):  # lengths changed
+            self.s = s
+            self.a = g.arc_lengths(self.s)
+            self._w = self._mask * (g.n_segments * self.a)  # (9, 3)
+            self._bend = np.repeat(self.ei * g.n_segments * self.a, 2)  # (6,)
+            self._a2 = self.a * self.a
+            self._a2_list = self._a2.tolist()
         self.free = np.array(free, dtype=float)
         self.carrying = np.array(carrying, dtype=bool)
-        self._w = self._mask * (g.n_segments * self.a)  # (9, 3)
-        self._bend = np.repeat(self.ei * g.n_segments * self.a, 2)  # (6,)
         self._ka = np.where(self.carrying, self.ea_n / self.free, 0.0)
-        self._a2 = self.a * self.a
-        self._a2_list = self._a2.tolist()
         self._cache: tuple[np.ndarray | None, np.ndarray] = (None, np.zeros(N_TENDONS))
 
     # -- pieces -----------------------------------------------------------------------------

@@ -181,22 +181,21 @@ def _arc_end(
     derivative: bool,
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """P(a) (3, 3) and dP/du (3, 3, 2) at the end of every section's arc (scalar math)."""
-    p = np.empty((N_SECTIONS, 3))
-    dp = np.empty((N_SECTIONS, 3, 2)) if derivative else None
-    for k, ((ux, uy), ak, (s, c, ds, dc, _)) in enumerate(
-        zip(u3.tolist(), a.tolist(), sc, strict=True)
-    ):
+    rows, drows = [], []
+    for (ux, uy), ak, (s, c, ds, dc, _) in zip(u3.tolist(), a.tolist(), sc, strict=True):
         t2c = ak * ak * c
-        p[k] = (t2c * ux, t2c * uy, ak * s)
-        if dp is not None:
+        rows.append((t2c * ux, t2c * uy, ak * s))
+        if derivative:
             cross = 2.0 * ak**4 * dc
             tz = 2.0 * ak**3 * ds
-            dp[k] = (
-                (t2c + cross * ux * ux, cross * ux * uy),
-                (cross * ux * uy, t2c + cross * uy * uy),
-                (tz * ux, tz * uy),
+            drows.append(
+                (
+                    (t2c + cross * ux * ux, cross * ux * uy),
+                    (cross * ux * uy, t2c + cross * uy * uy),
+                    (tz * ux, tz * uy),
+                )
             )
-    return p, dp
+    return np.array(rows), (np.array(drows) if derivative else None)
 
 
 class SegmentChain:
