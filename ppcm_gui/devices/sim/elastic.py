@@ -53,6 +53,7 @@ class ElasticModel:
             geom, self.disk_mass_kg, np.array([0.0, -self.gravity_m_s2, 0.0])
         )
         self._mask = geom.crosses.astype(float)
+        self._lengths: np.ndarray | None = None  # the lengths the s-terms were computed for
         self._straight = geom.drive_path_mm + geom.disk_height_mm * (
             self._mask @ geom.n_segments
         )  # the part of every path that does not depend on u: drive path + disks
@@ -64,7 +65,8 @@ class ElasticModel:
         """Section lengths (3,), tendon free lengths (9,) and which tendons carry load (9,)."""
         g = self.geom
         s = np.array(s, dtype=float)  # copies: callers may change theirs in place
-        if not (hasattr(self, "s") and np.array_equal(s, self.s)):  # lengths changed
+        if self._lengths is None or not np.array_equal(s, self._lengths):  # lengths changed
+            self._lengths = s.copy()
             self.s = s
             self.a = g.arc_lengths(self.s)
             self._w = self._mask * (g.n_segments * self.a)  # (9, 3)
