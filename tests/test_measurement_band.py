@@ -12,9 +12,8 @@ from hypothesis import strategies as st
 
 from ppcm_gui.core.camera_model import FisheyeCamera, pose_inverse, rotation_vector_matrix
 from ppcm_gui.devices.sim.endoscope import look_at
-from ppcm_gui.measurement.measure import PointSet, motion_inflation
+from ppcm_gui.measurement.measure import PointSet
 from ppcm_gui.measurement.stereo import (
-    Match,
     StereoPair,
     band_sigma_px,
     epipolar_samples,
@@ -112,15 +111,6 @@ def test_band_sigma_matches_monte_carlo_of_the_distance_off_the_curve(ray, depth
     assert abs(np.std(dist) / sig - 1) < 0.15
 
 
-def test_motion_inflation_is_the_birge_ratio_and_never_shrinks():
-    def m(offset: float, sig: float) -> Match:
-        return Match(np.zeros(2), 1.0, np.zeros((2, 2)), False, True, offset, sig)
-
-    assert motion_inflation([m(0.5, 2.0), m(1.0, 2.0)], mark_px=0.0) == 1.0
-    assert math.isclose(motion_inflation([m(6.0, 2.0), m(2.0, 2.0)], mark_px=0.0), 5.0)
-    assert motion_inflation([], mark_px=0.0) == 1.0
-
-
 def _offset_pair(error_mm: float, cov: np.ndarray):
     """18 mm from a crack end, 2 mm baseline; view B rendered 'error_mm' off the measured
     pose across the baseline (camera y): the true match is off the measured curve."""
@@ -144,14 +134,15 @@ def _offset_pair(error_mm: float, cov: np.ndarray):
 
 def test_band_search_finds_a_match_the_motion_error_moved_off_the_curve():
     """0.3 mm off at 18 mm (~12 px off the curve), motion sigma 0.15 mm: found within 1.5 px,
-    its offset reported, the motion covariance inflated only as far as the offset says."""
+    its offset reported; the joint fit finds the pair consistent with its motion model and
+    the point within its stated error."""
     cov = np.diag([0.15**2] * 3 + [1e-3**2] * 3)
     pair, uv_a, want, target = _offset_pair(0.3, cov)
     m = find_match(pair, uv_a)
     assert m.ok and np.linalg.norm(m.uv_b - want) < 1.5
     assert 8.0 < m.offset_px < 16.0 and m.band_sigma_px > 4.0
     ps = PointSet(pair, uv_a[None], [m])
-    assert 1.0 <= ps.motion_inflation() < 4.0
+    assert ps.consistent
     err = np.linalg.norm(ps.points_base()[0] - target)
     assert ps.point_sigma_mm().shape == (1,)
     assert err < 3 * ps.point_sigma_mm()[0]

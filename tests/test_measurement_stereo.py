@@ -16,7 +16,7 @@ from ppcm_gui.devices.sim.endoscope import EndoscopeRenderer, look_at
 from ppcm_gui.devices.sim.scene import Scene
 from ppcm_gui.measurement.baseline import baseline_length, plan_baseline
 from ppcm_gui.measurement.measure import PointSet, point_plane_distance, polygon_area
-from ppcm_gui.measurement.stereo import Match, StereoPair, find_match, points_from, triangulate
+from ppcm_gui.measurement.stereo import Match, StereoPair, find_match, triangulate
 from ppcm_gui.measurement.uncertainty import (
     COVERAGE_K,
     MotionErrorModel,
@@ -86,8 +86,8 @@ def test_first_order_uncertainty_matches_monte_carlo(g, tension):
     assert res.value == pytest.approx(float(np.linalg.norm(pts[1] - pts[0])), rel=1e-6)
     total = sum(ps.blocks().values())
 
-    def f(th):
-        p = points_from(CAM, ps.pair.relative, th, 2)
+    def f(th):  # the joint estimator itself, evaluated at each draw
+        p = ps.points_cam(th)
         return np.linalg.norm(p[1] - p[0])
 
     samples = monte_carlo(f, ps.theta(), total, n=1500, seed=3)[:, 0]

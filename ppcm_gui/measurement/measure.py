@@ -1,21 +1,31 @@
 """Lengths, depths and areas in millimetres from marked points of a stereo pair, each with its
-first-order uncertainty (motion, marking, matching: ``uncertainty.py``) and a reliability flag.
+uncertainty (motion, marking, matching: ``uncertainty.py``) and a reliability flag.
 
-All points of one pair share the same motion error, so a measurement is propagated jointly on
-the one parameter vector ``[motion (6), uv_a (2n), uv_b (2n)]``: common errors of two endpoints
-(most of the motion error) correctly cancel in a length instead of being added twice.
+All points of one pair share the same motion error, so the points are estimated jointly with
+it (``joint.py``: the matches' distances off their epipolar curves measure the motion error)
+and every measurement is propagated on the one parameter vector
+``[motion prior (6), feature pixel in A (2n), match in B (2n)]`` through that estimator:
+common errors of two endpoints (most of the motion error) cancel in a length instead of being
+added twice, and what the matches tell about the motion narrows every +/-.
+
+The marking error (the click misses the feature by ``mark_px``) moves the surface point the
+matcher follows in both views alike (the template is cut round the mark), so it is a lateral
+error of the point at its depth, not a disparity error: the estimator triangulates the mark's
+ray, and the reported point sits at that distance on the ray of the feature pixel.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ppcm_gui.measurement.stereo import Match, StereoPair, find_match, points_from
+from ppcm_gui.measurement.joint import JointProblem, JointSolution, joint_matches, problem_for
+from ppcm_gui.measurement.stereo import Match, StereoPair
 from ppcm_gui.measurement.uncertainty import MeasuredValue, judge, propagate, second_order
 
 MARK_PX = 0.3  # 1-sigma of the inspector's mark on a zoomed image [assumption]
@@ -34,8 +44,8 @@ class PointSet:
     def mark(
         cls, pair: StereoPair, uv_a: ArrayLike, *, mark_px: float = MARK_PX, **kw: Any
     ) -> PointSet:
-        uv = np.atleast_2d(np.asarray(uv_a, dtype=float))
-        return cls(pair, uv, [find_match(pair, p, **kw) for p in uv], mark_px)
+        uv = np.atleast_2d(np.asarray(uv_a, dtype=float)).reshape(-1, 2)
+        return cls(pair, uv, joint_matches(pair, uv, **kw), mark_px)
 
     @property
     def n(self) -> int:
@@ -54,7 +64,7 @@ class PointSet:
         n = self.n
         size = 6 + 4 * n
         out = {k: np.zeros((size, size)) for k in ("motion", "marking", "matching")}
-        out["motion"][:6, :6] = self.pair.motion_cov * self.motion_inflation()
+        out["motion"][:6, :6] = self.pair.motion_cov
         ia = np.arange(6, 6 + 2 * n)
         out["marking"][ia, ia] = self.mark_px**2
         for i, m in enumerate(self.matches):
@@ -62,19 +72,32 @@ class PointSet:
             out["matching"][j : j + 2, j : j + 2] = m.cov_px
         return out
 
-    def motion_inflation(self) -> float:
-        """Factor (>= 1) on the motion covariance from the matches' distances off the epipolar
-        curve of the measured poses: those distances *are* the baseline error seen in the
-        image. When they are larger than the motion model predicts (mean squared normalised
-        distance above 1), the model under-states this pair's motion error and the covariance
-        is scaled up by that ratio (Birge ratio); it is never scaled down (two or three marks
-        are too few to shrink a 6-D covariance)."""
-        return motion_inflation(self.matches, self.mark_px)
+    @cached_property
+    def problem(self) -> JointProblem:
+        return problem_for(self.pair, self.uv_a, self.matches)
+
+    @cached_property
+    def solution(self) -> JointSolution:
+        """The joint estimate at the measured values (motion error, depths, posterior)."""
+        uvb = np.array([m.uv_b for m in self.matches], float).reshape(self.n, 2)
+        return self.problem.solve(np.zeros(6), uvb)
+
+    @property
+    def consistent(self) -> bool:
+        """Whether the matches agree with the motion model (chi-square of the joint fit)."""
+        return self.solution.consistent
 
     def points_cam(self, theta: np.ndarray | None = None) -> np.ndarray:
         """Triangulated points (n, 3) in the camera-A frame."""
-        th = self.theta() if theta is None else theta
-        pts: np.ndarray = points_from(self.pair.camera, self.pair.relative, th, self.n)
+        n = self.n
+        th = self.theta() if theta is None else np.asarray(theta, float)
+        ref = self.solution
+        uvb = th[6 + 2 * n : 6 + 4 * n].reshape(n, 2)
+        same = theta is None or np.array_equal(th, self.theta())
+        depth = ref.depth if same else self.problem.solve_near(ref, th[:6], uvb, np.zeros(6))
+        rays = self.pair.camera.unproject(th[6 : 6 + 2 * n].reshape(n, 2))
+        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        pts: np.ndarray = depth[:, None] * rays
         return pts
 
     def points_base(self) -> np.ndarray:
@@ -115,7 +138,9 @@ class PointSet:
         budget["nonlinearity"] = float(np.sqrt(extra + bias * bias))
         sigma = float(np.sqrt(cov[0, 0] + extra + bias * bias))
         ok = all(self.matches[i].ok for i in idx)
-        return judge(kind, float(value[0]), sigma, budget, unit=unit, match_ok=ok)
+        return judge(
+            kind, float(value[0]), sigma, budget, unit=unit, match_ok=ok, consistent=self.consistent
+        )
 
     # ------------------------------------------------------------------ measurements
 
@@ -142,17 +167,6 @@ class PointSet:
         if len(idx) < 3:
             raise ValueError(f"area of {len(idx)} points: need >= 3")
         return self.evaluate("area", lambda p: polygon_area(p[idx]), idx, unit="mm²")
-
-
-def motion_inflation(matches: list[Match], mark_px: float = MARK_PX) -> float:
-    """max(1, mean((offset / sigma)^2)) over the found matches, sigma^2 the predicted motion
-    displacement across the curve plus the localisation in A and B (see PointSet)."""
-    z2 = [
-        m.offset_px**2 / (m.band_sigma_px**2 + 0.5 * float(np.trace(m.cov_px)) + mark_px**2)
-        for m in matches
-        if m.found and np.isfinite(m.band_sigma_px)
-    ]
-    return max(1.0, float(np.mean(z2))) if z2 else 1.0
 
 
 def plane_fit(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -174,16 +174,27 @@ def judge(
     *,
     unit: str = "mm",
     match_ok: bool = True,
+    consistent: bool = True,
 ) -> MeasuredValue:
-    """Flag a result whose +/- is too large, and say which source to attack."""
+    """Flag a result whose +/- is too large, or whose matches disagree with the motion model
+    (``consistent``: the joint fit's chi-square), and say which source to attack."""
     pm = COVERAGE_K * sigma
-    ok = match_ok and (
-        pm <= RELIABLE_REL * abs(value)
-        or (pm <= RELIABLE_ABS_MM and pm <= RELIABLE_REL_MAX * abs(value))
+    ok = (
+        match_ok
+        and consistent
+        and (
+            pm <= RELIABLE_REL * abs(value)
+            or (pm <= RELIABLE_ABS_MM and pm <= RELIABLE_REL_MAX * abs(value))
+        )
     )
     advice = ""
     if not match_ok:
         advice = "the feature was not found reliably in the second view: mark a textured point"
+    elif not consistent:
+        advice = (
+            "the matches disagree with the robot's motion model: re-mark the points "
+            "on texture or take view B again"
+        )
     elif not ok:
         worst = max(budget, key=lambda k: budget[k]) if budget else ""
         advice = {
