@@ -66,10 +66,30 @@ def test_entering_freezes_view_a_and_take_view_b_moves_through_the_bridge(
     )
     assert measure.acquisition is not None and measure.acquisition.busy
     assert measure.panel.cancel.isEnabled()
+    # Teleoperation is locked while the sequence moves the robot: a held key sends nothing
+    # (its velocity would override the GoToConfiguration), and the lock is shown.
+    n1 = len(worker.commands)
+    w.keys.press("kappa+")
+    w.teleop.update()
+    qtbot.wait(60)
+    w.keys.release("kappa+")
+    w.teleop.update()
+    assert len(worker.commands) == n1 and w.teleop_ignored > 0
+    assert "Teleoperation locked" in w.statusBar().currentMessage()
+    qtbot.waitUntil(lambda: "inputs ignored" in measure.panel.status.text(), timeout=2000)
     measure.panel.cancel.click()
     assert not measure.acquisition.busy and "cancelled" in measure.acquisition.failure
     sent = worker.commands[n0:]
     assert isinstance(sent[-2], cmd.StopMotion) and isinstance(sent[-1], cmd.GoToConfiguration)
+    velocity = (cmd.SetSectionVelocity, cmd.SetConfigurationVelocity)
+    assert not any(isinstance(c, velocity) for c in sent)
+    # The lock ends with the sequence: teleoperation moves the robot again.
+    assert w.teleop_lock is None
+    w.keys.press("kappa+")
+    w.teleop.update()
+    w.keys.release("kappa+")
+    w.teleop.update()
+    assert any(isinstance(c, velocity) for c in worker.commands[len(sent) + n0 :])
 
 
 def test_a_result_is_shown_in_mm_saved_into_the_sidecar_and_re_measured(

@@ -18,6 +18,7 @@ import math
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from PySide6.QtCore import QSettings, Qt, QTimer, Signal
 from PySide6.QtWidgets import (
@@ -171,11 +172,16 @@ class MainWindow(
 
         # ----- teleoperation: keyboard + pad (GUI thread) and joystick (poller) share a hub
         self.model = ManipulatorModel(config)
-        self.hub = InputHub(config, self.bridge.send, model=self.model, on_action=self._from_poller)
+        # s16: while a sequence owns the motion (measure mode's view B) teleoperation is ignored
+        self.teleop_lock: str | None = None  # why, while locked
+        self.teleop_ignored = 0  # commands ignored under the lock (any thread)
+        self.hub = InputHub(
+            config, self._teleop_send, model=self.model, on_action=self._from_poller
+        )
         self.joystickAction.connect(self._joystick_action)  # queued into the GUI thread
         self.keys = HeldActions("keyboard")
         self.teleop = TeleopDriver(
-            self.bridge.send, RateLimits.from_control(config.control), self, hub=self.hub
+            self._teleop_send, RateLimits.from_control(config.control), self, hub=self.hub
         )
         self.teleop.add_device(self.keys)
         self.teleop.add_device(self.pad.input)
@@ -289,6 +295,15 @@ class MainWindow(
     @property
     def ticks(self) -> int:
         return self.presenter.ticks
+
+    def _teleop_send(self, command: Any) -> object:
+        """Teleoperation's path to the worker (keyboard, pad, joystick poller thread): dropped
+        while ``teleop_lock`` says a sequence moves the robot (s16, measure mode); the emergency
+        stop does not come this way."""
+        if self.teleop_lock is not None:
+            self.teleop_ignored += 1
+            return None
+        return self.bridge.send(command)
 
     def emergency_stop(self) -> None:
         self.teleop.stop_all()

@@ -108,6 +108,7 @@ class MeasureMode(QObject):
         window.docks["arcs"].raise_()
         window.docks["measure"] = self.dock
         self.acquisition: StereoAcquisition | None = None
+        self._ignored0 = 0  # window.teleop_ignored when the lock began
         self.points: PointSet | None = None
         self.result: MeasuredValue | None = None
         self.image_a: np.ndarray | None = None
@@ -251,23 +252,53 @@ class MeasureMode(QObject):
             kappa_max=np.array([s.kappa_max_per_mm for s in cfg.sections]),
             log=self._say,
         )
+        self._lock_teleop()
         self.timer.start()
         self._buttons()
         return True
+
+    # While the sequence moves the robot, teleoperation is ignored (its commands would override
+    # the GoToConfiguration and the pair would be measured with a pose it did not plan).
+    TELEOP_NOTE = "Teleoperation locked while measure mode moves the robot (Cancel ends it)"
+
+    def _lock_teleop(self) -> None:
+        w = self.window
+        w.teleop_lock = "measure"
+        self._ignored0 = w.teleop_ignored
+        w.statusBar().showMessage(self.TELEOP_NOTE)
+
+    def _unlock_teleop(self) -> None:
+        """Release the lock; inputs held through it must return to neutral first (a stick
+        still deflected must not move the robot the moment the sequence ends)."""
+        w = self.window
+        if w.teleop_lock is None:
+            return
+        for device in w.teleop.devices:
+            device.release_all()
+        w.hub.arbiter.block("joystick")  # unblocked by the hub once the stick is neutral
+        w.hub.arbiter.release("keyboard")
+        w.teleop_lock = None
+        w.statusBar().clearMessage()
+
+    def _teleop_note(self) -> str:
+        n = self.window.teleop_ignored - self._ignored0
+        return f"; teleoperation locked ({n} inputs ignored)" if n else "; teleoperation locked"
 
     def tick(self) -> None:
         acq = self.acquisition
         if acq is None:
             self.timer.stop()
+            self._unlock_teleop()
             return
         frame = self.window.camera.latest()
         for command in acq.update(self.window.bridge.latest, frame, time.perf_counter()):
             self.window.bridge.send(command)
         if acq.busy:
             if acq.phase is not Phase.RETURNING:
-                self.panel.status.setText(f"Measure: {acq.phase.value}…")
+                self.panel.status.setText(f"Measure: {acq.phase.value}…{self._teleop_note()}")
             return
         self.timer.stop()
+        self._unlock_teleop()
         if acq.phase is Phase.FAILED:
             self._say(f"Measure failed: {acq.failure}")
         else:
@@ -283,6 +314,7 @@ class MeasureMode(QObject):
         for command in acq.cancel(return_tip=return_tip):
             self.window.bridge.send(command)
         self.timer.stop()
+        self._unlock_teleop()
         self._say(f"Measure: {acq.failure}")
         self._buttons()
 
