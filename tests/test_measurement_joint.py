@@ -23,6 +23,7 @@ from ppcm_gui.measurement.stereo import (
     motion_pixel_jacobian,
     perturbed_relative,
 )
+from ppcm_gui.measurement.uncertainty import RELIABLE_REL
 
 CAM = FisheyeCamera.borescope(1280, 720)
 BLANK = np.zeros((720, 1280), np.uint8)
@@ -151,7 +152,10 @@ def test_stated_length_uncertainty_covers_the_simulated_process(sc, tension):
         p = ps.points_cam()
         errs.append(float(np.linalg.norm(p[1] - p[0])) - truth)
     rms = float(np.sqrt(np.mean(np.square(errs))))
-    if stated.sigma > 0.2 * stated.value:
+    if stated.plus_minus > RELIABLE_REL * stated.value:
+        # Beyond the reliability limit the propagation is not linear enough to be trusted
+        # (a 20 % sigma at a 1.4 mm baseline and slack tendons under-stated by 20 %): it only
+        # has to say so.
         assert not stated.reliable
         return
     # 150 draws: the RMS is known to ~6 %; under-stating is the dangerous side.
@@ -205,26 +209,33 @@ PLANE_Z = 20.0
 PERIOD_MM = 0.30  # ~11 px at 20 mm: a rival one period across the curve
 
 
-def _texture(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Random 2-D texture for x < 0; for x > 0 random along x plus a grating along y (a
-    match there is unique along the curve, periodic across it)."""
+def _texture(x: np.ndarray, y: np.ndarray, left_period: float | None = None) -> np.ndarray:
+    """For x > 0 random along x plus a grating along y (a match there is unique along the
+    curve, periodic across it); for x < 0 random 2-D texture, or another grating."""
     rng = np.random.default_rng(42)
     out = np.zeros_like(x)
+    left = x < 0
     for _ in range(24):
         w = rng.uniform(2.0, 14.0, 2) * rng.choice([-1, 1], 2)
-        out += np.where(x < 0, np.cos(w[0] * x + w[1] * y + rng.uniform(0, 6.3)), 0.0)
-        out += np.where(x >= 0, 0.6 * np.cos(w[0] * x + rng.uniform(0, 6.3)), 0.0)
-    out += np.where(x >= 0, 3.0 * np.cos(2 * np.pi * y / PERIOD_MM), 0.0)
+        phase = rng.uniform(0, 6.3)
+        if left_period is None:
+            out += np.where(left, np.cos(w[0] * x + w[1] * y + phase), 0.0)
+        else:
+            out += np.where(left, 0.6 * np.cos(w[0] * x + phase), 0.0)
+        out += np.where(~left, 0.6 * np.cos(w[0] * x + phase + 1.0), 0.0)
+    out += np.where(~left, 3.0 * np.cos(2 * np.pi * y / PERIOD_MM), 0.0)
+    if left_period is not None:
+        out += np.where(left, 3.0 * np.cos(2 * np.pi * y / left_period), 0.0)
     return out
 
 
-def _render(pose: np.ndarray) -> np.ndarray:
+def _render(pose: np.ndarray, left_period: float | None = None) -> np.ndarray:
     """The plane z = PLANE_Z (camera-A frame) seen from ``pose`` (camera in A), ray-cast."""
     v, u = np.mgrid[0:720, 0:1280].astype(float)
     d = CAM.unproject(np.stack([u, v], -1)) @ pose[:3, :3].T
     s = (PLANE_Z - pose[2, 3]) / d[..., 2]
     p = pose[:3, 3] + s[..., None] * d
-    img = 128 + 18 * _texture(p[..., 0], p[..., 1])
+    img = 128 + 18 * _texture(p[..., 0], p[..., 1], left_period)
     out: np.ndarray = np.clip(img, 0, 255).astype(np.uint8)
     return out
 
@@ -254,3 +265,35 @@ def test_the_joint_match_resolves_a_mark_the_prior_band_leaves_ambiguous():
     assert single[0].ok == alone[1].ok and np.allclose(single[0].uv_b, alone[1].uv_b)
     res = PointSet(pair, uva, joint).length()
     assert res.reliable and abs(res.value - 5.0) < res.plus_minus
+
+
+def _grating_pair(left_period: float) -> tuple[StereoPair, np.ndarray, np.ndarray]:
+    cov = np.diag([0.03**2, 0.15**2, 0.15**2] + [1e-5**2] * 3)
+    pose_b = np.eye(4)
+    pose_b[:3, 3] = [2.5, 0.0, 0.0]
+    true_b = pose_b.copy()
+    true_b[:3, 3] += [0.0, 0.17, 0.0]
+    img_a, img_b = _render(np.eye(4), left_period), _render(true_b, left_period)
+    pair = StereoPair(img_a, img_b, np.eye(4), pose_b, CAM, cov, 0.5)
+    pts = np.array([[-2.5, 0.5, PLANE_Z], [2.5, 0.4, PLANE_Z]])
+    return pair, CAM.project(pts), CAM.project(pts - true_b[:3, 3])
+
+
+def test_two_ambiguous_marks_are_resolved_by_the_one_consistent_hypothesis():
+    """Both marks on gratings of different periods (0.47 and 0.30 mm): each alone has a rival
+    in its prior band; only the true candidate of one predicts a peak of the other (a wrong
+    one shifts it by 11 px where the other's peaks are 17 px apart)."""
+    pair, uva, want = _grating_pair(0.47)
+    assert not any(find_match(pair, p).ok for p in uva)
+    joint = joint_matches(pair, uva)
+    assert all(m.ok for m in joint)
+    assert np.linalg.norm(np.array([m.uv_b for m in joint]) - want, axis=1).max() < 1.0
+
+
+def test_two_marks_on_one_period_stay_ambiguous():
+    """Both on gratings of the same period: every candidate of one predicts a peak of the
+    other, so no hypothesis is the only consistent one, and no size is given."""
+    pair, uva, _ = _grating_pair(PERIOD_MM)
+    joint = joint_matches(pair, uva)
+    assert not all(m.ok for m in joint)
+    assert not PointSet(pair, uva, joint).length().reliable

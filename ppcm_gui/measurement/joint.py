@@ -17,7 +17,9 @@ rows have no motion columns (their depth is solved given the estimate from the o
 
 ``joint_matches``: the marks are matched one by one with the prior band first; when some are
 confident and others are not, the confident ones give the motion posterior, and the others are
-searched again in the band of that posterior around the curve of the corrected pose.
+searched again in the band of that posterior around the curve of the corrected pose; marks
+that stay ambiguous are resolved, when exactly one of their candidates is consistent with the
+other marks, by hypothesis (``joint_matches``).
 """
 
 from __future__ import annotations
@@ -260,19 +262,42 @@ def corrected_pair(pair: StereoPair, delta: np.ndarray, motion_cov: np.ndarray) 
     )
 
 
+MAX_HYPOTHESES = 4  # candidates (best and rivals) of an ambiguous mark tried in turn
+
+
 def joint_matches(pair: StereoPair, uv_a: np.ndarray, **kw: Any) -> list[Match]:
-    """Matches of all marks, each untrusted one searched again in the band of the motion
-    posterior from the trusted ones (until no more become trusted). With one mark, or when
-    every mark is trusted on its own, this is ``find_match`` per mark."""
+    """Matches of all marks, found together (see the module docstring).
+
+    1. Each mark alone, in the band of the prior (``find_match``).
+    2. Each untrusted mark again in the band of the motion posterior from the trusted ones,
+       until no more become trusted.
+    3. Still some ambiguous: each candidate (the best and its rivals) of the ambiguous mark
+       with the fewest is taken as a hypothesis; the others are searched in the band it
+       implies, and the mark itself again in the band the others then imply (it must be found
+       there, within 2 px of the candidate), and the whole set must pass the chi-square test.
+       Exactly one surviving hypothesis is accepted; none or several leave the marks as they
+       were (ambiguous: the console gives no size).
+
+    With one mark, or when every mark is trusted on its own, this is ``find_match`` per mark.
+    """
     uv = np.atleast_2d(np.asarray(uv_a, float)).reshape(-1, 2)
-    matches = [find_match(pair, p, **kw) for p in uv]
+    matches = _narrow(pair, uv, [find_match(pair, p, **kw) for p in uv], kw)
+    if len(uv) < 2 or all(m.ok for m in matches):
+        return matches
+    return _hypotheses(pair, uv, matches, kw) or matches
+
+
+def _narrow(
+    pair: StereoPair, uv: np.ndarray, matches: list[Match], kw: dict[str, Any]
+) -> list[Match]:
+    """Step 2 of ``joint_matches``."""
+    matches = list(matches)
     tried: set[tuple[int, int]] = set()
     while True:
         ok = [m.ok for m in matches]
         if all(ok) or not any(ok):
             return matches
-        sol = problem_for(pair, uv, matches).solve(np.zeros(6), _uv_b(matches))
-        narrowed = corrected_pair(pair, sol.delta, sol.motion_cov)
+        narrowed = _posterior_pair(pair, uv, matches)
         gained = False
         for i in np.flatnonzero(~np.asarray(ok)):
             key = (int(i), int(sum(ok)))
@@ -285,6 +310,39 @@ def joint_matches(pair: StereoPair, uv_a: np.ndarray, **kw: Any) -> list[Match]:
                 gained = True
         if not gained:
             return matches
+
+
+def _posterior_pair(pair: StereoPair, uv: np.ndarray, matches: list[Match]) -> StereoPair:
+    """The pair corrected by the motion posterior of the trusted matches."""
+    sol = problem_for(pair, uv, matches).solve(np.zeros(6), _uv_b(matches))
+    return corrected_pair(pair, sol.delta, sol.motion_cov)
+
+
+def _hypotheses(
+    pair: StereoPair, uv: np.ndarray, matches: list[Match], kw: dict[str, Any]
+) -> list[Match] | None:
+    """Step 3 of ``joint_matches``: the one consistent hypothesis, or None."""
+    cands = [i for i, m in enumerate(matches) if m.found and not m.ok and m.score > 0.6]
+    if not cands:
+        return None
+    i = min(cands, key=lambda k: len(matches[k].rivals))
+    m = matches[i]
+    options = [np.asarray(m.uv_b, float), *(np.asarray(r, float) for r in m.rivals)]
+    valid: list[list[Match]] = []
+    for c in options[:MAX_HYPOTHESES]:
+        trial = list(matches)
+        trial[i] = Match(c, m.score, m.cov_px, False, True)
+        trial = _narrow(pair, uv, trial, kw)
+        if not all(t.ok for t in trial):
+            continue
+        trial[i] = Match(c, m.score, m.cov_px, True, True)  # untrusted: the others decide
+        again = find_match(_posterior_pair(pair, uv, trial), uv[i], **kw)
+        if not again.ok or np.linalg.norm(again.uv_b - c) > 2.0:
+            continue
+        trial[i] = again
+        if problem_for(pair, uv, trial).solve(np.zeros(6), _uv_b(trial)).consistent:
+            valid.append(trial)
+    return valid[0] if len(valid) == 1 else None
 
 
 def _uv_b(matches: Sequence[Match]) -> np.ndarray:

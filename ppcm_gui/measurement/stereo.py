@@ -70,6 +70,7 @@ class Match:
     found: bool
     offset_px: float = 0.0  # distance of the match from the epipolar curve of the measured poses
     band_sigma_px: float = float("nan")  # predicted 1-sigma of that distance (motion error)
+    rivals: tuple[tuple[float, float], ...] = ()  # centres of the separate in-band rivals
 
     @property
     def ok(self) -> bool:
@@ -248,7 +249,7 @@ def find_match(
         if m.found:
             back = _search(_reverse(pair), gb, ga, m.uv_b, _reverse_range(pair, m), size)
             if not back.found or np.linalg.norm(back.uv_b - uv_a) > 1.0:
-                m = Match(m.uv_b, m.score, m.cov_px, True, m.found)
+                m = Match(m.uv_b, m.score, m.cov_px, True, m.found, rivals=m.rivals)
         if best is None or (m.ok and (not best.ok or np.trace(m.cov_px) < np.trace(best.cov_px))):
             best = m
         if m.ok and np.sqrt(np.linalg.eigvalsh(m.cov_px).max()) < 0.35:
@@ -311,10 +312,12 @@ def _search(
         return Match(centre_px, best, np.eye(2) * 1e6, True, False)
     ys, xs = np.nonzero(peak & (mask > 0))
     rival = (np.hypot(xs - px, ys - py) > 3.0) & (res[ys, xs] > AMBIGUOUS * best)
-    ambiguous = any(
-        np.hypot(x - px, y - py) > h or _separate(res, (int(px), int(py)), (int(x), int(y)))
+    rivals = tuple(
+        (float(x + h), float(y + h))
         for x, y in zip(xs[rival], ys[rival], strict=True)
+        if np.hypot(x - px, y - py) > h or _separate(res, (int(px), int(py)), (int(x), int(y)))
     )
+    ambiguous = bool(rivals)
 
     def vertex(m1: float, c0: float, p1: float) -> float:
         den = m1 - 2 * c0 + p1
@@ -326,7 +329,7 @@ def _search(
     k = int(np.argmin(np.linalg.norm(curve - uv_b, axis=1)))
     offset = float(np.linalg.norm(curve[k] - uv_b))
     cov = _localisation_cov(pair, tmpl, gb, uv_b)
-    return Match(uv_b, best, cov, ambiguous, True, offset, float(sig[k]))
+    return Match(uv_b, best, cov, ambiguous, True, offset, float(sig[k]), rivals)
 
 
 def _separate(res: np.ndarray, a: tuple[int, int], b: tuple[int, int]) -> bool:
