@@ -12,10 +12,12 @@ from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QComboBox, QGridLayout, QHBoxLayout, QLabel, QVBoxLayout, QWidget
 
 from ppcm_gui.widgets import theme
+from ppcm_gui.widgets.plot_speed import BoundedCurve, cache_axes, curve_bounds
 from ppcm_gui.widgets.ring import RingBuffer, peak_decimate
 
 WINDOWS_S = (10, 20, 30)
-DISPLAY_BINS = 400  # min/max pairs per curve: about two points per pixel of a plot
+DISPLAY_BINS = 400  # at most this many min/max pairs per curve
+MIN_BINS = 100
 # Section order on screen (proximal, middle, distal) and the tendons that bend each.
 GROUPS = ((0, (6, 7, 8)), (1, (3, 4, 5)), (2, (0, 1, 2)))
 
@@ -61,7 +63,7 @@ class TensionPlots(QWidget):
         self.window_s = 20
         self._t0: float | None = None
         self.updates = 0
-        self.curves: list[pg.PlotCurveItem] = [None] * 9  # type: ignore[list-item]
+        self.curves: list[BoundedCurve] = [None] * 9  # type: ignore[list-item]
         self.readouts: list[QLabel] = [None] * 9  # type: ignore[list-item]
         self._states = [""] * 9
         self.plots: list[pg.PlotItem] = []
@@ -98,6 +100,7 @@ class TensionPlots(QWidget):
             plot.setMenuEnabled(False)
             plot.setMouseEnabled(x=False, y=False)
             plot.hideButtons()
+            cache_axes(plot)
             plot.setYRange(0.0, ceiling_n * 1.15, padding=0)
             plot.getAxis("bottom").setLabel("t − now [s]")
             if first is None:
@@ -126,7 +129,7 @@ class TensionPlots(QWidget):
             for t in tendons:
                 # PlotCurveItem, not plot()'s PlotDataItem: setData is ~8x cheaper (25 vs
                 # 200 us, benchmarks/bench_gui.py), and these curves refresh every GUI tick
-                self.curves[t] = pg.PlotCurveItem(
+                self.curves[t] = BoundedCurve(
                     pen=pg.mkPen(theme.tendon_colour(t), width=1), name=f"T{t + 1}"
                 )
                 plot.addItem(self.curves[t])
@@ -170,9 +173,10 @@ class TensionPlots(QWidget):
         if len(self.ring):
             t_now = float(self.ring.last(1)[0][0])
             t, v = self.ring.since(t_now - self.window_s)
-            x, y = peak_decimate(t - t_now, v, DISPLAY_BINS)
+            x, y = peak_decimate(t - t_now, v, self.display_bins())
+            x_bounds, y_bounds = curve_bounds(x, y)
             for i, curve in enumerate(self.curves):
-                curve.setData(x, y[i], skipFiniteCheck=True)
+                curve.set_bounded(x, y[i], x_bounds, y_bounds[i])
             self.updates += 1
         if current is not None and numbers:
             for i, label in enumerate(self.readouts):
@@ -183,6 +187,11 @@ class TensionPlots(QWidget):
                 if state != self._states[i]:
                     self._states[i] = state
                     label.setStyleSheet(_STATE_STYLE[state] + " padding: 1px 4px;")
+
+    def display_bins(self) -> int:
+        """One min/max pair per pixel column of a plot: every extreme drawn, nothing more."""
+        width = int(self.plots[0].vb.width())
+        return min(DISPLAY_BINS, max(MIN_BINS, width))
 
     def states(self) -> list[str]:
         return list(self._states)
