@@ -182,11 +182,11 @@ class JointProblem:
         return self._solution(w, depth, delta0, uv_b, rows, jac)
 
     def solve_near(
-        self, ref: JointSolution, delta0: np.ndarray, uv_b: np.ndarray, delta0_ref: np.ndarray
-    ) -> np.ndarray:
-        """Depths (n,) for inputs near a solved reference: Gauss-Newton with the reference's
-        fixed Jacobian (the uncertainty propagation perturbs inputs by fractions of a sigma;
-        the iteration converges to the same fixed point as ``solve``)."""
+        self, ref: JointSolution, delta0: np.ndarray, uv_b: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(motion error (6,), depths (n,)) for inputs near a solved reference: Gauss-Newton
+        with the reference's fixed Jacobian (inputs a fraction of a sigma away; the iteration
+        converges to the same fixed point as ``solve``)."""
         uv_b = np.atleast_2d(np.asarray(uv_b, float)).reshape(self.n, 2)
         rows = np.flatnonzero(np.all(np.isfinite(ref.depth[:, None]), axis=1))
         delta0 = np.asarray(delta0, float)
@@ -199,7 +199,25 @@ class JointProblem:
             depth[rows] += step[6:]
             if np.max(np.abs(step), initial=0.0) < 1e-13 * (1.0 + np.max(depth[rows], initial=0)):
                 break
-        return depth
+        return delta0 + self.chol @ w, depth
+
+    def motion_sensitivity(self, ref: JointSolution, uv_b: np.ndarray) -> np.ndarray:
+        """d(estimated motion error)/d[prior mean (6), matches in B (2n)] (6, 6 + 2n) at the
+        reference, by central differences of ``solve_near`` (the estimate is linear in its
+        inputs to far below their sigmas; columns of matches not found are zero)."""
+        uv_b = np.atleast_2d(np.asarray(uv_b, float)).reshape(self.n, 2)
+        x0 = np.concatenate([np.zeros(6), uv_b.reshape(-1)])
+        steps = np.concatenate(
+            [1e-2 * np.sqrt(np.diag(self.chol @ self.chol.T)), np.full(2 * self.n, 1e-2)]
+        )
+        out = np.zeros((6, x0.size))
+        for k in np.flatnonzero(np.isfinite(x0)):
+            dx = np.zeros_like(x0)
+            dx[k] = steps[k]
+            plus = self.solve_near(ref, (x0 + dx)[:6], (x0 + dx)[6:])[0]
+            minus = self.solve_near(ref, (x0 - dx)[:6], (x0 - dx)[6:])[0]
+            out[:, k] = (plus - minus) / (2 * steps[k])
+        return out
 
     def _initial_depth(self, delta0: np.ndarray, uv_b: np.ndarray, rows: np.ndarray) -> np.ndarray:
         from ppcm_gui.measurement.stereo import triangulate

@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ppcm_gui.measurement.joint import JointProblem, JointSolution, joint_matches, problem_for
-from ppcm_gui.measurement.stereo import Match, StereoPair
+from ppcm_gui.measurement.stereo import Match, StereoPair, perturbed_relative, triangulate
 from ppcm_gui.measurement.uncertainty import MeasuredValue, judge, propagate, second_order
 
 MARK_PX = 0.3  # 1-sigma of the inspector's mark on a zoomed image [assumption]
@@ -87,15 +87,44 @@ class PointSet:
         """Whether the matches agree with the motion model (chi-square of the joint fit)."""
         return self.solution.consistent
 
+    @cached_property
+    def _sensitivity(self) -> np.ndarray:
+        uvb = np.array([m.uv_b for m in self.matches], float).reshape(self.n, 2)
+        return self.problem.motion_sensitivity(self.solution, uvb)
+
+    def motion_estimate(self, theta: np.ndarray | None = None) -> np.ndarray:
+        """The estimated motion error (6,) for the inputs ``theta``: the joint fit at the
+        measured values, first order around it elsewhere (``motion_sensitivity``)."""
+        ref = self.solution.delta
+        if theta is None:
+            return ref
+        n = self.n
+        d = np.concatenate([theta[:6], theta[6 + 2 * n :]]) - np.concatenate(
+            [np.zeros(6), self.theta()[6 + 2 * n :]]
+        )
+        k = self._sensitivity
+        use = np.any(k != 0.0, axis=0)
+        out: np.ndarray = ref + k[:, use] @ d[use]
+        return out
+
+    @cached_property
+    def _mark_rays(self) -> np.ndarray:
+        da = self.pair.camera.unproject(self.uv_a)
+        out: np.ndarray = da / np.linalg.norm(da, axis=1, keepdims=True)
+        return out
+
     def points_cam(self, theta: np.ndarray | None = None) -> np.ndarray:
-        """Triangulated points (n, 3) in the camera-A frame."""
+        """Points (n, 3) in the camera-A frame: each match triangulated (midpoint) with view B
+        at the estimated true pose (the measured one corrected by the joint fit's motion
+        error), the mark's ray for the depth and the feature pixel's ray for the direction."""
         n = self.n
         th = self.theta() if theta is None else np.asarray(theta, float)
-        ref = self.solution
-        uvb = th[6 + 2 * n : 6 + 4 * n].reshape(n, 2)
-        same = theta is None or np.array_equal(th, self.theta())
-        depth = ref.depth if same else self.problem.solve_near(ref, th[:6], uvb, np.zeros(6))
-        rays = self.pair.camera.unproject(th[6 : 6 + 2 * n].reshape(n, 2))
+        r, t = perturbed_relative(self.pair.relative, self.motion_estimate(theta))
+        cam = self.pair.camera
+        da = self._mark_rays
+        db = cam.unproject(th[6 + 2 * n : 6 + 4 * n].reshape(n, 2)) @ r.T
+        depth = np.einsum("ij,ij->i", triangulate(da, np.broadcast_to(t, (n, 3)), db), da)
+        rays = cam.unproject(th[6 : 6 + 2 * n].reshape(n, 2))
         rays /= np.linalg.norm(rays, axis=1, keepdims=True)
         pts: np.ndarray = depth[:, None] * rays
         return pts
