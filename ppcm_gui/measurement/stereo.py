@@ -10,7 +10,8 @@ cross-correlation, one ``cv2.remap`` for all candidates), then refines in 2-D ar
 poses, so a motion error moves the true match off it: the search covers a band around the
 curve whose half-width is ``BAND_K`` sigma of the motion error's predicted image displacement
 across the curve at each candidate depth (``band_sigma_px``), capped at ``BAND_MAX_PX``.
-Rays are triangulated by the midpoint method in the camera-A frame.
+Rays are triangulated by the midpoint method in the camera-A frame; ``measure.PointSet`` does
+so with view B at the pose corrected by the joint estimate of the motion error (``joint.py``).
 """
 
 from __future__ import annotations
