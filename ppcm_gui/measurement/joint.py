@@ -8,7 +8,7 @@ measurement of the motion. So the pair is a small bundle adjustment: unknowns th
 convention) and each point's distance ``z`` along its A-ray; observations the matches in B
 (their localisation covariance) and the motion model's prior ``delta ~ N(delta0, P)``. Each
 point adds two observations and one unknown: ``n`` redundant numbers that narrow the motion
-error in the directions the points see (``motion_posterior``). Gauss-Newton on whitened
+error in the directions the points see (``JointSolution.motion_cov``). Gauss-Newton on whitened
 residuals; the motion is solved in the prior's whitened coordinates (``delta = delta0 + L w``,
 ``P = L L^T``), so translation and rotation are equally scaled.
 
@@ -32,7 +32,13 @@ from typing import Any
 import numpy as np
 
 from ppcm_gui.core.camera_model import FisheyeCamera
-from ppcm_gui.measurement.stereo import Match, StereoPair, find_match, perturbed_relative
+from ppcm_gui.measurement.stereo import (
+    Match,
+    StereoPair,
+    find_match,
+    perturbed_relative,
+    triangulate,
+)
 
 _STEP_W = 1e-4  # whitened motion step of the numeric Jacobian (1e-4 sigma)
 _STEP_Z = 1e-4  # mm along the ray
@@ -220,8 +226,6 @@ class JointProblem:
         return out
 
     def _initial_depth(self, delta0: np.ndarray, uv_b: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        from ppcm_gui.measurement.stereo import triangulate
-
         r, t = perturbed_relative(self.rel, delta0)
         db = self.camera.unproject(uv_b[rows]) @ r.T
         pts = triangulate(self.rays[rows], np.broadcast_to(t, (len(rows), 3)), db)
