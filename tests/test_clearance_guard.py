@@ -105,3 +105,46 @@ def test_reduced_stop_before_contact_campaign_never_penetrates():
     assert 0.0 <= result.closest_gap_mm < CFG.guard.margin_mm
     snap_view = camp.worker.guard.view()
     assert snap_view is not None and snap_view.object.startswith("ROW blade")
+
+
+class _Recorder:
+    """Controller and actuator stand-in: the guard's calls, in order."""
+
+    def __init__(self) -> None:
+        self.calls: list[str] = []
+
+    def hold(self) -> None:
+        self.calls.append("hold")
+
+    def stop(self) -> None:
+        self.calls.append("stop")
+
+    def set_velocity(self, cdot: np.ndarray, /) -> None:
+        self.calls.append("velocity")
+
+    def request(self, section: int | None, s_dot: float, /) -> None:
+        self.calls.append(f"request {section} {s_dot:g}")
+
+
+def test_a_goal_is_held_toward_metal_but_never_cancelled_by_the_resume_after():
+    """No operator velocity (a go-to drives the robot): a commanded shape ahead of the
+    measured one that would close the stop gap is held; on the next ticks, with the lag gone
+    or pointing away, the guard has nothing to scale and must not stop the controller (that
+    cancelled the next go-to, k14's finding); an operator velocity is still scaled."""
+    near = pose(_kappa_at_gap(0.5 * (CFG.guard.margin_mm + CFG.guard.stop_gap_mm)))
+    g = guard_at(near)
+    rec = _Recorder()
+    toward = near.copy()
+    toward[2, 0] += 0.02  # far past the stop gap
+    g.tick(near, toward, rec, rec, operating=False)
+    assert rec.calls == ["hold"] and g.scale == 0.0
+    rec.calls.clear()
+    g.tick(near, near, rec, rec, operating=False)  # held: the lag is gone
+    away = near.copy()
+    away[2, 0] -= 0.002  # the next go-to straightens
+    for _ in range(3):
+        g.tick(near, away, rec, rec, operating=False)
+    assert rec.calls == [] and g.scale == 1.0
+    g.operator(bend(0.01), None, 0.0)  # an operator bend toward the row is scaled
+    g.tick(near, near, rec, rec)
+    assert rec.calls == ["velocity", "request None 0"] and 0.0 < g.scale < 1.0

@@ -217,7 +217,11 @@ class ClearanceGuard:
             if np.any((closing > 1e-9) & (closing >= np.maximum(room, 0.0))):
                 controller.hold()  # the loop would carry the robot past the stop gap
                 scale = 0.0
-        if abs(scale - self._applied) > 1e-3 or (scale == 0.0) != (self._applied == 0.0):
+        changed = abs(scale - self._applied) > 1e-3 or (scale == 0.0) != (self._applied == 0.0)
+        if changed and np.any(self._raw):
+            # Only the operator's velocity is scaled. With none (a go-to or a plan drives the
+            # robot, or nothing does) there is nothing to scale: a stop here would cancel the
+            # goal on the first tick after any hold. A goal toward metal is held above.
             raw = self._raw * scale
             if np.any(raw[:, :2]):
                 controller.set_velocity(np.column_stack([raw[:, :2], np.zeros(3)]))
@@ -225,6 +229,7 @@ class ClearanceGuard:
                 controller.stop()
             s_dot = float(raw[self._section, 2]) if self._section is not None else 0.0
             actuator.request(self._section if s_dot else None, s_dot)
+        if changed:
             self._applied = scale
         state = "stopped" if scale == 0.0 else "slowing" if scale < 1.0 else "clear"
         if state != self._state and self._eval is not None:
