@@ -152,11 +152,11 @@ def test_stated_length_uncertainty_covers_the_simulated_process(sc, tension):
         p = ps.points_cam()
         errs.append(float(np.linalg.norm(p[1] - p[0])) - truth)
     rms = float(np.sqrt(np.mean(np.square(errs))))
-    if stated.plus_minus > RELIABLE_REL * stated.value:
-        # Beyond the reliability limit the propagation is not linear enough to be trusted
+    if not stated.reliable:
+        # Beyond the reliability limits the propagation is not linear enough to be trusted
         # (a 20 % sigma at a 1.4 mm baseline and slack tendons under-stated by 20 %): it only
-        # has to say so.
-        assert not stated.reliable
+        # has to say so. Reliable results (10 %, or 0.25 mm up to 40 %) must be right.
+        assert stated.plus_minus > RELIABLE_REL * stated.value
         return
     # 150 draws: the RMS is known to ~6 %; under-stating is the dangerous side.
     assert 0.8 * rms <= stated.sigma <= 1.3 * rms
