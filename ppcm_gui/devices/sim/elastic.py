@@ -20,6 +20,7 @@ from ppcm_gui.devices.sim.geometry import N_SECTIONS, N_TENDONS, PlantGeometry, 
 
 _DU_MAX = 0.01  # trust region: largest curvature change per Newton iteration [1/mm]
 _DECREMENT_TOL = 1e-10  # Newton decrement [N mm] for convergence: ~30x the energy roundoff
+_ROUNDOFF = 1e-12  # expected decrease, relative to the energy, that is no descent any more
 _FULL_STEP_DONE = 1e-4  # after a full Newton step from a decrement below this, the next is ~0
 _DIAG6 = np.diag_indices(2 * N_SECTIONS)
 
@@ -52,6 +53,7 @@ class ElasticModel:
             geom, self.disk_mass_kg, np.array([0.0, -self.gravity_m_s2, 0.0])
         )
         self._mask = geom.crosses.astype(float)
+        self._lengths: np.ndarray | None = None  # the lengths the s-terms were computed for
         self._straight = geom.drive_path_mm + geom.disk_height_mm * (
             self._mask @ geom.n_segments
         )  # the part of every path that does not depend on u: drive path + disks
@@ -62,15 +64,18 @@ class ElasticModel:
     def set_state(self, s: np.ndarray, free: np.ndarray, carrying: np.ndarray) -> None:
         """Section lengths (3,), tendon free lengths (9,) and which tendons carry load (9,)."""
         g = self.geom
-        self.s = np.array(s, dtype=float)  # copies: callers may change theirs in place
-        self.a = g.arc_lengths(self.s)
+        s = np.array(s, dtype=float)  # copies: callers may change theirs in place
+        if self._lengths is None or not np.array_equal(s, self._lengths):  # lengths changed
+            self._lengths = s.copy()
+            self.s = s
+            self.a = g.arc_lengths(self.s)
+            self._w = self._mask * (g.n_segments * self.a)  # (9, 3)
+            self._bend = np.repeat(self.ei * g.n_segments * self.a, 2)  # (6,)
+            self._a2 = self.a * self.a
+            self._a2_list = self._a2.tolist()
         self.free = np.array(free, dtype=float)
         self.carrying = np.array(carrying, dtype=bool)
-        self._w = self._mask * (g.n_segments * self.a)  # (9, 3)
-        self._bend = np.repeat(self.ei * g.n_segments * self.a, 2)  # (6,)
         self._ka = np.where(self.carrying, self.ea_n / self.free, 0.0)
-        self._a2 = self.a * self.a
-        self._a2_list = self._a2.tolist()
         self._cache: tuple[np.ndarray | None, np.ndarray] = (None, np.zeros(N_TENDONS))
 
     # -- pieces -----------------------------------------------------------------------------
@@ -202,7 +207,12 @@ class ElasticModel:
                         return u, False  # quadratic convergence: skip the confirming evaluation
                     break
                 t *= 0.5
-                if t < 1e-3:  # no descent left at the energy roundoff: treat as converged
+                # no descent left at the energy roundoff: treat as converged. A step that is
+                # still a clear descent direction keeps halving: a Newton step planned
+                # without a contact that it runs into can be ~1e4 times too long, and
+                # stopping there froze the plant against metal with the tendons' gradient
+                # unbalanced (the tube never pressed in; tensions rose to the ceiling)
+                if t < 1e-3 and (t * decrement < _ROUNDOFF * max(1.0, ev.energy) or t < 1e-12):
                     return u, True
         return u, False
 
