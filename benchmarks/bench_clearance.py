@@ -20,6 +20,7 @@ import numpy as np
 from ppcm_gui.control.clearance_guard import ClearanceGuard
 from ppcm_gui.control.kinematics import ManipulatorModel
 from ppcm_gui.core.config import load_config
+from ppcm_gui.devices.sim.fixtures import wall_scene
 from ppcm_gui.devices.sim.plant import Plant
 from ppcm_gui.devices.sim.scene import Scene
 from ppcm_gui.engine.clearance import clearance, nearest, point_gaps
@@ -73,31 +74,7 @@ def main() -> None:
     # plant step, interleaved step by step so the load hits all alike: the free plant (no scene,
     # no gravity: elastic energy only) is the baseline; the turbine scene with gravity and the
     # contact broad phase, tendons moving; and pressed on a plate (contact + gravity)
-    wall = {
-        "name": "wall",
-        "engine": {
-            "casing_radius_mm": 200.0,
-            "hub_radius_mm": 0.0,
-            "hub_start_mm": 0.0,
-            "hub_end_mm": 0.0,
-        },
-        "port": {"axial_mm": 0.0, "angle_deg": 0.0, "tilt_deg": 0.0, "diameter_mm": 10.0},
-        "sim": {"gravity_m_s2": 9.81},
-        "stage": [
-            {
-                "name": "W",
-                "kind": "rotor",
-                "axial_mm": 0.0,
-                "blade_count": 1,
-                "hub_radius_mm": 60.0,
-                "tip_radius_mm": 190.0,
-                "chord_mm": 60.0,
-                "stagger_deg": 0.0,
-                "thickness_mm": 1.0,
-                "clocking_deg": 5.0,
-            }
-        ],
-    }
+    wall = wall_scene(gravity_m_s2=9.81)
     free_cfg = load_config(use_user_file=False, overrides={"sim": {"gravity_m_s2": 0.0}})
     plants = {
         "free (no scene, no gravity)": Plant(free_cfg),

@@ -22,34 +22,11 @@ import numpy as np
 
 from ppcm_gui.core.config import load_config
 from ppcm_gui.devices.sim.contact import ExternalLoads
+from ppcm_gui.devices.sim.fixtures import wall_scene
 from ppcm_gui.devices.sim.plant import Plant
 from ppcm_gui.devices.sim.scene import Scene
 
-PLATE = {
-    "name": "wall",
-    "engine": {
-        "casing_radius_mm": 200.0,
-        "hub_radius_mm": 0.0,
-        "hub_start_mm": 0.0,
-        "hub_end_mm": 0.0,
-    },
-    "port": {"axial_mm": 0.0, "angle_deg": 0.0, "tilt_deg": 0.0, "diameter_mm": 10.0},
-    "sim": {"gravity_m_s2": 9.81},
-    "stage": [
-        {
-            "name": "W",
-            "kind": "rotor",
-            "axial_mm": 0.0,
-            "blade_count": 1,
-            "hub_radius_mm": 60.0,
-            "tip_radius_mm": 190.0,
-            "chord_mm": 60.0,
-            "stagger_deg": 0.0,
-            "thickness_mm": 1.0,
-            "clocking_deg": 5.0,
-        }
-    ],
-}
+PLATE = wall_scene(gravity_m_s2=9.81)
 
 
 class _Reference(ExternalLoads):

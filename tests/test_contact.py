@@ -13,6 +13,7 @@ from ppcm_gui.core.station import StationFault
 from ppcm_gui.devices.sim.backbone import Backbone
 from ppcm_gui.devices.sim.contact import ExternalLoads
 from ppcm_gui.devices.sim.elastic import ElasticModel
+from ppcm_gui.devices.sim.fixtures import wall_scene
 from ppcm_gui.devices.sim.geometry import PlantGeometry, disk_centres, segment_frames
 from ppcm_gui.devices.sim.plant import Plant
 from ppcm_gui.devices.sim.scene import Scene
@@ -27,33 +28,7 @@ curv = st.floats(-0.02, 0.02)
 u_vectors = st.lists(curv, min_size=6, max_size=6).map(np.array)
 fractions = st.lists(st.floats(0.0, 1.0), min_size=3, max_size=3).map(np.array)
 
-# A radial port at the top of a big casing, no hub, one flat radial blade 5 deg round from the
-# port toward +Z_E (= the base frame's +y): the straight robot clears it by ~0.7 mm at its
-# lowest, and bending toward +y presses the robot's side into the plate.
-WALL = {
-    "name": "wall",
-    "engine": {
-        "casing_radius_mm": 200.0,
-        "hub_radius_mm": 0.0,
-        "hub_start_mm": 0.0,
-        "hub_end_mm": 0.0,
-    },
-    "port": {"axial_mm": 0.0, "angle_deg": 0.0, "tilt_deg": 0.0, "diameter_mm": 10.0},
-    "stage": [
-        {
-            "name": "W",
-            "kind": "rotor",
-            "axial_mm": 0.0,
-            "blade_count": 1,
-            "hub_radius_mm": 60.0,
-            "tip_radius_mm": 190.0,
-            "chord_mm": 60.0,
-            "stagger_deg": 0.0,
-            "thickness_mm": 1.0,
-            "clocking_deg": 5.0,
-        }
-    ],
-}
+WALL = wall_scene()  # a flat plate beside the port (devices/sim/fixtures.py)
 WALL_SCENE = Scene.from_dict(WALL)
 
 
