@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 from ppcm_gui.core.config import load_config
-from ppcm_gui.devices.sim.contact import ExternalLoads
+from ppcm_gui.devices.sim.contact import ReferenceExternalLoads
 from ppcm_gui.devices.sim.fixtures import wall_scene
 from ppcm_gui.devices.sim.plant import Plant
 from ppcm_gui.devices.sim.scene import Scene
@@ -29,15 +29,7 @@ from ppcm_gui.devices.sim.scene import Scene
 PLATE = wall_scene(gravity_m_s2=9.81)
 
 
-class _Reference(ExternalLoads):
-    """The fast paths off: every call its own frames and query, the general bound."""
-
-    def evaluate(self, u: np.ndarray, s: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-        self._memo = None
-        return super().evaluate(u, s)
-
-    def _moved_bound(self, u: np.ndarray, s: np.ndarray) -> np.ndarray:
-        return self._moved_bound_general(u, s)
+_Reference = ReferenceExternalLoads  # the fast paths off
 
 
 def main() -> None:

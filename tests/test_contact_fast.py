@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ppcm_gui.core.config import load_config
-from ppcm_gui.devices.sim.contact import ExternalLoads
+from ppcm_gui.devices.sim.contact import ExternalLoads, ReferenceExternalLoads
 from ppcm_gui.devices.sim.geometry import PlantGeometry
 from ppcm_gui.devices.sim.plant import Plant
 from ppcm_gui.devices.sim.scene import Scene
@@ -29,15 +29,7 @@ MASSES = np.array([0.004, 0.003, 0.002])
 fractions = st.lists(st.floats(0.0, 1.0), min_size=3, max_size=3).map(np.array)
 
 
-class _Reference(ExternalLoads):
-    """The previous formulation: every call its own frames and query, the general bound."""
-
-    def evaluate(self, u: np.ndarray, s: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-        self._memo = None
-        return super().evaluate(u, s)
-
-    def _moved_bound(self, u: np.ndarray, s: np.ndarray) -> np.ndarray:
-        return self._moved_bound_general(u, s)
+_Reference = ReferenceExternalLoads  # the fast paths off
 
 
 def _loads(scene: Scene) -> ExternalLoads:

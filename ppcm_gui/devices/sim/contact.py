@@ -358,3 +358,16 @@ class ExternalLoads:
         if self.scene is None:
             return None
         return nearest(self.scene, self.points(u, s), self.radius)
+
+
+class ReferenceExternalLoads(ExternalLoads):
+    """:class:`ExternalLoads` with its fast paths off: every call its own frames and query,
+    the general motion bound. The previous formulation, kept for the tests that hold the fast
+    paths equal to it and for the benchmark that measures what they save."""
+
+    def evaluate(self, u: np.ndarray, s: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        self._memo = None
+        return super().evaluate(u, s)
+
+    def _moved_bound(self, u: np.ndarray, s: np.ndarray) -> np.ndarray:
+        return self._moved_bound_general(u, s)
