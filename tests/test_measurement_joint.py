@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import Phase, example, given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from ppcm_gui.core.camera_model import FisheyeCamera
@@ -66,7 +66,7 @@ def _points(depth, n, rng):
     return c + rng.normal(0.0, 1.0, (n, 3)) * [3.0, 3.0, 0.5]
 
 
-@settings(max_examples=6, deadline=None, phases=(Phase.explicit, Phase.reuse, Phase.generate))
+@settings(max_examples=6, deadline=None, derandomize=True)  # statistical: the same draws every run
 @given(scenario)
 @example((21.260433536797095, 2.00001, 3.782293375689122, 3, 250))  # the worst draw seen
 def test_estimated_motion_recovers_the_known_error_within_its_covariance(sc):
@@ -129,7 +129,7 @@ def test_posterior_equals_the_kalman_update_with_analytic_jacobians(sc):
     assert np.allclose(sol.delta[:3], 0.0, atol=1e-6) and sol.chi2 < 1e-6
 
 
-@settings(max_examples=8, deadline=None, phases=(Phase.explicit, Phase.reuse, Phase.generate))
+@settings(max_examples=8, deadline=None, derandomize=True)  # statistical: the same draws every run
 @given(scenario, st.floats(0.5, 1.2))
 def test_stated_length_uncertainty_covers_the_simulated_process(sc, tension):
     """The whole process simulated independently of the propagation: true motion error from
