@@ -40,12 +40,14 @@ def test_before_the_first_snapshot_the_overlay_shows_no_state_every_tick():
         assert view.overlay == p.OverlayState(2, None, None, "camera")
 
 
-def test_numbers_come_every_third_tick_and_section_plots_every_second():
+def test_slow_views_come_every_third_tick_each_on_its_own_phase():
     pr = p.WindowPresenter(500.0, Clock())
     snap = make_snapshot()
     views = [present(pr, [snap], snap) for _ in range(6)]
     assert [v.numbers for v in views] == [True, False, False, True, False, False]
-    assert [v.plot_sections for v in views] == [True, False, True, False, True, False]
+    assert [v.shapes for v in views] == [False, True, False, False, True, False]
+    assert [v.plot_sections for v in views] == [False, False, True, False, False, True]
+    assert not any(v.numbers + v.shapes + v.plot_sections > 1 for v in views)
     assert [v.status is not None for v in views] == [v.numbers for v in views]
     assert all(v.snapshots == (snap,) for v in views)
     assert views[0].overlay == p.OverlayState(2, snap.configuration, snap.tip_pose, "section")

@@ -20,7 +20,13 @@ from ppcm_gui.console.camera_service import CameraView
 from ppcm_gui.core.snapshot import CalibrationState, CalibrationView, LoopStats, Snapshot
 from ppcm_gui.core.station import LinkHealth, StationFault
 
-SLOW_EVERY = 3  # numbers and arc shapes every 3rd tick (~11 Hz at 30 ms): readable, cheaper
+# The slow views refresh every 3rd tick (~11 Hz at 30 ms: readable, cheaper), each on its own
+# phase of the three, so no tick carries all of them: numbers and status on phase 0, the arc
+# shapes and the 3-D view on phase 1, the section history on phase 2. Together they made
+# every 3rd or 6th tick ~21 ms of GUI-thread CPU against ~9, the GUI thread missed the camera
+# for > 33 ms after it, and 9-15 % of the frames were never shown.
+SLOW_EVERY = 3
+NUMBERS_PHASE, SHAPES_PHASE, SECTIONS_PHASE = 0, 1, 2
 STALE_SNAPSHOT_S = 0.3  # no snapshot for this long: the link field says NO DATA
 CAMERA_STALE_S = 0.5
 
@@ -72,8 +78,9 @@ class TickView:
 
     snapshots: tuple[Snapshot, ...]  # new snapshots, oldest first (their samples go to the plots)
     latest: Snapshot | None  # newest snapshot, None before the first
-    numbers: bool  # slow cadence: numbers, arc shapes and status fields this tick
-    plot_sections: bool  # the section plots redraw this tick (every 2nd)
+    numbers: bool  # slow cadence: numbers and status fields this tick
+    shapes: bool  # the arc shapes and the 3-D view redraw this tick (slow, their own phase)
+    plot_sections: bool  # the section history plot redraws this tick (slow, its own phase)
     status: StatusView | None
     calibration: CalibrationView | None  # for the calibration dialog, or None
     stale_link: Field | None  # replaces the link field: no data from the control loop
@@ -199,8 +206,10 @@ class WindowPresenter:
         control_lost: bool = False,
         retraction_done: bool = False,
     ) -> TickView:
-        numbers = self.ticks % SLOW_EVERY == 0
-        plot_sections = self.ticks % 2 == 0
+        phase = self.ticks % SLOW_EVERY
+        numbers = phase == NUMBERS_PHASE
+        shapes = phase == SHAPES_PHASE
+        plot_sections = phase == SECTIONS_PHASE
         self.ticks += 1
         new = bool(snapshots)
         status = calibration = stale = None
@@ -224,6 +233,7 @@ class WindowPresenter:
             snapshots=tuple(snapshots),
             latest=latest,
             numbers=numbers,
+            shapes=shapes,
             plot_sections=plot_sections,
             status=status,
             calibration=calibration,

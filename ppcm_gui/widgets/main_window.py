@@ -281,7 +281,7 @@ class MainWindow(
                 numbers=view.numbers,
                 plot=view.plot_sections,
             )
-            if view.numbers:
+            if view.shapes:
                 self.arcs.show_shape(latest.configuration, latest.commanded, latest.tip_pose)
                 self.view3d.show_snapshot(latest, scene_of(self.camera_spec))  # view14
             clearance = getattr(latest, "clearance", None)  # metal14: engine proximity
