@@ -34,7 +34,6 @@ class BoundedCurve(pg.PlotCurveItem):
         y_bounds: tuple[float, float],
     ) -> None:
         """``setData(x, y)`` where every finite x and y lies inside the given bounds."""
-        self._given = None
         self.setData(x, y, skipFiniteCheck=True)
         self._given = (x_bounds, y_bounds)
 

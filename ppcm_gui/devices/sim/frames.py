@@ -152,25 +152,39 @@ def _arc_local_few(
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """``_arc_local`` for a few points in scalar math (a dozen numpy calls saved)."""
     u = u3.tolist()
-    rows, drows = [], []
+    rows: list[tuple[float, float, float]] = []
+    drows: list[tuple[tuple[float, float], ...]] = []
     for tt, kk in zip(t.tolist(), k.tolist(), strict=True):
         ux, uy = u[kk]
-        s, c, ds, dc, _ = _scalars((ux * ux + uy * uy) * tt * tt)
-        t2c = tt * tt * c
-        rows.append((t2c * ux, t2c * uy, tt * s))
-        if derivative:
-            cross = 2.0 * tt**4 * dc
-            tz = 2.0 * tt**3 * ds
-            drows.append(
-                (
-                    (t2c + cross * ux * ux, cross * ux * uy),
-                    (cross * ux * uy, t2c + cross * uy * uy),
-                    (tz * ux, tz * uy),
-                )
-            )
+        sc = _scalars((ux * ux + uy * uy) * tt * tt)
+        _arc_point(ux, uy, tt, sc, rows, drows if derivative else None)
     return np.array(rows).reshape(-1, 3), (
         np.array(drows).reshape(-1, 3, 2) if derivative else None
     )
+
+
+def _arc_point(
+    ux: float,
+    uy: float,
+    t: float,
+    sc: tuple[float, float, float, float, float],
+    rows: list[tuple[float, float, float]],
+    drows: list[tuple[tuple[float, float], ...]] | None,
+) -> None:
+    """Append P(t) and, when ``drows`` is given, dP/du of one arc point (scalar math)."""
+    s, c, ds, dc, _ = sc
+    t2c = t * t * c
+    rows.append((t2c * ux, t2c * uy, t * s))
+    if drows is not None:
+        cross = 2.0 * t**4 * dc
+        tz = 2.0 * t**3 * ds
+        drows.append(
+            (
+                (t2c + cross * ux * ux, cross * ux * uy),
+                (cross * ux * uy, t2c + cross * uy * uy),
+                (tz * ux, tz * uy),
+            )
+        )
 
 
 def _arc_end(
@@ -181,20 +195,10 @@ def _arc_end(
     derivative: bool,
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """P(a) (3, 3) and dP/du (3, 3, 2) at the end of every section's arc (scalar math)."""
-    rows, drows = [], []
-    for (ux, uy), ak, (s, c, ds, dc, _) in zip(u3.tolist(), a.tolist(), sc, strict=True):
-        t2c = ak * ak * c
-        rows.append((t2c * ux, t2c * uy, ak * s))
-        if derivative:
-            cross = 2.0 * ak**4 * dc
-            tz = 2.0 * ak**3 * ds
-            drows.append(
-                (
-                    (t2c + cross * ux * ux, cross * ux * uy),
-                    (cross * ux * uy, t2c + cross * uy * uy),
-                    (tz * ux, tz * uy),
-                )
-            )
+    rows: list[tuple[float, float, float]] = []
+    drows: list[tuple[tuple[float, float], ...]] = []
+    for (ux, uy), ak, sck in zip(u3.tolist(), a.tolist(), sc, strict=True):
+        _arc_point(ux, uy, ak, sck, rows, drows if derivative else None)
     return np.array(rows), (np.array(drows) if derivative else None)
 
 
