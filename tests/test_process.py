@@ -327,6 +327,12 @@ def test_console_on_the_worker_process_bends_and_closes_the_child(qapp_theme, qt
             timeout=LIVE_TIMEOUT_MS,
         )
         qtbot.keyRelease(w, Qt.Key.Key_W)
+        # the simulated endoscope's pose: the plant's true tip, through the child, near the
+        # measured one (the estimate tracks the plant) but not the snapshot's copy of it
+        true = console.true_pose()
+        assert true is not None, console.true_pose.error
+        measured = console.bridge.latest.tip_pose
+        assert np.linalg.norm(true[:3, 3] - measured[:3, 3]) < 5.0
         found = [a for a in w.sim_menu.actions() if a.text() == "Pressure loss"]
         assert w.sim_menu.isEnabled() and found
         found[0].trigger()

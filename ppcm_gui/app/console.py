@@ -53,14 +53,21 @@ class Console:
         self.session = Session(
             config, options, self.bridge, open_station=open_station, make_worker=make_worker
         )
-        if shape_fn is None:
-            from ppcm_gui.control.kinematics import ManipulatorModel
+        from ppcm_gui.console.true_pose import TruePose
+        from ppcm_gui.control.kinematics import ManipulatorModel
 
-            model = ManipulatorModel(config)
+        model = ManipulatorModel(config)
+        if shape_fn is None:
             shape_fn = model.backbone_points
-        # The one camera owner: the window shows it, the survey and the captures read its scene;
-        # its thread takes the tip pose from the newest snapshot.
-        self.camera = CameraService(lambda: self.bridge.latest, seed=options.seed)
+        # The one camera owner: the window shows it, the survey and the captures read its scene.
+        # Its thread poses a simulated endoscope where the plant really is (a real camera images
+        # from the true tip), else at the newest snapshot's measured tip pose.
+        self.true_pose = TruePose(
+            self.session.simulator_query, lambda: self.session.has_simulator, model.tip_pose
+        )
+        self.camera = CameraService(
+            lambda: self.bridge.latest, seed=options.seed, true_pose=self.true_pose
+        )
         on_simulator = (options.interface or config.can.interface) == "virtual"
         spec = (
             options.camera or self.settings.value("camera/spec", None) or default_spec(on_simulator)

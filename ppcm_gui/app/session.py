@@ -77,6 +77,20 @@ class Session:
             raise RuntimeError("not connected to the simulator")
         return getattr(sim, name)(*args, **kwargs)
 
+    def simulator_query(self, name: str, timeout: float):
+        """A ground-truth read for another thread (the camera's), bounded by ``timeout`` in
+        process mode; raises when there is no simulator (the caller falls back)."""
+        from ppcm_gui.control.process import check_simulator_call
+
+        check_simulator_call(name)
+        worker, handle = self.worker, self.handle  # disconnect() may clear them meanwhile
+        if handle is None and worker is not None and self.has_simulator:
+            return worker.simulator_call(name, timeout=timeout)
+        sim = None if handle is None else getattr(handle, "simulator", None)
+        if sim is None:
+            raise RuntimeError("not connected to the simulator")
+        return getattr(sim, name)()
+
     def connect(self) -> None:
         if self.worker is not None:
             return

@@ -133,11 +133,18 @@ class CameraView:
 
 
 class _PosedBySnapshots:
-    """A source whose tip pose is the newest snapshot's, read by the camera thread itself."""
+    """A source posed by the camera thread itself: the true pose when the provider has one
+    (the simulator's plant, ``console/true_pose``), else the newest snapshot's measured one."""
 
-    def __init__(self, source: CameraSource, snapshot: Callable[[], Snapshot | None]) -> None:
+    def __init__(
+        self,
+        source: CameraSource,
+        snapshot: Callable[[], Snapshot | None],
+        true_pose: Callable[[], np.ndarray | None] | None = None,
+    ) -> None:
         self.source = source
         self._snapshot = snapshot
+        self._true_pose = true_pose
         self.description = source.description
         self.nominal_fps = source.nominal_fps
 
@@ -145,6 +152,10 @@ class _PosedBySnapshots:
         self.source.open()
 
     def read(self, tip_pose: np.ndarray | None) -> np.ndarray | None:
+        if self._true_pose is not None:  # a physical camera ignores the pose it is given
+            true = self._true_pose()
+            if true is not None:
+                return self.source.read(true)
         snap = self._snapshot()
         return self.source.read(tip_pose if snap is None else snap.tip_pose)
 
@@ -166,10 +177,13 @@ class CameraService:
         *,
         seed: int = 0,
         opener: Opener | None = None,
+        true_pose: Callable[[], np.ndarray | None] | None = None,
     ) -> None:
         """``snapshot`` returns the newest robot snapshot (the bridge's); a pose-driven source
-        renders from its measured tip pose. ``opener`` builds (source, scene) from a spec."""
+        renders from ``true_pose()`` when that gives one (the simulator's true tip frame), else
+        from the snapshot's measured tip pose. ``opener`` builds (source, scene) from a spec."""
         self._snapshot = snapshot
+        self._true_pose = true_pose
         self._opener: Opener = opener or (lambda spec: open_source(spec, seed=seed))
         self._thread: CameraThread | None = None
         self.spec = ""
@@ -194,7 +208,7 @@ class CameraService:
 
     def use(self, source: CameraSource, spec: str = "", scene: Scene | None = None) -> None:
         """Run ``source`` (already built, e.g. by a test) as the camera; stops the old one."""
-        thread = CameraThread(_PosedBySnapshots(source, self._snapshot))
+        thread = CameraThread(_PosedBySnapshots(source, self._snapshot, self._true_pose))
         thread.start()  # raises before anything is replaced
         old, self._thread = self._thread, thread
         self.spec, self.scene, self.error = spec, scene, ""
