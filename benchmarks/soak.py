@@ -167,6 +167,7 @@ def run(args: argparse.Namespace) -> int:
             capture_dir=tmp / "captures",
             in_process=args.in_process,
             seed=args.seed,
+            scene=args.scene,
         ),
         camera_source=TestPatternSource(320, 180, 30),
     )
@@ -262,7 +263,7 @@ def _summarise(args, config, figures: Figures, started: bool, threads_at_end, le
     print()
     print(
         f"soak: {args.seconds:g} s, seed {args.seed}, "
-        f"{'in-process' if args.in_process else 'control process'} mode"
+        f"{'in-process' if args.in_process else 'control process'} mode, world {args.scene}"
     )
     print(f"  operator: {figures.commands} commands, episodes {figures.episodes}")
     if not started:
@@ -321,6 +322,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=600.0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--scene",
+        default="none",
+        help="the simulator's world (default none: free space, the control chain's soak; "
+        "'compressor' / 'turbine': the plant touches the scene, the guard keeps clear of it)",
+    )
     ap.add_argument("--in-process", action="store_true", help="worker in the GUI process")
     ap.add_argument("--capture-every", type=float, default=10.0, help="seconds")
     ap.add_argument("--report-every", type=float, default=60.0, help="seconds")

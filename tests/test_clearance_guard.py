@@ -10,15 +10,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 import contact_campaign
 
-from ppcm_gui.control.clearance_guard import ClearanceGuard
+from ppcm_gui.control.clearance_guard import ClearanceGuard, guide_depth_mm
 from ppcm_gui.control.kinematics import ManipulatorModel
 from ppcm_gui.core.config import ConfigError, load_config
-from ppcm_gui.engine.loader import engine_from_dict
+from ppcm_gui.engine.loader import engine_from_dict, load_engine
 
 CFG = load_config(use_user_file=False)
 MODEL = ManipulatorModel(CFG)
@@ -148,3 +150,138 @@ def test_a_goal_is_held_toward_metal_but_never_cancelled_by_the_resume_after():
     g.operator(bend(0.01), None, 0.0)  # an operator bend toward the row is scaled
     g.tick(near, near, rec, rec)
     assert rec.calls == ["velocity", "request None 0"] and 0.0 < g.scale < 1.0
+
+
+# ------------------------------------------------------------------ the port bore as a guide
+
+
+def _radial_engine(rc: float, diameter: float, standoff: float, tilt: float = 0.0):
+    return engine_from_dict(
+        {
+            "name": "bore",
+            "engine": {
+                "casing_radius_mm": rc,
+                "hub_radius_mm": 0.3 * rc,
+                "hub_start_mm": -100.0,
+                "hub_end_mm": -50.0,
+            },
+            "port": {
+                "axial_mm": 0.0,
+                "angle_deg": 0.0,
+                "tilt_deg": tilt,
+                "diameter_mm": diameter,
+                "standoff_mm": standoff,
+            },
+            "stage": [
+                {
+                    "name": "FAR",
+                    "kind": "rotor",
+                    "axial_mm": -400.0,
+                    "blade_count": 10,
+                    "hub_radius_mm": 0.3 * rc,
+                    "tip_radius_mm": 0.5 * rc,
+                    "chord_mm": 10.0,
+                    "stagger_deg": 30.0,
+                    "thickness_mm": 1.0,
+                }
+            ],
+        }
+    )
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    rc=st.floats(60.0, 200.0),
+    diameter=st.floats(9.0, 20.0),
+    standoff=st.floats(0.0, 150.0),
+)
+def test_the_guide_depth_of_a_radial_port_is_where_the_bore_wall_meets_the_casing(
+    rc, diameter, standoff
+):
+    """Radial port: the bore wall's deepest rim point is at the tangential offset r, where
+    the casing circle lies rc - sqrt(rc^2 - r^2) below the port centre."""
+    r = 0.5 * diameter
+    expected = standoff + rc - np.sqrt(rc * rc - r * r)
+    assert guide_depth_mm(_radial_engine(rc, diameter, standoff)) == pytest.approx(
+        expected, abs=1e-6
+    )
+
+
+@settings(max_examples=15, deadline=None)
+@given(tilt=st.floats(-60.0, 60.0), standoff=st.floats(0.0, 150.0))
+def test_the_guide_depth_of_a_tilted_port_is_the_rim_s_deepest_point(tilt, standoff):
+    """Any tilt: at the guide depth every bore-wall point is inside the casing radius, and a
+    little shallower some point still is outside (checked on a finer ring)."""
+    engine = _radial_engine(80.0, 14.0, standoff, tilt)
+    depth = guide_depth_mm(engine)
+    theta = np.linspace(0.0, 2 * np.pi, 997, endpoint=False)
+
+    def rho(z: float) -> np.ndarray:
+        ring = np.column_stack([7.0 * np.cos(theta), 7.0 * np.sin(theta), np.full_like(theta, z)])
+        pe = engine.to_engine(ring)
+        return np.hypot(pe[:, 1], pe[:, 2])
+
+    assert np.all(rho(depth + 1e-3) < 80.0)
+    assert np.any(rho(depth - 0.05) >= 80.0)
+    assert depth >= standoff - 1e-9
+
+
+START = np.array([[0.0004, -0.13, 38.0], [0.0003, 2.1, 44.0], [0.0007, -1.67, 78.0]])
+
+
+@pytest.mark.parametrize("scene", ["compressor", "turbine"])
+def test_in_the_port_the_bore_is_a_guide_not_metal_to_stop_at(scene):
+    """The shipped scenes' start pose: the tube rests in the bore with ~1 mm a side (the rim
+    was 0.03 mm from the estimated shape, inside any stop gap, and the guard stopped every
+    motion). Now the bore is left out: feeding is free, the view shows the metal beyond the
+    port, and every section's base is in the guide."""
+    g = ClearanceGuard(CFG, MODEL, engine=load_engine(scene))
+    g.evaluate(START)
+    assert g.guided == (True, True, True)
+    view = g.view()
+    assert view is not None and view.gap_mm > CFG.guard.stop_gap_mm
+    assert view.point[2] >= g.guide_depth + g.radius  # a point past the guide
+    feed = np.zeros((3, 3))
+    feed[0, 2] = 5.0
+    assert g.scale_for(START, feed) == 1.0
+
+
+class _Velocities(_Recorder):
+    def __init__(self) -> None:
+        super().__init__()
+        self.cdot: list[np.ndarray] = []
+
+    def set_velocity(self, cdot: np.ndarray, /) -> None:
+        super().set_velocity(cdot)
+        self.cdot.append(np.array(cdot))
+
+
+def test_a_section_with_its_base_in_the_guide_may_not_bend_further():
+    """Bending the distal while its base is in the port (a 100 mm guide) is held, with a
+    notice; straightening it and rotating it are not; once its base is out, it bends."""
+    g = ClearanceGuard(CFG, MODEL, engine=_radial_engine(200.0, 10.0, 100.0))
+    rec = _Velocities()
+    cdot = np.zeros((3, 3))
+    cdot[2, 0], cdot[2, 1] = 0.01, 0.5  # bend and rotate the distal
+    g.operator(cdot, None, 0.0)
+    notice = g.tick(START, START, rec, rec)
+    assert "distal: base still in the port" in notice
+    assert rec.cdot and rec.cdot[-1][2, 0] == 0.0 and rec.cdot[-1][2, 1] == pytest.approx(0.5)
+    assert g.tick(START, START, rec, rec) == ""  # said once
+    n = len(rec.cdot)
+    g.operator(cdot, None, 0.0)  # the input poller re-sends the bend: held again, silently
+    assert g.tick(START, START, rec, rec) == ""
+    assert len(rec.cdot) == n + 1 and rec.cdot[-1][2, 0] == 0.0
+    straighten = np.zeros((3, 3))
+    straighten[2, 0] = -0.01
+    g.operator(straighten, None, 0.0)
+    assert g.tick(START, START, rec, rec) == ""  # nothing held: no new notice
+    assert rec.cdot[-1][2, 0] == pytest.approx(-0.01)
+    out = START.copy()
+    out[0, 2] = 60.0  # the distal's base at 104 mm: out of the guide
+    g.operator(cdot, None, 0.0)
+    g.evaluate(out)
+    assert g.guided == (True, True, False)  # the middle's base at 60 mm: still in
+    n = len(rec.cdot)
+    assert g.tick(out, out, rec, rec) == ""
+    assert len(rec.cdot) == n  # nothing held: the controller keeps the operator's bend

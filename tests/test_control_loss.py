@@ -28,7 +28,9 @@ def console(qapp_theme, tmp_path):
 
     c = Console(
         CONFIG,
-        ConsoleOptions(settings_path=tmp_path / "settings.ini", capture_dir=tmp_path / "caps"),
+        ConsoleOptions(
+            settings_path=tmp_path / "settings.ini", capture_dir=tmp_path / "caps", scene="none"
+        ),
         camera_source=TestPatternSource(64, 36, 10),
     )
     c.window.show()

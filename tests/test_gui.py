@@ -522,7 +522,8 @@ def shared_sim_console(qapp_theme, tmp_path_factory):
     before = set(threading.enumerate())
     console = Console(
         CONFIG,
-        ConsoleOptions(settings_path=tmp / "settings.ini", capture_dir=tmp / "caps"),
+        # free space: these tests bend sections, which a scene's port does not allow yet
+        ConsoleOptions(settings_path=tmp / "settings.ini", capture_dir=tmp / "caps", scene="none"),
         camera_source=TestPatternSource(640, 360, 30),
     )
     console.threads_before = before

@@ -307,7 +307,10 @@ def test_console_on_the_worker_process_bends_and_closes_the_child(qapp_theme, qt
 
     console = Console(
         CONFIG,
-        ConsoleOptions(settings_path=tmp_path / "s.ini", capture_dir=tmp_path / "caps"),
+        # free space: the plumbing is under test (in a scene's port nothing may bend yet)
+        ConsoleOptions(
+            settings_path=tmp_path / "s.ini", capture_dir=tmp_path / "caps", scene="none"
+        ),
         camera_source=TestPatternSource(320, 180, 15),
     )
     w = console.window
@@ -329,8 +332,12 @@ def test_console_on_the_worker_process_bends_and_closes_the_child(qapp_theme, qt
         qtbot.keyRelease(w, Qt.Key.Key_W)
         # the simulated endoscope's pose: the plant's true tip, through the child, near the
         # measured one (the estimate tracks the plant) but not the snapshot's copy of it
-        true = console.true_pose()
-        assert true is not None, console.true_pose.error
+        poses: list = []  # a loaded host may miss the 0.25 s bound: it backs off and retries
+        qtbot.waitUntil(
+            lambda: poses.append(console.true_pose()) or poses[-1] is not None,
+            timeout=LIVE_TIMEOUT_MS,
+        )
+        true = poses[-1]
         measured = console.bridge.latest.tip_pose
         assert np.linalg.norm(true[:3, 3] - measured[:3, 3]) < 5.0
         found = [a for a in w.sim_menu.actions() if a.text() == "Pressure loss"]

@@ -41,7 +41,7 @@ class Console:
     ) -> None:
         from PySide6.QtCore import QTimer
 
-        from ppcm_gui.console.camera_service import CameraService, default_spec
+        from ppcm_gui.console.camera_service import CameraService, default_spec, scene_of
         from ppcm_gui.core.eventlog import EventLog
         from ppcm_gui.widgets.bridge import WorkerBridge
         from ppcm_gui.widgets.main_window import MainWindow
@@ -81,6 +81,9 @@ class Console:
             self.settings.setValue("camera/spec", spec)
         except Exception as exc:  # a camera driver failure must never stop the console
             camera_error = self.camera.error or f"{spec}: {type(exc).__name__}: {exc}"
+        # the embedded simulator's plant lives in the scene the endoscope shows (session)
+        self.session.camera_scene = lambda: scene_of(self.camera.spec)
+        self._world_note = ""
         capture_dir = paths.data_root(
             options.capture_dir, self.settings.value(paths.DATA_ROOT_KEY, "")
         )
@@ -114,6 +117,26 @@ class Console:
         snap = self.bridge.latest
         if snap is not None:
             self.events.station_faults(snap.station_faults)
+        self._watch_world()
+
+    def _watch_world(self) -> None:
+        """Say once when the endoscope shows another scene than the simulator's plant is in
+        (View > Camera switched while connected): the robot would be a ghost in the picture."""
+        from ppcm_gui.console.camera_service import scene_of
+
+        shown = scene_of(self.camera.spec)
+        world = self.session.world
+        note = ""
+        if self.session.connected and shown is not None and world not in ("none", shown):
+            note = (
+                f"the endoscope shows {shown}, the simulated robot is in {world}: "
+                "disconnect and connect again (the Connected button) to move it into the "
+                "scene shown"
+            )
+        if note and note != self._world_note:
+            self._notify(note)
+            log.info("simulator world: %s", note)
+        self._world_note = note
 
     def _worker_died(self) -> None:
         self.events.worker_died(str(getattr(self.session.worker, "exit_reason", "") or ""))
@@ -136,6 +159,11 @@ class Console:
                 return
             self.events.connected(self.session.description, self.options.can_source)
             self.window.set_connected(True)
+            if self.session.world != "none":
+                log.info(
+                    "simulator world: %s (the plant touches it, the guard keeps clear of it)",
+                    self.session.world,
+                )
             if self.options.can_source:
                 self._notify(f"connected: {self.options.can_source}")
         else:

@@ -15,6 +15,9 @@ class ConsoleOptions:
     channel: str | None = None
     bitrate: int | None = None
     camera: str | None = None  # None: the saved choice, else the simulated endoscope (or test)
+    # The embedded simulator's world (the plant touches it, the guard keeps clear of it): a
+    # scene name or file, "none" = free space, None = the config's, else the endoscope's scene.
+    scene: str | None = None
     seed: int = 0
     sim_calibrated: bool = True
     settings_path: Path | None = None
@@ -42,6 +45,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="'sim[:scene]' (simulated endoscope; default on the simulator), 'test[:WxH[@fps]]' "
         "(test pattern; default on hardware), a device index or /dev/videoN, a stream URL, or "
         "'gst:<GStreamer pipeline>' (default: the last choice)",
+    )
+    p.add_argument(
+        "--scene",
+        help="the embedded simulator's world: 'compressor', 'turbine', a scene file or 'none' "
+        "(free space); the plant touches it and the clearance guard keeps clear of it "
+        "(default: the config's sim.scene, else the simulated endoscope's scene)",
     )
     p.add_argument("--config", type=Path, help="user configuration file (TOML)")
     p.add_argument("--settings", type=Path, help="settings file (window layout, last choices)")

@@ -119,6 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         channel=can_choice.channel,
         bitrate=can_choice.bitrate,
         camera=args.camera,
+        scene=args.scene,
         seed=args.seed,
         sim_calibrated=not args.uncalibrated,
         settings_path=args.settings,

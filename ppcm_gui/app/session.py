@@ -43,6 +43,9 @@ class Session:
         self.in_process = options.in_process or open_station is not None or make_worker is not None
         self.handle = None
         self.worker = None
+        # the console's endoscope scene (set by the app; None: not a simulated endoscope)
+        self.camera_scene: Callable[[], str | None] = lambda: None
+        self.world = "none"  # the scene the connected simulator's plant is in
 
     @property
     def connected(self) -> bool:
@@ -91,15 +94,48 @@ class Session:
             raise RuntimeError("not connected to the simulator")
         return getattr(sim, name)()
 
+    @property
+    def on_simulator_interface(self) -> bool:
+        """The station will be the embedded simulator (python-can's ``virtual`` interface)."""
+        return (self.options.interface or self.config.can.interface) == "virtual"
+
+    def world_scene(self) -> str:
+        """The embedded simulator's world: ``--scene``, else the config's ``sim.scene``, else
+        the scene the simulated endoscope shows ("none": free space)."""
+        if self.options.scene is not None:
+            return self.options.scene
+        if self.config.sim.scene != "none":
+            return str(self.config.sim.scene)
+        return self.camera_scene() or "none"
+
+    def station_config(self):
+        """The config the station and the worker start with. On the embedded simulator the
+        plant lives in :meth:`world_scene` and the clearance guard keeps clear of the same
+        engine (unless the config names its own): a robot that passes through the blades the
+        endoscope shows, with no clearance on screen, teaches an operator nothing."""
+        from dataclasses import replace
+
+        cfg = self.config
+        if not self.on_simulator_interface:
+            return cfg
+        scene = self.world_scene()
+        guard = cfg.guard
+        if guard.engine_model == "none" and scene != "none":
+            guard = replace(guard, engine_model=scene)
+        return replace(cfg, sim=replace(cfg.sim, scene=scene), guard=guard)
+
     def connect(self) -> None:
         if self.worker is not None:
             return
+        config = self.station_config()
         if not self.in_process:
-            self._connect_process()
+            self._connect_process(config)
+            self.world = config.sim.scene
             return
         from ppcm_gui.control.startup import start_station
 
-        running = start_station(self.config, self._spec(), **self._injected)
+        running = start_station(config, self._spec(), **self._injected)
+        self.world = config.sim.scene
         self.handle, self.worker = running.handle, running.worker
         self.bridge.attach(running.worker)
 
@@ -126,10 +162,10 @@ class Session:
             out["make_worker"] = self._make_worker
         return out
 
-    def _connect_process(self) -> None:
+    def _connect_process(self, config) -> None:
         from ppcm_gui.control.process import WorkerProcess
 
-        worker = WorkerProcess(self.config, self._spec(), nice=self.options.child_nice)
+        worker = WorkerProcess(config, self._spec(), nice=self.options.child_nice)
         worker.start()  # blocks until the child's loop runs (about a second), as opening does
         self.worker = worker
         self.bridge.attach(worker)
@@ -138,6 +174,7 @@ class Session:
         """Stop the loop (it holds the robot), then release the bus; idempotent."""
         worker, handle = self.worker, self.handle
         self.worker = self.handle = None
+        self.world = "none"
         self.bridge.detach()
         try:
             if worker is not None:

@@ -76,8 +76,8 @@ class TruePose:
                 self.failures += 1
                 first = not self.error
                 self.error = f"{type(exc).__name__}: {exc}"
-            if first:
-                log.warning(
+            if first:  # info: the camera goes on, and a dead link is reported elsewhere
+                log.info(
                     "simulated endoscope: true pose unavailable (%s); measured pose used",
                     self.error,
                 )

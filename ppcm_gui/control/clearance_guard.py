@@ -14,6 +14,15 @@ is never scaled. A commanded shape still ahead of the measured one (the loop's l
 close the gap below the stop gap makes the controller hold. ``ClearanceOverride`` suspends all
 of this for a deliberate touch; the worker logs it.
 
+The port bore is the robot's **guide**, not metal to keep away from: the tube runs through it
+(and the insertion tube outside the casing) with about a millimetre per side and rests on it
+under gravity, so its gap is always inside any honest stop gap. Points whose sphere still
+reaches into the bore (base-frame depth below the deepest point of the bore's rim plus the tube
+radius, :func:`guide_depth_mm`) are left out of the gaps, the rates and the view; instead a
+section whose base is still in the guide may not bend further (a constant-curvature section
+cannot bend with its base in a tight tube: it would lever its arc into the bore wall), so its
+curvature-increasing command is held, with a notice; straightening and rotating it stay free.
+
 Qt-free and simulator-free (no ``devices.sim`` import): it runs in the control process.
 """
 
@@ -26,7 +35,7 @@ from typing import Protocol
 import numpy as np
 
 from ppcm_gui.control.kinematics import ManipulatorModel
-from ppcm_gui.core.config import Config
+from ppcm_gui.core.config import SECTION_NAMES, Config
 from ppcm_gui.core.snapshot import ClearanceView
 from ppcm_gui.engine.clearance import point_gaps
 from ppcm_gui.engine.loader import load_engine
@@ -34,6 +43,7 @@ from ppcm_gui.engine.model import EngineModel
 
 SPACING_MM = 2.5  # backbone sample spacing (the plant's contact samples use the same)
 REACH_MM = 10.0  # points this far beyond the margin are tracked too: 1 m/s for 10 ms
+_RIM_AZIMUTHS = 72
 _FD_STEP = np.array([1e-6, 1e-5, 1e-3])  # kappa [1/mm], phi [rad], s [mm]
 
 
@@ -49,6 +59,34 @@ class _Actuator(Protocol):
     """What the guard needs of ``control.grippers.BackboneActuator``."""
 
     def request(self, section: int | None, s_dot: float, /) -> None: ...
+
+
+def guide_depth_mm(engine: EngineModel) -> float:
+    """Base-frame depth (along the port axis) of the deepest point of the port bore's rim on the
+    inner casing surface: shallower, a tube centred in the bore is still in its guide.
+
+    Found numerically on the bore wall (72 azimuths, bisection on the engine-frame radius
+    reaching the casing radius), so it holds for any port tilt or lean."""
+    r_bore = 0.5 * engine.port.diameter_mm
+    rc = engine.casing_radius_mm
+    theta = np.linspace(0.0, 2.0 * math.pi, _RIM_AZIMUTHS, endpoint=False)
+    ring = np.column_stack([r_bore * np.cos(theta), r_bore * np.sin(theta), np.zeros_like(theta)])
+
+    def inside(z: np.ndarray) -> np.ndarray:
+        pts = ring.copy()
+        pts[:, 2] = z
+        pe = engine.to_engine(pts)
+        flag: np.ndarray = np.hypot(pe[:, 1], pe[:, 2]) < rc
+        return flag
+
+    lo = np.zeros_like(theta)  # the base: outside the casing (standoff >= 0)
+    hi = np.full_like(theta, engine.port.standoff_mm + 2.0 * rc)
+    for _ in range(40):  # 2 rc / 2**40: far below a micrometre
+        mid = 0.5 * (lo + hi)
+        ins = inside(mid)
+        hi = np.where(ins, mid, hi)
+        lo = np.where(ins, lo, mid)
+    return float(hi.max())
 
 
 @dataclass
@@ -75,6 +113,9 @@ class ClearanceGuard:
         self.engine = engine
         self.model = model
         self.radius = 0.5 * config.geometry.disk_outer_diameter_mm
+        # points shallower than this are in the port's guide (module docstring)
+        self.guide_depth = -math.inf if engine is None else guide_depth_mm(engine)
+        self.guided: tuple[bool, bool, bool] = (False, False, False)  # section bases in the guide
         self.margin = g.margin_mm
         self.stop_gap = g.stop_gap_mm
         self.v_max = g.approach_speed_max_mm_s
@@ -89,6 +130,8 @@ class ClearanceGuard:
         self._section: int | None = None
         self._applied: float = 1.0
         self._state = "clear"  # "clear", "slowing", "stopped": for the log
+        self._held_bend: tuple[int, ...] = ()  # sections whose bend the guide holds now
+        self._fresh = False
 
     @property
     def active(self) -> bool:
@@ -109,6 +152,7 @@ class ClearanceGuard:
         self._raw = raw
         self._section = section
         self._applied = 1.0
+        self._fresh = True  # the controller runs this velocity unmodified until the next tick
 
     def set_override(self, enabled: bool) -> None:
         self.override = bool(enabled)
@@ -122,8 +166,27 @@ class ClearanceGuard:
         assert self.engine is not None
         C = np.array(C, dtype=float)
         p = self.points(C)
-        pg = point_gaps(self.engine, p, self.radius, cutoff_mm=self.margin + REACH_MM + 1.0)
-        section = np.repeat(np.arange(3), self.per_section)
+        cutoff = self.margin + REACH_MM + 1.0
+        section_all = np.repeat(np.arange(3), self.per_section)
+        self.guided = tuple(  # type: ignore[assignment]
+            bool(p[k * self.per_section, 2] < self.guide_depth) for k in range(3)
+        )
+        free = np.flatnonzero(p[:, 2] >= self.guide_depth + self.radius)
+        if free.size == 0:  # the whole tube is in the guide: nothing to keep away from
+            empty = np.zeros((0,))
+            self._eval = _Evaluation(
+                C,
+                empty,
+                np.zeros((0, 3)),
+                np.zeros((0, 3, 9)),
+                empty.astype(int),
+                math.inf,
+                ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), "port"),
+                (math.inf, math.inf, math.inf),
+            )
+            return self._eval
+        pg = point_gaps(self.engine, p[free], self.radius, cutoff_mm=cutoff)
+        section = section_all[free]
         near = np.flatnonzero(pg.gap_mm < self.margin + REACH_MM)
         jac = np.zeros((near.size, 3, 9))
         if near.size:
@@ -131,8 +194,11 @@ class ClearanceGuard:
                 dC = C.copy()
                 h = _FD_STEP[j % 3]
                 dC[j // 3, j % 3] += h
-                jac[:, :, j] = (self.points(dC)[near] - p[near]) / h
-        sec_gap = tuple(float(pg.gap_mm[section == k].min()) for k in range(3))
+                jac[:, :, j] = (self.points(dC)[free[near]] - p[free[near]]) / h
+        sec_gap = tuple(
+            float(pg.gap_mm[section == k].min()) if np.any(section == k) else math.inf
+            for k in range(3)
+        )
         n = pg.nearest
         self._eval = _Evaluation(
             C,
@@ -207,8 +273,22 @@ class ClearanceGuard:
         if self.override:
             self.scale = 1.0
             return ""
-        scale = self.scale_for(measured, self._raw)
+        held = tuple(k for k in range(3) if self.guided[k] and self._raw[k, 0] > 0.0)
+        raw_ok = self._raw.copy()
+        raw_ok[list(held), 0] = 0.0  # a section may not bend with its base in the guide
+        scale = self.scale_for(measured, raw_ok)
         notice = ""
+        if held != self._held_bend:
+            self._held_bend = held
+            if held:
+                names = ", ".join(SECTION_NAMES[k] for k in held)
+                notice = (
+                    f"{names}: base still in the port, bending held (extend the sections "
+                    "before it to bring it out first)"
+                )
+            held_changed = True
+        else:
+            held_changed = False
         lag = np.asarray(commanded, dtype=float) - np.asarray(measured, dtype=float)
         lag[:, 1] = (lag[:, 1] + math.pi) % (2 * math.pi) - math.pi
         if self._eval is not None and self._eval.gap.size:
@@ -218,11 +298,12 @@ class ClearanceGuard:
                 controller.hold()  # the loop would carry the robot past the stop gap
                 scale = 0.0
         changed = abs(scale - self._applied) > 1e-3 or (scale == 0.0) != (self._applied == 0.0)
-        if changed and np.any(self._raw):
+        fresh, self._fresh = self._fresh, False
+        if (changed or held_changed or (held and fresh)) and np.any(self._raw):
             # Only the operator's velocity is scaled. With none (a go-to or a plan drives the
             # robot, or nothing does) there is nothing to scale: a stop here would cancel the
             # goal on the first tick after any hold. A goal toward metal is held above.
-            raw = self._raw * scale
+            raw = raw_ok * scale
             if np.any(raw[:, :2]):
                 controller.set_velocity(np.column_stack([raw[:, :2], np.zeros(3)]))
             else:
@@ -234,14 +315,17 @@ class ClearanceGuard:
         state = "stopped" if scale == 0.0 else "slowing" if scale < 1.0 else "clear"
         if state != self._state and self._eval is not None:
             _, _, name = self._eval.view
-            notice = f"clearance {self._eval.view_gap:.2f} mm to {name}: {state}"
+            said = f"clearance {self._eval.view_gap:.2f} mm to {name}: {state}"
+            notice = f"{notice}; {said}" if notice else said
         self._state = state
         self.scale = scale
         return notice
 
     def view(self) -> ClearanceView | None:
+        """What the console shows; None without an engine, before the first evaluation, or
+        with the whole tube still in the port's guide (no metal within reach)."""
         ev = self._eval
-        if ev is None:
+        if ev is None or not math.isfinite(ev.view_gap):
             return None
         point, surface, name = ev.view
         return ClearanceView(

@@ -216,7 +216,10 @@ def sidecar_from_snapshot(snapshot: Snapshot, **extra: Any) -> dict[str, Any]:
             "object": clearance.object,
             "point": list(clearance.point),
             "surface_point": list(clearance.surface_point),
-            "section_gap_mm": list(clearance.section_gap_mm),
+            # None: the section is still in the port's guide (control/clearance_guard.py)
+            "section_gap_mm": [
+                float(g) if math.isfinite(g) else None for g in clearance.section_gap_mm
+            ],
             "guard_scale": float(clearance.scale),
             "override": bool(clearance.override),
         }
