@@ -88,3 +88,29 @@ def test_capture_sidecar_carries_the_clearance():
     )
     meta = to_jsonable(sidecar_from_snapshot(snap))
     assert meta["clearance"]["gap_mm"] == 1.25 and meta["clearance"]["object"] == "R1 blade 3"
+
+
+def test_the_clearance_chip_fits_inside_the_overlay(qtbot):
+    """The chip is right-aligned by its measured width (it was 8 px per character, and the
+    bold text ran past the overlay's right edge: "clearance 2.5 mm · casin")."""
+    from PySide6.QtGui import QColor
+
+    w = EndoscopeView()
+    qtbot.addWidget(w)
+    w.resize(700, 420)
+    w.show()
+    w.show_clearance(view(2.5, section_gaps=(9.0, 9.0, 2.5)))
+    overlay = w.overlay
+    image = overlay.grab().toImage()
+    orange = QColor(theme.WARNING)
+
+    def is_chip(x: int, y: int) -> bool:
+        c = image.pixelColor(x, y)
+        return abs(c.red() - orange.red()) + abs(c.green() - orange.green()) < 60 and (
+            abs(c.blue() - orange.blue()) < 60
+        )
+
+    y = int(10 * image.devicePixelRatio())  # the chip's top border
+    xs = [x for x in range(image.width()) if is_chip(x, y)]
+    assert xs, "no chip border found"
+    assert max(xs) < image.width() - 4  # its right end is inside, with the margin

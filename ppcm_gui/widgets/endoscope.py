@@ -155,7 +155,8 @@ class _Overlay(QWidget):
             self._chip(p, 10, self.height() - 72, self.warning, QColor(theme.DANGER), filled=True)
         if self.clearance:  # metal14: clearance chip (text, colour), top right
             text, col = self.clearance
-            self._chip(p, max(10, self.width() - 12 - 8 * len(text)), 10, text, QColor(col))
+            w_chip = p.fontMetrics().horizontalAdvance(text) + 16  # as _chip sizes it
+            self._chip(p, max(10, self.width() - 12 - w_chip), 10, text, QColor(col))
         lines = []
         if self.section_bend_deg is not None:
             lines.append(f"section bend {self.section_bend_deg:6.1f}°")
