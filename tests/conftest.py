@@ -8,6 +8,7 @@ real loop. Tests that need the real worker and simulator use ``sim_console``.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
@@ -98,6 +99,7 @@ class FakeWorker:
         self.seq = 0
         self.stopped = False
         self.calibration = CalibrationView(CalibrationState.CALIBRATED, 1.0, "", None)
+        self.clearance = None  # a ClearanceView: the guard's view (None: no engine model)
 
     def start(self) -> None:
         self._thread = threading.Thread(target=self._run, name="fake-worker", daemon=True)
@@ -127,6 +129,8 @@ class FakeWorker:
                 self.safe_stop = SafeStop(SafeStopCause.EMERGENCY_STOP, command.reason, now)
             elif isinstance(command, cmd.AcknowledgeSafeStop):
                 self.safe_stop = None
+            elif isinstance(command, cmd.ClearanceOverride) and self.clearance is not None:
+                self.clearance = dataclasses.replace(self.clearance, override=command.enabled)
             elif isinstance(command, cmd.StartCalibration):
                 self.calibration = CalibrationView(
                     CalibrationState.RUNNING, 0.0, "tensioning", None
@@ -200,6 +204,7 @@ class FakeWorker:
             loop=LoopStats(self.rate_hz, 0.01, 0.05, 50.0, 0),
             compensation=True,
             backend="fake worker",
+            clearance=self.clearance,
         )
 
 

@@ -46,6 +46,7 @@ from ppcm_gui.widgets.bridge import WorkerBridge
 from ppcm_gui.widgets.calibration import CalibrationProgress
 from ppcm_gui.widgets.camera_menu import CameraMenu
 from ppcm_gui.widgets.captures import CaptureStrip
+from ppcm_gui.widgets.clearance_override import ClearanceOverrideControl
 from ppcm_gui.widgets.control_loss import ControlLoss, ControlLossBanner
 from ppcm_gui.widgets.endoscope import EndoscopeView
 from ppcm_gui.widgets.grippers import GrippersPanel
@@ -69,7 +70,13 @@ POLL_MS = 5  # the window's poll: a new camera frame is shown within ~5 ms of ar
 
 
 class MainWindow(
-    WindowMenus, CameraMenu, WindowSettings, WindowInputs, WindowOperations, QMainWindow
+    WindowMenus,
+    CameraMenu,
+    WindowSettings,
+    WindowInputs,
+    WindowOperations,
+    ClearanceOverrideControl,
+    QMainWindow,
 ):
     connectRequested = Signal(bool)  # True: connect, False: disconnect
     closing = Signal()
@@ -287,6 +294,7 @@ class MainWindow(
             clearance = getattr(latest, "clearance", None)  # metal14: engine proximity
             self.arcs.show_clearance(clearance)
             self.video.show_clearance(clearance)
+            self.show_override(clearance)
             self.grippers.show_grippers(latest.grippers)
         if view.status is not None:
             self.status.show_status(view.status)

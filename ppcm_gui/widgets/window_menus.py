@@ -194,6 +194,9 @@ class WindowMenus:
         m = menu.addMenu("&Robot")
         for a in (self.act_connect, self.act_calibrate, self.act_home, self.act_ack):
             m.addAction(a)
+        m.addSeparator()
+        self._build_override_action()  # type: ignore[attr-defined]  # widgets/clearance_override
+        m.addAction(self.act_override)  # type: ignore[attr-defined]
         m = menu.addMenu("&Teleoperation")
         for a in self.mode_actions.values():
             m.addAction(a)
