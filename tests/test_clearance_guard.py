@@ -17,6 +17,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 import contact_campaign
 
+from ppcm_gui.control.backbone_batch import points_at_many
 from ppcm_gui.control.clearance_guard import ClearanceGuard, guide_depth_mm
 from ppcm_gui.control.kinematics import ManipulatorModel
 from ppcm_gui.core.config import ConfigError, load_config
@@ -285,3 +286,44 @@ def test_a_section_with_its_base_in_the_guide_may_not_bend_further():
     n = len(rec.cdot)
     assert g.tick(out, out, rec, rec) == ""
     assert len(rec.cdot) == n  # nothing held: the controller keeps the operator's bend
+
+
+# ------------------------------------------------------------- the Jacobians, cheaply
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    kappa=st.lists(st.floats(0.0, 0.012), min_size=3, max_size=3),
+    phi=st.lists(st.floats(-3.1, 3.1), min_size=3, max_size=3),
+    extra=st.lists(st.floats(0.0, 80.0), min_size=3, max_size=3),
+)
+def test_points_at_many_are_the_backbone_points_and_the_jacobian_the_full_difference(
+    kappa, phi, extra
+):
+    """Independent formulations: the vectorised subset against backbone_points itself, and the
+    guard's Jacobian against a finite difference of whole backbones (the old way)."""
+    s = [sec.s_min_mm + e for sec, e in zip(CFG.sections, extra, strict=True)]
+    C = np.column_stack([kappa, phi, s])
+    g = ClearanceGuard(CFG, MODEL, engine=ROW)
+    per = g.per_section
+    full = MODEL.backbone_points(C, per).reshape(-1, 3)
+    idx = np.array([0, 5, per - 1, per, 2 * per - 1, 2 * per + 3, 3 * per - 1])
+    sec, frac = idx // per, (idx % per) / (per - 1)
+    C2 = C.copy()
+    C2[1, 0] += 1e-4
+    many = points_at_many(MODEL, np.stack([C, C2]), sec, frac)
+    assert np.allclose(many[0], full[idx], atol=1e-9)
+    assert np.allclose(many[1], MODEL.backbone_points(C2, per).reshape(-1, 3)[idx], atol=1e-9)
+    # a row beside the robot: some points are tracked whatever the shape
+    C[:, 2] = [sec.s_min_mm for sec in CFG.sections]
+    ev = g.evaluate(C)
+    assert ev.index.size == ev.gap.size
+    if ev.gap.size == 0:
+        return
+    p = g.points(C)
+    steps = np.array([1e-6, 1e-5, 1e-3])
+    for j in range(9):
+        dC = C.copy()
+        dC[j // 3, j % 3] += steps[j % 3]
+        full_j = (g.points(dC)[ev.index] - p[ev.index]) / steps[j % 3]
+        assert np.allclose(ev.jac[:, :, j], full_j, atol=1e-6, rtol=1e-6), j

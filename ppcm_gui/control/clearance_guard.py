@@ -3,16 +3,16 @@
 The guard sees the engine model (``ppcm_gui.engine``: the simulator's scene files double as the
 shipped examples; on hardware a user-loaded file) and the measured shape from the console's
 kinematics (backbone points, tube radius = half the guide-disk diameter). Every
-``evaluate_every_ticks`` ticks it computes every point's gap and gap direction, and for the
-points within reach of the margin their Jacobian in the configuration (finite differences of
-the kinematics). Each tick it then linearises: the gap of point ``i`` now is
-``g_i + n_i . J_i (C - C_eval)`` and its approach rate under the operator's velocity ``Cdot``
-is ``-n_i . J_i Cdot``. Inside ``margin_mm`` the fastest allowed approach falls linearly from
-``approach_speed_max_mm_s`` to 0 at ``stop_gap_mm``; the operator's velocity is scaled so no
-point approaches faster than that. Motion that does not approach any near point (moving away)
-is never scaled. A commanded shape still ahead of the measured one (the loop's lag) that would
-close the gap below the stop gap makes the controller hold. ``ClearanceOverride`` suspends all
-of this for a deliberate touch; the worker logs it.
+``evaluate_every_ticks`` ticks it computes every point's gap and gap direction and, on the next
+tick (so no tick carries both), for the points within reach of the margin their Jacobian in the
+configuration (finite differences of those points only, one vectorised pass). Each tick it then
+linearises: the gap of point ``i`` now is ``g_i + n_i . J_i (C - C_eval)`` and its approach rate
+under the operator's velocity ``Cdot`` is ``-n_i . J_i Cdot``. Inside ``margin_mm`` the fastest
+allowed approach falls linearly from ``approach_speed_max_mm_s`` to 0 at ``stop_gap_mm``; the
+operator's velocity is scaled so no point approaches faster than that. Motion that does not
+approach any near point (moving away) is never scaled. A commanded shape still ahead of the
+measured one (the loop's lag) that would close the gap below the stop gap makes the controller
+hold. ``ClearanceOverride`` suspends all of this for a deliberate touch; the worker logs it.
 
 The port bore is the robot's **guide**, not metal to keep away from: the tube runs through it
 (and the insertion tube outside the casing) with about a millimetre per side and rests on it
@@ -34,6 +34,7 @@ from typing import Protocol
 
 import numpy as np
 
+from ppcm_gui.control.backbone_batch import points_at_many
 from ppcm_gui.control.kinematics import ManipulatorModel
 from ppcm_gui.core.config import SECTION_NAMES, Config
 from ppcm_gui.core.snapshot import ClearanceView
@@ -99,6 +100,7 @@ class _Evaluation:
     view_gap: float
     view: tuple[tuple[float, ...], tuple[float, ...], str]  # point, surface point, object
     section_gap: tuple[float, float, float]
+    index: np.ndarray  # (K,) the tracked points' indices into points(configuration)
 
 
 class ClearanceGuard:
@@ -132,6 +134,7 @@ class ClearanceGuard:
         self._state = "clear"  # "clear", "slowing", "stopped": for the log
         self._held_bend: tuple[int, ...] = ()  # sections whose bend the guide holds now
         self._fresh = False
+        self._pending: _Evaluation | None = None  # phase 1 done, Jacobians next tick
 
     @property
     def active(self) -> bool:
@@ -163,6 +166,13 @@ class ClearanceGuard:
 
     def evaluate(self, C: np.ndarray) -> _Evaluation:
         """Gaps, directions and Jacobians of the points near metal at configuration C."""
+        ev = self._measure(C)
+        self._add_jacobians(ev)
+        self._eval = ev
+        return ev
+
+    def _measure(self, C: np.ndarray) -> _Evaluation:
+        """Phase 1 of an evaluation: the gaps and directions (Jacobians left zero)."""
         assert self.engine is not None
         C = np.array(C, dtype=float)
         p = self.points(C)
@@ -174,7 +184,7 @@ class ClearanceGuard:
         free = np.flatnonzero(p[:, 2] >= self.guide_depth + self.radius)
         if free.size == 0:  # the whole tube is in the guide: nothing to keep away from
             empty = np.zeros((0,))
-            self._eval = _Evaluation(
+            return _Evaluation(
                 C,
                 empty,
                 np.zeros((0, 3)),
@@ -183,28 +193,21 @@ class ClearanceGuard:
                 math.inf,
                 ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), "port"),
                 (math.inf, math.inf, math.inf),
+                empty.astype(int),
             )
-            return self._eval
         pg = point_gaps(self.engine, p[free], self.radius, cutoff_mm=cutoff)
         section = section_all[free]
         near = np.flatnonzero(pg.gap_mm < self.margin + REACH_MM)
-        jac = np.zeros((near.size, 3, 9))
-        if near.size:
-            for j in range(9):
-                dC = C.copy()
-                h = _FD_STEP[j % 3]
-                dC[j // 3, j % 3] += h
-                jac[:, :, j] = (self.points(dC)[free[near]] - p[free[near]]) / h
         sec_gap = tuple(
             float(pg.gap_mm[section == k].min()) if np.any(section == k) else math.inf
             for k in range(3)
         )
         n = pg.nearest
-        self._eval = _Evaluation(
+        return _Evaluation(
             C,
             pg.gap_mm[near],
             pg.normal[near],
-            jac,
+            np.zeros((near.size, 3, 9)),
             section[near],
             n.gap_mm,
             (
@@ -213,8 +216,23 @@ class ClearanceGuard:
                 n.describe(self.engine),
             ),
             sec_gap,  # type: ignore[arg-type]
+            free[near],
         )
-        return self._eval
+
+    def _add_jacobians(self, ev: _Evaluation) -> None:
+        """Phase 2: d point / d C of the tracked points, by finite differences of only those
+        points, all perturbations in one vectorised pass (``points_at_many``)."""
+        idx = ev.index
+        if idx.size == 0:
+            return
+        sec, frac = idx // self.per_section, (idx % self.per_section) / (self.per_section - 1)
+        cols = [j for j in range(9) if j // 3 <= sec.max()]  # later sections move none
+        Cs = np.repeat(ev.configuration[None], 1 + len(cols), axis=0)
+        steps = _FD_STEP[[j % 3 for j in cols]]
+        for b, j in enumerate(cols, start=1):
+            Cs[b, j // 3, j % 3] += steps[b - 1]
+        pts = points_at_many(self.model, Cs, sec, frac)  # pts[0]: the tracked points, same path
+        ev.jac[:, :, cols] = ((pts[1:] - pts[0]) / steps[:, None, None]).transpose(1, 2, 0)
 
     def gaps_now(self, C: np.ndarray) -> np.ndarray:
         """Linearised gaps of the tracked points at configuration C (since the evaluation)."""
@@ -267,8 +285,16 @@ class ClearanceGuard:
         if not operating:
             self._raw = np.zeros((3, 3))
             self._section = None
-        if self._ticks % self.every == 0 or self._eval is None:
+        # An evaluation is spread over two ticks (gaps, then Jacobians) so no tick carries
+        # all of it; until both are done the previous linearisation stays in force.
+        phase = self._ticks % self.every
+        if self._eval is None or self.every == 1:
             self.evaluate(measured)
+        elif phase == 0:
+            self._pending = self._measure(measured)
+        elif self._pending is not None:
+            self._add_jacobians(self._pending)
+            self._eval, self._pending = self._pending, None
         self._ticks += 1
         if self.override:
             self.scale = 1.0

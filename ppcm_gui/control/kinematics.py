@@ -426,22 +426,24 @@ class ManipulatorModel:
         rows = self._rows(C)
         base = np.eye(4)
         out = np.empty((N_SECTIONS, per_section, 3))
+        fractions = np.linspace(0.0, 1.0, per_section)
         for k in range(N_SECTIONS):
             kappa, phi, s = rows[k]
-            r, z = self._planar_backbone(k, kappa, s, per_section)
+            r, z = self._planar_backbone(k, kappa, s, fractions)
             local = np.stack([r * math.cos(phi), r * math.sin(phi), z], axis=1)
             out[k] = local @ base[:3, :3].T + base[:3, 3]
             base = base @ self._section_transform(k, kappa, phi, s)
         return out
 
     def _planar_backbone(
-        self, k: int, kappa: float, s: float, count: int
+        self, k: int, kappa: float, s: float, fractions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """In-plane (r, z) of the backbone at ``count`` arc lengths: straight h/2, arc, h/2."""
+        """In-plane (r, z) of the backbone at arc lengths ``fractions * s``: straight h/2, arc,
+        h/2 per segment."""
         n, _, h, nh = self._geo[k]
         a = (s - nh) / n
         beta = kappa * a
-        sigma = np.linspace(0.0, s, count)
+        sigma = fractions * s
         seg = np.minimum(np.floor(sigma / (h + a)), n - 1)
         local = sigma - seg * (h + a)
         s1 = np.clip(local, 0.0, 0.5 * h)
