@@ -21,7 +21,7 @@ from ppcm_gui.engine.passage import REFERENCE_DIAMETER_MM, passage_gap
 SIMULATOR_TABLES = frozenset({"surface", "defect", "sim"})
 _TOP_KEYS = {"name", "description", "engine", "port", "stage"}
 _ENGINE_KEYS = {"casing_radius_mm", "hub_radius_mm", "hub_start_mm", "hub_end_mm"}
-_PORT_KEYS = {"axial_mm", "angle_deg", "tilt_deg", "diameter_mm", "standoff_mm"}
+_PORT_KEYS = {"axial_mm", "angle_deg", "tilt_deg", "lean_deg", "diameter_mm", "standoff_mm"}
 _STAGE_KEYS = {
     "name",
     "kind",
@@ -128,6 +128,7 @@ def engine_kwargs(
         tilt_deg=number(pt, "tilt_deg", "port", -75.0, 75.0),
         diameter_mm=number(pt, "diameter_mm", "port", 1.0, rc),
         standoff_mm=number(pt, "standoff_mm", "port", 0.0, 1000.0) if "standoff_mm" in pt else 0.0,
+        lean_deg=number(pt, "lean_deg", "port", -60.0, 60.0) if "lean_deg" in pt else 0.0,
     )
     raw_stages = data.get("stage")
     if not isinstance(raw_stages, list) or not raw_stages:

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 STAGE_KINDS = ("rotor", "stator")
+MAX_PORT_INCLINATION_DEG = 80.0  # port axis from the casing normal (tilt and lean together)
 
 
 class EngineError(ValueError):
@@ -78,6 +79,21 @@ class Port:
     # shortest manipulator (160 mm, Table II) does not fit in a small engine's annulus, so its
     # first part runs in an insertion guide tube through the port. 0 = base on the casing.
     standoff_mm: float = 0.0
+    # Circumferential lean: the tilted axis turned this far out of the axial-radial plane toward
+    # +e_theta (the direction of increasing circumferential angle), so a port can point along a
+    # staggered blade channel. 0 = the axis in the axial-radial plane (every file before this key).
+    lean_deg: float = 0.0
+
+    def axis_components(self) -> tuple[float, float, float]:
+        """(inward radial, axial +X_E, tangential +e_theta) parts of the unit port axis:
+        ``cos(lean) (cos(tilt) (-e_r) + sin(tilt) e_x) + sin(lean) e_theta``."""
+        tau, lam = math.radians(self.tilt_deg), math.radians(self.lean_deg)
+        return math.cos(lam) * math.cos(tau), math.cos(lam) * math.sin(tau), math.sin(lam)
+
+    @property
+    def inclination_deg(self) -> float:
+        """Angle between the port axis and the casing's inward normal (tilt and lean together)."""
+        return math.degrees(math.acos(min(1.0, self.axis_components()[0])))
 
 
 @dataclass(frozen=True)
@@ -154,16 +170,24 @@ class EngineModel:
                     f"stage[{i}].tip_radius_mm = {st.tip_radius_mm}: blade tip corners reach "
                     f"radius {corner:.2f} mm, through the casing; allowed < {allowed:.2f}"
                 )
+        if self.port.inclination_deg > MAX_PORT_INCLINATION_DEG:
+            raise EngineError(
+                f"port.lean_deg = {self.port.lean_deg}: with tilt_deg = {self.port.tilt_deg} the "
+                f"port axis is {self.port.inclination_deg:.1f} deg from the casing normal; allowed "
+                f"<= {MAX_PORT_INCLINATION_DEG:g} deg"
+            )
         if self.port.diameter_mm >= 2 * rc:
             raise EngineError(f"port.diameter_mm = {self.port.diameter_mm}: allowed < {2 * rc}")
 
     def _port_frame(self) -> np.ndarray:
         """4x4 mapping base-frame coordinates to engine-frame coordinates."""
         psi = math.radians(self.port.angle_deg)
-        tau = math.radians(self.port.tilt_deg)
         ex = np.array([1.0, 0.0, 0.0])
         er = np.array([0.0, math.cos(psi), math.sin(psi)])
-        z = math.cos(tau) * (-er) + math.sin(tau) * ex
+        et = np.array([0.0, -math.sin(psi), math.cos(psi)])
+        inward, axial, tangential = self.port.axis_components()
+        z = inward * (-er) + axial * ex + tangential * et
+        z /= np.linalg.norm(z)
         x = ex - (ex @ z) * z
         x /= np.linalg.norm(x)
         y = np.cross(z, x)
