@@ -25,13 +25,20 @@ def test_compressor_experiment_images_blades_of_both_rows_without_contact(tmp_pa
     assert json.loads((tmp_path / "results.json").read_text())["views"][2]["reason"] == s0["reason"]
 
 
-def test_turbine_experiment_sees_r2_and_says_why_it_cannot_cross(tmp_path):
+def test_turbine_experiment_crosses_r2_into_the_next_stage_and_refuses_the_tight_row(tmp_path):
     summary = run(resource_path("scripts", "experiment_turbine.toml"), tmp_path, reduced=True)
-    platform, through = summary["views"]
-    assert platform["planned"] and platform["reached"] and platform["contact_samples"] == 0
-    assert platform["stages_seen"].get("R2")  # the last rotor is in the lens
-    assert not through["planned"]
-    assert "passes the R2 gap along its channel" in through["reason"]
+    through, tight = summary["views"]
+    assert through["planned"] and through["reached"], through
+    assert through["crossings"] == ["R2"]
+    assert through["phases"] == [
+        "feed proximal", "bend middle", "extend middle", "bend distal", "extend distal"
+    ]  # fmt: skip
+    assert through["contact_samples"] == 0
+    assert through["min_clearance_mm"] >= summary["margin_mm"]  # plant ground truth
+    assert 26 in through["stages_seen"].get("NGV2", [])  # the next stage's blade in the lens
+    assert (tmp_path / through["image"]).stat().st_size > 10_000
+    assert not tight["planned"]
+    assert "row NGV2 must be crossed but is impassable: NGV2: too tight" in tight["reason"]
 
 
 def test_a_bad_script_names_the_key(tmp_path):

@@ -114,7 +114,7 @@ def test_the_compressor_s0_fore_side_needs_s0_crossed_and_is_refused():
 def test_an_unreachable_view_is_refused_saying_so():
     turbine = ConsoleEngine.load("turbine")
     with pytest.raises(PlanRefused, match="no pose within reach that passes the R2 gap"):
-        Planner(turbine, MODEL, margin_mm=0.5).plan(ViewTarget(2, 0, "aft"), START)
+        Planner(turbine, MODEL, margin_mm=0.5).plan(ViewTarget(2, 10, "aft"), START)
 
 
 @pytest.mark.parametrize(

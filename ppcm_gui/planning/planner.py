@@ -33,19 +33,22 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ppcm_gui.planning.crossing import crossing_candidates
 from ppcm_gui.planning.views import PlanRefused, ViewGeometry, ViewTarget, view_geometry
 
 if TYPE_CHECKING:
     from ppcm_gui.control.kinematics import ManipulatorModel
     from ppcm_gui.planning.engine_model import ConsoleEngine
 
-VIA_TOL_MM = 1.5  # a crossing passes within this of the gap centre (mm-equivalent error)
+VIA_TOL_MM = 1.5  # a crossing passes within this of the gap's mid-plane (mm-equivalent error)
+VIA_CONE_COS = math.cos(math.radians(25.0))  # the distal within this of the channel direction
 CHECK_SPACING_MM = 2.0  # backbone sampling of the path checks (sphere envelope error < 0.13 mm)
 MOTION_STEP_MM = 2.0  # no backbone point moves more than this between checked configurations
 SOLVE_SPACING_MM = 4.0  # backbone sampling of the goal search (coarse, fast)
 GOAL_SAMPLES = 200  # uniform goal candidates
 REFINE_SAMPLES = 20  # perturbed candidates per refinement round and seed
 VIEW_HALF_ANGLE_DEG = 55.0  # the viewed point within this of the camera axis (lens: 60)
+VIEW_MAX_DISTANCE_FACTOR = 3.0  # and no farther than this times the preferred distance
 CURVATURE_WAYPOINT = 0.002  # 1/mm: a bend phase is sent in steps of at most this
 
 
@@ -245,6 +248,10 @@ class Planner:
         each row to cross, and a little for low clearance.
         """
         gaps = self.clearances(configs, SOLVE_SPACING_MM)
+        if geo.crossings:  # the platform pose (distal contracted, straight) must be clear too
+            platform = np.array(configs, dtype=float, copy=True)
+            platform[:, 2] = [0.0, 0.0, self.s_min[2]]
+            gaps = np.minimum(gaps, self.clearances(platform, SOLVE_SPACING_MM))
         out = np.full(len(configs), np.inf)
         for i in np.flatnonzero(gaps >= self.margin_mm + 0.3):
             alpha, rho = self._aim(configs[i], geo)
@@ -269,12 +276,19 @@ class Planner:
         alpha, rho = self._aim(c, geo)
         return (
             alpha <= self.view_half_angle_deg
-            and rho >= 4.0
+            and 4.0 <= rho <= VIEW_MAX_DISTANCE_FACTOR * self._distance
             and self._via_error(c, geo) <= VIA_TOL_MM
             and self._sees(c, geo, target)
         )
 
     def _via_error(self, c: np.ndarray, geo: ViewGeometry) -> float:
+        """How far the distal misses each crossing (mm-equivalent; <= VIA_TOL_MM passes).
+
+        Measured against the gap's mid-plane: the off-plane offset and 20 x the off-plane
+        heading of the distal point nearest the gap centre (the blades are a few tenths of a
+        millimetre away), plus what lies beyond 3 mm along the radial (the gap is wide open
+        there, between hub and casing), its distance along the channel (the distal must reach
+        the gap) and a heading more than 25 deg off the channel."""
         if not geo.crossings:
             return 0.0
         distal = np.asarray(self.model.backbone_points(c, math.ceil(c[2, 2] / 2.0) + 1))[2]
@@ -284,8 +298,13 @@ class Planner:
             k = min(max(k, 1), len(distal) - 2)
             t = distal[k + 1] - distal[k - 1]
             t /= np.linalg.norm(t)
-            err = float(np.linalg.norm(distal[k] - cr.point)) + 20.0 * float(
-                np.linalg.norm(t - cr.direction)
+            rel = distal[k] - cr.point
+            err = (
+                abs(float(rel @ cr.normal))
+                + 20.0 * abs(float(t @ cr.normal))
+                + max(0.0, abs(float(rel @ cr.radial)) - 3.0)
+                + abs(float(rel @ cr.direction))
+                + 20.0 * max(0.0, VIA_CONE_COS - float(t @ cr.direction))
             )
             worst = max(worst, err)
         return worst
@@ -293,7 +312,7 @@ class Planner:
     def _sees(self, c: np.ndarray, geo: ViewGeometry, target: ViewTarget) -> bool:
         """The ray from the camera to the viewed point meets the chosen blade first."""
         tip = self.model.tip_pose(c)[:3, 3]
-        hit = self.engine.blade_at_ray(tip, geo.point - tip)
+        hit = self.engine.blade_at_ray(tip, geo.aim - tip)
         return hit is not None and (hit.stage, hit.blade) == (target.stage, target.blade)
 
     def _goals(
@@ -306,7 +325,18 @@ class Planner:
     ) -> list[np.ndarray]:
         """Goal candidates, best first: a uniform batch (and the start: the view may already be
         in sight), then refinement around the best; the start goes first when usable."""
-        batch = np.concatenate([start[None], self._sample(rng, GOAL_SAMPLES, None, 1.0)])
+        seeds = [start[None]]
+        if geo.crossings:  # a random pose practically never threads a gap: build candidates
+            seeds.append(
+                crossing_candidates(
+                    self.model,
+                    geo.crossings[0],
+                    kmax=self.kmax,
+                    bmax=self.bmax,
+                    bore_mm=self.engine.bore_depth_mm,
+                )
+            )
+        batch = np.concatenate([*seeds, self._sample(rng, GOAL_SAMPLES, None, 1.0)])
         scores = self._scores(batch, geo)
         pool = [(float(sc), c) for sc, c in zip(scores, batch, strict=True) if math.isfinite(sc)]
         pool.sort(key=lambda x: x[0])

@@ -11,7 +11,7 @@ angle about it (see devices/sim/scene.py for the frames).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -62,11 +62,19 @@ class Crossing:
     point: np.ndarray  # (3,) gap centre, base frame
     direction: np.ndarray  # (3,) unit, along the channel toward the view's side
     gap_mm: float  # normal gap at that radius
+    # The gap's mid-plane (the plate halfway between the two blades) holds ``direction`` and the
+    # radial: a distal curving within it keeps the full half gap to both blades, so only the
+    # off-plane offset and heading are tight; the radial is free between hub and casing.
+    normal: np.ndarray = field(default_factory=lambda: np.zeros(3))  # (3,) unit, base frame
+    radial: np.ndarray = field(default_factory=lambda: np.zeros(3))  # (3,) unit e_r, base frame
 
 
 @dataclass(frozen=True, slots=True)
 class ViewGeometry:
     point: np.ndarray  # (3,) the viewed point on the blade edge, base frame
+    # The point a view ray aims at to test what it meets: a hair (1e-4 chord) inside the edge
+    # (a ray at the plate's very edge meets it or not by rounding).
+    aim: np.ndarray
     approach: np.ndarray  # (3,) unit, from the camera toward the point (preferred)
     crossings: tuple[Crossing, ...]
     label: str
@@ -100,7 +108,10 @@ def view_geometry(
         crossings.append(_crossing(engine, i, row, target, st, cam_x > port_x, disk_mm, margin_mm))
     crossings.sort(key=lambda c: abs(float(engine.to_engine(c.point)[0]) - port_x))
     label = f"{st.name} blade {target.blade}, {target.side} side"
-    return ViewGeometry(point, approach, tuple(crossings), label)
+    aim = engine.blade_point(
+        target.stage, target.blade, target.span, 1e-4 if target.side == "fore" else 1.0 - 1e-4
+    )
+    return ViewGeometry(point, aim, approach, tuple(crossings), label)
 
 
 def _crossing(
@@ -125,29 +136,46 @@ def _crossing(
             f"{target_label(st, target)}: row {row.name} must be crossed but is impassable: "
             f"{verdict.reason} (the planner keeps {margin_mm:g} mm on each side)"
         )
-    radii = np.linspace(row.hub_radius_mm + 0.5 * need, row.tip_radius_mm - 0.5 * need, 9)
-    gaps = [row_gap_mm(row, float(r)) for r in radii]
-    mid = 0.5 * (row.hub_radius_mm + row.tip_radius_mm)
-    # The lowest radius that passes (nearer the middle of the annulus), at least mid-span.
-    ok = [r for r, g in zip(radii, gaps, strict=True) if g >= need]
-    radius = float(max(min(ok), min(mid, max(ok))))
-    # Gap centre angle: between the two blades bracketing the target blade's angle.
-    theta_t = _blade_angle(st, target.blade)
-    pitch = 2.0 * math.pi / row.blade_count
-    k = math.floor((theta_t - math.radians(row.clocking_deg)) / pitch)
-    theta = math.radians(row.clocking_deg) + (k + 0.5) * pitch
+    # The widest gap that keeps the tube under the blade tips (the gap grows with the radius).
+    radius = row.tip_radius_mm - 0.5 * need
     g = math.radians(row.stagger_deg)
-    er = np.array([0.0, math.cos(theta), math.sin(theta)])
-    et = np.array([0.0, -math.sin(theta), math.cos(theta)])
+    sign = 1.0 if row.kind == "rotor" else -1.0
     ex = np.array([1.0, 0.0, 0.0])
-    chord = math.cos(g) * ex + (1.0 if row.kind == "rotor" else -1.0) * math.sin(g) * et
-    if not aftward:
-        chord = -chord
-    centre_e = row.axial_mm * ex + radius * er
+    pitch = 2.0 * math.pi / row.blade_count
+    edge = 0.0 if target.side == "fore" else 1.0
+    view_e = engine.to_engine(engine.blade_point(target.stage, target.blade, target.span, edge))
+    best: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None
+    # The gap whose channel line (through the gap centre, along the chord toward the view) passes
+    # nearest where the camera would be, ``distance_mm`` before the viewed edge along the
+    # channel: after the crossing the camera looks along it.
+    theta_t = _blade_angle(st, target.blade)
+    k0 = math.floor((theta_t - math.radians(row.clocking_deg)) / pitch)
+    for k in range(k0 - 3, k0 + 4):
+        theta = math.radians(row.clocking_deg) + (k + 0.5) * pitch
+        er = np.array([0.0, math.cos(theta), math.sin(theta)])
+        et = np.array([0.0, -math.sin(theta), math.cos(theta)])
+        chord = math.cos(g) * ex + sign * math.sin(g) * et
+        if not aftward:
+            chord = -chord
+        centre_e = row.axial_mm * ex + radius * er
+        rel = view_e - target.distance_mm * chord - centre_e  # the camera, looking along it
+        off = float(np.linalg.norm(rel - (rel @ chord) * chord))
+        if best is None or off < best[0]:
+            best = (off, centre_e, chord, er)
+    assert best is not None
+    _, centre_e, chord, er = best
     point = engine.to_base(centre_e)
     direction = engine.to_base(centre_e + chord) - point
+    radial = engine.to_base(centre_e + er) - point
+    normal = np.cross(radial, direction)
     return Crossing(
-        i, row.name, point, direction / np.linalg.norm(direction), row_gap_mm(row, radius)
+        i,
+        row.name,
+        point,
+        direction / np.linalg.norm(direction),
+        row_gap_mm(row, radius),
+        normal / np.linalg.norm(normal),
+        radial / np.linalg.norm(radial),
     )
 
 
