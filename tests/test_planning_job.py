@@ -142,8 +142,8 @@ def test_the_console_keeps_ticking_while_a_slow_planner_runs(qtbot):
 
     _window, dock = _dock(qtbot)
     real = Planner(dock.view.engine, MODEL, margin_mm=0.5).plan(
-        ViewTarget(3, 12, "aft"), START
-    )  # the start sees R2 blade 12: a real plan to hand back
+        ViewTarget(2, 26, "aft", span=0.8), START
+    )  # through the R2 gap to a NGV2 trailing edge: a real plan to hand back
     gates: list[GatedPlanner] = []
 
     def factory(*a, **k):

@@ -248,10 +248,17 @@ class Planner:
         each row to cross, and a little for low clearance.
         """
         gaps = self.clearances(configs, SOLVE_SPACING_MM)
-        if geo.crossings:  # the platform pose (distal contracted, straight) must be clear too
-            platform = np.array(configs, dtype=float, copy=True)
-            platform[:, 2] = [0.0, 0.0, self.s_min[2]]
-            gaps = np.minimum(gaps, self.clearances(platform, SOLVE_SPACING_MM))
+        if geo.crossings:
+            # The path's other extremes must be clear too (a crossing goal is reached platform
+            # first): fed straight, the middle bent at its contracted length, the platform pose
+            # (distal contracted and straight).
+            n = len(configs)
+            poses = np.repeat(np.asarray(configs, dtype=float)[None], 3, axis=0)
+            poses[:, :, 2] = [0.0, 0.0, self.s_min[2]]
+            poses[:2, :, 1, 2] = self.s_min[1]
+            poses[0, :, 1, :2] = 0.0
+            more = self.clearances(poses.reshape(-1, 3, 3), SOLVE_SPACING_MM).reshape(3, n)
+            gaps = np.minimum(gaps, more.min(axis=0))
         out = np.full(len(configs), np.inf)
         for i in np.flatnonzero(gaps >= self.margin_mm + 0.3):
             alpha, rho = self._aim(configs[i], geo)
@@ -336,7 +343,8 @@ class Planner:
                     bore_mm=self.engine.bore_depth_mm,
                 )
             )
-        batch = np.concatenate([*seeds, self._sample(rng, GOAL_SAMPLES, None, 1.0)])
+        uniform = GOAL_SAMPLES // 4 if geo.crossings else GOAL_SAMPLES  # seldom of use there
+        batch = np.concatenate([*seeds, self._sample(rng, uniform, None, 1.0)])
         scores = self._scores(batch, geo)
         pool = [(float(sc), c) for sc, c in zip(scores, batch, strict=True) if math.isfinite(sc)]
         pool.sort(key=lambda x: x[0])
