@@ -37,7 +37,9 @@ def main() -> int:
     view.show()
     engine = ConsoleEngine.load(scene) if scene != "none" else None
     view.set_engine(engine)
-    C = np.array([[0.0, 0.0, 60.0], [0.012, np.pi, 60.0], [0.004, np.pi, 90.0]])
+    C = np.array(
+        [[0.0, 0.0, 90.0], [0.0, 0.0, 70.0], [0.0, 0.0, 110.0]]
+    )  # x14: into the hub (new port)
     view.show_state(C, C * [1.1, 1.0, 1.0], model.tip_pose(C))
     tip = model.tip_pose(C)[:3, 3]
     view.look_at(model.backbone_points(C)[1, -1], 240.0)

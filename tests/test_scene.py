@@ -59,9 +59,12 @@ def test_base_frame_is_the_port_frame():
     for scene in (COMPRESSOR, TURBINE):
         port = scene.port
         psi, tau = math.radians(port.angle_deg), math.radians(port.tilt_deg)
+        lam = math.radians(port.lean_deg)
         e_r = np.array([0.0, math.cos(psi), math.sin(psi)])
+        e_t = np.array([0.0, -math.sin(psi), math.cos(psi)])
         on_casing = port.axial_mm * np.array([1.0, 0, 0]) + scene.casing_radius_mm * e_r
-        inward = -math.cos(tau) * e_r + np.array([math.sin(tau), 0, 0])
+        tilted = -math.cos(tau) * e_r + np.array([math.sin(tau), 0, 0])
+        inward = math.cos(lam) * tilted + math.sin(lam) * e_t  # leaned toward +e_theta
         origin_e = on_casing - port.standoff_mm * inward  # the base sits outside, on the port axis
         np.testing.assert_allclose(scene.to_engine(np.zeros(3)), origin_e, atol=1e-12)
         np.testing.assert_allclose(

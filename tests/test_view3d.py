@@ -216,14 +216,16 @@ def test_the_dock_plans_shows_and_drives_a_view_through_worker_commands(qtbot):
     assert dock.status.text().startswith("planning...")
     qtbot.waitUntil(lambda: "NGV2" in dock.status.text(), timeout=60_000)
     assert dock.plan is None and dock.status.text().startswith("refused")
-    dock.stage.setValue(3)
-    dock.blade.setValue(12)
+    dock.stage.setValue(2)  # x14: NGV2 through an R2 gap (the turbine's port moved, issue 14)
+    dock.blade.setValue(27)
     dock.side.setCurrentText("aft")
     dock.plan_view()
     qtbot.waitUntil(lambda: dock.plan is not None, timeout=60_000)
     assert "waypoints" in dock.status.text()
     dock.drive()
-    dock.show_snapshot(snap, "turbine")  # the start already sees R2 blade 12: done at once
-    assert dock.executor.state.value == "done" and sent == []
+    dock.show_snapshot(snap, "turbine")  # x14: at the start: the first waypoint goes out
+    assert dock.executor.state.value == "running" and sent
+    assert all(isinstance(c, cmd.GoToConfiguration) for c in sent)
+    n = len(sent)
     dock.take_over()
-    assert all(isinstance(c, cmd.StopMotion) for c in sent)
+    assert len(sent) > n and all(isinstance(c, cmd.StopMotion) for c in sent[n:])
