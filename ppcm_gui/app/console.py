@@ -41,7 +41,7 @@ class Console:
     ) -> None:
         from PySide6.QtCore import QTimer
 
-        from ppcm_gui.console.camera_service import CameraService, default_spec
+        from ppcm_gui.console.camera_service import CameraService, default_spec, scene_of
         from ppcm_gui.core.eventlog import EventLog
         from ppcm_gui.widgets.bridge import WorkerBridge
         from ppcm_gui.widgets.main_window import MainWindow
@@ -53,14 +53,21 @@ class Console:
         self.session = Session(
             config, options, self.bridge, open_station=open_station, make_worker=make_worker
         )
-        if shape_fn is None:
-            from ppcm_gui.control.kinematics import ManipulatorModel
+        from ppcm_gui.console.true_pose import TruePose
+        from ppcm_gui.control.kinematics import ManipulatorModel
 
-            model = ManipulatorModel(config)
+        model = ManipulatorModel(config)
+        if shape_fn is None:
             shape_fn = model.backbone_points
-        # The one camera owner: the window shows it, the survey and the captures read its scene;
-        # its thread takes the tip pose from the newest snapshot.
-        self.camera = CameraService(lambda: self.bridge.latest, seed=options.seed)
+        # The one camera owner: the window shows it, the survey and the captures read its scene.
+        # Its thread poses a simulated endoscope where the plant really is (a real camera images
+        # from the true tip), else at the newest snapshot's measured tip pose.
+        self.true_pose = TruePose(
+            self.session.simulator_query, lambda: self.session.has_simulator, model.tip_pose
+        )
+        self.camera = CameraService(
+            lambda: self.bridge.latest, seed=options.seed, true_pose=self.true_pose
+        )
         on_simulator = (options.interface or config.can.interface) == "virtual"
         spec = (
             options.camera or self.settings.value("camera/spec", None) or default_spec(on_simulator)
@@ -74,6 +81,9 @@ class Console:
             self.settings.setValue("camera/spec", spec)
         except Exception as exc:  # a camera driver failure must never stop the console
             camera_error = self.camera.error or f"{spec}: {type(exc).__name__}: {exc}"
+        # the embedded simulator's plant lives in the scene the endoscope shows (session)
+        self.session.camera_scene = lambda: scene_of(self.camera.spec)
+        self._world_note = ""
         capture_dir = paths.data_root(
             options.capture_dir, self.settings.value(paths.DATA_ROOT_KEY, "")
         )
@@ -107,6 +117,26 @@ class Console:
         snap = self.bridge.latest
         if snap is not None:
             self.events.station_faults(snap.station_faults)
+        self._watch_world()
+
+    def _watch_world(self) -> None:
+        """Say once when the endoscope shows another scene than the simulator's plant is in
+        (View > Camera switched while connected): the robot would be a ghost in the picture."""
+        from ppcm_gui.console.camera_service import scene_of
+
+        shown = scene_of(self.camera.spec)
+        world = self.session.world
+        note = ""
+        if self.session.connected and shown is not None and world not in ("none", shown):
+            note = (
+                f"the endoscope shows {shown}, the simulated robot is in {world}: "
+                "disconnect and connect again (the Connected button) to move it into the "
+                "scene shown"
+            )
+        if note and note != self._world_note:
+            self._notify(note)
+            log.info("simulator world: %s", note)
+        self._world_note = note
 
     def _worker_died(self) -> None:
         self.events.worker_died(str(getattr(self.session.worker, "exit_reason", "") or ""))
@@ -129,6 +159,11 @@ class Console:
                 return
             self.events.connected(self.session.description, self.options.can_source)
             self.window.set_connected(True)
+            if self.session.world != "none":
+                log.info(
+                    "simulator world: %s (the plant touches it, the guard keeps clear of it)",
+                    self.session.world,
+                )
             if self.options.can_source:
                 self._notify(f"connected: {self.options.can_source}")
         else:
