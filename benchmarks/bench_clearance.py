@@ -35,6 +35,30 @@ def median_us(fn, n: int) -> float:
     return 1e6 * float(np.median(out))
 
 
+def whole_backbone_fd(guard: ClearanceGuard, C: np.ndarray) -> None:
+    """The evaluation as it was: the gaps, then nine full backbones for the Jacobians."""
+    ev = guard._measure(C)
+    p = guard.points(C)
+    steps = np.array([1e-6, 1e-5, 1e-3])
+    for j in range(9):
+        dC = C.copy()
+        dC[j // 3, j % 3] += steps[j % 3]
+        ev.jac[:, :, j] = (guard.points(dC)[ev.index] - p[ev.index]) / steps[j % 3]
+
+
+def interleaved(fa, fb, n: int) -> tuple[float, float]:
+    """Medians (us) of two calls alternated call by call, so the load hits both alike."""
+    ta, tb = [], []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fa()
+        ta.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        fb()
+        tb.append(time.perf_counter() - t0)
+    return float(np.median(ta)) * 1e6, float(np.median(tb)) * 1e6
+
+
 def main() -> None:
     cfg = load_config(use_user_file=False)
     model = ManipulatorModel(cfg)
@@ -68,8 +92,12 @@ def main() -> None:
             us = median_us(fn, 400)
             print(f"  {label:14s} median {us:7.1f} us  ({us / base:5.1f}x solve)")
         C = np.array([[0.002, 0.0, 60.0], [0.003, 1.0, 60.0], [0.004, -1.0, 100.0]])
+        new_us, old_us = interleaved(
+            lambda g=guard, c=C: g.evaluate(c), lambda g=guard, c=C: whole_backbone_fd(g, c), 100
+        )
         print(
-            f"  guard.evaluate median {median_us(lambda g=guard, c=C: g.evaluate(c), 100):7.1f} us"
+            f"  guard.evaluate median {new_us:7.1f} us; with whole-backbone differences (the "
+            f"old way) {old_us:7.1f} us: {new_us / old_us:.2f}x"
         )
     # plant step, interleaved step by step so the load hits all alike: the free plant (no scene,
     # no gravity: elastic energy only) is the baseline; the turbine scene with gravity and the
