@@ -327,3 +327,26 @@ def test_points_at_many_are_the_backbone_points_and_the_jacobian_the_full_differ
         dC[j // 3, j % 3] += steps[j % 3]
         full_j = (g.points(dC)[ev.index] - p[ev.index]) / steps[j % 3]
         assert np.allclose(ev.jac[:, :, j], full_j, atol=1e-6, rtol=1e-6), j
+
+
+@pytest.mark.parametrize("every", [1, 2, 5])
+def test_an_evaluation_is_spread_over_three_ticks_and_none_is_lost(every):
+    """Shape sampled on the cycle's first tick, gaps on the second, Jacobians on the third:
+    the new linearisation is in force from the third tick on and is the first tick's shape
+    (with fewer than three ticks per cycle, the whole evaluation on the first)."""
+    cfg = load_config(use_user_file=False, overrides={"guard": {"evaluate_every_ticks": every}})
+    g = ClearanceGuard(cfg, MODEL, engine=ROW)
+    rec = _Recorder()
+    C0, C1 = pose(0.001), pose(0.004)
+    g.tick(C0, C0, rec, rec)  # the first evaluation is whole
+    assert np.array_equal(g._eval.configuration, C0)
+    for _ in range(every - 1):
+        g.tick(C0, C0, rec, rec)
+    seen = []
+    for _ in range(every):
+        g.tick(C1, C1, rec, rec)
+        seen.append(np.array_equal(g._eval.configuration, C1))
+    expected = [True] * every if every < 3 else [False, False] + [True] * (every - 2)
+    assert seen == expected
+    full = ClearanceGuard(cfg, MODEL, engine=ROW).evaluate(C1)
+    assert np.allclose(g._eval.jac, full.jac) and np.allclose(g._eval.gap, full.gap)

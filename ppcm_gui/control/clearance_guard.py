@@ -3,16 +3,17 @@
 The guard sees the engine model (``ppcm_gui.engine``: the simulator's scene files double as the
 shipped examples; on hardware a user-loaded file) and the measured shape from the console's
 kinematics (backbone points, tube radius = half the guide-disk diameter). Every
-``evaluate_every_ticks`` ticks it computes every point's gap and gap direction and, on the next
-tick (so no tick carries both), for the points within reach of the margin their Jacobian in the
-configuration (finite differences of those points only, one vectorised pass). Each tick it then
-linearises: the gap of point ``i`` now is ``g_i + n_i . J_i (C - C_eval)`` and its approach rate
-under the operator's velocity ``Cdot`` is ``-n_i . J_i Cdot``. Inside ``margin_mm`` the fastest
-allowed approach falls linearly from ``approach_speed_max_mm_s`` to 0 at ``stop_gap_mm``; the
-operator's velocity is scaled so no point approaches faster than that. Motion that does not
-approach any near point (moving away) is never scaled. A commanded shape still ahead of the
-measured one (the loop's lag) that would close the gap below the stop gap makes the controller
-hold. ``ClearanceOverride`` suspends all of this for a deliberate touch; the worker logs it.
+``evaluate_every_ticks`` ticks it samples the shape, on the next tick computes every point's gap
+and gap direction and on the one after, for the points within reach of the margin, their
+Jacobian in the configuration (finite differences of those points only, one vectorised pass).
+Each tick it then linearises: the gap of point ``i`` now is ``g_i + n_i . J_i (C - C_eval)`` and
+its approach rate under the operator's velocity ``Cdot`` is ``-n_i . J_i Cdot``. Inside
+``margin_mm`` the fastest allowed approach falls linearly from ``approach_speed_max_mm_s`` to 0
+at ``stop_gap_mm``; the operator's velocity is scaled so no point approaches faster than that.
+Motion that does not approach any near point (moving away) is never scaled. A commanded shape
+still ahead of the measured one (the loop's lag) that would close the gap below the stop gap
+makes the controller hold. ``ClearanceOverride`` suspends all of this for a deliberate touch;
+the worker logs it.
 
 The port bore is the robot's **guide**, not metal to keep away from: the tube runs through it
 (and the insertion tube outside the casing) with about a millimetre per side and rests on it
@@ -134,7 +135,8 @@ class ClearanceGuard:
         self._state = "clear"  # "clear", "slowing", "stopped": for the log
         self._held_bend: tuple[int, ...] = ()  # sections whose bend the guide holds now
         self._fresh = False
-        self._pending: _Evaluation | None = None  # phase 1 done, Jacobians next tick
+        self._sampled: tuple[np.ndarray, np.ndarray] | None = None  # phase 0: C, points
+        self._pending: _Evaluation | None = None  # phase 1: gaps done, Jacobians next
 
     @property
     def active(self) -> bool:
@@ -171,11 +173,12 @@ class ClearanceGuard:
         self._eval = ev
         return ev
 
-    def _measure(self, C: np.ndarray) -> _Evaluation:
-        """Phase 1 of an evaluation: the gaps and directions (Jacobians left zero)."""
+    def _measure(self, C: np.ndarray, p: np.ndarray | None = None) -> _Evaluation:
+        """The gaps and directions of an evaluation (Jacobians left zero); ``p`` the points
+        at C when already sampled."""
         assert self.engine is not None
         C = np.array(C, dtype=float)
-        p = self.points(C)
+        p = self.points(C) if p is None else p
         cutoff = self.margin + REACH_MM + 1.0
         section_all = np.repeat(np.arange(3), self.per_section)
         self.guided = tuple(  # type: ignore[assignment]
@@ -285,14 +288,19 @@ class ClearanceGuard:
         if not operating:
             self._raw = np.zeros((3, 3))
             self._section = None
-        # An evaluation is spread over two ticks (gaps, then Jacobians) so no tick carries
-        # all of it; until both are done the previous linearisation stays in force.
+        # An evaluation is spread over three ticks (backbone points, gaps, Jacobians) so no
+        # tick carries all of it; until it is done the previous linearisation stays in force.
         phase = self._ticks % self.every
-        if self._eval is None or self.every == 1:
-            self.evaluate(measured)
+        if self._eval is None or self.every < 3:
+            if phase == 0 or self._eval is None:
+                self.evaluate(measured)
         elif phase == 0:
-            self._pending = self._measure(measured)
-        elif self._pending is not None:
+            C = np.array(measured, dtype=float)
+            self._sampled = (C, self.points(C))
+        elif phase == 1 and self._sampled is not None:
+            self._pending = self._measure(*self._sampled)
+            self._sampled = None
+        elif phase == 2 and self._pending is not None:
             self._add_jacobians(self._pending)
             self._eval, self._pending = self._pending, None
         self._ticks += 1
