@@ -67,11 +67,17 @@ def test_unprojection_inverts_projection_and_matches_cv2(cam, seed):
 @settings(max_examples=25, deadline=None)
 @given(cam=lenses, seed=st.integers(0, 10_000))
 def test_jacobian_matches_a_perturbed_projection(cam, seed):
+    """Against central differences (error O(h^2)); the first version compared a random
+    first-order step with atol 1e-6 px, which its own second-order term (f |dp|^2 / z^3, up to
+    ~7e-6 px for points 1 mm deep) exceeded on some draws."""
     p = _points(seed, 10, 1.0)
     j = cam.project_jacobian(p)
-    dp = np.random.default_rng(seed).normal(0, 1e-4, p.shape)
-    lin = cam.project(p) + np.einsum("nij,nj->ni", j, dp)
-    np.testing.assert_allclose(cam.project(p + dp), lin, atol=1e-6)
+    h = 1e-5
+    for axis in range(3):
+        e = np.zeros(3)
+        e[axis] = h
+        fd = (cam.project(p + e) - cam.project(p - e)) / (2 * h)
+        np.testing.assert_allclose(j[:, :, axis], fd, rtol=1e-5, atol=1e-3)
 
 
 def test_borescope_lens_has_its_diagonal_field_and_a_monotonic_polynomial():
