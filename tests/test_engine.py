@@ -76,7 +76,7 @@ def test_stated_gap_is_checked_against_the_geometry():
     bad = copy.deepcopy(data)
     bad["stage"][3]["passage_gap_mm"] = 11.0
     with pytest.raises(
-        EngineError, match=r"stage\[3\]\.passage_gap_mm = 11\.0: the geometry gives 9\.43"
+        EngineError, match=r"stage\[3\]\.passage_gap_mm = 11\.0: the geometry gives 10\.73"
     ):
         engine_from_dict(bad)
     bad = copy.deepcopy(data)

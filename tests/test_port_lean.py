@@ -130,7 +130,9 @@ def test_lean_defaults_to_zero_and_bad_values_name_key_value_and_range():
     data["port"].pop("lean_deg", None)
     plain = engine_from_dict(data)
     assert plain.port.lean_deg == 0.0
-    zero = _model(data["port"]["tilt_deg"], 0.0)
+    zero = _model(
+        data["port"]["tilt_deg"], 0.0, data["port"]["angle_deg"], data["port"]["axial_mm"]
+    )
     np.testing.assert_array_equal(plain.T_engine_base, zero.T_engine_base)
     data["port"]["lean_deg"] = 61.0
     with pytest.raises(EngineError, match=r"port\.lean_deg = 61\.0: out of range, allowed \[-60"):
