@@ -14,9 +14,10 @@ def test_compressor_experiment_images_blades_of_both_rows_without_contact(tmp_pa
     summary = run(resource_path("scripts", "experiment_compressor.toml"), tmp_path, reduced=True)
     views = summary["views"]
     r1, s1, s0 = views
+    assert summary["world"] == "compressor"  # the plant touches the scene, gravity on
     for v in (r1, s1):
         assert v["planned"] and v["reached"], v
-        assert v["contact_samples"] == 0
+        assert v["contact_samples"] == 0 and v["plant_contact_samples"] == 0
         assert v["min_clearance_mm"] >= summary["margin_mm"] - 0.05  # plant ground truth
         assert {"R1", "S1"} <= set(v["stages_seen"])  # blades of both stages in the lens
         assert (tmp_path / v["image"]).stat().st_size > 10_000
@@ -33,7 +34,8 @@ def test_turbine_experiment_crosses_r2_into_the_next_stage_and_refuses_the_tight
     assert through["phases"] == [
         "feed proximal", "bend middle", "extend middle", "bend distal", "extend distal"
     ]  # fmt: skip
-    assert through["contact_samples"] == 0
+    assert summary["world"] == "turbine"  # the plant touches the scene and sags under gravity
+    assert through["contact_samples"] == 0 and through["plant_contact_samples"] == 0
     assert through["min_clearance_mm"] >= summary["margin_mm"]  # plant ground truth
     assert 26 in through["stages_seen"].get("NGV2", [])  # the next stage's blade in the lens
     assert (tmp_path / through["image"]).stat().st_size > 10_000

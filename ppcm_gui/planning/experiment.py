@@ -48,6 +48,7 @@ class ViewResult:
     time_to_view_s: float = math.nan
     min_clearance_mm: float = math.nan
     contact_samples: int = 0
+    plant_contact_samples: int = 0  # the plant touching its scene (the world), ground truth
     stages_seen: dict[str, list[int]] = field(default_factory=dict)
     image: str = ""
 
@@ -94,9 +95,16 @@ def seen_blades(
 
 
 def run(
-    script: str | Path, out_dir: str | Path, *, reduced: bool = False, seed: int = 0
+    script: str | Path,
+    out_dir: str | Path,
+    *,
+    reduced: bool = False,
+    seed: int = 0,
+    free_space: bool = False,
 ) -> dict[str, Any]:
-    """Run every view of ``script``; results (and images) in ``out_dir``."""
+    """Run every view of ``script``; results (and images) in ``out_dir``. The plant lives in
+    the engine's scene (contact and gravity, as in the console's world) unless
+    ``free_space``."""
     from ppcm_gui.control.kinematics import ManipulatorModel
     from ppcm_gui.core.config import load_config
     from ppcm_gui.planning.engine_model import ConsoleEngine
@@ -108,7 +116,8 @@ def run(
     exp = data["experiment"]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    config = load_config(use_user_file=False)
+    world = "none" if free_space else str(exp["engine"])
+    config = load_config(use_user_file=False, overrides={"sim": {"scene": world}})
     model = ManipulatorModel(config)
     engine = ConsoleEngine.load(exp["engine"])
     radius = 0.5 * config.geometry.disk_outer_diameter_mm
@@ -155,6 +164,7 @@ def run(
             res.time_to_view_s = r.t_s
             res.min_clearance_mm = r.min_clearance_mm
             res.contact_samples = r.contact_samples
+            res.plant_contact_samples = r.plant_contact_samples
             pose = model.tip_pose(r.final_configuration)
             res.stages_seen = seen_blades(engine, pose)
             res.image = _capture(exp["engine"], pose, out / f"{exp.get('name', 'run')}-{i + 1}.png")
@@ -162,6 +172,7 @@ def run(
     summary = {
         "experiment": exp.get("name", Path(script).stem),
         "engine": exp["engine"],
+        "world": world,  # the scene the plant lived in ("none": free space)
         "margin_mm": planner.margin_mm,
         "reduced": reduced,
         "wall_s": time.perf_counter() - t_wall,
@@ -193,8 +204,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("script")
     ap.add_argument("--out", required=True)
     ap.add_argument("--reduced", action="store_true", help="shorter time limits (CI)")
+    ap.add_argument(
+        "--free-space",
+        action="store_true",
+        help="the plant in free space (no contact, no gravity) instead of the engine's scene",
+    )
     args = ap.parse_args(argv)
-    summary = run(args.script, args.out, reduced=args.reduced)
+    summary = run(args.script, args.out, reduced=args.reduced, free_space=args.free_space)
     json.dump(summary, sys.stdout, indent=2, default=float)
     print()
     return 0

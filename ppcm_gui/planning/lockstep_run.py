@@ -35,6 +35,7 @@ class RunResult:
     final_configuration: np.ndarray  # plant ground truth
     clearance_trace: list[tuple[float, float]] = field(default_factory=list)  # (t, gap)
     log: list[str] = field(default_factory=list)
+    plant_contact_samples: int = 0  # trace samples where the plant itself touched its scene
 
 
 class LockstepRig:
@@ -92,6 +93,7 @@ def run_executor(
     trace_every = max(1, round(trace_every_s / rig.period))
     gaps: list[tuple[float, float]] = []
     contacts = 0
+    touching = 0
     n = 0
     tail = None
     end_state = executor.state
@@ -109,6 +111,8 @@ def run_executor(
             g = float(engine.point_clearance(pts, radius_mm, radius_mm + 10.0).min())
             gaps.append((rig.now - t0, g))
             contacts += g < 0.0
+            if rig.sim.plant.scene is not None:  # the plant in its world: its own contacts
+                touching += bool(rig.sim.plant.sim_contacts())
         if executor.state in (State.DONE, State.RETRACTED, State.FAILED, State.MANUAL):
             if tail is None:
                 tail = rig.now
@@ -126,6 +130,7 @@ def run_executor(
             rig.true_configuration(),
             gaps,
             executor.log,
+            touching,
         )
     return RunResult(
         end_state,
@@ -136,4 +141,5 @@ def run_executor(
         rig.true_configuration(),
         gaps,
         executor.log,
+        touching,
     )
