@@ -25,6 +25,7 @@ import numpy as np
 from ppcm_gui.devices.sim.backbone import Backbone
 from ppcm_gui.devices.sim.frames import ChainState, SegmentChain
 from ppcm_gui.devices.sim.geometry import N_SECTIONS, PlantGeometry
+from ppcm_gui.devices.sim.sections import SectionChain, SectionState
 from ppcm_gui.engine.clearance import (
     KINDS,
     ContactArrays,
@@ -43,8 +44,14 @@ _PAD_MM = 0.05
 # trigger one exact query of every sample, which brings the bound back to its fast path
 _REBASE_AFTER = 25
 
+# up to this many samples take the scalar per-section path (sections.py) for their points
+# and Jacobians; more (the first query of all 231, a deep press) the vectorised segment chain
+_SCALAR_SAMPLES = 24
+
 # (sample indices, arrays) of the penetrating (sample, object) pairs, with normals; None if none
 _Found = tuple[np.ndarray, ContactArrays] | None
+# the frames of one evaluation: per section (the plant's path) or per segment (the reference)
+_Frames = SectionState | ChainState
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,7 +93,9 @@ def _penalty(k: float, found: _Found) -> float:
 class ExternalLoads:
     """Gravity and scene contact as energy terms of the curvature vector u at lengths s.
 
-    The samples and Jacobians come from ``frames.SegmentChain`` (closed form). A broad phase
+    Gravity and the few samples the broad phase keeps come from the three section transforms
+    (``sections.SectionChain``, scalar math), all samples at once from ``frames.SegmentChain``
+    (closed form, vectorised; :class:`ReferenceExternalLoads` uses it throughout). A broad phase
     keeps the contact query to the samples that can touch: every sample's exact gap (capped at
     ``_REF_CUTOFF_MM``) is stored at a reference shape, and between references each sample can
     have moved at most ``sigma_i Theta + sum |ds|`` (``sigma_i`` its path length from the base,
@@ -106,8 +115,10 @@ class ExternalLoads:
     ) -> None:
         self.backbone = Backbone(geom)
         self.chain = SegmentChain(self.backbone)
+        self.sections = SectionChain(self.backbone)
         bb = self.backbone
-        self.mass = np.asarray(disk_mass_kg, dtype=float)[bb.disk_section]  # (D,)
+        self._mass3 = np.asarray(disk_mass_kg, dtype=float).reshape(N_SECTIONS)  # per disk
+        self.mass = self._mass3[bb.disk_section]  # (D,)
         self.gravity = np.asarray(gravity_m_s2, dtype=float).reshape(3)
         self.scene = scene
         self.radius = float(radius_mm)
@@ -131,7 +142,7 @@ class ExternalLoads:
         self._steady = 0  # calls at unchanged lengths while the references are mixed
         # the last (u, s) whose energy was computed: its frames and penetrating pairs, so the
         # gradient at an accepted line-search point costs no second query
-        self._memo: tuple[bytes, ChainState, _Found] | None = None
+        self._memo: tuple[bytes, _Frames, _Found] | None = None
 
     @property
     def active(self) -> bool:
@@ -146,7 +157,7 @@ class ExternalLoads:
             return 0.0
         u = np.asarray(u, dtype=float)
         s = np.asarray(s, dtype=float)
-        st = self.chain.state(u, s, jacobian=False)
+        st = self._frames(u, s)
         found = self._contact_arrays(u, s, st)
         self._memo = (u.tobytes() + s.tobytes(), st, found)
         return self._gravity_energy(st) + _penalty(self.k, found)
@@ -154,12 +165,42 @@ class ExternalLoads:
     def gravity_energy(self, u: np.ndarray, s: np.ndarray) -> float:
         if not self._has_gravity:
             return 0.0
-        return self._gravity_energy(self.chain.state(u, s, jacobian=False))
+        return self._gravity_energy(self._frames(u, s))
 
-    def _gravity_energy(self, st: ChainState) -> float:
+    # -- the frames and what is computed from them (overridden by the reference) -------------
+    def _frames(self, u: np.ndarray, s: np.ndarray) -> _Frames:
+        return self.sections.state(u, s)
+
+    def _gravity_energy(self, st: _Frames) -> float:
         if not self._has_gravity:
             return 0.0
-        return -float(np.sum(self._weight * self.chain.disk_points(st)))
+        assert isinstance(st, SectionState)
+        return -self.sections.gravity_potential(st, self._mass3, self.gravity)
+
+    def _gravity_gradient(self, st: _Frames) -> np.ndarray:
+        """(6,) d/du of sum_j m_j g . p_j."""
+        assert isinstance(st, SectionState)
+        return self.sections.gravity_gradient(st, self._mass3, self.gravity)
+
+    def _sample_points(
+        self, u: np.ndarray, s: np.ndarray, st: _Frames, idx: np.ndarray
+    ) -> np.ndarray:
+        """(K, 3) the samples idx: scalar per sample for a few, else all frames at once."""
+        if idx.size <= _SCALAR_SAMPLES and isinstance(st, SectionState):
+            return self.sections.points(st, idx)
+        chain_st = st if isinstance(st, ChainState) else self.chain.state(u, s, jacobian=False)
+        return self.chain.points(chain_st, idx)
+
+    def _normal_jacobian(
+        self, u: np.ndarray, s: np.ndarray, st: _Frames, idx: np.ndarray, normal: np.ndarray
+    ) -> np.ndarray:
+        """(K, 6) n_i^T dp_i/du of the samples idx with unit normals (K, 3)."""
+        if idx.size <= _SCALAR_SAMPLES and isinstance(st, SectionState):
+            return self.sections.normal_jacobian(st, idx, normal)
+        chain_st = st if isinstance(st, ChainState) else self.chain.state(u, s, jacobian=False)
+        J = self.chain.jacobian(chain_st, idx)
+        jn: np.ndarray = np.einsum("kj,kjl->kl", normal, J)  # (K, 6)
+        return jn
 
     # -- broad phase --------------------------------------------------------------------------
     def _moved_bound(self, u: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -207,7 +248,7 @@ class ExternalLoads:
         bound: np.ndarray = np.einsum("ij,ij->i", beyond, theta) + stretch
         return bound
 
-    def _contact_arrays(self, u: np.ndarray, s: np.ndarray, st: ChainState) -> _Found:
+    def _contact_arrays(self, u: np.ndarray, s: np.ndarray, st: _Frames) -> _Found:
         """(sample indices, arrays with normals) of the penetrating (sample, object) pairs;
         None if none.
 
@@ -234,7 +275,7 @@ class ExternalLoads:
         cand = np.flatnonzero(self._ref_gap - self._moved_bound(u, s) < _PAD_MM)
         if cand.size == 0:
             return None
-        pc = self.chain.points(st, cand)
+        pc = self._sample_points(u, s, st, cand)
         near = contact_arrays(self.scene, pc, self.radius + _REF_CUTOFF_MM, with_normals=True)
         gap = near.gap_mm + _REF_CUTOFF_MM  # gaps of the tube itself
         lowest = np.full(cand.size, _REF_CUTOFF_MM)
@@ -265,7 +306,7 @@ class ExternalLoads:
         )
         return cand[ca.point_index], ca
 
-    def _contact_energy(self, u: np.ndarray, s: np.ndarray, st: ChainState) -> float:
+    def _contact_energy(self, u: np.ndarray, s: np.ndarray, st: _Frames) -> float:
         return _penalty(self.k, self._contact_arrays(u, s, st))
 
     def evaluate(self, u: np.ndarray, s: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
@@ -279,20 +320,19 @@ class ExternalLoads:
         if memo is not None and memo[0] == u.tobytes() + s.tobytes():
             _, st, found = memo  # the line search's accepted trial: same frames, same pairs
         else:
-            st = self.chain.state(u, s, jacobian=False)
+            st = self._frames(u, s)
             found = self._contact_arrays(u, s, st)
             self._memo = (u.tobytes() + s.tobytes(), st, found)
         energy = self._gravity_energy(st)
         grad = np.zeros(n6)
         hess = np.zeros((n6, n6))
         if self._has_gravity:
-            grad -= self.chain.gravity_gradient(st, self.mass, self.gravity)
+            grad -= self._gravity_gradient(st)
         if found is not None:
             idx, ca = found
             gap = ca.gap_mm
             assert ca.normal is not None
-            J = self.chain.jacobian(st, idx)
-            jn = np.einsum("kj,kjl->kl", ca.normal, J)  # (K, 6)
+            jn = self._normal_jacobian(u, s, st, idx, ca.normal)  # (K, 6)
             energy += 0.5 * self.k * float(gap @ gap)
             grad += self.k * (gap @ jn)
             hess += self.k * (jn.T @ jn)
@@ -306,14 +346,14 @@ class ExternalLoads:
             return out
         u = np.asarray(u, dtype=float)
         s = np.asarray(s, dtype=float)
-        state = self.chain.state
-        if self._contact_energy(u, s, state(u, s, jacobian=False)) == 0.0:
+        frames = self._frames
+        if self._contact_energy(u, s, frames(u, s)) == 0.0:
             return out
         for k in range(N_SECTIONS):
             ds = np.zeros(N_SECTIONS)
             ds[k] = _AXIAL_FD_MM
-            e_p = self._contact_energy(u, s + ds, state(u, s + ds, jacobian=False))
-            e_m = self._contact_energy(u, s - ds, state(u, s - ds, jacobian=False))
+            e_p = self._contact_energy(u, s + ds, frames(u, s + ds))
+            e_m = self._contact_energy(u, s - ds, frames(u, s - ds))
             out[k] = (e_p - e_m) / (2.0 * _AXIAL_FD_MM)
         return out
 
@@ -361,9 +401,23 @@ class ExternalLoads:
 
 
 class ReferenceExternalLoads(ExternalLoads):
-    """:class:`ExternalLoads` with its fast paths off: every call its own frames and query,
-    the general motion bound. The previous formulation, kept for the tests that hold the fast
-    paths equal to it and for the benchmark that measures what they save."""
+    """:class:`ExternalLoads` with its fast paths off: every call its own frames of all 28
+    segments (``frames.SegmentChain``) and query, gravity from the disks' frames, the general
+    motion bound. The previous formulation, kept for the tests that hold the fast paths equal
+    to it and for the benchmark that measures what they save."""
+
+    def _frames(self, u: np.ndarray, s: np.ndarray) -> _Frames:
+        return self.chain.state(u, s, jacobian=False)
+
+    def _gravity_energy(self, st: _Frames) -> float:
+        if not self._has_gravity:
+            return 0.0
+        assert isinstance(st, ChainState)
+        return -float(np.sum(self._weight * self.chain.disk_points(st)))
+
+    def _gravity_gradient(self, st: _Frames) -> np.ndarray:
+        assert isinstance(st, ChainState)
+        return self.chain.gravity_gradient(st, self.mass, self.gravity)
 
     def evaluate(self, u: np.ndarray, s: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         self._memo = None
