@@ -9,6 +9,7 @@ kinematics instead of echoing them. docs/simulator.md has every modelling choice
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,7 +23,6 @@ _DU_MAX = 0.01  # trust region: largest curvature change per Newton iteration [1
 _DECREMENT_TOL = 1e-10  # Newton decrement [N mm] for convergence: ~30x the energy roundoff
 _ROUNDOFF = 1e-12  # expected decrease, relative to the energy, that is no descent any more
 _FULL_STEP_DONE = 1e-4  # after a full Newton step from a decrement below this, the next is ~0
-_DIAG6 = np.diag_indices(2 * N_SECTIONS)
 
 
 @dataclass
@@ -53,6 +53,9 @@ class ElasticModel:
             geom, self.disk_mass_kg, np.array([0.0, -self.gravity_m_s2, 0.0])
         )
         self._mask = geom.crosses.astype(float)
+        self._crosses = geom.crosses.tolist()
+        self._dirs = [(float(x), float(y)) for x, y in geom.hole_dirs.tolist()]
+        self._d = float(geom.pitch_radius_mm)
         self._lengths: np.ndarray | None = None  # the lengths the s-terms were computed for
         self._straight = geom.drive_path_mm + geom.disk_height_mm * (
             self._mask @ geom.n_segments
@@ -73,36 +76,53 @@ class ElasticModel:
             self._bend = np.repeat(self.ei * g.n_segments * self.a, 2)  # (6,)
             self._a2 = self.a * self.a
             self._a2_list = self._a2.tolist()
+            self._bend_list = self._bend.tolist()
+            w = self._w.tolist()
+            # per tendon: (section, w_ik, e_x, e_y) of every section it crosses
+            self._rows = [
+                [(k, w[i][k], ex, ey) for k in range(N_SECTIONS) if self._crosses[i][k]]
+                for i, (ex, ey) in enumerate(self._dirs)
+            ]
         self.free = np.array(free, dtype=float)
         self.carrying = np.array(carrying, dtype=bool)
         self._ka = np.where(self.carrying, self.ea_n / self.free, 0.0)
-        self._cache: tuple[np.ndarray | None, np.ndarray] = (None, np.zeros(N_TENDONS))
+        self._base = (self._straight - self.free).tolist()  # path minus free length at u = 0
+        self._ka_list = self._ka.tolist()
+        self._cache: tuple[np.ndarray | None, list[float]] = (None, [0.0] * N_TENDONS)
 
     # -- pieces -----------------------------------------------------------------------------
-    def _sinc(self, u3: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """q_k = a_k^2 |u_k|^2 / 4 and S, dS/dq, d2S/dq2 per section (scalar math: 3 values)."""
-        rows = []
-        for (ux, uy), a2 in zip(u3.tolist(), self._a2_list, strict=True):
-            q = a2 * (ux * ux + uy * uy) / 4.0
-            rows.append((q, *sinc_q(q)))
-        vals = np.array(rows)
-        return vals[:, 0], vals[:, 1], vals[:, 2], vals[:, 3]
+    def _sinc(self, u: list[float]) -> list[tuple[float, float, float]]:
+        """S, dS/dq, d2S/dq2 of q_k = a_k^2 |u_k|^2 / 4 per section."""
+        return [
+            sinc_q(a2 * (u[2 * k] * u[2 * k] + u[2 * k + 1] * u[2 * k + 1]) / 4.0)
+            for k, a2 in enumerate(self._a2_list)
+        ]
+
+    def _extensions(self, u: list[float]) -> list[float]:
+        """Path minus free length of every tendon (stretch when > 0). (9,)"""
+        d = self._d
+        s0 = [x[0] for x in self._sinc(u)]
+        out = []
+        for base, row in zip(self._base, self._rows, strict=True):
+            ext = base
+            for k, w, ex, ey in row:
+                ext += w * (1.0 - d * (ex * u[2 * k] + ey * u[2 * k + 1])) * s0[k]
+            out.append(ext)
+        return out
 
     def paths(self, u: np.ndarray) -> np.ndarray:
         """Geometric length drum -> anchor of every tendon (drive path included). (9,)"""
-        u3 = u.reshape(N_SECTIONS, 2)
-        _, s0, _, _ = self._sinc(u3)
-        m = 1.0 - self.geom.pitch_radius_mm * (self.geom.hole_dirs @ u3.T)
-        paths: np.ndarray = self._straight + (self._w * m) @ s0
+        paths: np.ndarray = np.array(self._extensions(u.tolist())) + self.free
         return paths
 
     def tensions(self, u: np.ndarray) -> np.ndarray:
         """True tendon tensions [N]: EA * stretch / free length, zero when slack or broken."""
         cached_u, ext = self._cache
         if cached_u is not u:  # the solver's last evaluation is usually at this very u
-            ext = self.paths(u) - self.free
-        tensions: np.ndarray = self._ka * np.maximum(ext, 0.0)
-        return tensions
+            ext = self._extensions(u.tolist())
+        return np.array(
+            [ka * e if e > 0.0 else 0.0 for ka, e in zip(self._ka_list, ext, strict=True)]
+        )
 
     def gravity_energy(self, u: np.ndarray) -> float:
         """Potential of the disk-lumped section masses [N mm] (``contact.ExternalLoads``)."""
@@ -110,63 +130,113 @@ class ElasticModel:
 
     def energy(self, u: np.ndarray) -> float:
         """Bending + tendon stretch (+ gravity + contact) energy [N mm]."""
-        ext = self.paths(u) - self.free
+        ul = u.tolist()
+        ext = self._extensions(ul)
         self._cache = (u, ext)
-        ext = np.maximum(ext, 0.0)
-        elastic = 0.5 * float(self._bend @ (u * u) + self._ka @ (ext * ext))
-        return elastic + self.external.energy(u, self.s)
+        stretch = 0.0
+        for ka, e in zip(self._ka_list, ext, strict=True):
+            if e > 0.0:
+                stretch += ka * e * e
+        bend = 0.0
+        for b, x in zip(self._bend_list, ul, strict=True):
+            bend += b * x * x
+        return 0.5 * (bend + stretch) + self.external.energy(u, self.s)
 
     def evaluate(self, u: np.ndarray) -> _Evaluation:
-        """Energy, analytic gradient, exact and Gauss-Newton Hessians at u."""
-        g = self.geom
-        d = g.pitch_radius_mm
-        e = g.hole_dirs
-        u3 = u.reshape(N_SECTIONS, 2)
-        _, s0, s1, s2 = self._sinc(u3)
-        gk = s1 * self._a2 / 2.0  # d sinc / d u = gk * u
-        hk = (s2 * self._a2 * self._a2 / 4.0).tolist()
-        m = 1.0 - d * (e @ u3.T)  # (9, 3)
-        ext = self._straight + (self._w * m) @ s0 - self.free
-        self._cache = (u, ext)
-        taut = ext > 0.0
-        kt = np.where(taut, self._ka, 0.0)
-        t = kt * ext
-        # dP_i/du_k = w_ik [m_ik gk u_k - d s0_k e_i]
-        jac = (
-            self._w[:, :, None]
-            * (m[:, :, None] * (gk[:, None] * u3)[None] - d * s0[None, :, None] * e[:, None, :])
-        ).reshape(N_TENDONS, 2 * N_SECTIONS)
-        energy = 0.5 * float(self._bend @ (u * u) + t @ ext)
-        grad = self._bend * u + jac.T @ t
-        hess_gn = (jac.T * kt) @ jac
-        hess_gn[_DIAG6] += self._bend
-        gk = gk.tolist()
+        """Energy, analytic gradient, exact and Gauss-Newton Hessians at u.
+
+        Scalar math over the 9 tendons and the sections each crosses (tendon i's path is
+        ``P_i = straight_i + sum_k w_ik m_ik S_k``, ``m_ik = 1 - d e_i . u_k``); the numpy form
+        is ``elastic_reference.ReferenceElasticModel``."""
+        d = self._d
+        ul = u.tolist()
+        sinc = self._sinc(ul)
+        s0 = [x[0] for x in sinc]
+        gk = [x[1] * a2 / 2.0 for x, a2 in zip(sinc, self._a2_list, strict=True)]  # dS/du = gk u
+        n6 = 2 * N_SECTIONS
+        grad = [b * x for b, x in zip(self._bend_list, ul, strict=True)]
+        hgn = [[0.0] * n6 for _ in range(n6)]  # upper triangle
+        alpha = [0.0] * N_SECTIONS
+        beta = [[0.0, 0.0] for _ in range(N_SECTIONS)]
+        stretch = 0.0
+        exts = []
+        for base, row, ka in zip(self._base, self._rows, self._ka_list, strict=True):
+            ext = base
+            jac: list[tuple[int, float]] = []
+            for k, w, ex, ey in row:
+                ux, uy = ul[2 * k], ul[2 * k + 1]
+                m = 1.0 - d * (ex * ux + ey * uy)
+                ext += w * m * s0[k]
+                # dP_i/du_k = w_ik [m_ik gk u_k - d s0_k e_i]
+                mg, ds = m * gk[k], d * s0[k]
+                jac.append((2 * k, w * (mg * ux - ds * ex)))
+                jac.append((2 * k + 1, w * (mg * uy - ds * ey)))
+            exts.append(ext)
+            if not (ext > 0.0 and ka != 0.0):
+                continue  # slack or not carrying: no tension, no stiffness
+            t = ka * ext
+            stretch += t * ext
+            for c, j in jac:
+                grad[c] += j * t
+            for a_, (c1, j1) in enumerate(jac):
+                kj = ka * j1
+                h1 = hgn[c1]
+                for c2, j2 in jac[a_:]:
+                    h1[c2] += kj * j2
+            for k, w, ex, ey in row:
+                ux, uy = ul[2 * k], ul[2 * k + 1]
+                tw = t * w
+                alpha[k] += tw * (1.0 - d * (ex * ux + ey * uy))
+                b = beta[k]
+                b[0] += tw * ex
+                b[1] += tw * ey
+        self._cache = (u, exts)
+        bend = 0.0
+        for b_, x in zip(self._bend_list, ul, strict=True):
+            bend += b_ * x * x
+        energy = 0.5 * (bend + stretch)
+        for c in range(n6):
+            hgn[c][c] += self._bend_list[c]
+            for c2 in range(c + 1, n6):
+                hgn[c2][c] = hgn[c][c2]
         # curvature of the paths, block-diagonal per section:
         # sum_i t_i d2P_i/du_k2 = alpha_k (gk I + hk u u^T) - d gk (u beta^T + beta u^T)
-        tw = t[:, None] * self._w
-        alpha = np.sum(tw * m, axis=0).tolist()
-        beta = (tw.T @ e).tolist()  # (3, 2)
-        hess = hess_gn.copy()
-        for k, ((ux, uy), (bx, by)) in enumerate(zip(u3.tolist(), beta, strict=True)):
-            ag, ah, dg = alpha[k] * gk[k], alpha[k] * hk[k], d * gk[k]
+        hess = [r[:] for r in hgn]
+        for k in range(N_SECTIONS):
+            ux, uy = ul[2 * k], ul[2 * k + 1]
+            bx, by = beta[k]
+            a2 = self._a2_list[k]
+            hk = sinc[k][2] * a2 * a2 / 4.0
+            ag, ah, dg = alpha[k] * gk[k], alpha[k] * hk, d * gk[k]
             i = 2 * k
-            hess[i, i] += ag + ah * ux * ux - 2.0 * dg * ux * bx
-            hess[i + 1, i + 1] += ag + ah * uy * uy - 2.0 * dg * uy * by
+            hess[i][i] += ag + ah * ux * ux - 2.0 * dg * ux * bx
+            hess[i + 1][i + 1] += ag + ah * uy * uy - 2.0 * dg * uy * by
             off = ah * ux * uy - dg * (ux * by + bx * uy)
-            hess[i, i + 1] += off
-            hess[i + 1, i] += off
+            hess[i][i + 1] += off
+            hess[i + 1][i] += off
+        grad_a = np.array(grad)
+        hess_a = np.array(hess)
+        hgn_a = np.array(hgn)
         if self.external.active:  # gravity and contact: exact gradient, Gauss-Newton Hessian
             e_ext, g_ext, h_ext = self.external.evaluate(u, self.s)
             energy += e_ext
-            grad = grad + g_ext
-            hess_gn += h_ext
-            hess += h_ext
-        return _Evaluation(energy, grad, hess, hess_gn)
+            grad_a += g_ext
+            hgn_a += h_ext
+            hess_a += h_ext
+        return _Evaluation(energy, grad_a, hess_a, hgn_a)
 
     def axial_forces(self, u: np.ndarray) -> np.ndarray:
         """dE/ds_k at fixed u [N]: the force with which tendons and bending shorten section k."""
         u3 = u.reshape(N_SECTIONS, 2)
-        q, s0, s1, _ = self._sinc(u3)
+        sinc = self._sinc(u.tolist())
+        q = np.array(
+            [
+                a2 * (x * x + y * y) / 4.0
+                for (x, y), a2 in zip(u3.tolist(), self._a2_list, strict=True)
+            ]
+        )
+        s0 = np.array([x[0] for x in sinc])
+        s1 = np.array([x[1] for x in sinc])
         m = 1.0 - self.geom.pitch_radius_mm * (self.geom.hole_dirs @ u3.T)
         t = self.tensions(u)
         dpath_ds = self._mask * m * (s0 + 2.0 * q * s1)[None, :]
@@ -192,7 +262,8 @@ class ElasticModel:
             decrement = -float(ev.grad @ step)
             if decrement < _DECREMENT_TOL:
                 return u, True
-            biggest = float(np.hypot(step[0::2], step[1::2]).max())
+            sl = step.tolist()
+            biggest = max(math.hypot(sl[i], sl[i + 1]) for i in range(0, len(sl), 2))
             if biggest > _DU_MAX:
                 step *= _DU_MAX / biggest
                 decrement *= _DU_MAX / biggest
@@ -216,11 +287,50 @@ class ElasticModel:
                     return u, True
         return u, False
 
-    @staticmethod
-    def _newton_step(ev: _Evaluation) -> tuple[np.ndarray, bool]:
+    def _newton_step(self, ev: _Evaluation) -> tuple[np.ndarray, bool]:
         """Exact Newton step where the Hessian is convex, else Gauss-Newton; (step, exact)."""
-        try:
-            np.linalg.cholesky(ev.hess)
-            return np.linalg.solve(ev.hess, -ev.grad), True
-        except np.linalg.LinAlgError:
-            return np.linalg.solve(ev.hess_gn, -ev.grad), False
+        rhs = (-ev.grad).tolist()
+        step = _cholesky_solve(ev.hess.tolist(), rhs)
+        if step is not None:
+            return np.array(step), True
+        step = _cholesky_solve(ev.hess_gn.tolist(), rhs)
+        if step is not None:
+            return np.array(step), False
+        return np.linalg.solve(ev.hess_gn, -ev.grad), False
+
+
+def _cholesky_solve(a: list[list[float]], b: list[float]) -> list[float] | None:
+    """x with a x = b by Cholesky (lower triangle of a), None unless a is positive definite
+    (a pivot <= 0 or NaN: the test ``numpy.linalg.cholesky`` makes). Scalar: 6x6."""
+    n = len(b)
+    low: list[list[float]] = []
+    for j in range(n):
+        row_j = a[j]
+        lj = [0.0] * n
+        for i in range(j):
+            li = low[i]
+            acc = row_j[i]
+            for m in range(i):
+                acc -= li[m] * lj[m]
+            lj[i] = acc / li[i]
+        acc = row_j[j]
+        for m in range(j):
+            acc -= lj[m] * lj[m]
+        if not acc > 0.0:
+            return None
+        lj[j] = math.sqrt(acc)
+        low.append(lj)
+    y = [0.0] * n
+    for i in range(n):
+        li = low[i]
+        acc = b[i]
+        for m in range(i):
+            acc -= li[m] * y[m]
+        y[i] = acc / li[i]
+    x = [0.0] * n
+    for i in range(n - 1, -1, -1):
+        acc = y[i]
+        for m in range(i + 1, n):
+            acc -= low[m][i] * x[m]
+        x[i] = acc / low[i][i]
+    return x
