@@ -130,14 +130,14 @@ class Plant(FaultInjection):
         self._stuck = np.zeros(N_TENDONS, dtype=bool)
         self._stuck_value = np.zeros(N_TENDONS)
         self._dropped = np.zeros(N_TENDONS, dtype=bool)
-        self._same_count = np.zeros(N_TENDONS, dtype=int)
+        self._same_count = [0] * N_TENDONS
         self._faults = StationFault.NONE
         self._settled = False
         self._sync_model()
         self._u, _ = self.model.solve(self._u, 100)
         self._tensions = self.model.tensions(self._u)
         self._readings = self._sample_sensors()
-        self._prev_readings = self._readings.copy()
+        self._prev_readings = self._readings.tolist()
 
     # -- commands ---------------------------------------------------------------------------
     def step(
@@ -150,7 +150,7 @@ class Plant(FaultInjection):
         """Advance the plant by dt seconds under the given station commands."""
         dt = _finite("dt", dt, 0.0, MAX_STEP_S, low_open=True)
         vel = np.asarray(tendon_velocity_cmd_mm_s, dtype=float)
-        if vel.shape != (N_TENDONS,) or not np.all(np.isfinite(vel)):
+        if vel.shape != (N_TENDONS,) or not all(map(math.isfinite, vel.tolist())):
             raise ValueError(
                 f"tendon_velocity_cmd_mm_s = {tendon_velocity_cmd_mm_s!r}: expected 9 finite "
                 "velocities in mm/s"
@@ -183,7 +183,7 @@ class Plant(FaultInjection):
         faults |= self._sensor_faults()
         if self._pressure < self.config.drive.min_hold_pressure_mpa:
             faults |= _PRESSURE_LOW
-        self._faults = StationFault(faults)
+        self._faults = StationFault(faults) if faults else StationFault.NONE
 
     def hold(self) -> None:
         """Station safe hold (latched until :meth:`release_hold`): motors stop, grippers close.
@@ -337,44 +337,46 @@ class Plant(FaultInjection):
         return faults
 
     def _advance_motors(self, h: float) -> int:
+        """Velocity with acceleration and speed limits; a stalled motor stays put (scalar
+        math over the 9 motors: the same operations as the elementwise numpy form)."""
         drive = self.config.drive
         faults = 0
-        target = np.clip(
-            self._tendon_cmd, -drive.tendon_speed_max_mm_s, drive.tendon_speed_max_mm_s
-        )
-        dv = np.clip(
-            target - self._motor_vel,
-            -drive.tendon_accel_max_mm_s2 * h,
-            drive.tendon_accel_max_mm_s2 * h,
-        )
-        self._motor_vel = np.where(self._motor_stalled, 0.0, self._motor_vel + dv)
-        self._motor_pos = self._motor_pos + self._motor_vel * h
-        if np.any(self._motor_stalled & (np.abs(self._tendon_cmd) > _MOVE_EPS_MM_S)):
-            faults |= _MOTOR_STALL
-        moving = self._motor_vel != 0.0
-        self._capstan_sign = np.where(moving, -np.sign(self._motor_vel), self._capstan_sign)
+        vmax = drive.tendon_speed_max_mm_s
+        amax = drive.tendon_accel_max_mm_s2 * h
+        vel, pos, sign = [], [], []
+        for cmd, v, x, stalled, sg in zip(
+            self._tendon_cmd.tolist(),
+            self._motor_vel.tolist(),
+            self._motor_pos.tolist(),
+            self._motor_stalled.tolist(),
+            self._capstan_sign.tolist(),
+            strict=True,
+        ):
+            target = min(max(cmd, -vmax), vmax)
+            dv = min(max(target - v, -amax), amax)
+            v = 0.0 if stalled else v + dv
+            vel.append(v)
+            pos.append(x + v * h)
+            if stalled and abs(cmd) > _MOVE_EPS_MM_S:
+                faults |= _MOTOR_STALL
+            sign.append((-1.0 if v > 0.0 else 1.0) if v != 0.0 else sg)
+        self._motor_vel = np.array(vel)
+        self._motor_pos = np.array(pos)
+        self._capstan_sign = np.array(sign)
         return faults
 
-    def _advance_ballscrew(self, h: float, holding: np.ndarray) -> int:
+    def _advance_ballscrew(self, h: float, holding: tuple[bool, ...]) -> int:
         drive = self.config.drive
         faults = 0
-        target = float(
-            np.clip(
-                self._ballscrew_cmd, -drive.ballscrew_speed_max_mm_s, drive.ballscrew_speed_max_mm_s
-            )
-        )
+        vmax = drive.ballscrew_speed_max_mm_s
+        target = float(min(max(self._ballscrew_cmd, -vmax), vmax))
         if self._ballscrew_stalled:
             self._ballscrew_vel = 0.0
             if abs(self._ballscrew_cmd) > _MOVE_EPS_MM_S:
                 faults |= _MOTOR_STALL
             return faults
-        dv = float(
-            np.clip(
-                target - self._ballscrew_vel,
-                -drive.ballscrew_accel_max_mm_s2 * h,
-                drive.ballscrew_accel_max_mm_s2 * h,
-            )
-        )
+        amax = drive.ballscrew_accel_max_mm_s2 * h
+        dv = float(min(max(target - self._ballscrew_vel, -amax), amax))
         self._ballscrew_vel += dv
         area = self.d_area()
         lo, hi = 0.0, drive.ballscrew_travel_mm
@@ -391,13 +393,10 @@ class Plant(FaultInjection):
                 if abs(target) > _MOVE_EPS_MM_S:
                     faults |= _MOTOR_STALL
             else:
-                ds = float(
-                    np.clip(
-                        new - self._ballscrew,
-                        self.geom.s_min_mm[j] - self._s[j],
-                        self.geom.s_max_mm[j] - self._s[j],
-                    )
-                )
+                sj = float(self._s[j])
+                lo_s = float(self.geom.s_min_mm[j]) - sj
+                hi_s = float(self.geom.s_max_mm[j]) - sj
+                ds = float(min(max(new - self._ballscrew, lo_s), hi_s))
                 if ds > 0.0 and self._pushing_metal(j):  # the stepper stalls against metal
                     ds = 0.0
                     faults |= _MOTOR_STALL
@@ -417,18 +416,16 @@ class Plant(FaultInjection):
             return False
         return bool(ext.contact_axial_forces(self._u, self._s)[j] > BALLSCREW_PUSH_LIMIT_N)
 
-    def _slip(self, h: float, holding: np.ndarray) -> None:
+    def _slip(self, h: float, holding: tuple[bool, ...]) -> None:
         """Tubes no gripper holds or drives slide relative to their outer tube (or the port).
 
         A free tube carries the free tubes inside it along (Table I "Movable"); it moves when
         the axial load of the tendons exceeds the static friction, at a viscous rate beyond it.
         """
         sim = self.config.sim
-        driven = np.zeros(3, dtype=bool)
-        if holding[3]:
-            driven[self.d_area() - 1] = True
-        constrained = holding[:3] | driven
-        if constrained.all():
+        driven = self.d_area() - 1 if holding[3] else -1  # the tube gripper d drives
+        constrained = [holding[j] or j == driven for j in range(3)]
+        if all(constrained):
             return
         force = self.model.axial_forces(self._u)
         velocity = np.zeros(3)  # absolute tip velocities of tubes 1..3 from sliding only

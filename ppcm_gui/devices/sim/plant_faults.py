@@ -40,9 +40,9 @@ class FaultInjection:
     _stuck_value: np.ndarray
     _dropped: np.ndarray
     _motor_stalled: np.ndarray
-    _same_count: np.ndarray
+    _same_count: list[int]
     _readings: np.ndarray
-    _prev_readings: np.ndarray
+    _prev_readings: list[float]
     _tensions: np.ndarray
     _sensor_offset: np.ndarray
     _capstan_sign: np.ndarray
@@ -121,28 +121,40 @@ class FaultInjection:
         return int(tendon)
 
     def _sample_sensors(self) -> np.ndarray:
+        """True tension at the load cell (capstan friction) + offset + noise, then the
+        injected stuck and dropped cells (scalar over the 9 cells, numpy's operations)."""
         sim = self.config.sim
-        noise = (
-            self._rng.normal(0.0, sim.tension_noise_std_n, N_TENDONS)
-            if (sim.tension_noise_std_n > 0.0)
-            else np.zeros(N_TENDONS)
-        )
         at_sensor = self._tensions
         if sim.capstan_mu > 0.0:
             wrap = math.radians(sim.capstan_wrap_angle_deg)
             at_sensor = at_sensor * np.exp(sim.capstan_mu * wrap * self._capstan_sign)
-        reading = at_sensor + self._sensor_offset + noise
-        reading = np.where(self._stuck, self._stuck_value, reading)
-        return np.where(self._dropped, 0.0, reading)
+        with_offset = [
+            t + o for t, o in zip(at_sensor.tolist(), self._sensor_offset.tolist(), strict=True)
+        ]
+        if sim.tension_noise_std_n > 0.0:
+            noise = self._rng.normal(0.0, sim.tension_noise_std_n, N_TENDONS).tolist()
+            reading = [x + n for x, n in zip(with_offset, noise, strict=True)]
+        else:
+            reading = [x + 0.0 for x in with_offset]
+        if self._stuck.any() or self._dropped.any():
+            stuck_value = self._stuck_value.tolist()
+            reading = [
+                0.0 if dropped else (stuck_value[i] if stuck else x)
+                for i, (x, stuck, dropped) in enumerate(
+                    zip(reading, self._stuck.tolist(), self._dropped.tolist(), strict=True)
+                )
+            ]
+        return np.array(reading)
 
     def _sensor_faults(self) -> int:
-        same = self._readings == self._prev_readings
-        self._same_count = np.where(same, self._same_count + 1, 0)
-        self._prev_readings = self._readings.copy()
-        dropped = np.any(self._readings == 0.0)
-        stuck = self.config.sim.tension_noise_std_n > 0.0 and np.any(
-            self._same_count >= STUCK_SAMPLES
-        )
+        readings = self._readings.tolist()
+        self._same_count = [
+            c + 1 if r == p else 0
+            for r, p, c in zip(readings, self._prev_readings, self._same_count, strict=True)
+        ]
+        self._prev_readings = readings
+        dropped = 0.0 in readings
+        stuck = self.config.sim.tension_noise_std_n > 0.0 and max(self._same_count) >= STUCK_SAMPLES
         return _TENSION_SENSOR if (dropped or stuck) else 0
 
 

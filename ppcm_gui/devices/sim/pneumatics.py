@@ -5,8 +5,6 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import TypeVar
 
-import numpy as np
-
 from ppcm_gui.core import table_i
 from ppcm_gui.core.config import Config
 from ppcm_gui.core.station import GripperState
@@ -40,7 +38,7 @@ class Grippers:
         self.close_time = config.drive.gripper_close_time_s
         self.open_time = config.drive.gripper_open_time_s
         self.command: tuple[bool, bool, bool, bool] = (True, True, True, True)
-        self.jaw = np.ones(4)  # 0 open .. 1 closed
+        self.jaw = [1.0, 1.0, 1.0, 1.0]  # 0 open .. 1 closed
 
     def request(self, cmd: tuple[bool, bool, bool, bool], d_area: int) -> bool:
         """Accept a new command unless Table I forbids it (devices/table_i.py).
@@ -58,6 +56,9 @@ class Grippers:
     def advance(self, dt: float, pressure_ok: bool) -> None:
         if not pressure_ok:
             return  # no air: jaws cannot move
+        jaw = self.jaw
+        if all(j == (1.0 if c else 0.0) for j, c in zip(jaw, self.command, strict=True)):
+            return  # every jaw at its command's end: nothing moves
         for i, closed in enumerate(self.command):
             target = 1.0 if closed else 0.0
             duration = self.close_time if closed else self.open_time
@@ -69,9 +70,10 @@ class Grippers:
                     min(target, self.jaw[i] + delta) if closed else max(target, self.jaw[i] - delta)
                 )
 
-    def holding(self, pressure_ok: bool) -> np.ndarray:
-        """Which grippers clamp their tube: fully closed and enough pressure. (4,) bool"""
-        return (self.jaw >= 1.0) & pressure_ok
+    def holding(self, pressure_ok: bool) -> tuple[bool, bool, bool, bool]:
+        """Which grippers clamp their tube: fully closed and enough pressure (a, b, c, d)."""
+        a, b, c, d = (j >= 1.0 and pressure_ok for j in self.jaw)
+        return a, b, c, d
 
     def states(self, pressure_ok: bool) -> tuple[GripperState, ...]:
         out = []
