@@ -176,3 +176,35 @@ def test_gravity_gradient_by_statics_equals_the_sum_of_disk_jacobians(u, frac, g
     np.testing.assert_allclose(
         statics, summed, rtol=1e-10, atol=1e-10 * max(1.0, np.abs(summed).max())
     )
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.integers(0, 10_000),
+    fractions,
+    st.booleans(),
+    st.lists(st.integers(0, 10_000), min_size=1, max_size=24),
+)
+def test_scalar_query_of_a_few_candidates_equals_the_vectorised_query(seed, frac, turbine, picks):
+    """``_query_few`` (section frames, ``contact_small.small_pairs``) against ``_query``
+    (segment frames, ``clearance.contact_arrays``): the same lowest gaps and penetrating
+    pairs, in the same order, with the same normals and surface points."""
+    scene = TURBINE if turbine else WALL_SCENE
+    rng = np.random.default_rng(seed)
+    s = lengths(frac)
+    u = _pressed(rng) * (0.3 if turbine else 1.0)
+    ext = _loads(scene)
+    cand = np.unique(np.array(picks) % ext.backbone.size)
+    lowest, found = ext._query_few(ext._frames(u, s), cand)
+    ref_lowest, ref_found = ext._query(u, s, ext.chain.state(u, s, jacobian=False), cand)
+    np.testing.assert_allclose(lowest, ref_lowest, rtol=0, atol=1e-9)
+    assert (found is None) == (ref_found is None)
+    if found is None or ref_found is None:
+        return
+    np.testing.assert_array_equal(found[0], ref_found[0])
+    for name in ("point_index", "kind", "stage", "blade"):
+        np.testing.assert_array_equal(getattr(found[1], name), getattr(ref_found[1], name))
+    for name in ("gap_mm", "surface_point", "normal"):
+        np.testing.assert_allclose(
+            getattr(found[1], name), getattr(ref_found[1], name), rtol=0, atol=1e-9
+        )

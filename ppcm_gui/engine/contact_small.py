@@ -251,10 +251,24 @@ def small_contact_arrays(
     """Scalar ``contact_arrays`` of checked base-frame points ``p`` (few): per pair the point,
     kind (0 blade, 1 casing, 2 hub), flat blade index (-1), gap, surface point and normal
     (engine frame)."""
+    pts, kind, blade, gap, surf, normals = small_pairs(
+        model, p.tolist(), radius_mm, math.inf if with_normals else -math.inf
+    )
+    if not with_normals:
+        return pts, kind, blade, gap, surf, None
+    return pts, kind, blade, gap, surf, [n for n in normals if n is not None]
+
+
+def small_pairs(
+    model: EngineModel, p: list[list[float]] | list[Vec], radius_mm: float, normals_below: float
+) -> tuple[list[int], list[int], list[int], list[float], list[Vec], list[Vec | None]]:
+    """:func:`small_contact_arrays` of base-frame points given as a list, with the normal of
+    only those pairs whose surface distance is below ``normals_below`` (None for the others:
+    the simulator needs the normals of the penetrating pairs only)."""
     tb = tables(model)
     R, t = tb.R, tb.t
     pe: list[Vec] = []
-    for x, y, z in p.tolist():
+    for x, y, z in p:
         pe.append(
             (
                 R[0][0] * x + R[0][1] * y + R[0][2] * z + t[0],
@@ -263,8 +277,12 @@ def small_contact_arrays(
             )
         )
     rho = [math.hypot(q[1], q[2]) for q in pe]
-    pts, kind, blade, gap, surf = [], [], [], [], []
-    normals: list[Vec] | None = [] if with_normals else None
+    pts: list[int] = []
+    kind: list[int] = []
+    blade: list[int] = []
+    gap: list[float] = []
+    surf: list[Vec] = []
+    normals: list[Vec | None] = []
     hubs = []
     for i, (q, r) in enumerate(zip(pe, rho, strict=True)):
         d, below = _casing(tb, q, r)
@@ -275,8 +293,10 @@ def small_contact_arrays(
             blade.append(-1)
             gap.append(d - radius_mm)
             surf.append((q[0], q[1] * scale, q[2] * scale))
-            if normals is not None:
+            if d < normals_below:
                 normals.append(_rim_normal(tb, q, r) if below else _casing_normal(tb, q, r))
+            else:
+                normals.append(None)
         d = _hub(tb, q, r)
         if d < radius_mm:
             hubs.append((i, d))
@@ -290,8 +310,7 @@ def small_contact_arrays(
         blade.append(-1)
         gap.append(d - radius_mm)
         surf.append((x, q[1] * scale, q[2] * scale))
-        if normals is not None:
-            normals.append(_hub_normal(tb, q, r))
+        normals.append(_hub_normal(tb, q, r) if d < normals_below else None)
     for i, k, d, mid in _blade_pairs(tb, pe, rho, radius_mm):
         if d >= radius_mm:
             continue
@@ -300,7 +319,7 @@ def small_contact_arrays(
         blade.append(k)
         gap.append(d - radius_mm)
         surf.append(mid)
-        if normals is not None:
+        if d < normals_below:
             q = pe[i]
             off = (q[0] - mid[0], q[1] - mid[1], q[2] - mid[2])
             norm = math.sqrt(_dot(off, off))
@@ -308,4 +327,6 @@ def small_contact_arrays(
                 normals.append((off[0] / norm, off[1] / norm, off[2] / norm))
             else:
                 normals.append(_vec(model.blades.normal[k]))
+        else:
+            normals.append(None)
     return pts, kind, blade, gap, surf, normals

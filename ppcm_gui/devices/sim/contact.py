@@ -33,6 +33,7 @@ from ppcm_gui.engine.clearance import (
     contact_arrays,
     nearest,
 )
+from ppcm_gui.engine.contact_small import small_pairs
 
 _AXIAL_FD_MM = 1e-4  # central difference of the contact energy in the section lengths
 # broad phase: exact per-sample gaps up to the cut-off at each sample's reference state.
@@ -275,11 +276,11 @@ class ExternalLoads:
         cand = np.flatnonzero(self._ref_gap - self._moved_bound(u, s) < _PAD_MM)
         if cand.size == 0:
             return None
-        pc = self._sample_points(u, s, st, cand)
-        near = contact_arrays(self.scene, pc, self.radius + _REF_CUTOFF_MM, with_normals=True)
-        gap = near.gap_mm + _REF_CUTOFF_MM  # gaps of the tube itself
-        lowest = np.full(cand.size, _REF_CUTOFF_MM)
-        np.minimum.at(lowest, near.point_index, gap)
+        lowest: list[float] | np.ndarray
+        if cand.size <= _SCALAR_SAMPLES and isinstance(st, SectionState):
+            lowest, found = self._query_few(st, cand)
+        else:
+            lowest, found = self._query(u, s, st, cand)
         self._ref_u[cand] = u
         self._ref_s[cand] = s
         self._ref_gap[cand] = lowest
@@ -291,9 +292,22 @@ class ExternalLoads:
         elif self._ref_s_common is not None and not np.array_equal(self._ref_s_common, s):
             self._ref_s_common, self._weights = None, None
             self._last_s = s.copy()
+        return found
+
+    def _query(
+        self, u: np.ndarray, s: np.ndarray, st: _Frames, cand: np.ndarray
+    ) -> tuple[np.ndarray, _Found]:
+        """(lowest tube gap per candidate, capped at the cut-off; the penetrating pairs) by
+        the vectorised query (``clearance.contact_arrays``)."""
+        pc = self._sample_points(u, s, st, cand)
+        assert self.scene is not None
+        near = contact_arrays(self.scene, pc, self.radius + _REF_CUTOFF_MM, with_normals=True)
+        gap = near.gap_mm + _REF_CUTOFF_MM  # gaps of the tube itself
+        lowest = np.full(cand.size, _REF_CUTOFF_MM)
+        np.minimum.at(lowest, near.point_index, gap)
         hit = np.flatnonzero(gap < 0.0)
         if hit.size == 0:
-            return None
+            return lowest, None
         assert near.normal is not None
         ca = ContactArrays(
             point_index=near.point_index[hit],
@@ -304,7 +318,44 @@ class ExternalLoads:
             surface_point=near.surface_point[hit],
             normal=near.normal[hit],
         )
-        return cand[ca.point_index], ca
+        return lowest, (cand[ca.point_index], ca)
+
+    def _query_few(self, st: SectionState, cand: np.ndarray) -> tuple[list[float], _Found]:
+        """:meth:`_query` of a few candidates in scalar math (``contact_small.small_pairs``):
+        the same pairs, order, gaps, surface points and normals; the normals and base-frame
+        arrays only for the penetrating pairs."""
+        idx = cand.tolist()
+        pts = [self.sections.point(st, i) for i in idx]
+        if not all(math.isfinite(x) for p in pts for x in p):
+            raise ValueError("points: contains non-finite values")
+        scene = self.scene
+        assert scene is not None
+        pi, kind, blade, gap, surf, normals = small_pairs(
+            scene, pts, self.radius + _REF_CUTOFF_MM, self.radius
+        )
+        lowest = [_REF_CUTOFF_MM] * len(idx)
+        hits = []
+        for j, (i, g) in enumerate(zip(pi, gap, strict=True)):
+            tube = g + _REF_CUTOFF_MM  # the gap of the tube itself
+            if tube < lowest[i]:
+                lowest[i] = tube
+            if tube < 0.0:
+                hits.append((j, tube))
+        if not hits:
+            return lowest, None
+        b = scene.blades
+        rows = [j for j, _ in hits]
+        ks = [blade[j] for j in rows]
+        ca = ContactArrays(
+            point_index=np.array([pi[j] for j in rows], dtype=np.int64),
+            kind=np.array([kind[j] for j in rows], dtype=np.int64),
+            stage=np.array([int(b.stage[k]) if k >= 0 else -1 for k in ks], dtype=np.int64),
+            blade=np.array([int(b.index[k]) if k >= 0 else -1 for k in ks], dtype=np.int64),
+            gap_mm=np.array([g for _, g in hits]),
+            surface_point=scene.to_base(np.array([surf[j] for j in rows])),
+            normal=scene.direction_to_base(np.array([normals[j] for j in rows])),
+        )
+        return lowest, (cand[ca.point_index], ca)
 
     def _contact_energy(self, u: np.ndarray, s: np.ndarray, st: _Frames) -> float:
         return _penalty(self.k, self._contact_arrays(u, s, st))
