@@ -57,9 +57,11 @@ class ElasticModel:
         self._dirs = [(float(x), float(y)) for x, y in geom.hole_dirs.tolist()]
         self._d = float(geom.pitch_radius_mm)
         self._lengths: np.ndarray | None = None  # the lengths the s-terms were computed for
+        self._lengths_list: list[float] | None = None
         self._straight = geom.drive_path_mm + geom.disk_height_mm * (
             self._mask @ geom.n_segments
         )  # the part of every path that does not depend on u: drive path + disks
+        self._straight_list = self._straight.tolist()
         self.set_state(
             geom.s_min_mm.copy(), np.full(N_TENDONS, 1.0), np.ones(N_TENDONS, dtype=bool)
         )
@@ -68,8 +70,10 @@ class ElasticModel:
         """Section lengths (3,), tendon free lengths (9,) and which tendons carry load (9,)."""
         g = self.geom
         s = np.array(s, dtype=float)  # copies: callers may change theirs in place
-        if self._lengths is None or not np.array_equal(s, self._lengths):  # lengths changed
+        s_list = s.tolist()
+        if s_list != self._lengths_list:  # lengths changed
             self._lengths = s.copy()
+            self._lengths_list = s_list
             self.s = s
             self.a = g.arc_lengths(self.s)
             self._w = self._mask * (g.n_segments * self.a)  # (9, 3)
@@ -85,9 +89,14 @@ class ElasticModel:
             ]
         self.free = np.array(free, dtype=float)
         self.carrying = np.array(carrying, dtype=bool)
-        self._ka = np.where(self.carrying, self.ea_n / self.free, 0.0)
-        self._base = (self._straight - self.free).tolist()  # path minus free length at u = 0
-        self._ka_list = self._ka.tolist()
+        free_l = self.free.tolist()
+        ea = self.ea_n
+        self._ka_list = [
+            ea / f if c else 0.0 for f, c in zip(free_l, self.carrying.tolist(), strict=True)
+        ]
+        self._ka = np.array(self._ka_list)
+        # path minus free length at u = 0
+        self._base = [p - f for p, f in zip(self._straight_list, free_l, strict=True)]
         self._cache: tuple[np.ndarray | None, list[float]] = (None, [0.0] * N_TENDONS)
 
     # -- pieces -----------------------------------------------------------------------------

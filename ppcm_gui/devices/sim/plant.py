@@ -95,7 +95,7 @@ class Plant(FaultInjection):
             )
         self._rng = np.random.default_rng(seed)
         drive, sim = config.drive, config.sim
-        self._area_bounds = np.asarray(drive.area_bounds_mm)
+        self._area_bounds = tuple(float(x) for x in drive.area_bounds_mm)
         self._t = 0.0
         # backbone
         self._s = self.geom.s_min_mm.copy()
