@@ -5,7 +5,9 @@ scene, no gravity: elastic energy only) is the baseline; the turbine scene (grav
 broad phase, a tube running close to the port bore) with tendons moving; pressed on a plate
 (contact + gravity every step). Each scene runs twice: with the fast paths of
 ``devices/sim/contact.py`` (memo of the line search's trial, one query per candidate set, the
-bound's per-sample weights) and with them off (the previous formulation, ``_Reference``).
+bound's per-sample weights, the section frames, the scalar query) and with them off (the
+previous formulation: ``ReferenceExternalLoads`` on the frames of all 28 segments and
+``ReferenceElasticModel``, the elastic model in numpy; the plant's bookkeeping is shared).
 The thread CPU time (a mean: the clock ticks coarsely) is less sensitive to the load than
 the wall time, not immune to it. Say the load with every figure:
 
@@ -22,6 +24,7 @@ import numpy as np
 
 from ppcm_gui.core.config import load_config
 from ppcm_gui.devices.sim.contact import ReferenceExternalLoads
+from ppcm_gui.devices.sim.elastic_reference import ReferenceElasticModel
 from ppcm_gui.devices.sim.fixtures import wall_scene
 from ppcm_gui.devices.sim.plant import Plant
 from ppcm_gui.devices.sim.scene import Scene
@@ -45,6 +48,7 @@ def main() -> None:
             plant = Plant(cfg, scene=Scene.load(scene) if scene else Scene.from_dict(PLATE))
             if variant == "reference":
                 plant.model.external.__class__ = _Reference
+                plant.model.__class__ = ReferenceElasticModel
             plants[f"{name} {variant}"] = plant
     moving = np.zeros(9)
     moving[[6, 8]] = -2.0

@@ -47,7 +47,7 @@ _REBASE_AFTER = 25
 
 # up to this many samples take the scalar per-section path (sections.py) for their points
 # and Jacobians; more (the first query of all 231, a deep press) the vectorised segment chain
-_SCALAR_SAMPLES = 24
+_SCALAR_SAMPLES = 32  # as contact_small.SMALL_MAX
 
 # (sample indices, arrays) of the penetrating (sample, object) pairs, with normals; None if none
 _Found = tuple[np.ndarray, ContactArrays] | None
@@ -326,7 +326,7 @@ class ExternalLoads:
         arrays only for the penetrating pairs."""
         idx = cand.tolist()
         pts = [self.sections.point(st, i) for i in idx]
-        if not all(math.isfinite(x) for p in pts for x in p):
+        if not math.isfinite(sum(x + y + z for x, y, z in pts)):  # any NaN or inf
             raise ValueError("points: contains non-finite values")
         scene = self.scene
         assert scene is not None

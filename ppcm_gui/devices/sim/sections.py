@@ -103,8 +103,8 @@ class SectionState:
     disk_sum: list[tuple[complex, complex]]  # per section: (xi, Z) summed over disks 1..n_k
     tip_jac: list[tuple[Vec, Vec]]  # per section: d tip / du_k, local (columns x, y)
     tip_rot: list[tuple[Vec, Vec]]  # per section: the tip's rotation Jacobian, local
-    world_jac: list[tuple[Vec, Vec, Vec, Vec]] | None = None  # per section (A_x, A_y, B_x,
-    # B_y): the tip's translation and rotation Jacobians in the world
+    world_jac: list[tuple[Vec, Vec, Vec, Vec]] | None = None  # per section but the last
+    # (A_x, A_y, B_x, B_y): the tip's translation and rotation Jacobians in the world
 
 
 def _rotated(
@@ -275,9 +275,9 @@ class SectionChain:
         return np.array([self.point(st, i) for i in idx.tolist()]).reshape(-1, 3)
 
     def _world_jac(self, st: SectionState) -> list[tuple[Vec, Vec, Vec, Vec]]:
-        if st.world_jac is None:
+        if st.world_jac is None:  # only the sections with samples beyond them: not the last
             out = []
-            for i in range(N_SECTIONS):
+            for i in range(N_SECTIONS - 1):
                 r = st.rot[i]
                 (tx, ty), (wx, wy) = st.tip_jac[i], st.tip_rot[i]
                 out.append((_apply(r, tx), _apply(r, ty), _apply(r, wx), _apply(r, wy)))
@@ -291,7 +291,7 @@ class SectionChain:
         r = st.rot[k]
         xi = xc.real
         p = _add(st.org[k], _apply(r, (xi * ux, xi * uy, zc.real)))
-        wj = self._world_jac(st)
+        wj = self._world_jac(st) if k > 0 else []
         zero: Vec = (0.0, 0.0, 0.0)
         cols: list[Vec] = [zero] * (2 * N_SECTIONS)
         for m in range(k):
