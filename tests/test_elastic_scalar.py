@@ -1,21 +1,20 @@
 """The elastic model's scalar evaluation against its previous numpy form and finite differences.
 
-``elastic.ElasticModel`` computes energy, gradient, exact and Gauss-Newton Hessians and the
-Newton step in scalar Python; ``elastic_reference.ReferenceElasticModel`` keeps the numpy
-formulation. Random shapes, lengths, free lengths (taut and slack tendons), broken tendons,
-with and without gravity + contact: equal to roundoff; the 6x6 Cholesky solve agrees with
-numpy's on positive definite matrices and refuses exactly the ones numpy refuses.
+``elastic.ElasticModel`` computes energy, gradient, exact and Gauss-Newton Hessians in scalar
+Python (the Gauss-Newton product in numpy); ``elastic_reference.ReferenceElasticModel`` keeps
+the numpy formulation. Random shapes, lengths, free lengths (taut and slack tendons), broken
+tendons, with and without gravity + contact: equal to roundoff, and the Newton step from them
+agrees.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ppcm_gui.core.config import load_config
-from ppcm_gui.devices.sim.elastic import ElasticModel, _cholesky_solve
+from ppcm_gui.devices.sim.elastic import ElasticModel
 from ppcm_gui.devices.sim.elastic_reference import ReferenceElasticModel
 from ppcm_gui.devices.sim.fixtures import wall_scene
 from ppcm_gui.devices.sim.plant import Plant
@@ -86,28 +85,3 @@ def test_scalar_gradient_matches_finite_differences(u, frac, slack):
         [(model.energy(u + h * e) - model.energy(u - h * e)) / (2 * h) for e in np.eye(6)]
     )
     np.testing.assert_allclose(ev.grad, fd, rtol=1e-5, atol=1e-4 * max(1.0, np.abs(fd).max()))
-
-
-@settings(max_examples=60, deadline=None)
-@given(st.integers(0, 10_000), st.floats(-2.0, 2.0))
-def test_cholesky_solve_agrees_with_numpy(seed, shift):
-    rng = np.random.default_rng(seed)
-    a = rng.normal(size=(6, 6))
-    m = a @ a.T + shift * np.eye(6)  # positive definite for shift > 0, often not below
-    b = rng.normal(size=6)
-    got = _cholesky_solve(m.tolist(), b.tolist())
-    try:
-        np.linalg.cholesky(m)
-    except np.linalg.LinAlgError:
-        assert got is None
-        return
-    assert got is not None
-    np.testing.assert_allclose(
-        got, np.linalg.solve(m, b), rtol=1e-8, atol=1e-8 * np.abs(np.linalg.solve(m, b)).max()
-    )
-
-
-def test_cholesky_solve_refuses_nan_and_singular():
-    assert _cholesky_solve([[float("nan")] * 6] * 6, [1.0] * 6) is None
-    assert _cholesky_solve(np.zeros((6, 6)).tolist(), [1.0] * 6) is None
-    assert _cholesky_solve(np.eye(6).tolist(), [1.0] * 6) == pytest.approx([1.0] * 6)

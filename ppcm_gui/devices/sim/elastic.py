@@ -164,38 +164,39 @@ class ElasticModel:
         gk = [x[1] * a2 / 2.0 for x, a2 in zip(sinc, self._a2_list, strict=True)]  # dS/du = gk u
         n6 = 2 * N_SECTIONS
         grad = [b * x for b, x in zip(self._bend_list, ul, strict=True)]
-        hgn = [[0.0] * n6 for _ in range(n6)]  # upper triangle
+        jrows: list[list[float]] = []  # dP_i/du of the taut tendons
+        kts: list[float] = []
         alpha = [0.0] * N_SECTIONS
         beta = [[0.0, 0.0] for _ in range(N_SECTIONS)]
         stretch = 0.0
         exts = []
         for base, row, ka in zip(self._base, self._rows, self._ka_list, strict=True):
             ext = base
-            jac: list[tuple[int, float]] = []
+            jac = [0.0] * n6
+            wms = []
             for k, w, ex, ey in row:
                 ux, uy = ul[2 * k], ul[2 * k + 1]
                 m = 1.0 - d * (ex * ux + ey * uy)
-                ext += w * m * s0[k]
+                wm = w * m
+                wms.append(wm)
+                ext += wm * s0[k]
                 # dP_i/du_k = w_ik [m_ik gk u_k - d s0_k e_i]
                 mg, ds = m * gk[k], d * s0[k]
-                jac.append((2 * k, w * (mg * ux - ds * ex)))
-                jac.append((2 * k + 1, w * (mg * uy - ds * ey)))
+                jac[2 * k] = w * (mg * ux - ds * ex)
+                jac[2 * k + 1] = w * (mg * uy - ds * ey)
             exts.append(ext)
             if not (ext > 0.0 and ka != 0.0):
                 continue  # slack or not carrying: no tension, no stiffness
             t = ka * ext
             stretch += t * ext
-            for c, j in jac:
-                grad[c] += j * t
-            for a_, (c1, j1) in enumerate(jac):
-                kj = ka * j1
-                h1 = hgn[c1]
-                for c2, j2 in jac[a_:]:
-                    h1[c2] += kj * j2
-            for k, w, ex, ey in row:
-                ux, uy = ul[2 * k], ul[2 * k + 1]
+            for k, _, _, _ in row:
+                grad[2 * k] += jac[2 * k] * t
+                grad[2 * k + 1] += jac[2 * k + 1] * t
+            jrows.append(jac)
+            kts.append(ka)
+            for (k, w, ex, ey), wm in zip(row, wms, strict=True):
+                alpha[k] += t * wm
                 tw = t * w
-                alpha[k] += tw * (1.0 - d * (ex * ux + ey * uy))
                 b = beta[k]
                 b[0] += tw * ex
                 b[1] += tw * ey
@@ -204,13 +205,15 @@ class ElasticModel:
         for b_, x in zip(self._bend_list, ul, strict=True):
             bend += b_ * x * x
         energy = 0.5 * (bend + stretch)
-        for c in range(n6):
-            hgn[c][c] += self._bend_list[c]
-            for c2 in range(c + 1, n6):
-                hgn[c2][c] = hgn[c][c2]
+        if jrows:
+            jm = np.array(jrows)
+            hgn_a = (jm.T * np.array(kts)) @ jm
+        else:
+            hgn_a = np.zeros((n6, n6))
+        hgn_a.flat[:: n6 + 1] += self._bend
         # curvature of the paths, block-diagonal per section:
         # sum_i t_i d2P_i/du_k2 = alpha_k (gk I + hk u u^T) - d gk (u beta^T + beta u^T)
-        hess = [r[:] for r in hgn]
+        blocks = [[0.0] * n6 for _ in range(n6)]
         for k in range(N_SECTIONS):
             ux, uy = ul[2 * k], ul[2 * k + 1]
             bx, by = beta[k]
@@ -218,14 +221,13 @@ class ElasticModel:
             hk = sinc[k][2] * a2 * a2 / 4.0
             ag, ah, dg = alpha[k] * gk[k], alpha[k] * hk, d * gk[k]
             i = 2 * k
-            hess[i][i] += ag + ah * ux * ux - 2.0 * dg * ux * bx
-            hess[i + 1][i + 1] += ag + ah * uy * uy - 2.0 * dg * uy * by
+            blocks[i][i] = ag + ah * ux * ux - 2.0 * dg * ux * bx
+            blocks[i + 1][i + 1] = ag + ah * uy * uy - 2.0 * dg * uy * by
             off = ah * ux * uy - dg * (ux * by + bx * uy)
-            hess[i][i + 1] += off
-            hess[i + 1][i] += off
+            blocks[i][i + 1] = off
+            blocks[i + 1][i] = off
+        hess_a = hgn_a + np.array(blocks)
         grad_a = np.array(grad)
-        hess_a = np.array(hess)
-        hgn_a = np.array(hgn)
         if self.external.active:  # gravity and contact: exact gradient, Gauss-Newton Hessian
             e_ext, g_ext, h_ext = self.external.evaluate(u, self.s)
             energy += e_ext
@@ -296,50 +298,11 @@ class ElasticModel:
                     return u, True
         return u, False
 
-    def _newton_step(self, ev: _Evaluation) -> tuple[np.ndarray, bool]:
+    @staticmethod
+    def _newton_step(ev: _Evaluation) -> tuple[np.ndarray, bool]:
         """Exact Newton step where the Hessian is convex, else Gauss-Newton; (step, exact)."""
-        rhs = (-ev.grad).tolist()
-        step = _cholesky_solve(ev.hess.tolist(), rhs)
-        if step is not None:
-            return np.array(step), True
-        step = _cholesky_solve(ev.hess_gn.tolist(), rhs)
-        if step is not None:
-            return np.array(step), False
-        return np.linalg.solve(ev.hess_gn, -ev.grad), False
-
-
-def _cholesky_solve(a: list[list[float]], b: list[float]) -> list[float] | None:
-    """x with a x = b by Cholesky (lower triangle of a), None unless a is positive definite
-    (a pivot <= 0 or NaN: the test ``numpy.linalg.cholesky`` makes). Scalar: 6x6."""
-    n = len(b)
-    low: list[list[float]] = []
-    for j in range(n):
-        row_j = a[j]
-        lj = [0.0] * n
-        for i in range(j):
-            li = low[i]
-            acc = row_j[i]
-            for m in range(i):
-                acc -= li[m] * lj[m]
-            lj[i] = acc / li[i]
-        acc = row_j[j]
-        for m in range(j):
-            acc -= lj[m] * lj[m]
-        if not acc > 0.0:
-            return None
-        lj[j] = math.sqrt(acc)
-        low.append(lj)
-    y = [0.0] * n
-    for i in range(n):
-        li = low[i]
-        acc = b[i]
-        for m in range(i):
-            acc -= li[m] * y[m]
-        y[i] = acc / li[i]
-    x = [0.0] * n
-    for i in range(n - 1, -1, -1):
-        acc = y[i]
-        for m in range(i + 1, n):
-            acc -= low[m][i] * x[m]
-        x[i] = acc / low[i][i]
-    return x
+        try:
+            np.linalg.cholesky(ev.hess)
+            return np.linalg.solve(ev.hess, -ev.grad), True
+        except np.linalg.LinAlgError:
+            return np.linalg.solve(ev.hess_gn, -ev.grad), False

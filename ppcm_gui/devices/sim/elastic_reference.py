@@ -87,10 +87,3 @@ class ReferenceElasticModel(ElasticModel):
             hess_gn += h_ext
             hess += h_ext
         return _Evaluation(energy, grad, hess, hess_gn)
-
-    def _newton_step(self, ev: _Evaluation) -> tuple[np.ndarray, bool]:
-        try:
-            np.linalg.cholesky(ev.hess)
-            return np.linalg.solve(ev.hess, -ev.grad), True
-        except np.linalg.LinAlgError:
-            return np.linalg.solve(ev.hess_gn, -ev.grad), False
