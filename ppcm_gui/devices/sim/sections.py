@@ -133,11 +133,15 @@ class SectionChain:
             where.append((k, self.n[k], -1.0))
         assert len(where) == backbone.size
         self.where = where
+        self._arcs: tuple[list[float], list[float]] = ([], [])
 
     def state(self, u: np.ndarray, s: np.ndarray) -> SectionState:
         """The section frames at curvature u (6,) and section lengths s (3,)."""
         uu = np.asarray(u, dtype=float).tolist()
-        a_all = self._geom.arc_lengths(np.asarray(s, dtype=float)).tolist()
+        s_key = np.asarray(s, dtype=float).tolist()
+        if s_key != self._arcs[0]:  # the lengths rarely change: keep their arc lengths
+            self._arcs = (s_key, self._geom.arc_lengths(np.array(s_key)).tolist())
+        a_all = self._arcs[1]
         h2 = self.h2
         u3: list[tuple[float, float]] = []
         kks: list[complex] = []
@@ -161,13 +165,14 @@ class SectionChain:
             zs = h2 + sg + h2 * c
             cj, sj = 1.0 + 0j, 0j
             cs = ss = big_c = big_s = 0j
+            ksg = kk * sg
             nodes = [(cj, sj, cs, ss)]
             for _ in range(n):
                 cs += cj
                 ss += sj
                 big_c += cs
                 big_s += ss
-                cj, sj = cj * c - kk * sj * sg, sj * c + cj * sg
+                cj, sj = cj * c - sj * ksg, sj * c + cj * sg
                 nodes.append((cj, sj, cs, ss))
             tip_x, tip_z = _rotated(cs, ss, kk, xs, zs)  # sum of the n steps, each turned
             sums.append(_rotated(big_c, big_s, kk, xs, zs))
@@ -188,9 +193,14 @@ class SectionChain:
             )  # fmt: skip
             xr, zr = tip_x.real, tip_z.real
             tips.append(_planar_jacobian(ux, uy, xr, tip_x.imag / _H, tip_z.imag / _H))
-            r_k, o_k = rot[k], org[k]
-            org.append(_add(o_k, _apply(r_k, (xr * ux, xr * uy, zr))))
-            rot.append(_mul(r_k, r_end))
+            tip: Vec = (xr * ux, xr * uy, zr)
+            if k == 0:  # the first base frame is the port's
+                org.append(tip)
+                rot.append(r_end)
+            else:
+                r_k = rot[k]
+                org.append(_add(org[k], _apply(r_k, tip)))
+                rot.append(_mul(r_k, r_end))
             u3.append((ux, uy))
             kks.append(kk)
             steps.append((xs, zs))
