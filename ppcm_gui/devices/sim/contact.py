@@ -83,6 +83,12 @@ class SimContact:
         }
 
 
+def _equal(a: np.ndarray, b: np.ndarray) -> bool:
+    """``np.array_equal`` of two length-3 vectors, a few times faster."""
+    same: bool = a.tolist() == b.tolist()
+    return same
+
+
 def _penalty(k: float, found: _Found) -> float:
     """k/2 sum of the squared penetrations of the pairs found."""
     if found is None:
@@ -210,7 +216,7 @@ class ExternalLoads:
         there, ``sum_k W_ik |u_k - u_ref,ik|`` with the per-sample weights
         ``W_ik = (sigma_i - sigma_k)+ n_k a_k`` kept between calls."""
         common = self._ref_s_common
-        if common is None or not np.array_equal(common, s):
+        if common is None or not _equal(common, s):
             return self._moved_bound_general(u, s)
         if self._weights is None:
             sigma = self.chain.path_lengths(s)
@@ -268,7 +274,7 @@ class ExternalLoads:
             self._ref_gap = np.full(n, -1.0)  # everything is a candidate once
             self._ref_s_common, self._weights = s.copy(), None
         if self._ref_s_common is None:  # mixed lengths: rebase once they stay put a while
-            same = np.array_equal(s, self._last_s)
+            same = _equal(s, self._last_s)
             self._steady = self._steady + 1 if same else 0
             self._last_s = s.copy()
             if self._steady >= _REBASE_AFTER:
@@ -286,10 +292,10 @@ class ExternalLoads:
         self._ref_gap[cand] = lowest
         self.refreshes += cand.size
         if cand.size == n:  # every reference at these lengths: the bound's fast path
-            if self._ref_s_common is None or not np.array_equal(self._ref_s_common, s):
+            if self._ref_s_common is None or not _equal(self._ref_s_common, s):
                 self._ref_s_common, self._weights = s.copy(), None
             self._steady = 0
-        elif self._ref_s_common is not None and not np.array_equal(self._ref_s_common, s):
+        elif self._ref_s_common is not None and not _equal(self._ref_s_common, s):
             self._ref_s_common, self._weights = None, None
             self._last_s = s.copy()
         return found
