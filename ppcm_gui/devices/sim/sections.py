@@ -33,7 +33,8 @@ from ppcm_gui.devices.sim.geometry import N_SECTIONS
 Vec = tuple[float, float, float]
 Mat = tuple[Vec, Vec, Vec]
 # forward-mode derivative in K = |u|^2 by complex arithmetic: each planar value is carried
-# as value + i H d/dK; products add the H^2 terms, ~1e-42 of the value: far below rounding
+# as value + i H d/dK; a product's real part gains -H^2 (products of derivatives), ~1e-35
+# of the values at these lengths (derivatives up to ~1e4 mm^4): far below rounding
 _H = 2.0**-70
 _I3: Mat = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
