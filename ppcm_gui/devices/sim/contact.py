@@ -124,8 +124,9 @@ class ExternalLoads:
         self.chain = SegmentChain(self.backbone)
         self.sections = SectionChain(self.backbone)
         bb = self.backbone
-        self._mass3 = np.asarray(disk_mass_kg, dtype=float).reshape(N_SECTIONS)  # per disk
-        self.mass = self._mass3[bb.disk_section]  # (D,)
+        # the mass of one disk, per section, and of every disk
+        self._mass3 = np.asarray(disk_mass_kg, dtype=float).reshape(N_SECTIONS)
+        self.mass = self._mass3[bb.disk_section]
         self.gravity = np.asarray(gravity_m_s2, dtype=float).reshape(3)
         self.scene = scene
         self.radius = float(radius_mm)
