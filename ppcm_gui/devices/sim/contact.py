@@ -25,6 +25,7 @@ import numpy as np
 from ppcm_gui.devices.sim.backbone import Backbone
 from ppcm_gui.devices.sim.frames import ChainState, SegmentChain
 from ppcm_gui.devices.sim.geometry import N_SECTIONS, PlantGeometry
+from ppcm_gui.devices.sim.sections import SectionChain, SectionState
 from ppcm_gui.engine.clearance import (
     KINDS,
     ContactArrays,
@@ -32,6 +33,7 @@ from ppcm_gui.engine.clearance import (
     contact_arrays,
     nearest,
 )
+from ppcm_gui.engine.contact_small import small_pairs
 
 _AXIAL_FD_MM = 1e-4  # central difference of the contact energy in the section lengths
 # broad phase: exact per-sample gaps up to the cut-off at each sample's reference state.
@@ -43,8 +45,14 @@ _PAD_MM = 0.05
 # trigger one exact query of every sample, which brings the bound back to its fast path
 _REBASE_AFTER = 25
 
+# up to this many samples take the scalar per-section path (sections.py) for their points
+# and Jacobians; more (the first query of all 231, a deep press) the vectorised segment chain
+_SCALAR_SAMPLES = 32  # as contact_small.SMALL_MAX
+
 # (sample indices, arrays) of the penetrating (sample, object) pairs, with normals; None if none
 _Found = tuple[np.ndarray, ContactArrays] | None
+# the frames of one evaluation: per section (the plant's path) or per segment (the reference)
+_Frames = SectionState | ChainState
 
 
 @dataclass(frozen=True, slots=True)
@@ -75,6 +83,12 @@ class SimContact:
         }
 
 
+def _equal(a: np.ndarray, b: np.ndarray) -> bool:
+    """``np.array_equal`` of two length-3 vectors, a few times faster."""
+    same: bool = a.tolist() == b.tolist()
+    return same
+
+
 def _penalty(k: float, found: _Found) -> float:
     """k/2 sum of the squared penetrations of the pairs found."""
     if found is None:
@@ -86,7 +100,9 @@ def _penalty(k: float, found: _Found) -> float:
 class ExternalLoads:
     """Gravity and scene contact as energy terms of the curvature vector u at lengths s.
 
-    The samples and Jacobians come from ``frames.SegmentChain`` (closed form). A broad phase
+    Gravity and the few samples the broad phase keeps come from the three section transforms
+    (``sections.SectionChain``, scalar math), all samples at once from ``frames.SegmentChain``
+    (closed form, vectorised; :class:`ReferenceExternalLoads` uses it throughout). A broad phase
     keeps the contact query to the samples that can touch: every sample's exact gap (capped at
     ``_REF_CUTOFF_MM``) is stored at a reference shape, and between references each sample can
     have moved at most ``sigma_i Theta + sum |ds|`` (``sigma_i`` its path length from the base,
@@ -106,8 +122,11 @@ class ExternalLoads:
     ) -> None:
         self.backbone = Backbone(geom)
         self.chain = SegmentChain(self.backbone)
+        self.sections = SectionChain(self.backbone)
         bb = self.backbone
-        self.mass = np.asarray(disk_mass_kg, dtype=float)[bb.disk_section]  # (D,)
+        # the mass of one disk, per section, and of every disk
+        self._mass3 = np.asarray(disk_mass_kg, dtype=float).reshape(N_SECTIONS)
+        self.mass = self._mass3[bb.disk_section]
         self.gravity = np.asarray(gravity_m_s2, dtype=float).reshape(3)
         self.scene = scene
         self.radius = float(radius_mm)
@@ -131,7 +150,7 @@ class ExternalLoads:
         self._steady = 0  # calls at unchanged lengths while the references are mixed
         # the last (u, s) whose energy was computed: its frames and penetrating pairs, so the
         # gradient at an accepted line-search point costs no second query
-        self._memo: tuple[bytes, ChainState, _Found] | None = None
+        self._memo: tuple[bytes, _Frames, _Found] | None = None
 
     @property
     def active(self) -> bool:
@@ -146,7 +165,7 @@ class ExternalLoads:
             return 0.0
         u = np.asarray(u, dtype=float)
         s = np.asarray(s, dtype=float)
-        st = self.chain.state(u, s, jacobian=False)
+        st = self._frames(u, s)
         found = self._contact_arrays(u, s, st)
         self._memo = (u.tobytes() + s.tobytes(), st, found)
         return self._gravity_energy(st) + _penalty(self.k, found)
@@ -154,12 +173,42 @@ class ExternalLoads:
     def gravity_energy(self, u: np.ndarray, s: np.ndarray) -> float:
         if not self._has_gravity:
             return 0.0
-        return self._gravity_energy(self.chain.state(u, s, jacobian=False))
+        return self._gravity_energy(self._frames(u, s))
 
-    def _gravity_energy(self, st: ChainState) -> float:
+    # -- the frames and what is computed from them (overridden by the reference) -------------
+    def _frames(self, u: np.ndarray, s: np.ndarray) -> _Frames:
+        return self.sections.state(u, s)
+
+    def _gravity_energy(self, st: _Frames) -> float:
         if not self._has_gravity:
             return 0.0
-        return -float(np.sum(self._weight * self.chain.disk_points(st)))
+        assert isinstance(st, SectionState)
+        return -self.sections.gravity_potential(st, self._mass3, self.gravity)
+
+    def _gravity_gradient(self, st: _Frames) -> np.ndarray:
+        """(6,) d/du of sum_j m_j g . p_j."""
+        assert isinstance(st, SectionState)
+        return self.sections.gravity_gradient(st, self._mass3, self.gravity)
+
+    def _sample_points(
+        self, u: np.ndarray, s: np.ndarray, st: _Frames, idx: np.ndarray
+    ) -> np.ndarray:
+        """(K, 3) the samples idx: scalar per sample for a few, else all frames at once."""
+        if idx.size <= _SCALAR_SAMPLES and isinstance(st, SectionState):
+            return self.sections.points(st, idx)
+        chain_st = st if isinstance(st, ChainState) else self.chain.state(u, s, jacobian=False)
+        return self.chain.points(chain_st, idx)
+
+    def _normal_jacobian(
+        self, u: np.ndarray, s: np.ndarray, st: _Frames, idx: np.ndarray, normal: np.ndarray
+    ) -> np.ndarray:
+        """(K, 6) n_i^T dp_i/du of the samples idx with unit normals (K, 3)."""
+        if idx.size <= _SCALAR_SAMPLES and isinstance(st, SectionState):
+            return self.sections.normal_jacobian(st, idx, normal)
+        chain_st = st if isinstance(st, ChainState) else self.chain.state(u, s, jacobian=False)
+        J = self.chain.jacobian(chain_st, idx)
+        jn: np.ndarray = np.einsum("kj,kjl->kl", normal, J)  # (K, 6)
+        return jn
 
     # -- broad phase --------------------------------------------------------------------------
     def _moved_bound(self, u: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -168,7 +217,7 @@ class ExternalLoads:
         there, ``sum_k W_ik |u_k - u_ref,ik|`` with the per-sample weights
         ``W_ik = (sigma_i - sigma_k)+ n_k a_k`` kept between calls."""
         common = self._ref_s_common
-        if common is None or not np.array_equal(common, s):
+        if common is None or not _equal(common, s):
             return self._moved_bound_general(u, s)
         if self._weights is None:
             sigma = self.chain.path_lengths(s)
@@ -207,7 +256,7 @@ class ExternalLoads:
         bound: np.ndarray = np.einsum("ij,ij->i", beyond, theta) + stretch
         return bound
 
-    def _contact_arrays(self, u: np.ndarray, s: np.ndarray, st: ChainState) -> _Found:
+    def _contact_arrays(self, u: np.ndarray, s: np.ndarray, st: _Frames) -> _Found:
         """(sample indices, arrays with normals) of the penetrating (sample, object) pairs;
         None if none.
 
@@ -226,7 +275,7 @@ class ExternalLoads:
             self._ref_gap = np.full(n, -1.0)  # everything is a candidate once
             self._ref_s_common, self._weights = s.copy(), None
         if self._ref_s_common is None:  # mixed lengths: rebase once they stay put a while
-            same = np.array_equal(s, self._last_s)
+            same = _equal(s, self._last_s)
             self._steady = self._steady + 1 if same else 0
             self._last_s = s.copy()
             if self._steady >= _REBASE_AFTER:
@@ -234,25 +283,38 @@ class ExternalLoads:
         cand = np.flatnonzero(self._ref_gap - self._moved_bound(u, s) < _PAD_MM)
         if cand.size == 0:
             return None
-        pc = self.chain.points(st, cand)
-        near = contact_arrays(self.scene, pc, self.radius + _REF_CUTOFF_MM, with_normals=True)
-        gap = near.gap_mm + _REF_CUTOFF_MM  # gaps of the tube itself
-        lowest = np.full(cand.size, _REF_CUTOFF_MM)
-        np.minimum.at(lowest, near.point_index, gap)
+        lowest: list[float] | np.ndarray
+        if cand.size <= _SCALAR_SAMPLES and isinstance(st, SectionState):
+            lowest, found = self._query_few(st, cand)
+        else:
+            lowest, found = self._query(u, s, st, cand)
         self._ref_u[cand] = u
         self._ref_s[cand] = s
         self._ref_gap[cand] = lowest
         self.refreshes += cand.size
         if cand.size == n:  # every reference at these lengths: the bound's fast path
-            if self._ref_s_common is None or not np.array_equal(self._ref_s_common, s):
+            if self._ref_s_common is None or not _equal(self._ref_s_common, s):
                 self._ref_s_common, self._weights = s.copy(), None
             self._steady = 0
-        elif self._ref_s_common is not None and not np.array_equal(self._ref_s_common, s):
+        elif self._ref_s_common is not None and not _equal(self._ref_s_common, s):
             self._ref_s_common, self._weights = None, None
             self._last_s = s.copy()
+        return found
+
+    def _query(
+        self, u: np.ndarray, s: np.ndarray, st: _Frames, cand: np.ndarray
+    ) -> tuple[np.ndarray, _Found]:
+        """(lowest tube gap per candidate, capped at the cut-off; the penetrating pairs) by
+        the vectorised query (``clearance.contact_arrays``)."""
+        pc = self._sample_points(u, s, st, cand)
+        assert self.scene is not None
+        near = contact_arrays(self.scene, pc, self.radius + _REF_CUTOFF_MM, with_normals=True)
+        gap = near.gap_mm + _REF_CUTOFF_MM  # gaps of the tube itself
+        lowest = np.full(cand.size, _REF_CUTOFF_MM)
+        np.minimum.at(lowest, near.point_index, gap)
         hit = np.flatnonzero(gap < 0.0)
         if hit.size == 0:
-            return None
+            return lowest, None
         assert near.normal is not None
         ca = ContactArrays(
             point_index=near.point_index[hit],
@@ -263,9 +325,46 @@ class ExternalLoads:
             surface_point=near.surface_point[hit],
             normal=near.normal[hit],
         )
-        return cand[ca.point_index], ca
+        return lowest, (cand[ca.point_index], ca)
 
-    def _contact_energy(self, u: np.ndarray, s: np.ndarray, st: ChainState) -> float:
+    def _query_few(self, st: SectionState, cand: np.ndarray) -> tuple[list[float], _Found]:
+        """:meth:`_query` of a few candidates in scalar math (``contact_small.small_pairs``):
+        the same pairs, order, gaps, surface points and normals; the normals and base-frame
+        arrays only for the penetrating pairs."""
+        idx = cand.tolist()
+        pts = [self.sections.point(st, i) for i in idx]
+        if not math.isfinite(sum(x + y + z for x, y, z in pts)):  # any NaN or inf
+            raise ValueError("points: contains non-finite values")
+        scene = self.scene
+        assert scene is not None
+        pi, kind, blade, gap, surf, normals = small_pairs(
+            scene, pts, self.radius + _REF_CUTOFF_MM, self.radius
+        )
+        lowest = [_REF_CUTOFF_MM] * len(idx)
+        hits = []
+        for j, (i, g) in enumerate(zip(pi, gap, strict=True)):
+            tube = g + _REF_CUTOFF_MM  # the gap of the tube itself
+            if tube < lowest[i]:
+                lowest[i] = tube
+            if tube < 0.0:
+                hits.append((j, tube))
+        if not hits:
+            return lowest, None
+        b = scene.blades
+        rows = [j for j, _ in hits]
+        ks = [blade[j] for j in rows]
+        ca = ContactArrays(
+            point_index=np.array([pi[j] for j in rows], dtype=np.int64),
+            kind=np.array([kind[j] for j in rows], dtype=np.int64),
+            stage=np.array([int(b.stage[k]) if k >= 0 else -1 for k in ks], dtype=np.int64),
+            blade=np.array([int(b.index[k]) if k >= 0 else -1 for k in ks], dtype=np.int64),
+            gap_mm=np.array([g for _, g in hits]),
+            surface_point=scene.to_base(np.array([surf[j] for j in rows])),
+            normal=scene.direction_to_base(np.array([normals[j] for j in rows])),
+        )
+        return lowest, (cand[ca.point_index], ca)
+
+    def _contact_energy(self, u: np.ndarray, s: np.ndarray, st: _Frames) -> float:
         return _penalty(self.k, self._contact_arrays(u, s, st))
 
     def evaluate(self, u: np.ndarray, s: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
@@ -279,20 +378,19 @@ class ExternalLoads:
         if memo is not None and memo[0] == u.tobytes() + s.tobytes():
             _, st, found = memo  # the line search's accepted trial: same frames, same pairs
         else:
-            st = self.chain.state(u, s, jacobian=False)
+            st = self._frames(u, s)
             found = self._contact_arrays(u, s, st)
             self._memo = (u.tobytes() + s.tobytes(), st, found)
         energy = self._gravity_energy(st)
         grad = np.zeros(n6)
         hess = np.zeros((n6, n6))
         if self._has_gravity:
-            grad -= self.chain.gravity_gradient(st, self.mass, self.gravity)
+            grad -= self._gravity_gradient(st)
         if found is not None:
             idx, ca = found
             gap = ca.gap_mm
             assert ca.normal is not None
-            J = self.chain.jacobian(st, idx)
-            jn = np.einsum("kj,kjl->kl", ca.normal, J)  # (K, 6)
+            jn = self._normal_jacobian(u, s, st, idx, ca.normal)  # (K, 6)
             energy += 0.5 * self.k * float(gap @ gap)
             grad += self.k * (gap @ jn)
             hess += self.k * (jn.T @ jn)
@@ -306,14 +404,14 @@ class ExternalLoads:
             return out
         u = np.asarray(u, dtype=float)
         s = np.asarray(s, dtype=float)
-        state = self.chain.state
-        if self._contact_energy(u, s, state(u, s, jacobian=False)) == 0.0:
+        frames = self._frames
+        if self._contact_energy(u, s, frames(u, s)) == 0.0:
             return out
         for k in range(N_SECTIONS):
             ds = np.zeros(N_SECTIONS)
             ds[k] = _AXIAL_FD_MM
-            e_p = self._contact_energy(u, s + ds, state(u, s + ds, jacobian=False))
-            e_m = self._contact_energy(u, s - ds, state(u, s - ds, jacobian=False))
+            e_p = self._contact_energy(u, s + ds, frames(u, s + ds))
+            e_m = self._contact_energy(u, s - ds, frames(u, s - ds))
             out[k] = (e_p - e_m) / (2.0 * _AXIAL_FD_MM)
         return out
 
@@ -361,9 +459,23 @@ class ExternalLoads:
 
 
 class ReferenceExternalLoads(ExternalLoads):
-    """:class:`ExternalLoads` with its fast paths off: every call its own frames and query,
-    the general motion bound. The previous formulation, kept for the tests that hold the fast
-    paths equal to it and for the benchmark that measures what they save."""
+    """:class:`ExternalLoads` with its fast paths off: every call its own frames of all 28
+    segments (``frames.SegmentChain``) and query, gravity from the disks' frames, the general
+    motion bound. The previous formulation, kept for the tests that hold the fast paths equal
+    to it and for the benchmark that measures what they save."""
+
+    def _frames(self, u: np.ndarray, s: np.ndarray) -> _Frames:
+        return self.chain.state(u, s, jacobian=False)
+
+    def _gravity_energy(self, st: _Frames) -> float:
+        if not self._has_gravity:
+            return 0.0
+        assert isinstance(st, ChainState)
+        return -float(np.sum(self._weight * self.chain.disk_points(st)))
+
+    def _gravity_gradient(self, st: _Frames) -> np.ndarray:
+        assert isinstance(st, ChainState)
+        return self.chain.gravity_gradient(st, self.mass, self.gravity)
 
     def evaluate(self, u: np.ndarray, s: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         self._memo = None
