@@ -42,7 +42,9 @@ def test_the_executed_plan_reaches_the_view_without_touching_metal():
     true = result.final_configuration
     assert np.allclose(true[:, 2], plan.goal[:, 2], atol=1.0)
     pose = model.tip_pose(true)
-    point = view_geometry(engine, target, 8.0, 1.0).point
+    # the aim point, a hair inside the blade edge: a ray at the very edge meets the plate or
+    # not by rounding (p14 found it missing by 9e-15 mm of chord)
+    point = view_geometry(engine, target, 8.0, 1.0).aim
     ray = point - pose[:3, 3]
     assert math.degrees(math.acos(ray @ pose[:3, 2] / np.linalg.norm(ray))) <= 60.0  # in the lens
     hit = engine.blade_at_ray(pose[:3, 3], ray)
