@@ -33,6 +33,7 @@ from ppcm_gui.measurement.baseline import baseline_length, plan_baseline
 from ppcm_gui.measurement.baseline_move import baseline_configuration
 from ppcm_gui.measurement.measure import MARK_PX, PointSet
 from ppcm_gui.measurement.motion_error import KinematicMotionError, TendonErrorModel
+from ppcm_gui.measurement.multiview import MultiPointSet
 from ppcm_gui.measurement.stereo import StereoPair
 from ppcm_gui.measurement.uncertainty import MotionErrorModel
 
@@ -86,6 +87,7 @@ class Case:
     reliable: bool
     found: bool
     attempt: int = 1  # 1 = first view; more = the advice was followed
+    views: int = 2  # 2: A and B; 3: a third view C across the first baseline was taken
 
     @property
     def error_mm(self) -> float:
@@ -153,6 +155,7 @@ def measure_case(
     model: MotionErrorModel | KinematicMotion,
     index: int,
     attempts: int = 3,
+    third_view: bool = True,
 ) -> Case | None:
     """One measurement as an inspector makes it: when the console says unreliable, follow its
     advice (closer, larger baseline) from a new view, up to ``attempts`` times in all."""
@@ -163,23 +166,15 @@ def measure_case(
         got = _view(scene, r, d, rng, dist_range)
         if got is None:
             continue
-        case = _measure_once(scene, r, d, rng, model, 10 * index + k, got, ratio, k + 1)
+        case = _measure_once(scene, r, d, rng, model, 10 * index + k, got, ratio, k + 1, third_view)
         if case.reliable:
             break
     return case
 
 
-def _measure_once(scene, r, d, rng, model, index, got, ratio, attempt) -> Case:
-    pose_a, dist = got
-    p0, p1, feature = _endpoints(scene, d)
-    truth = float(np.linalg.norm(p1 - p0))
-    img_a = r.render(pose_a, index=2 * index)
-    uv_true = r.project((np.stack([p0, p1]) - pose_a[:3, 3]) @ pose_a[:3, :3])
-    marks = uv_true + rng.normal(0.0, MARK_PX, uv_true.shape)
-    b = baseline_length(dist, ratio)
-    plan = plan_baseline(
-        pose_a, scene.clearance, length_mm=b, radius_mm=TIP_RADIUS_MM, image=img_a, marks=marks
-    )
+def _other_view(scene, r, rng, model, pose_a, plan, b, index):
+    """View B (or C) of ``plan``: the motion model's covariance for that move, a draw from it
+    as the true motion, the view rendered at the true pose; the pair has the commanded one."""
     pose_b = pose_a.copy()
     pose_b[:3, 3] += plan.move_base
     tension = rng.uniform(0.6, 1.2)
@@ -192,13 +187,46 @@ def _measure_once(scene, r, d, rng, model, index, got, ratio, attempt) -> Case:
     true_rel = np.eye(4)
     true_rel[:3, :3] = rotation_vector_matrix(delta[3:]) @ rel[:3, :3]
     true_rel[:3, 3] = rel[:3, 3] + delta[:3]
-    img_b = r.render(pose_a @ true_rel, index=2 * index + 1)
-    pair = StereoPair(img_a, img_b, pose_a, pose_b, r.intrinsics().camera, cov, r.noise_sigma)
+    return pose_b, cov, r.render(pose_a @ true_rel, index=index)
+
+
+def _measure_once(scene, r, d, rng, model, index, got, ratio, attempt, third_view=True) -> Case:
+    """One view pair; when the result is unreliable, first a third view C from the same view A,
+    displaced about perpendicular to the A-B baseline (``MultiPointSet``), as the console's
+    measure mode does before the inspector takes a new view pair."""
+    pose_a, dist = got
+    p0, p1, feature = _endpoints(scene, d)
+    truth = float(np.linalg.norm(p1 - p0))
+    img_a = r.render(pose_a, index=2 * index)
+    uv_true = r.project((np.stack([p0, p1]) - pose_a[:3, 3]) @ pose_a[:3, :3])
+    marks = uv_true + rng.normal(0.0, MARK_PX, uv_true.shape)
+    b = baseline_length(dist, ratio)
+    plan = plan_baseline(
+        pose_a, scene.clearance, length_mm=b, radius_mm=TIP_RADIUS_MM, image=img_a, marks=marks
+    )
+    pose_b, cov, img_b = _other_view(scene, r, rng, model, pose_a, plan, b, 2 * index + 1)
+    cam = r.intrinsics().camera
+    pair = StereoPair(img_a, img_b, pose_a, pose_b, cam, cov, r.noise_sigma)
     ps = PointSet.mark(pair, marks)
     res = ps.length(0, 1)
+    found, views = ps.all_found, 2
+    if third_view and not res.reliable:
+        try:
+            plan_c = plan_baseline(
+                pose_a, scene.clearance, length_mm=b, radius_mm=TIP_RADIUS_MM, image=img_a,
+                marks=marks, across=plan.move_base,
+            )  # fmt: skip
+        except ValueError:
+            plan_c = None
+        if plan_c is not None:
+            pose_c, cov_c, img_c = _other_view(scene, r, rng, model, pose_a, plan_c, b,
+                                               1_000_000 + index)  # fmt: skip
+            pair_c = StereoPair(img_a, img_c, pose_a, pose_c, cam, cov_c, r.noise_sigma)
+            mps = MultiPointSet.mark((pair, pair_c), marks, known=[ps.matches])
+            res, found, views = mps.length(0, 1), mps.all_found, 3
     return Case(
         scene.name, d.id, d.kind, dist, b, truth, feature, res.value, res.sigma, res.reliable,
-        ps.all_found, attempt,
+        found, attempt, views,
     )  # fmt: skip
 
 
@@ -208,6 +236,7 @@ def campaign(
     scenes: tuple[str, ...] = ("compressor", "turbine"),
     max_defects: int | None = None,
     motion: str = "kinematic",
+    third_view: bool = True,
 ) -> list[Case]:
     rng = np.random.default_rng(seed)
     model: MotionErrorModel | KinematicMotion = (
@@ -219,7 +248,7 @@ def campaign(
         r = EndoscopeRenderer(scene)
         for d in scene.defects[:max_defects]:
             for _ in range(per_defect):
-                c = measure_case(scene, r, d, rng, model, len(cases))
+                c = measure_case(scene, r, d, rng, model, len(cases), third_view=third_view)
                 if c is not None:
                     cases.append(c)
     return cases
@@ -247,6 +276,7 @@ def summary(cases: list[Case]) -> dict[str, float]:
         * float(np.mean([c.inside for c in cases if c.found] or [np.nan])),
         "first_view_reliable_pct": 100.0
         * float(np.mean([c.attempt == 1 and c.reliable for c in cases])),
+        "third_view_pct": 100.0 * float(np.mean([c.views == 3 for c in cases])),
     }
 
 
@@ -260,9 +290,16 @@ def main() -> None:
         default="kinematic",
         help="motion error: motion_error's kinematic model (default) or the old assumed one",
     )
+    ap.add_argument(
+        "--no-third-view",
+        action="store_true",
+        help="follow the advice with new view pairs only (the m16 policy, for comparison)",
+    )
     args = ap.parse_args()
     t0 = time.perf_counter()
-    cases = campaign(args.per_defect, args.seed, motion=args.motion)
+    cases = campaign(
+        args.per_defect, args.seed, motion=args.motion, third_view=not args.no_third_view
+    )
     for c in cases:
         print(
             f"  {c.scene:>10} defect {c.defect:2d} {c.kind:>12} at {c.distance_mm:4.1f} mm, "
@@ -271,9 +308,10 @@ def main() -> None:
             f"{'' if c.inside else '  OUTSIDE'}{'' if c.reliable else '  unreliable'}"
             f"{'' if c.found else '  (no match)'}"
             f"{f'  (attempt {c.attempt})' if c.attempt > 1 else ''}"
+            f"{'  (view C)' if c.views == 3 else ''}"
         )
     print({k: round(v, 3) for k, v in summary(cases).items()})
-    print(f"wall {time.perf_counter() - t0:.0f} s, load average {os.getloadavg()[0]:.1f}")
+    print(f"wall {time.perf_counter() - t0:.0f} s, load average {os.getloadavg()}")
 
 
 if __name__ == "__main__":

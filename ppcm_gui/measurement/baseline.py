@@ -46,9 +46,15 @@ def plan_baseline(
     margin_mm: float = 0.5,
     image: np.ndarray | None = None,
     marks: np.ndarray | None = None,
+    across: np.ndarray | None = None,
 ) -> BaselinePlan:
     """The sideways move of ``length_mm`` with the most texture among those keeping
-    ``margin_mm`` clearance for a tip of ``radius_mm``; ValueError if none is safe."""
+    ``margin_mm`` clearance for a tip of ``radius_mm``; ValueError if none is safe.
+
+    ``across`` (a previous move, base frame): the move for a third view, about perpendicular
+    to it in the image plane (multi-baseline stereo: a rival along one epipolar curve falls
+    off the other). Directions within 25 deg of it (either sense) are not taken; the texture
+    score is weighted by sin^2 of the angle to it, so the perpendicular wins unless blocked."""
     if not (math.isfinite(length_mm) and 0 < length_mm <= 20):
         raise ValueError(f"length_mm = {length_mm!r}: allowed (0, 20]")
     pose = np.asarray(camera_pose, dtype=float)
@@ -62,10 +68,21 @@ def plan_baseline(
     best: BaselinePlan | None = None
     rejected = []
     steps = np.linspace(0.0, 1.0, 9)[:, None]
+    prev = None
+    if across is not None:
+        prev = r.T @ np.asarray(across, float)
+        prev[2] = 0.0
+        if np.linalg.norm(prev) < 1e-9:
+            raise ValueError("across: the previous move has no component in the image plane")
+        prev /= np.linalg.norm(prev)
     for k in range(8):
         a = k * math.pi / 4
         d_cam = np.array([math.cos(a), math.sin(a), 0.0])
         move = length_mm * (r @ d_cam)
+        sin2 = 1.0 if prev is None else 1.0 - float(d_cam @ prev) ** 2
+        if sin2 < math.sin(math.radians(25.0)) ** 2:
+            rejected.append(f"{math.degrees(a):.0f} deg: along the previous baseline")
+            continue
         gap = float(clearance(eye + steps * move, radius_mm))
         if gap < margin_mm:
             rejected.append(f"{math.degrees(a):.0f} deg: clearance {gap:.2f} mm")
@@ -79,6 +96,7 @@ def plan_baseline(
                 sl = (slice(max(iv - 10, 0), iv + 11), slice(max(iu - 10, 0), iu + 11))
                 proj = d_cam[0] * gx[sl] + d_cam[1] * gy[sl]
                 tex += float(np.mean(proj * proj))
+        tex *= sin2
         if best is None or tex > best.texture * 1.05:  # prefer earlier (x) on near-ties
             best = BaselinePlan(move, gap, tex, ())
     if best is None:

@@ -72,6 +72,7 @@ class Match:
     offset_px: float = 0.0  # distance of the match from the epipolar curve of the measured poses
     band_sigma_px: float = float("nan")  # predicted 1-sigma of that distance (motion error)
     rivals: tuple[tuple[float, float], ...] = ()  # centres of the separate in-band rivals
+    lr_ok: bool = True  # False: the left-right check failed (ambiguous for that reason)
 
     @property
     def ok(self) -> bool:
@@ -235,12 +236,14 @@ def find_match(
     *,
     depth_range_mm: tuple[float, float] = (3.0, 200.0),
     patches: tuple[int, ...] = (31, 45, 61),
+    back_range_mm: tuple[float, float] | None = None,
 ) -> Match:
     """The marked pixel's counterpart in B, with its localisation covariance.
 
     The smallest patch that gives an unambiguous, precise (< 0.35 px along the curve) match
     wins; weak texture gets a larger patch. A match must survive the left-right check: the
-    search from B back into A lands within 1 px of the mark.
+    search from B back into A lands within 1 px of the mark (over ``back_range_mm`` along the
+    B-ray, default the whole 3-200 mm; a depth-windowed search restricts both).
     """
     ga, gb = gray32(pair.image_a), gray32(pair.image_b)
     uv_a = np.asarray(uv_a, float)
@@ -248,9 +251,10 @@ def find_match(
     for size in patches:
         m = _search(pair, ga, gb, uv_a, depth_range_mm, size)
         if m.found:
-            back = _search(_reverse(pair), gb, ga, m.uv_b, _reverse_range(pair, m), size)
+            back_range = back_range_mm or _reverse_range(pair, m)
+            back = _search(_reverse(pair), gb, ga, m.uv_b, back_range, size)
             if not back.found or np.linalg.norm(back.uv_b - uv_a) > 1.0:
-                m = Match(m.uv_b, m.score, m.cov_px, True, m.found, rivals=m.rivals)
+                m = Match(m.uv_b, m.score, m.cov_px, True, m.found, rivals=m.rivals, lr_ok=False)
         if best is None or (m.ok and (not best.ok or np.trace(m.cov_px) < np.trace(best.cov_px))):
             best = m
         if m.ok and np.sqrt(np.linalg.eigvalsh(m.cov_px).max()) < 0.35:
