@@ -9,6 +9,8 @@ points the marked rays of view A hit, from the true pose.
 from __future__ import annotations
 
 import sys
+import threading
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -25,8 +27,11 @@ from ppcm_gui.core.config import load_config
 from ppcm_gui.devices.sim.endoscope import EndoscopeRenderer
 from ppcm_gui.devices.sim.plant import Plant
 from ppcm_gui.devices.sim.scene import Scene
+from ppcm_gui.measurement import acquisition
 from ppcm_gui.measurement.acquisition import AcquisitionSettings, Phase, StereoAcquisition
+from ppcm_gui.measurement.measure import PointSet
 from ppcm_gui.measurement.motion_error import TendonErrorModel
+from ppcm_gui.measurement.multiview import MultiPointSet
 
 CFG = load_config(use_user_file=False)
 PERIOD = 1.0 / CFG.control.rate_hz
@@ -193,3 +198,118 @@ def test_the_operators_cancel_after_the_move_returns_the_tip(scene):
     assert isinstance(out[0], cmd.StopMotion) and isinstance(out[1], cmd.GoToConfiguration)
     np.testing.assert_allclose(np.array(out[1].configuration), start_cmd, atol=1e-12)
     assert acq.cancel() == []  # once
+
+
+class ManualExecutor(Executor):
+    """Runs a submitted job only when the test says so (the GUI's worker thread, made
+    deterministic): the sequence must wait for the result without blocking ``update``."""
+
+    def __init__(self) -> None:
+        self.jobs: list[tuple[Future, object]] = []
+
+    def submit(self, fn, /, *args, **kwargs):  # type: ignore[override]
+        fut: Future = Future()
+        self.jobs.append((fut, lambda: fn(*args, **kwargs)))
+        return fut
+
+    def run_all(self) -> int:
+        n = 0
+        for fut, job in self.jobs:
+            if not fut.done():
+                fut.set_result(job())  # type: ignore[operator]
+                n += 1
+        return n
+
+
+def _acquisition(rig, scene, executor=None, **settings):
+    rig.bend_towards_a_blade()
+    pose_a_true = rig.true_pose()
+    img_a = rig.renderer.render(pose_a_true, 0)
+    marks = np.array([[200.0, 300.0], [290.0, 400.0]])
+    truth = _truth(rig, pose_a_true, marks)
+    acq = StereoAcquisition(
+        rig.model, rig.renderer.intrinsics(), TendonErrorModel.from_config(CFG), img_a, marks,
+        rig.t, clearance=scene.clearance, noise_dn=rig.renderer.noise_sigma, executor=executor,
+        settings=AcquisitionSettings(
+            distance_mm=float(np.linalg.norm(truth[0] - pose_a_true[:3, 3])), **settings
+        ),
+    )  # fmt: skip
+    return acq, pose_a_true, truth
+
+
+def test_the_third_view_is_taken_across_the_first_baseline_when_the_pair_needs_it(
+    scene, monkeypatch
+):
+    """The pair's result judged to need more (forced here): back at A, a second move about
+    perpendicular to the first in the camera frame, view C, the points matched over both
+    views, the tip back at view A; four moves in all, the last two the returns."""
+    monkeypatch.setattr(acquisition, "needs_third_view", lambda points: True)
+    rig = Rig(scene)
+    acq, pose_a_true, truth = _acquisition(rig, scene)
+    start_cmd = np.array(rig.worker.controller.commanded)
+    sent: list = []
+    rig.run(acq, 40.0, sent)
+    assert acq.phase is Phase.DONE, (acq.failure, acq.log)
+    gotos = [c for c in sent if isinstance(c, cmd.GoToConfiguration)]
+    assert len(gotos) == 4
+    for back in (gotos[1], gotos[3]):
+        np.testing.assert_allclose(np.array(back.configuration), start_cmd, atol=1e-12)
+    r = pose_a_true[:3, :3]
+    b_cam, c_cam = r.T @ acq.baseline_move, r.T @ acq.baseline_move_c
+    cos = abs(b_cam[:2] @ c_cam[:2]) / np.linalg.norm(b_cam[:2]) / np.linalg.norm(c_cam[:2])
+    assert cos < 0.75  # 90 deg, or 45 deg when the perpendicular is blocked
+    assert isinstance(acq.points, MultiPointSet) and acq.pair_c is not None
+    assert acq.points.views == (acq.pair, acq.pair_c)
+    assert acq.points.all_found
+    res = acq.points.length(0, 1)
+    true_len = float(np.linalg.norm(truth[1] - truth[0]))
+    assert abs(res.value - true_len) <= 1.5 * res.plus_minus + 0.05, (res, true_len)
+    rig.ticks(1000)
+    assert np.linalg.norm(rig.true_pose()[:3, 3] - pose_a_true[:3, 3]) < 0.3
+
+
+def test_matching_on_an_executor_is_collected_later_and_the_tip_returns_meanwhile(scene):
+    """With an executor the grab only submits the matching: the return is sent at once, the
+    sequence waits at view A (busy, nothing more sent) until the job is done, then finishes on
+    a later update with the job's points."""
+    ex = ManualExecutor()
+    rig = Rig(scene)
+    acq, _, _ = _acquisition(rig, scene, executor=ex, third_view=False)
+    sent: list = []
+    while not ex.jobs:
+        rig.run(acq, 0.02, sent)
+    assert acq.phase is Phase.RETURNING and isinstance(sent[-1], cmd.GoToConfiguration)
+    assert acq.points is None
+    rig.run(acq, 6.0, sent)  # back at A long ago: still waiting for the matching
+    assert acq.busy and acq.points is None and len(sent) == 2
+    assert ex.run_all() == 1
+    rig.run(acq, 0.1, sent)
+    assert acq.phase is Phase.DONE and isinstance(acq.points, PointSet)
+    assert acq.points.all_found and len(sent) == 2
+
+
+def test_matching_runs_on_another_thread_with_a_thread_pool(scene):
+    """A real thread pool (measure mode's): the job runs off the calling thread; the
+    sequence ends once it is done (waiting on the condition, never on a duration)."""
+    threads: list[int] = []
+
+    class Recording(ThreadPoolExecutor):
+        def submit(self, fn, /, *args, **kwargs):  # type: ignore[override]
+            def job():
+                threads.append(threading.get_ident())
+                return fn(*args, **kwargs)
+
+            return super().submit(job)
+
+    rig = Rig(scene)
+    with Recording(max_workers=1) as ex:
+        acq, _, _ = _acquisition(rig, scene, executor=ex, third_view=False)
+        sent: list = []
+        for _ in range(400):
+            rig.run(acq, 0.2, sent)
+            if not acq.busy:
+                break
+            if acq.phase is Phase.RETURNING and acq._job is not None:
+                acq._job.result(timeout=120)  # condition: the job finished
+    assert acq.phase is Phase.DONE, (acq.failure, acq.log)
+    assert threads and threads[0] != threading.get_ident()

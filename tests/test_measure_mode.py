@@ -180,3 +180,66 @@ def test_the_emergency_stop_ends_the_sequence_without_a_return_move(fake_console
     assert sum(isinstance(c, cmd.GoToConfiguration) for c in sent) == 1  # the move, no return
     assert any(isinstance(c, cmd.EmergencyStop) for c in sent)
     assert isinstance(sent[-1], cmd.StopMotion | cmd.EmergencyStop)
+
+
+def _three_view_set():
+    """A rendered pair and a third view 2 mm across its baseline (view A shared)."""
+    from test_measurement_stereo import _compressor
+
+    from ppcm_gui.measurement.stereo import StereoPair
+
+    pair, uv_a, _, _ = _rendered_pair(1, 0.1)
+    _, r = _compressor()
+    pose_c = pair.pose_a.copy()
+    pose_c[:3, 3] += 2.0 * pair.pose_a[:3, 1]
+    c = StereoPair(pair.image_a, r.render(pose_c, index=2), pair.pose_a, pose_c, pair.camera,
+                   pair.motion_cov)  # fmt: skip
+    return (pair, c), uv_a
+
+
+def test_a_three_view_result_is_saved_and_re_measured_from_its_file(
+    fake_console, measure, qtbot, tmp_path
+):
+    """A result of views B and C (what the sequence gives when the pair was not enough):
+    saved as the schema-2 file with both views, the sidecar lists both baselines, and the
+    file re-opened re-measures identically with both views."""
+    from ppcm_gui.measurement.multiview import MultiPointSet
+
+    views, uv_a = _three_view_set()
+    marks = np.stack([uv_a, uv_a + np.array([0.0, 40.0])])
+    measure.image_a = views[0].image_a
+    measure.panel.canvas.set_image(views[0].image_a)
+    measure.panel.canvas.marks[:] = [tuple(m) for m in marks]
+    measure.points = MultiPointSet.mark(views, marks)
+    res = measure.remeasure()
+    assert res is not None and res.unit == "mm"
+    png = measure.save()
+    assert png is not None
+    entry = json.loads(png.with_suffix(".json").read_text())["measurement"]
+    assert len(entry["views"]) == 2
+    pair_path = png.parent / entry["pair"]
+    assert json.loads(pair_path.read_text())["schema_version"] == 2
+    assert measure.open_pair(pair_path)
+    assert isinstance(measure.points, MultiPointSet) and measure.points.m == 2
+    for m in marks:
+        measure._clicked(*m)
+    again = measure.result
+    assert again is not None and again.value == pytest.approx(res.value, rel=1e-6)
+
+
+def test_the_sequence_matches_on_the_measure_worker_thread(fake_console, measure, qtbot):
+    """Take view B hands the sequence measure mode's executor: its jobs run off the GUI
+    thread (the result is collected by the GUI timer's update)."""
+    import threading
+
+    w = fake_console.window
+    qtbot.waitUntil(lambda: w.camera.latest() is not None)
+    measure.act_measure.trigger()
+    for uv in ((100.0, 80.0), (140.0, 90.0)):
+        measure._clicked(*uv)
+    assert measure.take_view_b()
+    assert measure.acquisition is not None
+    assert measure.acquisition._executor is measure.executor
+    ident = measure.executor.submit(threading.get_ident).result(timeout=30)
+    assert ident != threading.get_ident()
+    measure.cancel()

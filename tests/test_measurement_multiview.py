@@ -265,3 +265,68 @@ def test_views_must_share_view_a():
     bad = StereoPair(BLANK, BLANK, moved, p.pose_b, CAM, p.motion_cov)
     with pytest.raises(ValueError, match="view 2"):
         MultiPointSet.mark((p, bad), [[640.0, 360.0]])
+
+
+# ---------------------------------------------------------------- on disk
+
+
+def _three_views():
+    rng = np.random.default_rng(5)
+    img_a = rng.integers(0, 255, (720, 1280), dtype=np.uint8)
+    views = []
+    for k, move in enumerate(([2.0, 0.0, 0.0], [0.0, 2.0, 0.0])):
+        pose = np.eye(4)
+        pose[:3, 3] = move
+        img = rng.integers(0, 255, (720, 1280), dtype=np.uint8)
+        views.append(StereoPair(img_a, img, np.eye(4), pose, CAM, np.eye(6) * (k + 1) * 1e-4))
+    return tuple(views)
+
+
+def test_a_three_view_file_round_trips_and_a_pair_file_stays_schema_1(tmp_path):
+    import json
+
+    from ppcm_gui.measurement.record import (
+        PairFileError,
+        load_pair,
+        load_views,
+        save_pair,
+        save_views,
+    )
+
+    views = _three_views()
+    path = save_views(tmp_path, "m1", views)
+    data = json.loads(path.read_text())
+    assert data["schema_version"] == 2 and len(data["views"]) == 2
+    back = load_views(path)
+    assert len(back) == 2
+    for got, want in zip(back, views, strict=True):
+        np.testing.assert_array_equal(got.image_a, want.image_a)
+        np.testing.assert_array_equal(got.image_b, want.image_b)
+        np.testing.assert_array_equal(got.pose_b, want.pose_b)
+        np.testing.assert_array_equal(got.motion_cov, want.motion_cov)
+    np.testing.assert_array_equal(load_pair(path).image_b, views[0].image_b)  # A and B
+    # One further view: the old format, loadable by old consoles and by load_views.
+    old = save_pair(tmp_path, "m0", views[0])
+    d0 = json.loads(old.read_text())
+    assert d0["schema_version"] == 1 and "views" not in d0 and d0["image_b"] == "m0_B.png"
+    assert len(load_views(old)) == 1
+    np.testing.assert_array_equal(load_views(old)[0].pose_b, views[0].pose_b)
+    # A damaged view is refused with the key.
+    data["views"][1]["image"] = "../x.png"
+    path.write_text(json.dumps(data))
+    with pytest.raises(PairFileError, match=r"views\[1\]\.image"):
+        load_views(path)
+    data["views"] = data["views"][:1]
+    path.write_text(json.dumps(data))
+    with pytest.raises(PairFileError, match="2 to 8 views"):
+        load_views(path)
+
+
+def test_mark_views_gives_the_two_view_set_for_one_view_and_the_multi_set_for_more():
+    from ppcm_gui.measurement.multiview import mark_views
+
+    views = _three_views()
+    marks = [[640.0, 360.0], [700.0, 380.0]]
+    assert isinstance(mark_views(views[:1], marks), PointSet)
+    ps = mark_views(views, marks)
+    assert isinstance(ps, MultiPointSet) and ps.views == views

@@ -13,6 +13,14 @@ Phases: ``SETTLE_A`` (robot still, view-A pose averaged), ``MOVING`` (commanded 
 on its way to view B), ``SETTLE_B`` (wait, then average B), ``GRAB`` (first frame taken inside
 B's window), ``RETURNING`` (back to view A's commanded configuration), then ``DONE``; any safe
 stop, refusal or timeout ends in ``FAILED`` with a stop (and the return when the tip had moved).
+
+Third view (multi-baseline stereo, ``multiview.py``): when the pair's result needs it
+(``multiview.needs_third_view``: a mark not trusted, an inconsistent fit or an unreliable result
+through the marks), the sequence runs once more from view A with a move about perpendicular
+to the first (``plan_baseline(across=...)``): MOVING, SETTLE_B, GRAB (view C), RETURNING, and
+the points are matched over both views. The matching runs on ``executor`` when one is given
+(measure mode: a worker thread, so the GUI thread never waits on it; the robot returns to A
+meanwhile), and its result is collected by a later ``update`` call in the caller's thread.
 """
 
 from __future__ import annotations
@@ -20,7 +28,9 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Callable, Sequence
+from concurrent.futures import Executor, Future
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -39,7 +49,8 @@ from ppcm_gui.measurement.baseline import (
 from ppcm_gui.measurement.baseline_move import baseline_configuration
 from ppcm_gui.measurement.measure import PointSet
 from ppcm_gui.measurement.motion_error import KinematicMotionError, TendonErrorModel
-from ppcm_gui.measurement.stereo import StereoPair
+from ppcm_gui.measurement.multiview import MultiPointSet, needs_third_view
+from ppcm_gui.measurement.stereo import Match, StereoPair
 
 Array = NDArray[np.float64]
 #: A configuration is reached when the commanded one is this close (curvature vector, 1/mm).
@@ -70,12 +81,13 @@ def _no_clearance(_points: Array, _radius: float) -> float:
 class AcquisitionSettings:
     settle_s: float = 0.5  # wait after the commanded configuration has arrived
     average_s: float = 1.0  # then average the measured pose this long
-    timeout_s: float = 30.0
+    timeout_s: float = 45.0  # the whole sequence, a third view included
     radius_mm: float = 1.0  # the tip's radius for the clearance check of the move
     margin_mm: float = 0.5
     distance_mm: float = 20.0  # guess of the feature distance (sets the baseline length)
     baseline_ratio: float = 0.12
     baseline_mm: float | None = None  # the inspector's choice; None: ratio x distance
+    third_view: bool = True  # take view C when the pair's result needs it
 
     def length_mm(self) -> float:
         if self.baseline_mm is None:
@@ -176,6 +188,7 @@ class StereoAcquisition:
         noise_dn: float = 2.0,
         kappa_max: Array | None = None,
         log: Callable[[str], None] | None = None,
+        executor: Executor | None = None,
     ) -> None:
         self.model = model
         self.camera = camera
@@ -202,8 +215,13 @@ class StereoAcquisition:
         self._phase_t = now
         self._stop_sent = False
         self.pair: StereoPair | None = None
-        self.points: PointSet | None = None
+        self.pair_c: StereoPair | None = None
+        self.points: PointSet | MultiPointSet | None = None
         self.baseline_move: Array | None = None
+        self.baseline_move_c: Array | None = None
+        self.view = "B"  # the view the move is for
+        self._executor = executor
+        self._job: Future[Any] | None = None
 
     # ------------------------------------------------------------------ helpers
     def _note(self, text: str) -> None:
@@ -288,13 +306,33 @@ class StereoAcquisition:
             and self._cmd_a is not None
             and reached(snapshot.commanded, self._cmd_a)
         ):
+            if self._job is not None:
+                if not self._job.done():
+                    return []  # the tip is back; the matching is still running
+                job, self._job = self._job, None
+                try:
+                    self.points = job.result()
+                except Exception as exc:
+                    return self._fail(f"matching failed: {exc}")
+                self._matched()
+            if (
+                self.view == "B"
+                and s.third_view
+                and self.points is not None
+                and needs_third_view(self.points)
+            ):
+                self.view = "C"
+                self._window = _Window(now)
+                return self._plan(snapshot, now)
             self.phase = Phase.DONE
             self._note("measurement done; tip back at view A")
         return []
 
     def _plan(self, snapshot: Any, now: float) -> list[cmd.Command]:
-        self._a = self._window
-        self._cmd_a = np.asarray(snapshot.commanded, dtype=float)
+        if self.view == "B":
+            self._a = self._window
+            self._cmd_a = np.asarray(snapshot.commanded, dtype=float)
+        assert self._a is not None and self._cmd_a is not None
         pose_a = self.camera.camera_pose(self._a.pose())
         try:
             length = self.settings.length_mm()
@@ -306,6 +344,7 @@ class StereoAcquisition:
                 margin_mm=self.settings.margin_mm,
                 image=self.image_a,
                 marks=self.marks,
+                across=self.baseline_move if self.view == "C" else None,
             )
             goal = baseline_configuration(
                 self.model,
@@ -319,11 +358,15 @@ class StereoAcquisition:
         # The move is solved from the measured configuration; command it relative to the
         # commanded one so the controller's standing offset does not become a jump.
         goal = self._cmd_a + (goal - self._a.configuration())
-        self.baseline_move = plan.move_base
+        if self.view == "B":
+            self.baseline_move = plan.move_base
+        else:
+            self.baseline_move_c = plan.move_base
         self._goal = goal
         self.phase, self._phase_t = Phase.MOVING, now
         note = "" if self.clearance_checked else " (no engine model: clearance not checked)"
-        self._note(f"moving the tip {length:.1f} mm sideways for view B{note}")
+        why = "" if self.view == "B" else ", across the first baseline (view B was not enough)"
+        self._note(f"moving the tip {length:.1f} mm sideways for view {self.view}{why}{note}")
         return [_goto(goal)]
 
     def _grab(self, frame: Any) -> list[cmd.Command]:
@@ -342,15 +385,32 @@ class StereoAcquisition:
             rate_b=np.mean(b.rates, axis=0),
             n_samples=n,
         )
-        self.pair = StereoPair(
+        view = StereoPair(
             self.image_a, np.asarray(frame.image), pose_a, pose_b, self.camera.camera, cov,
             self.noise_dn,
         )  # fmt: skip
-        self.points = PointSet.mark(self.pair, self.marks)
+        if self.view == "B":
+            self.pair = view
+            job: Callable[[], Any] = partial(PointSet.mark, view, self.marks)
+        else:
+            assert self.pair is not None and self.points is not None
+            self.pair_c = view
+            assert isinstance(self.points, PointSet)
+            known: list[list[Match] | None] = [list(self.points.matches)]
+            job = partial(MultiPointSet.mark, (self.pair, view), self.marks, known=known)
         self.phase = Phase.RETURNING
-        found = sum(m.ok for m in self.points.matches)
-        self._note(
-            f"view B taken ({self.pair.baseline_mm:.2f} mm baseline, {found}/{len(self.marks)}"
-            " points found); returning the tip"
-        )
+        if self._executor is None:
+            self.points = job()
+            self._matched()
+        else:
+            self._job = self._executor.submit(job)
+            self._note(f"view {self.view} taken ({view.baseline_mm:.2f} mm baseline); matching")
         return [_goto(self._cmd_a)]
+
+    def _matched(self) -> None:
+        assert self.points is not None
+        found = sum(self.points.point_ok(i) for i in range(self.points.n))
+        self._note(
+            f"view {self.view} matched ({len(self.points.views)} baseline(s), {found}/"
+            f"{len(self.marks)} points found); returning the tip"
+        )

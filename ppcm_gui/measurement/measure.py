@@ -52,8 +52,17 @@ class PointSet:
         return len(self.uv_a)
 
     @property
+    def views(self) -> tuple[StereoPair, ...]:
+        """The further views (one: B), as ``multiview.MultiPointSet`` has them."""
+        return (self.pair,)
+
+    @property
     def all_found(self) -> bool:
         return all(m.ok for m in self.matches)
+
+    def point_ok(self, i: int) -> bool:
+        """Whether mark ``i``'s match is trusted."""
+        return self.matches[i].ok
 
     def theta(self) -> np.ndarray:
         uvb = np.array([m.uv_b for m in self.matches]).reshape(-1)

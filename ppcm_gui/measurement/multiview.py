@@ -45,7 +45,7 @@ from ppcm_gui.measurement.joint import (
 from ppcm_gui.measurement.joint import (
     _posterior_pair as posterior_pair,
 )
-from ppcm_gui.measurement.measure import MARK_PX, point_plane_distance, polygon_area
+from ppcm_gui.measurement.measure import MARK_PX, PointSet, point_plane_distance, polygon_area
 from ppcm_gui.measurement.stereo import (
     AMBIGUOUS,
     Match,
@@ -111,7 +111,12 @@ class MultiJointProblem:
         return [np.flatnonzero(np.all(np.isfinite(uv[k]), axis=1)) for k in range(self.m)]
 
     def residual(
-        self, w: np.ndarray, depth: np.ndarray, delta0: np.ndarray, uv: np.ndarray, rows: list
+        self,
+        w: np.ndarray,
+        depth: np.ndarray,
+        delta0: np.ndarray,
+        uv: np.ndarray,
+        rows: list[np.ndarray],
     ) -> np.ndarray:
         parts = [w]
         for k, p in enumerate(self.views):
@@ -119,7 +124,12 @@ class MultiJointProblem:
         return np.concatenate(parts)
 
     def jacobian(
-        self, w: np.ndarray, depth: np.ndarray, delta0: np.ndarray, rows: list, cols: np.ndarray
+        self,
+        w: np.ndarray,
+        depth: np.ndarray,
+        delta0: np.ndarray,
+        rows: list[np.ndarray],
+        cols: np.ndarray,
     ) -> np.ndarray:
         """d residual / d [w (6m), depth of ``cols``] from each view's own numeric Jacobian."""
         nr = 6 * self.m + sum(2 * len(r) for r in rows)
@@ -171,7 +181,16 @@ class MultiJointProblem:
             [delta0[k] + p.chol @ w[6 * k : 6 * k + 6] for k, p in enumerate(self.views)]
         )
 
-    def _solution(self, w, depth, delta0, uv, rows, cols, jac) -> MultiSolution:
+    def _solution(
+        self,
+        w: np.ndarray,
+        depth: np.ndarray,
+        delta0: np.ndarray,
+        uv: np.ndarray,
+        rows: list[np.ndarray],
+        cols: np.ndarray,
+        jac: np.ndarray,
+    ) -> MultiSolution:
         r = self.residual(w, depth, delta0, uv, rows)
         keep_rows = [np.ones(6 * self.m, bool)]
         fixed = np.zeros(self.n, bool)
@@ -484,6 +503,27 @@ class MultiPointSet:
         return self.evaluate("area", lambda p: polygon_area(p[idx]), idx, unit="mm²")
 
 
+def needs_third_view(points: Any) -> bool:
+    """Whether a two-view result should get a third view before the inspector is told to take
+    a new pair: a mark not trusted, the matches inconsistent with the motion model, or the
+    result through the marks in order (a length for two marks) unreliable. The campaign and
+    measure mode use this one rule."""
+    if not points.all_found or not points.consistent:
+        return True
+    if points.n < 2:
+        return False
+    return not points.polyline(list(range(points.n))).reliable
+
+
+def mark_views(views: Sequence[StereoPair], uv_a: ArrayLike, **kw: Any) -> Any:
+    """``PointSet`` of one further view, ``MultiPointSet`` of several (a re-measurement on a
+    saved pair or triple)."""
+    vs = check_views(views)
+    if len(vs) == 1:
+        return PointSet.mark(vs[0], uv_a, **kw)
+    return MultiPointSet.mark(vs, uv_a, **kw)
+
+
 # ------------------------------------------------------------------------ matching
 
 
@@ -540,7 +580,7 @@ def _back_range(pair: StereoPair, uv_a: np.ndarray, lo: float, hi: float) -> tup
     return 0.8 * min(dist), 1.2 * max(dist)
 
 
-def _ranged(pair: StereoPair, uv_a: np.ndarray, lo: float, hi: float, kw: dict) -> Match:
+def _ranged(pair: StereoPair, uv_a: np.ndarray, lo: float, hi: float, kw: dict[str, Any]) -> Match:
     return find_match(
         pair, uv_a, depth_range_mm=(lo, hi), back_range_mm=_back_range(pair, uv_a, lo, hi), **kw
     )
@@ -626,7 +666,8 @@ def multi_matches(
             if any(ok):
                 j = ok.index(True)
                 z, sig = depth_sigma(searched[j], uv[i], out[j][i].uv_b, out[j][i].cov_px)
-                for k in np.flatnonzero(~np.asarray(ok)):
+                for kk in np.flatnonzero(~np.asarray(ok)):
+                    k = int(kk)
                     got = windowed_match(searched[k], uv[i], z, sig, **kw)
                     if got.ok:
                         out[k][i] = got

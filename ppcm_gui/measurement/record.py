@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -20,10 +21,11 @@ import numpy as np
 from ppcm_gui.core.atomic import write_atomic
 from ppcm_gui.core.camera_model import FisheyeCamera
 from ppcm_gui.measurement.measure import PointSet
+from ppcm_gui.measurement.multiview import MultiPointSet, check_views
 from ppcm_gui.measurement.stereo import StereoPair
 from ppcm_gui.measurement.uncertainty import MeasuredValue
 
-PAIR_SCHEMA = 1
+PAIR_SCHEMA = 2  # 2: view A and a list of further views (B, C, ...); 1: A and B only
 PAIR_KIND = "ppcm-stereo-pair"
 
 
@@ -32,27 +34,51 @@ class PairFileError(ValueError):
 
 
 def save_pair(directory: str | os.PathLike[str], stem: str, pair: StereoPair) -> Path:
-    """``<stem>_A.png``, ``<stem>_B.png`` and ``<stem>.pair.json``; returns the JSON path."""
+    """``<stem>_A.png``, ``<stem>_B.png`` and ``<stem>.pair.json``; returns the JSON path.
+    (One further view: written as schema 1, which every console version reads.)"""
+    return save_views(directory, stem, (pair,))
+
+
+def _png(d: Path, name: str, img: np.ndarray, tag: str) -> str:
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:
+        raise OSError(f"could not encode view {tag} as PNG")
+    write_atomic(d / name, buf.tobytes())
+    return name
+
+
+def save_views(directory: str | os.PathLike[str], stem: str, views: Sequence[StereoPair]) -> Path:
+    """View A and every further view (``<stem>_A.png``, ``_B.png``, ``_C.png``, ...) and the
+    JSON; one further view is schema 1 (the pair format), more are schema 2 (``views``: image,
+    commanded pose and motion covariance of each). Returns the JSON path."""
+    vs = check_views(views)
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
-    names = {}
-    for tag, img in (("A", pair.image_a), ("B", pair.image_b)):
-        ok, buf = cv2.imencode(".png", img)
-        if not ok:
-            raise OSError(f"could not encode view {tag} as PNG")
-        names[tag] = f"{stem}_{tag}.png"
-        write_atomic(d / names[tag], buf.tobytes())
-    meta = {
+    a = vs[0]
+    meta: dict[str, Any] = {
         "kind": PAIR_KIND,
-        "schema_version": PAIR_SCHEMA,
-        "image_a": names["A"],
-        "image_b": names["B"],
-        "pose_a": np.asarray(pair.pose_a, float).tolist(),
-        "pose_b": np.asarray(pair.pose_b, float).tolist(),
-        "lens": pair.camera.to_dict(),
-        "motion_cov": np.asarray(pair.motion_cov, float).tolist(),
-        "noise_dn": pair.noise_dn,
+        "schema_version": 1 if len(vs) == 1 else PAIR_SCHEMA,
+        "image_a": _png(d, f"{stem}_A.png", a.image_a, "A"),
+        "pose_a": np.asarray(a.pose_a, float).tolist(),
+        "lens": a.camera.to_dict(),
+        "noise_dn": a.noise_dn,
     }
+    entries = []
+    for k, v in enumerate(vs):
+        tag = chr(ord("B") + k)
+        entries.append(
+            {
+                "image": _png(d, f"{stem}_{tag}.png", v.image_b, tag),
+                "pose": np.asarray(v.pose_b, float).tolist(),
+                "motion_cov": np.asarray(v.motion_cov, float).tolist(),
+            }
+        )
+    if len(vs) == 1:
+        meta["image_b"] = entries[0]["image"]
+        meta["pose_b"] = entries[0]["pose"]
+        meta["motion_cov"] = entries[0]["motion_cov"]
+    else:
+        meta["views"] = entries
     path = d / f"{stem}.pair.json"
     write_atomic(path, json.dumps(meta, indent=1, allow_nan=False).encode())
     return path
@@ -68,7 +94,26 @@ def _matrix(d: dict[str, Any], key: str, shape: tuple[int, int], path: Path) -> 
     return m
 
 
+def _image(p: Path, key: str, name: Any, size: tuple[int, int]) -> np.ndarray:
+    if not isinstance(name, str) or "/" in name or "\\" in name or name.startswith("."):
+        raise PairFileError(f"{p}: {key} = {name!r}: expected a file name beside the pair")
+    img = cv2.imread(str(p.parent / name), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise PairFileError(f"{p}: {key}: cannot read {name}")
+    if img.shape[1::-1] != size:
+        raise PairFileError(f"{p}: image size {img.shape[1::-1]} is not the lens's {size}")
+    return img
+
+
 def load_pair(path: str | os.PathLike[str]) -> StereoPair:
+    """View A and B of a saved pair or multi-view file (schema 1 or 2)."""
+    return load_views(path)[0]
+
+
+def load_views(path: str | os.PathLike[str]) -> tuple[StereoPair, ...]:
+    """Every further view of a saved file, each a ``StereoPair`` with view A: schema 1 (one)
+    and schema 2 (``views``, two or more) are read; anything else is refused with the
+    reason."""
     p = Path(path)
     try:
         d = json.loads(p.read_text(encoding="utf-8"))
@@ -76,46 +121,71 @@ def load_pair(path: str | os.PathLike[str]) -> StereoPair:
         raise PairFileError(f"{p}: cannot read: {exc}") from exc
     if not isinstance(d, dict) or d.get("kind") != PAIR_KIND:
         raise PairFileError(f"{p}: not a stereo-pair file (kind {PAIR_KIND!r})")
-    if d.get("schema_version") != PAIR_SCHEMA:
+    version = d.get("schema_version")
+    if version not in (1, PAIR_SCHEMA):
         raise PairFileError(
-            f"{p}: schema_version = {d.get('schema_version')!r}, this console reads {PAIR_SCHEMA}"
+            f"{p}: schema_version = {version!r}, this console reads 1 and {PAIR_SCHEMA}"
         )
-    imgs = []
-    for key in ("image_a", "image_b"):
-        name = d.get(key)
-        if not isinstance(name, str) or "/" in name or "\\" in name or name.startswith("."):
-            raise PairFileError(f"{p}: {key} = {name!r}: expected a file name beside the pair")
-        img = cv2.imread(str(p.parent / name), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise PairFileError(f"{p}: {key}: cannot read {name}")
-        imgs.append(img)
     try:
         lens = FisheyeCamera.from_dict(d["lens"])
     except (KeyError, TypeError, ValueError) as exc:
         raise PairFileError(f"{p}: lens: {exc}") from exc
-    for img in imgs:
-        if img.shape[1::-1] != lens.size:
-            raise PairFileError(f"{p}: image size {img.shape[1::-1]} is not the lens's {lens.size}")
     noise = d.get("noise_dn")
     if not (isinstance(noise, int | float) and math.isfinite(noise) and 0 <= noise <= 100):
         raise PairFileError(f"{p}: noise_dn = {noise!r}: expected [0, 100]")
-    cov = _matrix(d, "motion_cov", (6, 6), p)
-    return StereoPair(
-        imgs[0], imgs[1], _matrix(d, "pose_a", (4, 4), p), _matrix(d, "pose_b", (4, 4), p),
-        lens, cov, float(noise),
-    )  # fmt: skip
+    img_a = _image(p, "image_a", d.get("image_a"), lens.size)
+    pose_a = _matrix(d, "pose_a", (4, 4), p)
+    if version == 1:
+        entries: Any = [{"image": d.get("image_b"), "pose": d.get("pose_b"),
+                         "motion_cov": d.get("motion_cov")}]  # fmt: skip
+        keys = ("image_b", "pose_b", "motion_cov")
+    else:
+        entries = d.get("views")
+        if not isinstance(entries, list) or not 2 <= len(entries) <= 8:
+            raise PairFileError(f"{p}: views: expected a list of 2 to 8 views")
+        keys = ("image", "pose", "motion_cov")
+    out = []
+    for k, e in enumerate(entries):
+        if not isinstance(e, dict):
+            raise PairFileError(f"{p}: views[{k}]: expected an object")
+        where = "" if version == 1 else f"views[{k}]."
+        img = _image(p, where + keys[0], e.get("image"), lens.size)
+        named = {keys[1]: e.get("pose"), keys[2]: e.get("motion_cov")}
+        pose = _matrix(named, keys[1], (4, 4), p)
+        cov = _matrix(named, keys[2], (6, 6), p)
+        out.append(StereoPair(img_a, img, pose_a, pose, lens, cov, float(noise)))
+    return tuple(out)
 
 
-def sidecar_entry(pair_file: str, points: PointSet, results: list[MeasuredValue]) -> dict[str, Any]:
-    """The ``measurement`` entry of a capture sidecar (millimetres, with +/- and flags)."""
-    return {
+def sidecar_entry(
+    pair_file: str, points: PointSet | MultiPointSet, results: list[MeasuredValue]
+) -> dict[str, Any]:
+    """The ``measurement`` entry of a capture sidecar (millimetres, with +/- and flags); with
+    a third view also each further view's baseline and matches."""
+    per_view = points.matches if isinstance(points, MultiPointSet) else [points.matches]
+    entry: dict[str, Any] = {
         "pair": pair_file,
         "baseline_mm": points.pair.baseline_mm,
         "marks_px": points.uv_a.tolist(),
-        "matches_px": [np.asarray(m.uv_b).tolist() for m in points.matches],
-        "points_base_mm": points.points_base().tolist(),
+        "matches_px": [_px(m.uv_b) for m in per_view[0]],
+        "points_base_mm": _finite(points.points_base()),
         "results": [r.to_dict() for r in results],
     }
+    if len(per_view) > 1:
+        entry["views"] = [
+            {"baseline_mm": v.baseline_mm, "matches_px": [_px(m.uv_b) for m in ms]}
+            for v, ms in zip(points.views, per_view, strict=True)
+        ]
+    return entry
+
+
+def _px(uv: Any) -> list[float] | None:
+    a = np.asarray(uv, float)
+    return a.tolist() if np.all(np.isfinite(a)) else None
+
+
+def _finite(pts: np.ndarray) -> list[list[float] | None]:
+    return [p.tolist() if np.all(np.isfinite(p)) else None for p in np.asarray(pts, float)]
 
 
 def result_lines(sidecar: dict[str, Any] | None) -> list[str]:

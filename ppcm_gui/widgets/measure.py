@@ -17,6 +17,7 @@ from PySide6.QtGui import QColor, QImage, QMouseEvent, QPainter, QPen, QPixmap
 from PySide6.QtWidgets import QComboBox, QHBoxLayout, QLabel, QPushButton, QVBoxLayout, QWidget
 
 from ppcm_gui.measurement.measure import PointSet
+from ppcm_gui.measurement.multiview import MultiPointSet
 from ppcm_gui.measurement.stereo import StereoPair
 from ppcm_gui.measurement.uncertainty import MeasuredValue
 
@@ -24,7 +25,7 @@ KINDS = ("length", "polyline", "depth", "area")
 NEED = {"length": 2, "polyline": 2, "depth": 4, "area": 3}  # marks each kind needs
 
 
-def compute(ps: PointSet, kind: str) -> tuple[MeasuredValue | None, str]:
+def compute(ps: PointSet | MultiPointSet, kind: str) -> tuple[MeasuredValue | None, str]:
     """The measurement ``kind`` on all marked points and its one-line text (mm, +/-, accuracy
     index, advice when unreliable); (None, what is missing) with too few marks."""
     n = ps.n

@@ -14,6 +14,7 @@ re-measures a saved pair without the robot. View > "Undistort" is the live/captu
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -44,6 +45,7 @@ from ppcm_gui.measurement.baseline import MAX_BASELINE_MM, MIN_BASELINE_MM
 from ppcm_gui.measurement.lens import LensChoice, UndistortedCapture, choose_lens
 from ppcm_gui.measurement.measure import PointSet
 from ppcm_gui.measurement.motion_error import TendonErrorModel
+from ppcm_gui.measurement.multiview import MultiPointSet, mark_views
 from ppcm_gui.measurement.uncertainty import MeasuredValue
 from ppcm_gui.widgets.measure import KINDS, NEED, MarkCanvas, compute
 from ppcm_gui.widgets.scrolling import scrolling
@@ -109,7 +111,10 @@ class MeasureMode(QObject):
         window.docks["measure"] = self.dock
         self.acquisition: StereoAcquisition | None = None
         self._ignored0 = 0  # window.teleop_ignored when the lock began
-        self.points: PointSet | None = None
+        self.points: PointSet | MultiPointSet | None = None
+        # The matching runs here, off the GUI thread; the sequence's update (GUI timer) collects
+        # its result (0.3-0.7 s per view for a handful of marks).
+        self.executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="measure-match")
         self.result: MeasuredValue | None = None
         self.image_a: np.ndarray | None = None
         self.lens: LensChoice | None = None
@@ -209,7 +214,7 @@ class MeasureMode(QObject):
             return
         self.panel.canvas.add_mark(u, v)
         if self.points is not None:
-            self.points = PointSet.mark(self.points.pair, np.array(self.panel.canvas.marks))
+            self.points = mark_views(self.points.views, np.array(self.panel.canvas.marks))
             self.remeasure()
         self._buttons()
 
@@ -219,7 +224,7 @@ class MeasureMode(QObject):
             c.marks.pop()
             c.update()
         if self.points is not None and c.marks:
-            self.points = PointSet.mark(self.points.pair, np.array(c.marks))
+            self.points = mark_views(self.points.views, np.array(c.marks))
             self.remeasure()
         self._buttons()
 
@@ -251,6 +256,7 @@ class MeasureMode(QObject):
             settings=AcquisitionSettings(baseline_mm=self.panel.baseline.value()),
             kappa_max=np.array([s.kappa_max_per_mm for s in cfg.sections]),
             log=self._say,
+            executor=self.executor,
         )
         self._lock_teleop()
         self.timer.start()
@@ -342,7 +348,7 @@ class MeasureMode(QObject):
         folder = session.folder if session is not None else w.capture_dir
         stem = "meas_" + datetime.now().strftime("%Y%m%d_%H%M%S_%f")
         try:
-            pair_path = record.save_pair(folder / "measurements", stem, self.points.pair)
+            pair_path = record.save_views(folder / "measurements", stem, self.points.views)
             entry = record.sidecar_entry(
                 str(pair_path.relative_to(folder)), self.points, [self.result]
             )
@@ -376,15 +382,20 @@ class MeasureMode(QObject):
             if not path:
                 return False
         try:
-            pair = record.load_pair(path)
+            views = record.load_views(path)
         except record.PairFileError as exc:
             self._say(f"Measure: {exc}")
             return False
         self.acquisition = None
-        self.image_a = np.array(pair.image_a)
+        self.image_a = np.array(views[0].image_a)
         self.panel.canvas.set_image(self.image_a)
         self.panel.canvas.marks.clear()
-        self.points = PointSet(pair, np.zeros((0, 2)), [])
+        none = np.zeros((0, 2))
+        self.points = (
+            PointSet(views[0], none, [])
+            if len(views) == 1
+            else MultiPointSet(views, none, [[] for _ in views])
+        )
         self.result = None
         self.dock.show()
         self.dock.raise_()
