@@ -166,9 +166,12 @@ class MultiJointProblem:
         jac = self.jacobian(wv, depth, delta0, rows, cols)
         for _ in range(30):
             r = self.residual(wv, depth, delta0, uv, rows)
+            if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
+                break  # diverged (a point behind a view): _solution says so
             step = np.linalg.lstsq(jac, -r, rcond=None)[0]
             wv = wv + step[: 6 * self.m]
-            depth[cols] += step[6 * self.m :]
+            # a depth stays in front of view A (matches that disagree can pull it through)
+            depth[cols] = np.maximum(depth[cols] + step[6 * self.m :], 0.5)
             jac = self.jacobian(wv, depth, delta0, rows, cols)
             if np.max(np.abs(step[: 6 * self.m]), initial=0.0) < 1e-10 and np.max(
                 np.abs(step[6 * self.m :]), initial=0.0
@@ -203,10 +206,18 @@ class MultiJointProblem:
         ntrusted = int(keep[6 * self.m :].sum() // 2)
         keep_cols = np.concatenate([np.ones(6 * self.m, bool), fixed[cols]])
         jt = jac[keep][:, keep_cols]
-        cov_w = np.linalg.inv(jt.T @ jt)[: 6 * self.m, : 6 * self.m]
         chol = np.zeros((6 * self.m, 6 * self.m))
         for k, p in enumerate(self.views):
             chol[6 * k : 6 * k + 6, 6 * k : 6 * k + 6] = p.chol
+        if not (np.isfinite(chi2) and np.all(np.isfinite(jac))):
+            # No fit (the matches put a point behind a view): the prior, and a chi-square
+            # that fails the consistency test, so the result is flagged, never a size.
+            dof = max(2 * ntrusted - int(fixed.sum()), 1)
+            return MultiSolution(
+                delta0.copy(), depth, chol @ chol.T, math.inf, dof,
+                np.zeros((jac.shape[1], jac.shape[0])),
+            )  # fmt: skip
+        cov_w = np.linalg.pinv(jt.T @ jt)[: 6 * self.m, : 6 * self.m]
         mc = chol @ cov_w @ chol.T
         return MultiSolution(
             self._delta(w, delta0),
