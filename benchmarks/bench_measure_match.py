@@ -43,7 +43,11 @@ def main() -> None:
     pose_c[:3, 3] += 2.0 * pair.pose_a[:3, 1]
     view_c = StereoPair(pair.image_a, r.render(pose_c, index=2), pair.pose_a, pose_c,
                         pair.camera, pair.motion_cov)  # fmt: skip
-    sync, gui, three, late = [], [], [], []
+    sync, gui, three, late, idle = [], [], [], [], []
+    for _ in range(100):  # the baseline: the same ticks with nothing running beside them
+        t1 = time.perf_counter()
+        time.sleep(0.02)
+        idle.append(time.perf_counter() - t1 - 0.02)
     with ThreadPoolExecutor(max_workers=1) as ex:
         for _ in range(args.repeat):
             t0 = time.perf_counter()
@@ -72,7 +76,8 @@ def main() -> None:
           f"(ratio {np.median(gui) / np.median(sync):.5f})")  # fmt: skip
     lm, l95, lx = (1e3 * f(late) for f in (np.median, lambda a: np.percentile(a, 95), np.max))
     print(f"20 ms GUI ticks while the worker matches: late by median {lm:.1f} ms, "
-          f"p95 {l95:.1f} ms, max {lx:.1f} ms")  # fmt: skip
+          f"p95 {l95:.1f} ms, max {lx:.1f} ms (idle: median {1e3 * np.median(idle):.1f}, "
+          f"p95 {1e3 * np.percentile(idle, 95):.1f} ms)")  # fmt: skip
     print(f"three views (B, C) matching + length (worker thread): {np.median(three) * 1e3:.0f} ms")
     print(f"load average {os.getloadavg()}")
 
