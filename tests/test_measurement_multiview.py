@@ -330,3 +330,25 @@ def test_mark_views_gives_the_two_view_set_for_one_view_and_the_multi_set_for_mo
     assert isinstance(mark_views(views[:1], marks), PointSet)
     ps = mark_views(views, marks)
     assert isinstance(ps, MultiPointSet) and ps.views == views
+
+
+@settings(max_examples=10, deadline=None)
+@given(scenario, st.floats(-400.0, 400.0))
+def test_a_view_that_disagrees_grossly_is_flagged_never_raised(sc, shift_px):
+    """View C's matches displaced by tens to hundreds of pixels (a wrong match trusted): the
+    fit either fails the consistency test or, when it cannot converge (a point pulled behind
+    a view), says so; the result is unreliable and nothing raises."""
+    depth, b, ang, n, seed = sc
+    if abs(shift_px) < 40.0:
+        shift_px = 40.0 if shift_px >= 0 else -40.0
+    rng = np.random.default_rng(seed)
+    covs = [_cov(rng), _cov(rng)]
+    views = _views(b, ang, covs)
+    pts = _points(depth, n, rng)
+    matches = [_observe(p, pts, np.zeros(6), 0.3, rng) for p in views]
+    off = np.array([shift_px, 0.5 * shift_px])
+    matches[1] = [Match(m.uv_b + off, 1.0, m.cov_px, False, True)
+                  for m in matches[1]]  # fmt: skip
+    ps = MultiPointSet(tuple(views), CAM.project(pts), matches)
+    assert not ps.consistent
+    assert not ps.length(0, 1).reliable
