@@ -16,11 +16,8 @@ from hypothesis import strategies as st
 
 from ppcm_gui.core.camera_model import FisheyeCamera
 from ppcm_gui.measurement.measure import PointSet
-from ppcm_gui.measurement.multiview import (
-    MultiPointSet,
-    depth_window,
-    multi_matches,
-)
+from ppcm_gui.measurement.multiview import MultiPointSet, multi_matches
+from ppcm_gui.measurement.multiview_match import depth_window
 from ppcm_gui.measurement.stereo import (
     Match,
     StereoPair,
