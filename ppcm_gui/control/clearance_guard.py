@@ -3,16 +3,25 @@
 The guard sees the engine model (``ppcm_gui.engine``: the simulator's scene files double as the
 shipped examples; on hardware a user-loaded file) and the measured shape from the console's
 kinematics (backbone points, tube radius = half the guide-disk diameter). Every
-``evaluate_every_ticks`` ticks it computes every point's gap and gap direction, and for the
-points within reach of the margin their Jacobian in the configuration (finite differences of
-the kinematics). Each tick it then linearises: the gap of point ``i`` now is
-``g_i + n_i . J_i (C - C_eval)`` and its approach rate under the operator's velocity ``Cdot``
-is ``-n_i . J_i Cdot``. Inside ``margin_mm`` the fastest allowed approach falls linearly from
-``approach_speed_max_mm_s`` to 0 at ``stop_gap_mm``; the operator's velocity is scaled so no
-point approaches faster than that. Motion that does not approach any near point (moving away)
-is never scaled. A commanded shape still ahead of the measured one (the loop's lag) that would
-close the gap below the stop gap makes the controller hold. ``ClearanceOverride`` suspends all
-of this for a deliberate touch; the worker logs it.
+``evaluate_every_ticks`` ticks it computes every point's gap and gap direction and, on the next
+tick (so no tick carries both), for the points within reach of the margin their Jacobian in the
+configuration (finite differences of those points only, one vectorised pass). Each tick it then
+linearises: the gap of point ``i`` now is ``g_i + n_i . J_i (C - C_eval)`` and its approach rate
+under the operator's velocity ``Cdot`` is ``-n_i . J_i Cdot``. Inside ``margin_mm`` the fastest
+allowed approach falls linearly from ``approach_speed_max_mm_s`` to 0 at ``stop_gap_mm``; the
+operator's velocity is scaled so no point approaches faster than that. Motion that does not
+approach any near point (moving away) is never scaled. A commanded shape still ahead of the
+measured one (the loop's lag) that would close the gap below the stop gap makes the controller
+hold. ``ClearanceOverride`` suspends all of this for a deliberate touch; the worker logs it.
+
+The port bore is the robot's **guide**, not metal to keep away from: the tube runs through it
+(and the insertion tube outside the casing) with about a millimetre per side and rests on it
+under gravity, so its gap is always inside any honest stop gap. Points whose sphere still
+reaches into the bore (base-frame depth below the deepest point of the bore's rim plus the tube
+radius, :func:`guide_depth_mm`) are left out of the gaps, the rates and the view; instead a
+section whose base is still in the guide may not bend further (a constant-curvature section
+cannot bend with its base in a tight tube: it would lever its arc into the bore wall), so its
+curvature-increasing command is held, with a notice; straightening and rotating it stay free.
 
 Qt-free and simulator-free (no ``devices.sim`` import): it runs in the control process.
 """
@@ -25,8 +34,9 @@ from typing import Protocol
 
 import numpy as np
 
+from ppcm_gui.control.backbone_batch import points_at_many
 from ppcm_gui.control.kinematics import ManipulatorModel
-from ppcm_gui.core.config import Config
+from ppcm_gui.core.config import SECTION_NAMES, Config
 from ppcm_gui.core.snapshot import ClearanceView
 from ppcm_gui.engine.clearance import point_gaps
 from ppcm_gui.engine.loader import load_engine
@@ -34,6 +44,7 @@ from ppcm_gui.engine.model import EngineModel
 
 SPACING_MM = 2.5  # backbone sample spacing (the plant's contact samples use the same)
 REACH_MM = 10.0  # points this far beyond the margin are tracked too: 1 m/s for 10 ms
+_RIM_AZIMUTHS = 72
 _FD_STEP = np.array([1e-6, 1e-5, 1e-3])  # kappa [1/mm], phi [rad], s [mm]
 
 
@@ -51,6 +62,34 @@ class _Actuator(Protocol):
     def request(self, section: int | None, s_dot: float, /) -> None: ...
 
 
+def guide_depth_mm(engine: EngineModel) -> float:
+    """Base-frame depth (along the port axis) of the deepest point of the port bore's rim on the
+    inner casing surface: shallower, a tube centred in the bore is still in its guide.
+
+    Found numerically on the bore wall (72 azimuths, bisection on the engine-frame radius
+    reaching the casing radius), so it holds for any port tilt or lean."""
+    r_bore = 0.5 * engine.port.diameter_mm
+    rc = engine.casing_radius_mm
+    theta = np.linspace(0.0, 2.0 * math.pi, _RIM_AZIMUTHS, endpoint=False)
+    ring = np.column_stack([r_bore * np.cos(theta), r_bore * np.sin(theta), np.zeros_like(theta)])
+
+    def inside(z: np.ndarray) -> np.ndarray:
+        pts = ring.copy()
+        pts[:, 2] = z
+        pe = engine.to_engine(pts)
+        flag: np.ndarray = np.hypot(pe[:, 1], pe[:, 2]) < rc
+        return flag
+
+    lo = np.zeros_like(theta)  # the base: outside the casing (standoff >= 0)
+    hi = np.full_like(theta, engine.port.standoff_mm + 2.0 * rc)
+    for _ in range(40):  # 2 rc / 2**40: far below a micrometre
+        mid = 0.5 * (lo + hi)
+        ins = inside(mid)
+        hi = np.where(ins, mid, hi)
+        lo = np.where(ins, lo, mid)
+    return float(hi.max())
+
+
 @dataclass
 class _Evaluation:
     configuration: np.ndarray  # (3, 3) where the gaps were computed
@@ -61,6 +100,7 @@ class _Evaluation:
     view_gap: float
     view: tuple[tuple[float, ...], tuple[float, ...], str]  # point, surface point, object
     section_gap: tuple[float, float, float]
+    index: np.ndarray  # (K,) the tracked points' indices into points(configuration)
 
 
 class ClearanceGuard:
@@ -75,6 +115,9 @@ class ClearanceGuard:
         self.engine = engine
         self.model = model
         self.radius = 0.5 * config.geometry.disk_outer_diameter_mm
+        # points shallower than this are in the port's guide (module docstring)
+        self.guide_depth = -math.inf if engine is None else guide_depth_mm(engine)
+        self.guided: tuple[bool, bool, bool] = (False, False, False)  # section bases in the guide
         self.margin = g.margin_mm
         self.stop_gap = g.stop_gap_mm
         self.v_max = g.approach_speed_max_mm_s
@@ -89,6 +132,9 @@ class ClearanceGuard:
         self._section: int | None = None
         self._applied: float = 1.0
         self._state = "clear"  # "clear", "slowing", "stopped": for the log
+        self._held_bend: tuple[int, ...] = ()  # sections whose bend the guide holds now
+        self._fresh = False
+        self._pending: _Evaluation | None = None  # phase 1 done, Jacobians next tick
 
     @property
     def active(self) -> bool:
@@ -109,6 +155,7 @@ class ClearanceGuard:
         self._raw = raw
         self._section = section
         self._applied = 1.0
+        self._fresh = True  # the controller runs this velocity unmodified until the next tick
 
     def set_override(self, enabled: bool) -> None:
         self.override = bool(enabled)
@@ -119,26 +166,48 @@ class ClearanceGuard:
 
     def evaluate(self, C: np.ndarray) -> _Evaluation:
         """Gaps, directions and Jacobians of the points near metal at configuration C."""
+        ev = self._measure(C)
+        self._add_jacobians(ev)
+        self._eval = ev
+        return ev
+
+    def _measure(self, C: np.ndarray) -> _Evaluation:
+        """Phase 1 of an evaluation: the gaps and directions (Jacobians left zero)."""
         assert self.engine is not None
         C = np.array(C, dtype=float)
         p = self.points(C)
-        pg = point_gaps(self.engine, p, self.radius, cutoff_mm=self.margin + REACH_MM + 1.0)
-        section = np.repeat(np.arange(3), self.per_section)
+        cutoff = self.margin + REACH_MM + 1.0
+        section_all = np.repeat(np.arange(3), self.per_section)
+        self.guided = tuple(  # type: ignore[assignment]
+            bool(p[k * self.per_section, 2] < self.guide_depth) for k in range(3)
+        )
+        free = np.flatnonzero(p[:, 2] >= self.guide_depth + self.radius)
+        if free.size == 0:  # the whole tube is in the guide: nothing to keep away from
+            empty = np.zeros((0,))
+            return _Evaluation(
+                C,
+                empty,
+                np.zeros((0, 3)),
+                np.zeros((0, 3, 9)),
+                empty.astype(int),
+                math.inf,
+                ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), "port"),
+                (math.inf, math.inf, math.inf),
+                empty.astype(int),
+            )
+        pg = point_gaps(self.engine, p[free], self.radius, cutoff_mm=cutoff)
+        section = section_all[free]
         near = np.flatnonzero(pg.gap_mm < self.margin + REACH_MM)
-        jac = np.zeros((near.size, 3, 9))
-        if near.size:
-            for j in range(9):
-                dC = C.copy()
-                h = _FD_STEP[j % 3]
-                dC[j // 3, j % 3] += h
-                jac[:, :, j] = (self.points(dC)[near] - p[near]) / h
-        sec_gap = tuple(float(pg.gap_mm[section == k].min()) for k in range(3))
+        sec_gap = tuple(
+            float(pg.gap_mm[section == k].min()) if np.any(section == k) else math.inf
+            for k in range(3)
+        )
         n = pg.nearest
-        self._eval = _Evaluation(
+        return _Evaluation(
             C,
             pg.gap_mm[near],
             pg.normal[near],
-            jac,
+            np.zeros((near.size, 3, 9)),
             section[near],
             n.gap_mm,
             (
@@ -147,8 +216,23 @@ class ClearanceGuard:
                 n.describe(self.engine),
             ),
             sec_gap,  # type: ignore[arg-type]
+            free[near],
         )
-        return self._eval
+
+    def _add_jacobians(self, ev: _Evaluation) -> None:
+        """Phase 2: d point / d C of the tracked points, by finite differences of only those
+        points, all perturbations in one vectorised pass (``points_at_many``)."""
+        idx = ev.index
+        if idx.size == 0:
+            return
+        sec, frac = idx // self.per_section, (idx % self.per_section) / (self.per_section - 1)
+        cols = [j for j in range(9) if j // 3 <= sec.max()]  # later sections move none
+        Cs = np.repeat(ev.configuration[None], 1 + len(cols), axis=0)
+        steps = _FD_STEP[[j % 3 for j in cols]]
+        for b, j in enumerate(cols, start=1):
+            Cs[b, j // 3, j % 3] += steps[b - 1]
+        pts = points_at_many(self.model, Cs, sec, frac)  # pts[0]: the tracked points, same path
+        ev.jac[:, :, cols] = ((pts[1:] - pts[0]) / steps[:, None, None]).transpose(1, 2, 0)
 
     def gaps_now(self, C: np.ndarray) -> np.ndarray:
         """Linearised gaps of the tracked points at configuration C (since the evaluation)."""
@@ -201,14 +285,36 @@ class ClearanceGuard:
         if not operating:
             self._raw = np.zeros((3, 3))
             self._section = None
-        if self._ticks % self.every == 0 or self._eval is None:
+        # An evaluation is spread over two ticks (gaps, then Jacobians) so no tick carries
+        # all of it; until both are done the previous linearisation stays in force.
+        phase = self._ticks % self.every
+        if self._eval is None or self.every == 1:
             self.evaluate(measured)
+        elif phase == 0:
+            self._pending = self._measure(measured)
+        elif self._pending is not None:
+            self._add_jacobians(self._pending)
+            self._eval, self._pending = self._pending, None
         self._ticks += 1
         if self.override:
             self.scale = 1.0
             return ""
-        scale = self.scale_for(measured, self._raw)
+        held = tuple(k for k in range(3) if self.guided[k] and self._raw[k, 0] > 0.0)
+        raw_ok = self._raw.copy()
+        raw_ok[list(held), 0] = 0.0  # a section may not bend with its base in the guide
+        scale = self.scale_for(measured, raw_ok)
         notice = ""
+        if held != self._held_bend:
+            self._held_bend = held
+            if held:
+                names = ", ".join(SECTION_NAMES[k] for k in held)
+                notice = (
+                    f"{names}: base still in the port, bending held (extend the sections "
+                    "before it to bring it out first)"
+                )
+            held_changed = True
+        else:
+            held_changed = False
         lag = np.asarray(commanded, dtype=float) - np.asarray(measured, dtype=float)
         lag[:, 1] = (lag[:, 1] + math.pi) % (2 * math.pi) - math.pi
         if self._eval is not None and self._eval.gap.size:
@@ -218,11 +324,12 @@ class ClearanceGuard:
                 controller.hold()  # the loop would carry the robot past the stop gap
                 scale = 0.0
         changed = abs(scale - self._applied) > 1e-3 or (scale == 0.0) != (self._applied == 0.0)
-        if changed and np.any(self._raw):
+        fresh, self._fresh = self._fresh, False
+        if (changed or held_changed or (held and fresh)) and np.any(self._raw):
             # Only the operator's velocity is scaled. With none (a go-to or a plan drives the
             # robot, or nothing does) there is nothing to scale: a stop here would cancel the
             # goal on the first tick after any hold. A goal toward metal is held above.
-            raw = self._raw * scale
+            raw = raw_ok * scale
             if np.any(raw[:, :2]):
                 controller.set_velocity(np.column_stack([raw[:, :2], np.zeros(3)]))
             else:
@@ -234,14 +341,17 @@ class ClearanceGuard:
         state = "stopped" if scale == 0.0 else "slowing" if scale < 1.0 else "clear"
         if state != self._state and self._eval is not None:
             _, _, name = self._eval.view
-            notice = f"clearance {self._eval.view_gap:.2f} mm to {name}: {state}"
+            said = f"clearance {self._eval.view_gap:.2f} mm to {name}: {state}"
+            notice = f"{notice}; {said}" if notice else said
         self._state = state
         self.scale = scale
         return notice
 
     def view(self) -> ClearanceView | None:
+        """What the console shows; None without an engine, before the first evaluation, or
+        with the whole tube still in the port's guide (no metal within reach)."""
         ev = self._eval
-        if ev is None:
+        if ev is None or not math.isfinite(ev.view_gap):
             return None
         point, surface, name = ev.view
         return ClearanceView(
