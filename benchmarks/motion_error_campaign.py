@@ -66,7 +66,9 @@ def one_move(seed: int, tendons: TendonErrorModel) -> dict[str, np.ndarray] | No
     blank = np.zeros((720, 1280, 3), np.uint8)
     acq = StereoAcquisition(
         model, cam, tendons, blank, [[640.0, 360.0]], t[0],
-        settings=AcquisitionSettings(distance_mm=float(rng.uniform(12, 40))),
+        # one move per case (its true motion is compared): no third view (blank images would
+        # always ask for one, and true_b would then be view C's)
+        settings=AcquisitionSettings(distance_mm=float(rng.uniform(12, 40)), third_view=False),
     )  # fmt: skip
     true_a = true_b = None
     for _ in range(3000):
