@@ -350,3 +350,22 @@ def test_an_evaluation_is_spread_over_three_ticks_and_none_is_lost(every):
     assert seen == expected
     full = ClearanceGuard(cfg, MODEL, engine=ROW).evaluate(C1)
     assert np.allclose(g._eval.jac, full.jac) and np.allclose(g._eval.gap, full.gap)
+
+
+def test_a_near_straight_section_s_bend_plane_is_not_a_rotation_toward_metal():
+    """The estimate of a straight section has kappa ~ 5e-4 /mm and an arbitrary phi; the
+    command's phi differs by radians. The linearised lag took that for a large rotation and
+    held (cancelling a plan's first go-to at start-up); the shapes are the same to ~0.1 mm."""
+    near = pose(_kappa_at_gap(0.5 * (CFG.guard.margin_mm + CFG.guard.stop_gap_mm)))
+    measured = near.copy()
+    measured[:2, 0], measured[:2, 1] = 5e-4, (2.1, -1.2)
+    commanded = measured.copy()
+    commanded[:2, 1] = (-0.9, 1.9)  # the same near-straight sections, other bend planes
+    g = guard_at(measured)
+    rec = _Recorder()
+    g.tick(measured, commanded, rec, rec, operating=False)
+    assert "hold" not in rec.calls and g.scale == 1.0
+    toward = measured.copy()
+    toward[2, 0] += 0.02  # a real bend toward the row is still held
+    g.tick(measured, toward, rec, rec, operating=False)
+    assert rec.calls == ["hold"]

@@ -237,6 +237,26 @@ class ClearanceGuard:
         pts = points_at_many(self.model, Cs, sec, frac)  # pts[0]: the tracked points, same path
         ev.jac[:, :, cols] = ((pts[1:] - pts[0]) / steps[:, None, None]).transpose(1, 2, 0)
 
+    def _commanded_reaches_stop_gap(self, measured: np.ndarray, commanded: np.ndarray) -> bool:
+        """Confirms the linearised lag test with the tracked points' exact positions at the
+        measured and the commanded shape: the linear model takes a near-straight section's
+        arbitrary bend-plane angle (the estimate's phi at kappa ~ 5e-4 /mm differs from the
+        command's by radians) as a large rotation, and its hold cancelled a plan's first go-to
+        at start-up. Holds only if the commanded shape itself comes inside the stop gap and
+        closer than the measured one."""
+        ev = self._eval
+        assert ev is not None
+        idx = ev.index
+        sec, frac = idx // self.per_section, (idx % self.per_section) / (self.per_section - 1)
+        Cs = np.stack([ev.configuration, np.asarray(measured, float), np.asarray(commanded, float)])
+        try:
+            pts = points_at_many(self.model, Cs, sec, frac)
+        except ValueError:  # an infeasible command: the controller refuses it anyway
+            return True
+        now = ev.gap + np.einsum("kj,kj->k", ev.normal, pts[1] - pts[0])
+        then = ev.gap + np.einsum("kj,kj->k", ev.normal, pts[2] - pts[0])
+        return bool(np.any((then < self.stop_gap) & (then < now - 1e-9)))
+
     def gaps_now(self, C: np.ndarray) -> np.ndarray:
         """Linearised gaps of the tracked points at configuration C (since the evaluation)."""
         ev = self._eval
@@ -326,9 +346,10 @@ class ClearanceGuard:
         lag = np.asarray(commanded, dtype=float) - np.asarray(measured, dtype=float)
         lag[:, 1] = (lag[:, 1] + math.pi) % (2 * math.pi) - math.pi
         if self._eval is not None and self._eval.gap.size:
-            closing = self.approach_rates(lag)  # mm the lag still closes
+            closing = self.approach_rates(lag)  # mm the lag still closes (linearised)
             room = self.gaps_now(measured) - self.stop_gap
-            if np.any((closing > 1e-9) & (closing >= np.maximum(room, 0.0))):
+            flagged = (closing > 1e-9) & (closing >= np.maximum(room, 0.0))
+            if np.any(flagged) and self._commanded_reaches_stop_gap(measured, commanded):
                 controller.hold()  # the loop would carry the robot past the stop gap
                 scale = 0.0
         changed = abs(scale - self._applied) > 1e-3 or (scale == 0.0) != (self._applied == 0.0)
