@@ -14,7 +14,7 @@ def test_compressor_experiment_images_blades_of_both_rows_without_contact(tmp_pa
     summary = run(resource_path("scripts", "experiment_compressor.toml"), tmp_path, reduced=True)
     views = summary["views"]
     r1, s1, s0 = views
-    assert summary["world"] == "compressor"  # the plant touches the scene, gravity on
+    assert summary["world"] == summary["guard"] == "compressor"  # as in the console's world
     for v in (r1, s1):
         assert v["planned"] and v["reached"], v
         assert v["contact_samples"] == 0 and v["plant_contact_samples"] == 0
@@ -34,7 +34,8 @@ def test_turbine_experiment_crosses_r2_into_the_next_stage_and_refuses_the_tight
     assert through["phases"] == [
         "feed proximal", "bend middle", "extend middle", "bend distal", "extend distal"
     ]  # fmt: skip
-    assert summary["world"] == "turbine"  # the plant touches the scene and sags under gravity
+    # as in the console's world: the plant touches the scene and sags, the guard is on
+    assert summary["world"] == summary["guard"] == "turbine"
     assert through["contact_samples"] == 0 and through["plant_contact_samples"] == 0
     assert through["min_clearance_mm"] >= summary["margin_mm"]  # plant ground truth
     assert 26 in through["stages_seen"].get("NGV2", [])  # the next stage's blade in the lens

@@ -101,10 +101,11 @@ def run(
     reduced: bool = False,
     seed: int = 0,
     free_space: bool = False,
+    guard: bool = True,
 ) -> dict[str, Any]:
-    """Run every view of ``script``; results (and images) in ``out_dir``. The plant lives in
-    the engine's scene (contact and gravity, as in the console's world) unless
-    ``free_space``."""
+    """Run every view of ``script``; results (and images) in ``out_dir``. As in the console's
+    world, the plant lives in the engine's scene (contact and gravity) unless ``free_space``,
+    and the worker's clearance guard keeps clear of the engine unless ``guard`` is False."""
     from ppcm_gui.control.kinematics import ManipulatorModel
     from ppcm_gui.core.config import load_config
     from ppcm_gui.planning.engine_model import ConsoleEngine
@@ -117,7 +118,11 @@ def run(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     world = "none" if free_space else str(exp["engine"])
-    config = load_config(use_user_file=False, overrides={"sim": {"scene": world}})
+    guarded = str(exp["engine"]) if guard else "none"
+    config = load_config(
+        use_user_file=False,
+        overrides={"sim": {"scene": world}, "guard": {"engine_model": guarded}},
+    )
     model = ManipulatorModel(config)
     engine = ConsoleEngine.load(exp["engine"])
     radius = 0.5 * config.geometry.disk_outer_diameter_mm
@@ -173,6 +178,7 @@ def run(
         "experiment": exp.get("name", Path(script).stem),
         "engine": exp["engine"],
         "world": world,  # the scene the plant lived in ("none": free space)
+        "guard": guarded,  # the clearance guard's engine model ("none": off)
         "margin_mm": planner.margin_mm,
         "reduced": reduced,
         "wall_s": time.perf_counter() - t_wall,
@@ -209,8 +215,15 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="the plant in free space (no contact, no gravity) instead of the engine's scene",
     )
+    ap.add_argument("--no-guard", action="store_true", help="the clearance guard off")
     args = ap.parse_args(argv)
-    summary = run(args.script, args.out, reduced=args.reduced, free_space=args.free_space)
+    summary = run(
+        args.script,
+        args.out,
+        reduced=args.reduced,
+        free_space=args.free_space,
+        guard=not args.no_guard,
+    )
     json.dump(summary, sys.stdout, indent=2, default=float)
     print()
     return 0
