@@ -3,7 +3,7 @@
     for n in view3d-turbine.png view3d-plan.png; do QT_QPA_PLATFORM=xcb xvfb-run -a \
         -s "-screen 0 1280x1024x24" .venv/bin/python docs/tools/view3d_screenshots.py docs $n; done
 
-Writes view3d-turbine.png (the shipped turbine, robot at the port with the planned R2 view)
+Writes view3d-turbine.png (the shipped turbine, robot at the port with the planned crossing)
 and view3d-plan.png (the planner's test engine: a planned path shown for approval).
 """
 
@@ -34,7 +34,7 @@ def main() -> int:
     model = ManipulatorModel()
     start = np.array([[0.0, 0.0, 38.0], [0.0, 0.0, 44.0], [0.0, 0.0, 78.0]])
     shots = [
-        ("view3d-turbine.png", ConsoleEngine.load("turbine"), ViewTarget(3, 12, "aft", 0.7), 0.5),
+        ("view3d-turbine.png", ConsoleEngine.load("turbine"), ViewTarget(2, 26, "aft", 0.8), 0.5),
         ("view3d-plan.png", open_engine(), ViewTarget(0, 22, "aft", 0.3), 1.0),
     ]
     pick = (
