@@ -1,19 +1,22 @@
-"""Backbone points of many configurations at once (the clearance guard's Jacobians).
+"""Backbone points: the in-plane formula of a section, and many configurations at once.
 
-The guard differentiates a few backbone points near metal by finite differences in all nine
-configuration parameters; one full ``ManipulatorModel.backbone_points`` per perturbation cost
-~90 % of an evaluation (about 1 ms each on a loaded 2-core host). These are the same formulas
-(``ManipulatorModel._planar_backbone`` and ``_section_transform``) broadcast over a batch of
-configurations and evaluated only at the requested points.
+``planar_backbone`` is the one in-plane formula (``ManipulatorModel.backbone_points`` uses it
+for one configuration). The clearance guard differentiates a few backbone points near metal by
+finite differences in all nine configuration parameters; one full ``backbone_points`` per
+perturbation cost ~90 % of an evaluation (about 1 ms each on a loaded 2-core host), so
+``points_at_many`` broadcasts the same formulas (and ``_section_transform``'s) over a batch of
+configurations, evaluated only at the requested points.
 """
 
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ppcm_gui.control.kinematics import ManipulatorModel
+if TYPE_CHECKING:
+    from ppcm_gui.control.kinematics import ManipulatorModel
 
 
 def points_at_many(
@@ -43,7 +46,7 @@ def points_at_many(
         m = section == k
         if m.any():
             cp, sp = np.cos(phi)[:, None], np.sin(phi)[:, None]
-            r, z = _planar_many(n, h, a[:, None], kappa[:, None], s[:, None], fraction[m])
+            r, z = planar_backbone(n, h, a[:, None], kappa[:, None], s[:, None], fraction[m])
             local = np.stack([r * cp, r * sp, z], axis=2)  # (B, m_k, 3)
             out[:, m] = np.einsum("bij,bmj->bmi", base[:, :3, :3], local) + base[:, None, :3, 3]
         if k < last:
@@ -69,11 +72,13 @@ def points_at_many(
     return out
 
 
-def _planar_many(
-    n: int, h: float, a: np.ndarray, kappa: np.ndarray, s: np.ndarray, fractions: np.ndarray
+def planar_backbone(
+    n: int, h: float, a: Any, kappa: Any, s: Any, fractions: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``ManipulatorModel._planar_backbone`` for (B, 1) columns of a, kappa, s: (B, m) r, z."""
-    sigma = fractions[None, :] * s
+    """In-plane (r, z) of a section's backbone at arc lengths ``fractions * s``: per segment
+    straight h/2, arc a, straight h/2 (disk centres on the chord circle). ``a``, ``kappa``, ``s``
+    are floats, or (B, 1) columns for B configurations at once (``control/backbone_batch``)."""
+    sigma = fractions * s
     seg = np.minimum(np.floor(sigma / (h + a)), n - 1)
     local = sigma - seg * (h + a)
     s1 = np.clip(local, 0.0, 0.5 * h)

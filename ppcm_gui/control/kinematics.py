@@ -30,6 +30,7 @@ from typing import cast
 
 import numpy as np
 
+from ppcm_gui.control.backbone_batch import planar_backbone
 from ppcm_gui.core import limits
 from ppcm_gui.core.config import SECTION_NAMES, Config, load_config
 
@@ -441,23 +442,7 @@ class ManipulatorModel:
         """In-plane (r, z) of the backbone at arc lengths ``fractions * s``: straight h/2, arc,
         h/2 per segment."""
         n, _, h, nh = self._geo[k]
-        a = (s - nh) / n
-        beta = kappa * a
-        sigma = fractions * s
-        seg = np.minimum(np.floor(sigma / (h + a)), n - 1)
-        local = sigma - seg * (h + a)
-        s1 = np.clip(local, 0.0, 0.5 * h)
-        s2 = np.clip(local - 0.5 * h, 0.0, a)
-        s3 = np.clip(local - 0.5 * h - a, 0.0, 0.5 * h)
-        # Disk j centre (on the chord circle) plus the local straight-arc-straight path.
-        c_seg = h * math.cos(0.5 * beta) + a * _sinc(0.5 * beta)
-        half = 0.5 * seg * beta
-        rho = seg * c_seg * np.sinc(half / math.pi) / _sinc(0.5 * beta)
-        start = seg * beta
-        chord = s2 * np.sinc(0.5 * kappa * s2 / math.pi)
-        ang2, ang3 = start + 0.5 * kappa * s2, start + kappa * s2
-        r = rho * np.sin(half) + s1 * np.sin(start) + chord * np.sin(ang2) + s3 * np.sin(ang3)
-        z = rho * np.cos(half) + s1 * np.cos(start) + chord * np.cos(ang2) + s3 * np.cos(ang3)
+        r, z = planar_backbone(n, h, (s - nh) / n, kappa, s, fractions)
         return r, z
 
 

@@ -31,8 +31,43 @@ from ppcm_gui.measurement.uncertainty import MeasuredValue, judge, propagate, se
 MARK_PX = 0.3  # 1-sigma of the inspector's mark on a zoomed image [assumption]
 
 
+class Measurements:
+    """Length, polyline, depth and area of marked points through ``evaluate`` (the value with
+    its propagated uncertainty): shared by :class:`PointSet` (two views) and
+    ``multiview.MultiPointSet`` (N views)."""
+
+    def evaluate(
+        self, kind: str, fn: Callable[[np.ndarray], float], idx: list[int], unit: str = "mm"
+    ) -> MeasuredValue:
+        raise NotImplementedError
+
+    def length(self, i: int = 0, j: int = 1) -> MeasuredValue:
+        return self.evaluate("length", lambda p: float(np.linalg.norm(p[i] - p[j])), [i, j])
+
+    def polyline(self, idx: list[int]) -> MeasuredValue:
+        if len(idx) < 2:
+            raise ValueError(f"polyline of {len(idx)} points: need >= 2")
+        return self.evaluate(
+            "polyline", lambda p: float(np.linalg.norm(np.diff(p[idx], axis=0), axis=1).sum()), idx
+        )
+
+    def depth(self, plane: list[int], point: int) -> MeasuredValue:
+        """Distance of ``point`` from the best-fit plane of the ``plane`` points (>= 3)."""
+        if len(plane) < 3:
+            raise ValueError(f"plane of {len(plane)} points: need >= 3")
+        return self.evaluate(
+            "depth", lambda p: point_plane_distance(p[plane], p[point]), [*plane, point]
+        )
+
+    def area(self, idx: list[int]) -> MeasuredValue:
+        """Area of the polygon through the points (in order, >= 3), on its best-fit plane."""
+        if len(idx) < 3:
+            raise ValueError(f"area of {len(idx)} points: need >= 3")
+        return self.evaluate("area", lambda p: polygon_area(p[idx]), idx, unit="mm²")
+
+
 @dataclass
-class PointSet:
+class PointSet(Measurements):
     """Marked points of one stereo pair, matched in B, ready to measure."""
 
     pair: StereoPair
@@ -179,32 +214,6 @@ class PointSet:
         return judge(
             kind, float(value[0]), sigma, budget, unit=unit, match_ok=ok, consistent=self.consistent
         )
-
-    # ------------------------------------------------------------------ measurements
-
-    def length(self, i: int = 0, j: int = 1) -> MeasuredValue:
-        return self.evaluate("length", lambda p: float(np.linalg.norm(p[i] - p[j])), [i, j])
-
-    def polyline(self, idx: list[int]) -> MeasuredValue:
-        if len(idx) < 2:
-            raise ValueError(f"polyline of {len(idx)} points: need >= 2")
-        return self.evaluate(
-            "polyline", lambda p: float(np.linalg.norm(np.diff(p[idx], axis=0), axis=1).sum()), idx
-        )
-
-    def depth(self, plane: list[int], point: int) -> MeasuredValue:
-        """Distance of ``point`` from the best-fit plane of the ``plane`` points (>= 3)."""
-        if len(plane) < 3:
-            raise ValueError(f"plane of {len(plane)} points: need >= 3")
-        return self.evaluate(
-            "depth", lambda p: point_plane_distance(p[plane], p[point]), [*plane, point]
-        )
-
-    def area(self, idx: list[int]) -> MeasuredValue:
-        """Area of the polygon through the points (in order, >= 3), on its best-fit plane."""
-        if len(idx) < 3:
-            raise ValueError(f"area of {len(idx)} points: need >= 3")
-        return self.evaluate("area", lambda p: polygon_area(p[idx]), idx, unit="mm²")
 
 
 def plane_fit(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

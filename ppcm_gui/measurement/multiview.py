@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ppcm_gui.measurement.joint import problem_for
-from ppcm_gui.measurement.measure import MARK_PX, PointSet, point_plane_distance, polygon_area
+from ppcm_gui.measurement.measure import MARK_PX, Measurements, PointSet
 from ppcm_gui.measurement.multiview_fit import (
     MultiJointProblem,
     MultiSolution,
@@ -50,7 +50,7 @@ __all__ = ["MultiPointSet", "check_views", "mark_views", "multi_matches", "needs
 
 
 @dataclass
-class MultiPointSet:
+class MultiPointSet(Measurements):
     """Marked points of view A matched in every further view, ready to measure."""
 
     views: tuple[StereoPair, ...]
@@ -255,28 +255,6 @@ class MultiPointSet:
         return judge(
             kind, float(value[0]), sigma, budget, unit=unit, match_ok=ok, consistent=self.consistent
         )
-
-    def length(self, i: int = 0, j: int = 1) -> MeasuredValue:
-        return self.evaluate("length", lambda p: float(np.linalg.norm(p[i] - p[j])), [i, j])
-
-    def polyline(self, idx: list[int]) -> MeasuredValue:
-        if len(idx) < 2:
-            raise ValueError(f"polyline of {len(idx)} points: need >= 2")
-        return self.evaluate(
-            "polyline", lambda p: float(np.linalg.norm(np.diff(p[idx], axis=0), axis=1).sum()), idx
-        )
-
-    def depth(self, plane: list[int], point: int) -> MeasuredValue:
-        if len(plane) < 3:
-            raise ValueError(f"plane of {len(plane)} points: need >= 3")
-        return self.evaluate(
-            "depth", lambda p: point_plane_distance(p[plane], p[point]), [*plane, point]
-        )
-
-    def area(self, idx: list[int]) -> MeasuredValue:
-        if len(idx) < 3:
-            raise ValueError(f"area of {len(idx)} points: need >= 3")
-        return self.evaluate("area", lambda p: polygon_area(p[idx]), idx, unit="mm²")
 
 
 def needs_third_view(points: Any) -> bool:
