@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import threading
 import time
 
 import numpy as np
 import pytest
+from test_camera_service import PoseRecorder
 
 from ppcm_gui.app.options import ConsoleOptions
 from ppcm_gui.app.session import Session
@@ -98,27 +98,6 @@ def test_the_true_tip_frame_is_where_the_plant_s_backbone_ends():
     assert np.linalg.norm(points[-1] - MODEL.tip_pose(STRAIGHT)[:3, 3]) > 1.0  # it did bend
 
 
-class Recorder:
-    description = "pose recorder"
-    nominal_fps = 200.0
-
-    def __init__(self) -> None:
-        self.poses: list = []
-        self.lock = threading.Lock()
-
-    def open(self) -> None:
-        pass
-
-    def read(self, tip_pose):
-        with self.lock:
-            self.poses.append(tip_pose)
-        time.sleep(0.002)
-        return np.zeros((4, 4, 3), np.uint8)
-
-    def close(self) -> None:
-        pass
-
-
 def _wait(cond, timeout: float = 60.0) -> None:
     deadline = time.monotonic() + timeout
     while not cond():
@@ -135,7 +114,7 @@ def test_the_camera_renders_at_the_true_pose_and_falls_back_to_the_measured_one(
 
     answer = {"pose": true}
     svc = CameraService(lambda: Snap(), true_pose=lambda: answer["pose"])
-    src = Recorder()
+    src = PoseRecorder()
     try:
         svc.use(src, "rec")
         _wait(lambda: len(src.poses) > 2)
