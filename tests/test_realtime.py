@@ -90,7 +90,9 @@ def _worker():
 def test_a_host_too_slow_for_the_rate_runs_at_the_fallback_rate_and_says_so():
     worker, station, t = _worker()
     period = 1 / worker.config.control.rate_hz
-    worker._probe_headroom([(0.9 * period, True)] * 250)  # every tick late
+    assert not worker._probe_headroom([(0.9 * period, True)] * 250)  # one window: a transient
+    assert worker.config.control.rate_hz == 500.0
+    worker._probe_headroom([(0.9 * period, True)] * 250)  # the next too: every tick late
     assert worker.config.control.rate_hz == FALLBACK_RATE_HZ
     assert worker._period == pytest.approx(1 / FALLBACK_RATE_HZ)
     assert worker._snap_every == round(FALLBACK_RATE_HZ / worker.config.control.snapshot_rate_hz)
@@ -109,8 +111,13 @@ def test_a_host_with_headroom_keeps_the_configured_rate():
     period = 1 / worker.config.control.rate_hz
     assert not worker._probe_headroom([(0.2 * period, False)] * 240 + [(0.9 * period, True)] * 10)
     assert worker.config.control.rate_hz == 500.0 and worker._rate_note == ""
-    # the loop keeps probing: a later window the host cannot hold lowers the rate then
-    assert worker._probe_headroom([(0.7 * period, False)] * 200 + [(1.1 * period, True)] * 50)
+    # the loop keeps probing: a later window the host cannot hold counts, a good one after it
+    # forgives it (a start-up transient), two in a row lower the rate
+    bad = [(0.7 * period, False)] * 200 + [(1.1 * period, True)] * 50
+    assert not worker._probe_headroom(bad)
+    assert not worker._probe_headroom([(0.2 * period, False)] * 250)
+    assert not worker._probe_headroom(bad) and worker.config.control.rate_hz == 500.0
+    assert worker._probe_headroom(bad)
     assert worker.config.control.rate_hz == FALLBACK_RATE_HZ
 
 

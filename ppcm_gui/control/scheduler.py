@@ -32,6 +32,10 @@ PROBE_S = 0.5
 PROBE_COMPUTE_SHARE = 1.0
 PROBE_LATE_SHARE = 0.1
 FALLBACK_RATE_HZ = 250.0
+# Consecutive windows the host must fail before the rate goes down: one is a transient (the
+# first clearance evaluations and contact solves of a scene at start-up failed one window and
+# lowered the rate for good on a quiet host).
+PROBE_BAD_WINDOWS = 2
 SPIN_S = 0.0003  # sleep until this close to the deadline, then spin
 # Under SCHED_FIFO the kernel wakes the loop thread with no timer slack and ahead of every
 # normal thread, so a shorter spin holds the same jitter; each spun 0.1 ms is CPU the GUI and
@@ -104,6 +108,7 @@ class LoopScheduler:
         self.thread: threading.Thread | None = None
         self._switch_restored = False
         self.late_run = 0  # consecutive ticks late by more than half a period
+        self._bad_windows = 0  # consecutive probe windows the host could not hold
         self.overruns = 0
         self.configure(rate_hz)
         self.periods = Ring(int(rate_hz))
@@ -182,8 +187,9 @@ class LoopScheduler:
         on_exit()
 
     def probe_headroom(self, probe: list[tuple[float, bool]]) -> bool:
-        """Go down to FALLBACK_RATE_HZ if the host could not hold the configured rate over the
-        window; True once the rate is as low as it goes (the probe stops)."""
+        """Go down to FALLBACK_RATE_HZ if the host could not hold the configured rate over
+        PROBE_BAD_WINDOWS windows in a row; True once the rate is as low as it goes (the probe
+        stops)."""
         rate = self.rate_hz
         if rate <= FALLBACK_RATE_HZ:
             return True
@@ -193,6 +199,10 @@ class LoopScheduler:
         p90 = float(np.percentile(compute, 90))
         late = sum(lt for _, lt in probe) / len(probe)
         if p90 <= PROBE_COMPUTE_SHARE * self.period and late <= PROBE_LATE_SHARE:
+            self._bad_windows = 0
+            return False
+        self._bad_windows += 1
+        if self._bad_windows < PROBE_BAD_WINDOWS:
             return False
         self._lower_rate(FALLBACK_RATE_HZ)
         self.periods = Ring(int(FALLBACK_RATE_HZ))
