@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from ppcm_gui.control.kinematics import ManipulatorModel
@@ -104,7 +104,10 @@ def test_covariance_matches_monte_carlo_through_the_forward_map(c, seed, slack):
     me = KinematicMotionError(MODEL, tendons, _mount(seed))
     pose = me.camera_pose(c)
     move = pose[:3, :3] @ np.array([math.cos(seed), math.sin(seed), 0.0]) * 2.0
-    cb = baseline_configuration(MODEL, c, move, mount=me.mount)
+    try:
+        cb = baseline_configuration(MODEL, c, move, mount=me.mount)
+    except ValueError:  # a move this pose cannot make (refused with its reason): not the case
+        assume(False)
     ta = CFG.control.tension_ref_n * slack * (1 + rng.uniform(0, 0.5, 9))
     tb = ta + rng.uniform(-0.5, 0.5, 9)
     rate = rng.normal(0, 0.2, 9)
